@@ -12,8 +12,9 @@ Conventions (both model files follow them, and `state_mapping.py` relies on them
 - wheel joints rotate about their frame's z axis (placo's WheelTask convention), the frame being
   turned by rpy (-pi/2, 0, 0) so that z points along the base's +y; positive wheel speed therefore
   rolls the robot forwards: forward speed is +omega * r.
-- the arm points straight up at q = 0; j2 turns about -y and j3 about +y, so negative j2 leans the
-  upper arm forwards and positive j3 folds the forearm forwards and down.
+- at q = 0 the upper arm points forwards, level; j2 and j3 turn about +y of their (pitched)
+  frames, so j2 = -pi/2 stands the upper arm upright, more negative j2 leans it back, and positive
+  j3 folds the forearm down towards the upper arm.
 """
 
 from __future__ import annotations
@@ -132,7 +133,7 @@ class RobotParams:
     # Nominal stance (DESIGN.md section 2) and arm ready pose
     stance_hip: float = 0.88
     stance_knee: float = -1.54
-    arm_ready: tuple[float, ...] = (0.0, -0.2, 1.7, 0.0, 1.0, 0.0)
+    arm_ready: tuple[float, ...] = (0.0, -2.264, 2.195, 0.0, 1.04, 0.0)  # grasp at the test box centre
     base_height_target: float = 0.25
 
 
@@ -258,7 +259,7 @@ def _leg(p: RobotParams, side: str, sign: float) -> list[Link]:
 
 
 def _arm(p: RobotParams) -> list[Link]:
-    zy = ((0.0, 0.0, 1.0), (0.0, -1.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (0.0, 1.0, 0.0),
+    zy = ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (0.0, 1.0, 0.0),
           (0.0, 0.0, 1.0))
     # joint k sits this far up (z) in the frame of link k-1
     offsets = (p.j1_height, 0.0, p.upper_arm_length, p.forearm_roll_offset,
@@ -289,7 +290,10 @@ def _arm(p: RobotParams) -> list[Link]:
                           (0.0, 0.0, p.finger_offset - 0.035), group=GROUP_ARM, rgba=arm_rgba),)
         joint = Joint(f"arm_j{k + 1}", "revolute", zy[k], *p.arm_ranges[k], p.arm_effort[k],
                       p.arm_velocity[k], p.arm_damping, p.arm_armature[k])
-        links.append(Link(name, parent, joint, (0.0, 0.0, offsets[k]), inertial=inertial,
+        # j2's frame is pitched by +pi/2 so that the upper arm points forwards at q = 0 and
+        # j2 = -pi/2 stands it upright (the AIRBOT convention behind the joint ranges)
+        rpy = (0.0, math.pi / 2, 0.0) if k == 1 else (0.0, 0.0, 0.0)
+        links.append(Link(name, parent, joint, (0.0, 0.0, offsets[k]), rpy, inertial=inertial,
                           geoms=geoms))
         parent = name
     finger_len = p.wrist_to_grasp - p.wrist_roll_offset - p.finger_offset + 0.02
