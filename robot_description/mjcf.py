@@ -112,6 +112,8 @@ def _sensors(spec: RobotSpec) -> list[str]:
            f'    <framequat name="gripper_quat" objtype="site" objname="{g}"/>',
            '    <framepos name="base_com" objtype="body" objname="base"/>',
            f'    <subtreecom name="arm_com" body="{spec.arm_links[0]}"/>']
+    for name in spec.arm_joints:
+        out.append(f'    <actuatorfrc name="{name}_torque" actuator="{name}_pd"/>')
     for name in spec.arm_links:
         out.append(f'    <contact name="{name}_contact" body1="{name}" data="force" '
                    'reduce="netforce"/>')

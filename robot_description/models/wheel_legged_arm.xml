@@ -108,6 +108,12 @@
     <framequat name="gripper_quat" objtype="site" objname="grasp_site"/>
     <framepos name="base_com" objtype="body" objname="base"/>
     <subtreecom name="arm_com" body="arm_base"/>
+    <actuatorfrc name="arm_j1_torque" actuator="arm_j1_pd"/>
+    <actuatorfrc name="arm_j2_torque" actuator="arm_j2_pd"/>
+    <actuatorfrc name="arm_j3_torque" actuator="arm_j3_pd"/>
+    <actuatorfrc name="arm_j4_torque" actuator="arm_j4_pd"/>
+    <actuatorfrc name="arm_j5_torque" actuator="arm_j5_pd"/>
+    <actuatorfrc name="arm_j6_torque" actuator="arm_j6_pd"/>
     <contact name="arm_base_contact" body1="arm_base" data="force" reduce="netforce"/>
     <contact name="arm_link1_contact" body1="arm_link1" data="force" reduce="netforce"/>
     <contact name="arm_link2_contact" body1="arm_link2" data="force" reduce="netforce"/>

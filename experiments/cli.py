@@ -1,0 +1,49 @@
+"""The `wlm` command line: one entry point for every job of the toolkit."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Loco-manipulation toolkit for an arm-equipped wheel-legged robot.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print their figures.")
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("sim")
+def bench_sim(
+    envs: int = typer.Option(256, "--envs", min=1, help="number of batched worlds"),
+    steps: int = typer.Option(100, "--steps", min=1, help="control steps (50 Hz) per repeat"),
+    threads: int = typer.Option(0, "--threads", min=0, help="physics threads (0: every core)"),
+    repeats: int = typer.Option(3, "--repeats", min=1, help="best of this many runs per side"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+):
+    """Env-steps/s of the batched world next to raw mujoco.rollout of the same physics."""
+    from sim.benchmark import run
+
+    result = run(n_envs=envs, control_steps=steps, n_threads=threads or None, repeats=repeats)
+    if as_json:
+        typer.echo(json.dumps(result.as_dict()))
+        return
+    typer.echo(f"batched world: {result.world_env_steps_per_s:,.0f} env-steps/s "
+               f"({result.world_physics_steps_per_s:,.0f} physics steps/s, observation included)")
+    typer.echo(f"raw rollout  : {result.raw_physics_steps_per_s:,.0f} physics steps/s")
+    typer.echo(f"ratio        : {result.ratio:.2f}  ({envs} envs, {result.n_threads} threads, "
+               f"{result.physics_steps_per_control} physics steps per control step)")
+
+
+@app.command()
+def demo(
+    seconds: float = typer.Option(4.0, "--seconds", min=0.1, help="simulated time [s]"),
+    envs: int = typer.Option(4, "--envs", min=1, help="worlds to run side by side"),
+):
+    """Run the robot in simulation and print what happened."""
+    from experiments.demo import run_demo
+
+    run_demo(seconds=seconds, n_envs=envs, echo=typer.echo)
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()

@@ -1,0 +1,253 @@
+"""`BatchedWorld` on MuJoCo: N worlds stepped by `mujoco.rollout` on a persistent thread pool.
+
+One control step is one rollout call of `decimation` physics steps over the whole batch, the
+action held; the rollout threads release the GIL, so every core steps physics while Python only
+assembles controls before and observations after.
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from robot_description import DEFAULT_SPEC, RobotSpec
+from robot_description.loaders import load_mujoco, load_pinocchio
+from robot_description.state_mapping import StateMapping, quat_wxyz_to_matrix
+
+from .action import ActionMapper, check_action
+from .config import SimConfig
+from .layout import CMD_DIM, TORQUE_JOINTS
+from .observation import StateIndex, compute_observation, rotvec_of, world_to_arm_frame, yaw_of
+from .world import BatchedWorld, Signals, WorldState
+
+_STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+class MujocoWorld(BatchedWorld):
+    def __init__(self, config: SimConfig | None = None, model: mujoco.MjModel | None = None,
+                 spec: RobotSpec = DEFAULT_SPEC):
+        self.cfg = config or SimConfig()
+        self.spec = spec
+        self.model = model if model is not None else load_mujoco()
+        self.n_envs = self.cfg.n_envs
+        dt = self.model.opt.timestep
+        self.decimation = int(round(self.cfg.control_dt / dt))
+        if self.decimation < 1 or abs(self.decimation * dt - self.cfg.control_dt) > 1e-9:
+            raise ValueError(f"control_dt {self.cfg.control_dt} s is not a whole multiple of the "
+                             f"physics step {dt} s")
+        self.control_dt = self.decimation * dt
+        self.n_threads = self.cfg.n_threads or os.cpu_count() or 1
+        self._rollout = mujoco.rollout.Rollout(nthread=self.n_threads if self.n_threads > 1 else 0)
+        self._datas = [mujoco.MjData(self.model) for _ in range(max(1, self.n_threads))]
+        self._models = [self.model] * self.n_envs
+        self._scratch = self._datas[0]
+        self.mapping = StateMapping(self.model, load_pinocchio(spec=spec))
+        self._index = StateIndex.from_model(self.model, spec)
+        self._mapper = ActionMapper(spec, self.cfg.enforce_speed_limit)
+        self._mount = np.array(spec.params.arm_mount_xyz)
+
+        m = self.model
+        self.nstate = mujoco.mj_stateSize(m, _STATE_SPEC)
+        self._qpos_slice = slice(1, 1 + m.nq)  # FULLPHYSICS: time, qpos, qvel, ...
+        self._qvel_slice = slice(1 + m.nq, 1 + m.nq + m.nv)
+        self._torque_v = np.array([m.joint(n).dofadr[0] for n in TORQUE_JOINTS])
+        self._act_torque = np.array([m.actuator(f"{n}_motor").id for n in TORQUE_JOINTS])
+        self._act_arm = np.array([m.actuator(f"{n}_pd").id for n in spec.arm_joints])
+        self._act_finger = np.array([m.actuator(f"{n}_pd").id for n in spec.gripper_joints])
+        self._sens = {name: self._sensor_slice(name) for name in
+                      ("gripper_pos", "gripper_quat", "base_com", "arm_com")}
+        self._sens_arm_torque = [self._sensor_slice(f"{n}_torque") for n in spec.arm_joints]
+        self._sens_contact = [self._sensor_slice(f"{n}_contact") for n in spec.arm_links]
+
+        B = self.n_envs
+        self._state = np.zeros((B, self.nstate))
+        self._sensordata = np.zeros((B, m.nsensordata))
+        self._ctrl = np.zeros((B, self.decimation, m.nu))
+        self._state_out = np.zeros((B, self.decimation, self.nstate))
+        self._sens_out = np.zeros((B, self.decimation, m.nsensordata))
+        self._applied_torque = np.zeros((B, len(TORQUE_JOINTS)))
+        self._commands = np.zeros((B, CMD_DIM))
+        self._opening = np.full(B, self.cfg.reset.gripper_opening)
+        self._rng = np.random.default_rng(self.cfg.seed)
+        self._nominal_qpos = self._nominal()
+        self._commands[:] = self.nominal_commands()
+        self.reset()
+
+    # ---- helpers -----------------------------------------------------------------------------
+    def _sensor_slice(self, name: str) -> slice:
+        s = self.model.sensor(name)
+        return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
+
+    def _nominal(self) -> np.ndarray:
+        qpos = np.zeros(self.model.nq)
+        qpos[2] = self.spec.stance_base_height()
+        qpos[3] = 1.0
+        for name, value in self.spec.nominal.items():
+            qpos[self.model.joint(name).qposadr[0]] = value
+        return qpos
+
+    def nominal_commands(self) -> np.ndarray:
+        """Zero velocity and the ready pose's grasp point and orientation as gripper target."""
+        d = self._scratch
+        d.qpos[:] = self._nominal_qpos
+        d.qvel[:] = 0.0
+        mujoco.mj_kinematics(self.model, d)
+        site = self.model.site(self.spec.gripper_frame).id
+        p_arm = d.site_xpos[site] - d.qpos[0:3] - self._mount
+        rotvec = rotvec_of(d.site_xmat[site].reshape(1, 3, 3))[0]
+        return np.concatenate([[0.0, 0.0], p_arm, rotvec])
+
+    def _forward_sensors(self, env_ids: np.ndarray) -> None:
+        """Sensor values of the stored state of the given worlds (after reset or set_state)."""
+        d = self._scratch
+        for i in env_ids:
+            mujoco.mj_setState(self.model, d, self._state[i], _STATE_SPEC)
+            d.ctrl[:] = self._ctrl[i, -1]
+            mujoco.mj_forward(self.model, d)
+            self._sensordata[i] = d.sensordata
+
+    def _ids(self, env_ids) -> np.ndarray:
+        if env_ids is None:
+            return np.arange(self.n_envs)
+        ids = np.atleast_1d(np.asarray(env_ids, dtype=int))
+        if ids.size and (ids.min() < 0 or ids.max() >= self.n_envs):
+            raise IndexError(f"env ids must lie in [0, {self.n_envs}), got {ids.tolist()[:8]}")
+        return ids
+
+    @property
+    def qpos(self) -> np.ndarray:
+        return self._state[:, self._qpos_slice]
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self._state[:, self._qvel_slice]
+
+    # ---- BatchedWorld ------------------------------------------------------------------------
+    def reset(self, env_ids=None) -> np.ndarray:
+        ids = self._ids(env_ids)
+        n, r, m, spec = len(ids), self.cfg.reset, self.model, self.spec
+        qpos = np.tile(self._nominal_qpos, (n, 1))
+        for names, std in ((spec.leg_joints, r.leg_q_noise), (spec.arm_joints, r.arm_q_noise)):
+            adr = np.array([m.joint(j).qposadr[0] for j in names])
+            lo, hi = (np.array(x) for x in spec.limits(names))
+            qpos[:, adr] = np.clip(qpos[:, adr] + std * self._rng.standard_normal((n, len(adr))), lo, hi)
+        yaw = self._rng.uniform(-r.yaw_range, r.yaw_range, n)
+        qpos[:, 3], qpos[:, 6] = np.cos(yaw / 2), np.sin(yaw / 2)
+        qpos[:, 4:6] = 0.0
+        qpos[:, 0:2] = self._rng.uniform(-r.base_xy_range, r.base_xy_range, (n, 2))
+        qpos[:, 2] = self._standing_height(qpos)
+        qvel = r.velocity_noise * self._rng.standard_normal((n, m.nv))
+        self._opening[ids] = r.gripper_opening
+        self._write_state(ids, qpos, qvel)
+        self._applied_torque[ids] = 0.0
+        return self.observe()
+
+    def _standing_height(self, qpos: np.ndarray) -> np.ndarray:
+        """Base height [m] that puts the lower wheel on the ground with a level base."""
+        p, m = self.spec.params, self.model
+        drops = []
+        for hip, knee in (("l_hip", "l_knee"), ("r_hip", "r_knee")):
+            qh, qk = qpos[:, m.joint(hip).qposadr[0]], qpos[:, m.joint(knee).qposadr[0]]
+            drops.append(p.thigh_length * np.cos(qh) + p.shank_length * np.cos(qh + qk))
+        return np.maximum(*drops) - p.hip_xyz[2] + p.wheel_radius
+
+    def _write_state(self, ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        self._state[ids, 0] = 0.0
+        self._state[ids, self._qpos_slice] = qpos
+        self._state[ids, self._qvel_slice] = qvel
+        self._ctrl[ids] = 0.0
+        self._ctrl[np.ix_(ids, np.arange(self.decimation), self._act_arm)] = qpos[:, None, self._index.arm_q]
+        self._ctrl[np.ix_(ids, np.arange(self.decimation), self._act_finger)] = (
+            self._opening[ids, None, None] * self.spec.params.finger_stroke)
+        self._forward_sensors(ids)
+
+    def set_state(self, qpos, qvel, env_ids=None) -> None:
+        ids = self._ids(env_ids)
+        qpos, qvel = np.asarray(qpos, float), np.asarray(qvel, float)
+        if qpos.shape != (len(ids), self.model.nq) or qvel.shape != (len(ids), self.model.nv):
+            raise ValueError(f"set_state wants qpos {(len(ids), self.model.nq)} and qvel "
+                             f"{(len(ids), self.model.nv)}, got {qpos.shape} and {qvel.shape}")
+        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+            raise ValueError("set_state got non-finite qpos or qvel")
+        qpos = qpos.copy()
+        qpos[:, 3:7] /= np.linalg.norm(qpos[:, 3:7], axis=1, keepdims=True)
+        self._write_state(ids, qpos, qvel)
+
+    def step(self, action) -> np.ndarray:
+        action = check_action(action, self.n_envs)
+        tau = self._mapper.torques(action, self.qvel[:, self._torque_v])
+        self._ctrl[:, :, self._act_torque] = tau[:, None, :]
+        self._ctrl[:, :, self._act_arm] = self._mapper.arm_targets(action)[:, None, :]
+        self._ctrl[:, :, self._act_finger] = (self._opening * self.spec.params.finger_stroke)[:, None, None]
+        self._rollout.rollout(self._models, self._datas, self._state, self._ctrl,
+                              control_spec=mujoco.mjtState.mjSTATE_CTRL, skip_checks=True,
+                              nstep=self.decimation, initial_warmstart=None,
+                              state=self._state_out, sensordata=self._sens_out, chunk_size=None)
+        self._state[:] = self._state_out[:, -1]
+        self._sensordata[:] = self._sens_out[:, -1]
+        self._applied_torque[:] = tau
+        return self.observe()
+
+    def observe(self) -> np.ndarray:
+        sd = self._sensordata
+        return compute_observation(self.qpos, self.qvel, sd[:, self._sens["gripper_pos"]],
+                                   sd[:, self._sens["gripper_quat"]], self._commands, self._index,
+                                   self._mount)
+
+    def state(self) -> WorldState:
+        qpos, qvel = self.qpos.copy(), self.qvel.copy()
+        return WorldState(self._state[:, 0].copy(), qpos, qvel, self.mapping.q_mj_to_pin(qpos),
+                          self.mapping.v_mj_to_pin(qpos, qvel))
+
+    def signals(self) -> Signals:
+        sd, qpos = self._sensordata, self.qpos
+        rot = quat_wxyz_to_matrix(qpos[:, 3:7])
+        yaw = yaw_of(rot)
+        grip = sd[:, self._sens["gripper_pos"]].copy()
+        return Signals(
+            base_pos_world=qpos[:, 0:3].copy(),
+            base_rot_world=rot,
+            base_yaw=yaw,
+            gripper_pos_world=grip,
+            gripper_pos_arm=world_to_arm_frame(grip, qpos[:, 0:3], yaw, self._mount),
+            gripper_rot_world=quat_wxyz_to_matrix(sd[:, self._sens["gripper_quat"]]),
+            base_com_world=sd[:, self._sens["base_com"]].copy(),
+            arm_com_world=sd[:, self._sens["arm_com"]].copy(),
+            arm_contact_force=np.stack([sd[:, s] for s in self._sens_contact], axis=1),
+            applied_torque=self._applied_torque.copy(),
+            arm_torque=np.stack([sd[:, s][:, 0] for s in self._sens_arm_torque], axis=1),
+        )
+
+    def set_commands(self, commands, env_ids=None) -> None:
+        ids = self._ids(env_ids)
+        commands = np.asarray(commands, dtype=float)
+        if commands.shape != (len(ids), CMD_DIM):
+            raise ValueError(f"commands must have shape ({len(ids)}, {CMD_DIM}): vx, wz, gripper "
+                             f"target xyz (arm frame), target rotvec; got {commands.shape}")
+        if not np.isfinite(commands).all():
+            raise ValueError("commands contain NaN or inf")
+        self._commands[ids] = commands
+
+    @property
+    def commands(self) -> np.ndarray:
+        return self._commands.copy()
+
+    def set_gripper(self, opening) -> None:
+        opening = np.broadcast_to(np.asarray(opening, dtype=float), (self.n_envs,))
+        if not np.isfinite(opening).all():
+            raise ValueError("gripper opening contains NaN or inf")
+        self._opening[:] = np.clip(opening, 0.0, 1.0)
+
+    def close(self) -> None:
+        if self._rollout is not None:
+            self._rollout.close()
+            self._rollout = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown
+            pass

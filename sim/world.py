@@ -1,0 +1,88 @@
+"""The batched-world interface that wbc and learning program against.
+
+A backend (MuJoCo on CPU threads today, MuJoCo Warp on a GPU later) implements `BatchedWorld`;
+nothing above `sim/` touches the physics engine directly.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """Full state of every world, in both conventions (see robot_description.state_mapping)."""
+
+    time: np.ndarray  # [B] simulated time [s]
+    qpos: np.ndarray  # [B, nq_mj] MuJoCo convention
+    qvel: np.ndarray  # [B, nv] MuJoCo convention (free-joint linear velocity in world frame)
+    q: np.ndarray  # [B, nq_pin] Pinocchio convention (quaternion xyzw, wheels as cos/sin)
+    v: np.ndarray  # [B, nv] Pinocchio convention (base velocities in the base frame)
+
+
+@dataclass(frozen=True)
+class Signals:
+    """Physical quantities that rewards, costs, monitors and metrics need, per world [B, ...]."""
+
+    base_pos_world: np.ndarray  # [B, 3] m
+    base_rot_world: np.ndarray  # [B, 3, 3] base-to-world rotation
+    base_yaw: np.ndarray  # [B] rad
+    gripper_pos_world: np.ndarray  # [B, 3] m, grasp point
+    gripper_pos_arm: np.ndarray  # [B, 3] m, grasp point in the arm frame (sim.layout)
+    gripper_rot_world: np.ndarray  # [B, 3, 3]
+    base_com_world: np.ndarray  # [B, 3] m, CoM of the base body alone
+    arm_com_world: np.ndarray  # [B, 3] m, CoM of the arm (arm base to fingers)
+    arm_contact_force: np.ndarray  # [B, n_arm_links, 3] N, net contact force per arm link
+    applied_torque: np.ndarray  # [B, 6] Nm, leg and wheel torques applied in the last step
+    arm_torque: np.ndarray  # [B, 6] Nm, arm PD torques at the end of the last step
+
+
+class BatchedWorld(abc.ABC):
+    """N independent robot worlds stepped together at the control rate."""
+
+    n_envs: int
+    control_dt: float  # [s]
+
+    @abc.abstractmethod
+    def reset(self, env_ids: np.ndarray | None = None) -> np.ndarray:
+        """Reset the given worlds (all if None) with seeded randomisation; returns observations."""
+
+    @abc.abstractmethod
+    def step(self, action: np.ndarray) -> np.ndarray:
+        """Apply a [B, 12] action (sim.layout) for one control period; returns observations."""
+
+    @abc.abstractmethod
+    def observe(self) -> np.ndarray:
+        """The [B, 46] observation (sim.layout) of the current state and commands."""
+
+    @abc.abstractmethod
+    def state(self) -> WorldState:
+        """Full state of every world."""
+
+    @abc.abstractmethod
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray, env_ids: np.ndarray | None = None) -> None:
+        """Overwrite the MuJoCo-convention state of the given worlds."""
+
+    @abc.abstractmethod
+    def signals(self) -> Signals:
+        """Physical signals of the current state."""
+
+    @abc.abstractmethod
+    def set_commands(self, commands: np.ndarray, env_ids: np.ndarray | None = None) -> None:
+        """Set [B, 8] commands: vx [m/s], wz [rad/s], gripper target pos (arm frame, m), rotvec."""
+
+    @abc.abstractmethod
+    def set_gripper(self, opening: np.ndarray) -> None:
+        """Gripper opening per world in [0, 1] (0 closed, 1 fully open)."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release threads or devices."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
