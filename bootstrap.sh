@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Set up (or refresh) the project's virtual environment in .venv with the known-good package set.
+# Idempotent: a second run only checks that everything is installed.
+set -euo pipefail
+cd "$(dirname "$0")"
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null || PY=python3
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+  .venv/bin/python -m pip install -q --upgrade pip
+fi
+# constraints.txt pins the working set: placo 0.10.2 needs pin 3.8.0 exactly, and torch 2.13.0 is
+# the CPU build that lies on local disk (a looser spec pulls a multi-GB CUDA build).
+.venv/bin/python -m pip install -q -c constraints.txt -e ".[test]"
