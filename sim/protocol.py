@@ -1,0 +1,150 @@
+"""The paper's simulation test, for any controller: velocity cases and moving gripper targets.
+
+Cases vx/wz = (0.5, 0), (0, 0.5), (0.5, 0.5) [m/s, rad/s]. Gripper targets start uniform in a
+[0.25 x 0.2 x 0.35] m box centred at [0.25, 0, 0.15] m (arm frame, sim.layout) and random-walk in
+it with a small step; every `retarget_period` seconds a fresh target is drawn in the box, and the
+time to converge to it is measured. 500 steps at 50 Hz; repetitions are configurable (the paper
+repeats 2024 times). World k runs case k % n_cases.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from .falls import FallCriteria
+from .world import BatchedWorld, WorldState
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    cases: tuple[tuple[float, float], ...] = ((0.5, 0.0), (0.0, 0.5), (0.5, 0.5))
+    steps: int = 500  # control steps (50 Hz)
+    repetitions: int = 4  # worlds per case
+    box_center: tuple[float, float, float] = (0.25, 0.0, 0.15)  # [m] arm frame
+    box_size: tuple[float, float, float] = (0.25, 0.2, 0.35)  # [m] full extents
+    walk_step: float = 0.002  # [m] std of the per-step random walk of the target
+    retarget_period: float = 2.5  # [s] a fresh target every this long
+    seed: int = 0
+    falls: FallCriteria = field(default_factory=FallCriteria)
+
+    @property
+    def n_envs(self) -> int:
+        return len(self.cases) * self.repetitions
+
+
+class Controller(Protocol):
+    """Anything that maps the batch's observation and state to a [B, 12] action."""
+
+    def reset(self, env_ids: np.ndarray) -> None: ...
+
+    def act(self, obs: np.ndarray, state: WorldState, commands: np.ndarray) -> np.ndarray: ...
+
+
+class TargetGenerator:
+    """Gripper targets in the test box: uniform start, clipped random walk, periodic jumps."""
+
+    def __init__(self, cfg: ProtocolConfig, n: int, rng: np.random.Generator):
+        self.cfg, self.n, self.rng = cfg, n, rng
+        self.center, self.half = np.array(cfg.box_center), 0.5 * np.array(cfg.box_size)
+
+    def sample(self, n: int | None = None) -> np.ndarray:
+        return self.center + self.rng.uniform(-self.half, self.half, (n or self.n, 3))
+
+    def walk(self, targets: np.ndarray) -> np.ndarray:
+        step = self.cfg.walk_step * self.rng.standard_normal(targets.shape)
+        return np.clip(targets + step, self.center - self.half, self.center + self.half)
+
+
+@dataclass
+class Trace:
+    """Per-step records of a protocol run, [T, B, ...]."""
+
+    obs: np.ndarray
+    action: np.ndarray
+    commands: np.ndarray
+    fallen: np.ndarray  # [T, B] fallen at or before this step
+    retarget: np.ndarray  # [T, B] a fresh target was drawn at this step
+    arm_torque: np.ndarray  # [T, B, 6]
+    applied_torque: np.ndarray  # [T, B, 6]
+    arm_contact_force: np.ndarray  # [T, B, n_links, 3]
+    base_com_world: np.ndarray
+    arm_com_world: np.ndarray
+    gripper_rot_world: np.ndarray  # [T, B, 3, 3]
+    base_yaw: np.ndarray  # [T, B]
+    base_vel_yaw: np.ndarray  # [T, B, 3] base linear velocity in the yaw frame [m/s]
+    yaw_rate: np.ndarray  # [T, B] world-z angular velocity of the base [rad/s]
+    control_time: np.ndarray  # [T] seconds per act() call for the whole batch
+    case: np.ndarray  # [B] case index
+    control_dt: float
+    controller_stats: dict = field(default_factory=dict)
+
+
+def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfig | None = None,
+                 progress: bool = False, rotvec_target: np.ndarray | None = None) -> Trace:
+    cfg = cfg or ProtocolConfig()
+    B = world.n_envs
+    if B != cfg.n_envs:
+        raise ValueError(f"the protocol runs {len(cfg.cases)} cases x {cfg.repetitions} repetitions "
+                         f"= {cfg.n_envs} worlds; the world has {B}")
+    rng = np.random.default_rng(cfg.seed)
+    case = np.arange(B) % len(cfg.cases)
+    vel = np.array(cfg.cases)[case]
+    targets = TargetGenerator(cfg, B, rng)
+    p_target = targets.sample()
+    if rotvec_target is None:
+        rotvec_target = _nominal_rotvec(world)
+    commands = np.concatenate([vel, p_target, np.broadcast_to(rotvec_target, (B, 3))], axis=1)
+    world.set_commands(commands)
+    obs = world.reset()
+    controller.reset(np.arange(B))
+    retarget_every = max(1, int(round(cfg.retarget_period / world.control_dt)))
+    rec: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__ if k not in
+                            ("case", "control_dt", "controller_stats", "control_time")}
+    times = []
+    fallen = np.zeros(B, dtype=bool)
+    for t in tqdm(range(cfg.steps), disable=not progress, desc="protocol", unit="step"):
+        retarget = np.full(B, t % retarget_every == 0)
+        if t > 0:
+            p_target = np.where(retarget[:, None], targets.sample(), targets.walk(p_target))
+        commands = commands.copy()
+        commands[:, 2:5] = p_target
+        world.set_commands(commands)
+        obs = world.observe()
+        state = world.state()
+        t0 = time.perf_counter()
+        action = controller.act(obs, state, commands)
+        times.append(time.perf_counter() - t0)
+        obs_next = world.step(action)
+        sig = world.signals()
+        fallen |= cfg.falls.fallen(sig)
+        for key, value in (("obs", obs_next), ("action", action), ("commands", commands),
+                           ("fallen", fallen.copy()), ("retarget", retarget),
+                           ("arm_torque", sig.arm_torque), ("applied_torque", sig.applied_torque),
+                           ("arm_contact_force", sig.arm_contact_force),
+                           ("base_com_world", sig.base_com_world),
+                           ("arm_com_world", sig.arm_com_world),
+                           ("gripper_rot_world", sig.gripper_rot_world), ("base_yaw", sig.base_yaw),
+                           *_base_rates(world, sig)):
+            rec[key].append(np.asarray(value))
+    stats = controller.stats() if hasattr(controller, "stats") else {}
+    return Trace(**{k: np.stack(v) for k, v in rec.items()}, control_time=np.array(times),
+                 case=case, control_dt=world.control_dt, controller_stats=stats)
+
+
+def _base_rates(world: BatchedWorld, sig) -> tuple[tuple[str, np.ndarray], ...]:
+    qvel = world.state().qvel
+    c, s = np.cos(sig.base_yaw), np.sin(sig.base_yaw)
+    vx = c * qvel[:, 0] + s * qvel[:, 1]
+    vy = -s * qvel[:, 0] + c * qvel[:, 1]
+    yaw_rate = np.einsum("bj,bj->b", sig.base_rot_world[:, 2, :], qvel[:, 3:6])
+    return (("base_vel_yaw", np.stack([vx, vy, qvel[:, 2]], -1)), ("yaw_rate", yaw_rate))
+
+
+def _nominal_rotvec(world: BatchedWorld) -> np.ndarray:
+    nominal = getattr(world, "nominal_commands", None)
+    return nominal()[5:8] if nominal is not None else np.zeros(3)
