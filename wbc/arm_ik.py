@@ -1,0 +1,82 @@
+"""Arm layer: differential inverse kinematics as a small QP, output as joint position targets.
+
+Each control step runs `cfg.ik_iterations` steps from the previous joint target (the arm's
+commanded configuration, kept here): with the base at its measured orientation (roll and pitch
+matter: the target is given in the yaw-aligned arm frame), minimise
+
+    w_p ||J_p dq - k e_p||^2 + w_o ||J_o dq - k e_o||^2 + w_post ||dq - (q_post - q)||^2
+    + damping ||dq||^2,      q_lo <= q + dq <= q_hi,  |dq| <= speed limit * dt
+
+with J in the yaw frame. Errors: e_p [m] (clipped to `ik_step_max`), e_o = log(R* R^T) [rad].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .config import WbcConfig
+from .model import LWA, Kinematics, RobotModel
+from .qp import DenseQP
+
+
+class ArmIK:
+    def __init__(self, cfg: WbcConfig, rm: RobotModel, q_posture: np.ndarray):
+        self.cfg, self.rm = cfg, rm
+        self.data = rm.model.createData()
+        self.q_posture = np.asarray(q_posture, dtype=float).copy()
+        self.q_target = self.q_posture.copy()
+        n = len(rm.arm_v)
+        self.solver = DenseQP(n, 0, n, cfg.qp_max_iter, cfg.qp_eps_abs, cfg.qp_time_limit)
+        self._C = np.eye(n)
+        self.position_error = np.zeros(3)
+        self.orientation_error = np.zeros(3)
+        self.failures = 0
+
+    def reset(self, q_arm: np.ndarray | None = None) -> None:
+        self.q_target = (self.q_posture if q_arm is None else np.asarray(q_arm, float)).copy()
+        self.solver.reset()
+
+    def _fk(self, q_full: np.ndarray, kin: Kinematics):
+        rm, m, d = self.rm, self.rm.model, self.data
+        pin.forwardKinematics(m, d, q_full)
+        pin.updateFramePlacements(m, d)
+        J = pin.computeFrameJacobian(m, d, q_full, rm.grasp_frame, LWA)[:, rm.arm_v]
+        p, R = rm.gripper_in_arm_frame(kin, d)
+        RyT = kin.R_yaw.T
+        return p, R, RyT @ J[:3], RyT @ J[3:]
+
+    def step(self, q: np.ndarray, kin: Kinematics, p_target: np.ndarray,
+             R_target: np.ndarray) -> bool:
+        """Update `q_target` towards the gripper target; False if the IK QP failed."""
+        cfg, rm = self.cfg, self.rm
+        q_full = q.copy()
+        dq_max = rm.arm_velocity * cfg.ik_velocity_scale * cfg.control_dt / cfg.ik_iterations
+        ok = True
+        for _ in range(cfg.ik_iterations):
+            q_full[rm.arm_q] = self.q_target
+            p, R, Jp, Jo = self._fk(q_full, kin)
+            e_p = p_target - p
+            n = np.linalg.norm(e_p)
+            if n > cfg.ik_step_max:
+                e_p = e_p * (cfg.ik_step_max / n)
+            e_o = pin.log3(R_target @ R.T)
+            k = cfg.ik_gain
+            wp, wo, wr = cfg.ik_position_weight, cfg.ik_orientation_weight, cfg.ik_posture_weight
+            H = wp * Jp.T @ Jp + wo * Jo.T @ Jo + (wr + cfg.ik_damping) * np.eye(len(dq_max))
+            g = -(wp * Jp.T @ (k * e_p) + wo * Jo.T @ (k * e_o)
+                  + wr * k * (self.q_posture - self.q_target))
+            lo = np.maximum(rm.arm_q_lo - self.q_target, -dq_max)
+            hi = np.minimum(rm.arm_q_hi - self.q_target, dq_max)
+            lo = np.minimum(lo, hi)
+            res = self.solver.solve(H, g, None, None, self._C, lo, hi)
+            if not res.ok:
+                ok = False
+                self.failures += 1
+                break
+            self.q_target = np.clip(self.q_target + res.z, rm.arm_q_lo, rm.arm_q_hi)
+        q_full[rm.arm_q] = self.q_target
+        p, R, _, _ = self._fk(q_full, kin)
+        self.position_error = p_target - p
+        self.orientation_error = pin.log3(R_target @ R.T)
+        return ok

@@ -1,0 +1,174 @@
+"""Reduced-model layer: the planar wheel-inverted pendulum and its discrete LQR, plus yaw rate.
+
+Model (sagittal plane, yaw frame): a body of mass M [kg], pitch inertia I [kg m^2] about its CoM,
+CoM at distance l [m] from the axle, on wheels of total mass m_w, total spin inertia J_w and
+rotor armature J_a (on the relative wheel angle), radius r. Coordinates: x [m] wheel travel,
+theta [rad] lean of the axle->CoM line from vertical (+ forwards). The input tau [Nm] is the sum
+of both wheel joint torques (on the wheels, reacting on the body). Linearised about upright:
+
+    [m_w + J_w/r^2 + J_a/r^2 + M,   M l - J_a/r ] [xdd]   [0        ]   [ 1/r ]
+    [M l - J_a/r,             M l^2 + I + J_a   ] [tdd] = [M g l tht] + [ -1  ] tau
+
+All of M, l, I come from the full Pinocchio model at the current configuration
+(`wbc.model.Kinematics`), so the gains follow the arm and any payload.
+
+Yaw: I_z wz_dot = (track / r) d, with left = tau/2 - d, right = tau/2 + d.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from .config import WbcConfig
+from .model import Kinematics
+
+
+@dataclass(frozen=True)
+class PendulumParams:
+    body_mass: float  # [kg]
+    com_height: float  # [m] axle -> body CoM
+    pitch_inertia: float  # [kg m^2] about the body CoM
+    wheel_mass: float  # [kg] both wheels
+    wheel_inertia: float  # [kg m^2] both wheels' spin inertia
+    wheel_armature: float  # [kg m^2] both wheel rotors (relative angle)
+    wheel_radius: float  # [m]
+    yaw_inertia: float  # [kg m^2] whole robot about the vertical
+    track: float  # [m]
+
+    def as_vector(self) -> np.ndarray:
+        return np.array([self.body_mass, self.com_height, self.pitch_inertia, self.yaw_inertia])
+
+
+def params_from_kinematics(kin: Kinematics, wheel_mass: float, wheel_inertia: float,
+                           wheel_armature: float, wheel_radius: float) -> PendulumParams:
+    r = wheel_radius
+    # yaw: the wheels spin oppositely when turning in place, adding J_w (track/2r)^2 each
+    yaw = kin.yaw_inertia + (wheel_inertia + wheel_armature) * (kin.track / (2 * r)) ** 2
+    return PendulumParams(kin.body_mass, kin.body_com_height, kin.body_pitch_inertia, wheel_mass,
+                          wheel_inertia, wheel_armature, r, yaw, kin.track)
+
+
+def pendulum_continuous(p: PendulumParams, g: float) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous (A, B) of state (x, theta, xdot, thetadot), input total wheel torque."""
+    r, M, l, Ja = p.wheel_radius, p.body_mass, p.com_height, p.wheel_armature
+    Mm = np.array([[p.wheel_mass + (p.wheel_inertia + Ja) / r**2 + M, M * l - Ja / r],
+                   [M * l - Ja / r, M * l * l + p.pitch_inertia + Ja]])
+    Minv = np.linalg.inv(Mm)
+    G = Minv @ np.array([[0.0, 0.0], [0.0, M * g * l]])  # acceleration per (x, theta)
+    Bu = Minv @ np.array([1.0 / r, -1.0])
+    A = np.zeros((4, 4))
+    A[0:2, 2:4] = np.eye(2)
+    A[2:4, 0:2] = G
+    B = np.zeros((4, 1))
+    B[2:4, 0] = Bu
+    return A, B
+
+
+def yaw_continuous(p: PendulumParams) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous (A, B) of state (integral of wz error, wz error), input differential torque."""
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [p.track / (p.wheel_radius * p.yaw_inertia)]])
+    return A, B
+
+
+def discretise(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation (the action is held for dt)."""
+    n, m = B.shape
+    blk = np.zeros((n + m, n + m))
+    blk[:n, :n], blk[:n, n:] = A, B
+    E = sla.expm(blk * dt)
+    return E[:n, :n], E[:n, n:]
+
+
+def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Discrete LQR gain K (u = -K x)."""
+    P = sla.solve_discrete_are(Ad, Bd, Q, R)
+    return np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+
+
+@dataclass
+class BalanceOutput:
+    wheel_torque: np.ndarray  # [2] left, right [Nm], traction-limited
+    total_torque: float  # [Nm] sagittal LQR output before splitting
+    diff_torque: float  # [Nm]
+    state: np.ndarray  # [4] sagittal LQR state
+
+
+class BalanceController:
+    """Sagittal LQR (balance + forward speed) and yaw-rate LQR; keeps its own references.
+
+    `compute(kin, vx_cmd, wz_cmd)` returns wheel torques; the LQR gains are re-solved when the
+    pendulum parameters drift by more than `cfg.lqr_relinearise_tol` (at most once per
+    `cfg.lqr_min_period` steps).
+    """
+
+    def __init__(self, cfg: WbcConfig, wheel_mass: float, wheel_inertia: float,
+                 wheel_armature: float, wheel_radius: float):
+        self.cfg = cfg
+        self._wheel = (wheel_mass, wheel_inertia, wheel_armature, wheel_radius)
+        self.params: PendulumParams | None = None
+        self.K = np.zeros((1, 4))
+        self.K_yaw = np.zeros((1, 2))
+        self.Ad = self.Bd = None
+        self.relinearisations = 0
+        self._since_update = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.pos_err = 0.0
+        self.yaw_int = 0.0
+        self.vx_ref = 0.0
+        self.wz_ref = 0.0
+
+    def relinearise(self, params: PendulumParams) -> None:
+        cfg = self.cfg
+        A, B = pendulum_continuous(params, cfg.gravity)
+        self.Ad, self.Bd = discretise(A, B, cfg.control_dt)
+        self.K = dlqr(self.Ad, self.Bd, np.diag(cfg.lqr_q), np.array([[cfg.lqr_r]]))
+        Ay, By = yaw_continuous(params)
+        Ayd, Byd = discretise(Ay, By, cfg.control_dt)
+        self.K_yaw = dlqr(Ayd, Byd, np.diag(cfg.yaw_lqr_q), np.array([[cfg.yaw_lqr_r]]))
+        self.params = params
+        self.relinearisations += 1
+        self._since_update = 0
+
+    def maybe_relinearise(self, kin: Kinematics) -> None:
+        p = params_from_kinematics(kin, *self._wheel)
+        self._since_update += 1
+        if self.params is None:
+            self.relinearise(p)
+            return
+        if self._since_update < self.cfg.lqr_min_period:
+            return
+        old = self.params.as_vector()
+        if np.max(np.abs(p.as_vector() - old) / np.abs(old)) > self.cfg.lqr_relinearise_tol:
+            self.relinearise(p)
+
+    def closed_loop_eigenvalues(self) -> np.ndarray:
+        return np.linalg.eigvals(self.Ad - self.Bd @ self.K)
+
+    def compute(self, kin: Kinematics, vx_cmd: float, wz_cmd: float) -> BalanceOutput:
+        cfg, dt = self.cfg, self.cfg.control_dt
+        self.maybe_relinearise(kin)
+        dv = np.clip(vx_cmd - self.vx_ref, -cfg.vx_accel_max * dt, cfg.vx_accel_max * dt)
+        self.vx_ref += dv
+        dw = np.clip(wz_cmd - self.wz_ref, -cfg.wz_accel_max * dt, cfg.wz_accel_max * dt)
+        self.wz_ref += dw
+        ev = kin.forward_speed - self.vx_ref
+        self.pos_err = float(np.clip(self.pos_err + ev * dt, -cfg.position_error_max,
+                                     cfg.position_error_max))
+        x = np.array([self.pos_err, kin.lean, ev, kin.lean_rate])
+        tau = float(-(self.K @ x)[0])
+        ew = kin.yaw_rate - self.wz_ref
+        self.yaw_int = float(np.clip(self.yaw_int + ew * dt, -cfg.yaw_integral_max,
+                                     cfg.yaw_integral_max))
+        d = float(-(self.K_yaw @ np.array([self.yaw_int, ew]))[0])
+        lim = cfg.wheel_torque_limit
+        half = float(np.clip(0.5 * tau, -lim, lim))  # balance first, then yaw in what is left
+        room = lim - abs(half)
+        d = float(np.clip(d, -room, room))
+        wheel = np.array([half - d, half + d])
+        return BalanceOutput(wheel, tau, d, x)

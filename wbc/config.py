@@ -1,0 +1,96 @@
+"""`WbcConfig`: every gain, weight, limit and solver bound of the whole-body controller.
+
+Units are SI throughout (m, rad, s, N, Nm, kg). The defaults are tuned for `DEFAULT_SPEC` on flat
+ground at friction 1.0 with the 50 Hz control period of `sim/`. Nothing in `wbc/` hard-codes a
+figure that is not either here or read from the robot model / spec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from robot_description import DEFAULT_SPEC
+from robot_description.mjcf import MjcfOptions
+
+_MJCF = MjcfOptions()
+_P = DEFAULT_SPEC.params
+
+
+@dataclass
+class WbcConfig:
+    """Configuration of `wbc.controller.WholeBodyController` (one flat, typed object)."""
+
+    # ---- timing -------------------------------------------------------------------------------
+    control_dt: float = 0.02  # [s] the action is held this long (50 Hz)
+    gravity: float = 9.81  # [m/s^2]
+
+    # ---- reduced model: sagittal wheel-inverted pendulum, discrete LQR -------------------------
+    # state: (x - x_ref [m], lean [rad], xdot - vx_ref [m/s], lean rate [rad/s]); input: the sum
+    # of both wheel torques [Nm]
+    lqr_q: tuple[float, float, float, float] = (4.0, 60.0, 6.0, 2.0)
+    lqr_r: float = 1.0
+    lqr_relinearise_tol: float = 0.03  # relative change of (M, l, I) that triggers a new DARE
+    lqr_min_period: int = 5  # [control steps] at most one DARE per this many steps
+    position_error_max: float = 0.25  # [m] clamp on the integrated position error (anti-windup)
+    vx_accel_max: float = 1.5  # [m/s^2] slew limit of the forward speed reference
+    # yaw rate: state (integral of wz error [rad], wz error [rad/s]); input: differential torque
+    # d [Nm], left = tau/2 - d, right = tau/2 + d
+    yaw_lqr_q: tuple[float, float] = (2.0, 1.0)
+    yaw_lqr_r: float = 0.5
+    yaw_integral_max: float = 0.3  # [rad]
+    wz_accel_max: float = 3.0  # [rad/s^2] slew limit of the yaw-rate reference
+    wheel_torque_limit: float = 5.0  # [Nm] per wheel: traction at friction ~1 (DESIGN.md s4)
+
+    # ---- whole-body QP (task-space inverse dynamics, proxsuite) -------------------------------
+    base_height: float = field(default_factory=DEFAULT_SPEC.stance_base_height)  # [m] target
+    height_kp: float = 100.0  # [1/s^2]
+    height_kd: float = 16.0  # [1/s]
+    height_weight: float = 10.0
+    roll_kp: float = 100.0
+    roll_kd: float = 16.0
+    roll_weight: float = 10.0
+    leg_kp: float = 80.0  # [1/s^2] leg joint posture
+    leg_kd: float = 14.0  # [1/s]
+    leg_weight: float = 1.0
+    arm_accel_weight: float = 0.1  # arm/finger joints: zero relative acceleration (held by PD)
+    accel_reg: float = 1e-4  # Tikhonov weight on all accelerations
+    force_reg: float = 1e-5  # Tikhonov weight on contact forces (lateral rows are coaxial)
+    friction: float = 0.7  # lateral friction pyramid coefficient used by the QP
+    normal_force_min: float = 5.0  # [N] per wheel
+    joint_limit_margin: float = 0.03  # [rad] kept clear of leg joint limits
+    torque_margin: float = 0.5  # [Nm] kept clear of the motor limits inside the QP
+    qp_max_iter: int = 200
+    qp_eps_abs: float = 1e-6
+    qp_time_limit: float = 0.005  # [s] a solve slower than this counts as a timeout
+
+    # ---- arm: differential IK QP, position targets --------------------------------------------
+    ik_iterations: int = 2  # IK steps per control step
+    ik_gain: float = 0.6  # fraction of the task error removed per IK step
+    ik_position_weight: float = 1.0
+    ik_orientation_weight: float = 0.02  # [1/rad^2 relative to 1/m^2]
+    ik_posture_weight: float = 1e-3
+    ik_damping: float = 1e-4
+    ik_step_max: float = 0.08  # [m] largest position error fed to one IK step
+    ik_velocity_scale: float = 1.0  # fraction of the arm's speed limits used by IK
+    arm_pd_kp: tuple[float, ...] = _MJCF.arm_kp  # [Nm/rad] the sim's arm position actuators
+    arm_feedforward: bool = True  # add tau_ff / kp to the targets (gravity and base coupling)
+    arm_feedforward_max: float = 0.3  # [rad] cap on that offset
+
+    # ---- reachable workspace (arm frame: yaw frame, origin at base + arm mount) --------------
+    shoulder_height: float = _P.j1_height  # [m] j2 above the arm frame origin
+    reach_max: float = 0.95 * (_P.upper_arm_length + _P.forearm_length + _P.wrist_to_grasp)
+    reach_min: float = 0.15  # [m] from the shoulder
+    target_z_min: float = -0.2  # [m] arm frame: keep the gripper clear of the ground
+    target_x_min: float = -0.1  # [m] arm frame: keep the gripper off the body
+
+    # ---- faults and the safe damped action ------------------------------------------------------
+    lean_max: float = 0.6  # [rad] lean beyond this is a diverging balance state
+    lean_rate_max: float = 6.0  # [rad/s]
+    speed_max: float = 3.0  # [m/s] wheel odometry beyond this is diverging
+    safe_leg_kp: float = 40.0  # [Nm/rad] fallback leg PD
+    safe_leg_kd: float = 2.0  # [Nm s/rad]
+    safe_wheel_kd: float = 0.3  # [Nm s/rad] fallback wheel damping
+    leg_torque_limit: float = _P.leg_effort  # [Nm]
+
+    def to_dict(self) -> dict:
+        return asdict(self)

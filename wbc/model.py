@@ -1,0 +1,215 @@
+"""Pinocchio model, index maps and the per-step kinematic quantities the controller needs.
+
+State convention (Pinocchio, free flyer): q [nq = 23] = base position (world) [m], base
+quaternion (x, y, z, w), joints in URDF order, wheels as (cos, sin); v [nv = 20] = base linear
+velocity (body frame) [m/s], base angular velocity (body frame) [rad/s], joint rates [rad/s].
+
+Frames used here:
+- world: z up, ground plane z = 0.
+- yaw frame: world axes turned by the base's yaw only.
+- arm frame: yaw frame with origin at base origin + the arm mount offset taken in the yaw frame,
+  p_arm = R_yaw^T (p_world - p_base) - mount (sim/layout.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from robot_description import DEFAULT_SPEC, RobotSpec
+from robot_description.loaders import load_pinocchio
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """Heading [rad] of a rotation matrix (angle of its x axis in the world xy plane)."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class Kinematics:
+    """Quantities of one state, in the frames named (all numpy, SI units)."""
+
+    R: np.ndarray  # base rotation, world <- body
+    R_yaw: np.ndarray  # world <- yaw frame
+    p_base: np.ndarray  # world [m]
+    omega_world: np.ndarray  # base angular velocity, world [rad/s]
+    roll: float  # [rad] about the yaw frame x axis
+    roll_rate: float  # [rad/s]
+    base_height: float  # [m] base origin above the axle line's ground points
+    height_rate: float  # [m/s]
+    axle: np.ndarray  # [2, 3] world positions of the wheel centres
+    lean: float  # [rad] axle-midpoint -> body-CoM line from vertical, + leaning forwards
+    lean_rate: float  # [rad/s] from the gyro and joint rates (independent of base velocity)
+    forward_speed: float  # [m/s] wheel odometry, r * mean absolute wheel rate about the axle
+    yaw_rate: float  # [rad/s] world z
+    body_mass: float  # [kg] all but the wheels
+    body_com_height: float  # [m] body CoM above the axle midpoint (pendulum length)
+    body_pitch_inertia: float  # [kg m^2] about the body CoM, yaw-frame y axis
+    yaw_inertia: float  # [kg m^2] whole robot about the vertical through its CoM
+    track: float  # [m] distance between the wheel centres
+
+
+class RobotModel:
+    """The Pinocchio model of the robot plus index maps; `update(q, v)` fills `self.data`."""
+
+    def __init__(self, spec: RobotSpec = DEFAULT_SPEC, model: pin.Model | None = None):
+        self.spec = spec
+        self.model = model if model is not None else load_pinocchio(spec=spec)
+        self.data = self.model.createData()
+        m = self.model
+        self.nq, self.nv = m.nq, m.nv
+
+        def vidx(names):
+            return np.array([m.idx_vs[m.getJointId(n)] for n in names], dtype=int)
+
+        def qidx(names):
+            return np.array([m.idx_qs[m.getJointId(n)] for n in names], dtype=int)
+
+        self.leg_v = vidx(spec.leg_joints)
+        self.leg_q = qidx(spec.leg_joints)
+        self.wheel_v = vidx(spec.wheel_joints)
+        self.wheel_q = qidx(spec.wheel_joints)  # cos slot; sin at +1
+        self.arm_v = vidx(spec.arm_joints)
+        self.arm_q = qidx(spec.arm_joints)
+        self.finger_v = vidx(spec.gripper_joints)
+        self.finger_q = qidx(spec.gripper_joints)
+        self.wheel_joint_ids = [m.getJointId(n) for n in spec.wheel_joints]
+        self.tire_frames = [m.getFrameId(n) for n in spec.wheel_links]
+        self.grasp_frame = m.getFrameId(spec.gripper_frame)
+        self.base_frame = m.getFrameId("base")
+        self.wheel_radius = spec.params.wheel_radius
+        self.arm_mount = np.array(spec.params.arm_mount_xyz)
+        # masses and wheel inertias straight from the model (not hand-typed)
+        self.total_mass = float(sum(i.mass for i in m.inertias))
+        wheel_inertias = [m.inertias[j] for j in self.wheel_joint_ids]
+        self.wheel_mass = float(sum(i.mass for i in wheel_inertias))
+        self.wheel_inertias = wheel_inertias
+        self.wheel_spin_inertia = float(sum(i.inertia[2, 2] for i in wheel_inertias))  # joint z
+        self.wheel_armature = float(sum(m.armature[v] for v in self.wheel_v))
+        # passive joint damping of the MJCF (the spec is the source of both model files)
+        self.damping = np.zeros(self.nv)
+        for j in spec.joints:
+            self.damping[m.idx_vs[m.getJointId(j.name)]] = j.damping
+        lo, hi = m.lowerPositionLimit, m.upperPositionLimit
+        self.leg_q_lo, self.leg_q_hi = lo[self.leg_q].copy(), hi[self.leg_q].copy()
+        self.arm_q_lo, self.arm_q_hi = lo[self.arm_q].copy(), hi[self.arm_q].copy()
+        self.leg_effort = np.array(spec.efforts(spec.leg_joints))
+        self.arm_effort = np.array(spec.efforts(spec.arm_joints))
+        self.arm_velocity = np.array([spec.joint(n).velocity for n in spec.arm_joints])
+        self.leg_velocity = np.array([spec.joint(n).velocity for n in spec.leg_joints])
+
+    # ---- configuration helpers --------------------------------------------------------------
+    def neutral_stance(self, base_height: float | None = None) -> np.ndarray:
+        """Nominal stance configuration (level, yaw 0) from the spec's nominal joints."""
+        q = pin.neutral(self.model)
+        for name, val in self.spec.nominal.items():
+            jid = self.model.getJointId(name)
+            iq = self.model.idx_qs[jid]
+            if self.model.nqs[jid] == 2:
+                q[iq], q[iq + 1] = np.cos(val), np.sin(val)
+            else:
+                q[iq] = val
+        q[2] = self.spec.stance_base_height() if base_height is None else base_height
+        return q
+
+    def leg_posture_for_height(self, height: float, q_nominal_leg: np.ndarray) -> np.ndarray:
+        """Hip and knee [rad] giving base height `height` [m] on level ground.
+
+        Keeps the knee-to-hip ratio of the nominal crouch's wheel x offset: solves the planar
+        two-link leg so the axle sits at the nominal horizontal offset below the hip.
+        """
+        p = self.spec.params
+        l1, l2 = p.thigh_length, p.shank_length
+        hip0, knee0 = q_nominal_leg[0], q_nominal_leg[1]
+        x_off = -l1 * np.sin(hip0) - l2 * np.sin(hip0 + knee0)  # axle x relative to hip
+        drop = height + p.hip_xyz[2] - p.wheel_radius
+        d2 = x_off**2 + drop**2
+        c = np.clip((d2 - l1**2 - l2**2) / (2 * l1 * l2), -1.0, 1.0)
+        knee = -np.arccos(c)
+        # thigh angle from vertical so that the chain ends at (x_off, -drop)
+        phi = np.arctan2(-x_off, drop)  # angle of the hip->axle line, + backwards
+        alpha = np.arctan2(l2 * np.sin(-knee), l1 + l2 * np.cos(knee))
+        hip = phi + alpha
+        leg = np.array([hip, knee, hip, knee])
+        return np.clip(leg, self.leg_q_lo, self.leg_q_hi)
+
+    # ---- per-step kinematics ------------------------------------------------------------------
+    def update(self, q: np.ndarray, v: np.ndarray) -> Kinematics:
+        """Run the kinematics and dynamics terms for (q, v); fills self.data."""
+        m, d = self.model, self.data
+        pin.forwardKinematics(m, d, q, v, np.zeros(self.nv))
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        pin.crba(m, d, q)
+        pin.nonLinearEffects(m, d, q, v)
+        pin.ccrba(m, d, q, v)  # data.com[0], data.vcom[0] (via hg), data.Ig
+        c = d.com[0]
+        vcom = d.hg.linear / self.total_mass
+        R = d.oMf[self.base_frame].rotation
+        yaw = yaw_of(R)
+        R_yaw = rot_z(yaw)
+        omega_world = R @ v[3:6]
+        axle = np.empty((2, 3))
+        vaxle = np.empty((2, 3))
+        spin = np.empty(2)
+        for k, jid in enumerate(self.wheel_joint_ids):
+            oMi = d.oMi[jid]
+            axle[k] = oMi.translation
+            vel = pin.getVelocity(m, d, jid, LWA)
+            vaxle[k] = vel.linear
+            spin[k] = vel.angular @ oMi.rotation[:, 2]  # about the axle (+ rolls forwards)
+        mid, vmid = axle.mean(0), vaxle.mean(0)
+        mw = self.wheel_mass
+        Mb = self.total_mass - mw
+        cb = (self.total_mass * c - 0.5 * mw * (axle[0] + axle[1])) / Mb
+        vcb = (self.total_mass * vcom - 0.5 * mw * (vaxle[0] + vaxle[1])) / Mb
+        rel = R_yaw.T @ (cb - mid)
+        vrel = R_yaw.T @ (vcb - vmid)
+        dx, dz = rel[0], rel[2]
+        lean = float(np.arctan2(dx, dz))
+        lean_rate = float((dz * vrel[0] - dx * vrel[2]) / (dx * dx + dz * dz))
+        # pitch inertia of the body (all but the wheels) about its CoM, yaw-frame y axis
+        Ig = d.Ig.inertia  # world axes, about the total CoM
+        e = R_yaw[:, 1]
+        I_yy = e @ Ig @ e
+        for k, jid in enumerate(self.wheel_joint_ids):
+            inert = self.wheel_inertias[k]
+            Rw = d.oMi[jid].rotation
+            r = axle[k] - c
+            r_perp2 = r @ r - (r @ e) ** 2
+            I_yy -= e @ (Rw @ inert.inertia @ Rw.T) @ e + inert.mass * r_perp2
+        s = cb - c
+        I_yy -= Mb * (s @ s - (s @ e) ** 2)  # now about the body CoM (parallel axis)
+        ez = np.array([0.0, 0.0, 1.0])
+        I_zz = float(ez @ Ig @ ez)
+        # roll of the base in the yaw frame
+        Ry = R_yaw.T @ R
+        roll = float(np.arctan2(Ry[2, 1], Ry[2, 2]))
+        roll_rate = float((R_yaw.T @ omega_world)[0])
+        p_base = d.oMf[self.base_frame].translation
+        ground_z = mid[2] - self.wheel_radius
+        vbase_world = R @ v[0:3]
+        return Kinematics(
+            R=R, R_yaw=R_yaw, p_base=p_base.copy(), omega_world=omega_world, roll=roll,
+            roll_rate=roll_rate, base_height=float(p_base[2] - ground_z),
+            height_rate=float(vbase_world[2] - vmid[2]), axle=axle, lean=lean,
+            lean_rate=lean_rate, forward_speed=float(self.wheel_radius * spin.mean()),
+            yaw_rate=float(omega_world[2]), body_mass=Mb, body_com_height=float(np.hypot(dx, dz)),
+            body_pitch_inertia=float(I_yy), yaw_inertia=I_zz,
+            track=float(np.linalg.norm(axle[0] - axle[1])))
+
+    def gripper_in_arm_frame(self, kin: Kinematics, data: pin.Data | None = None):
+        """Grasp point [m] and rotation in the arm frame (needs frame placements in `data`)."""
+        d = data if data is not None else self.data
+        oMg = d.oMf[self.grasp_frame]
+        p = kin.R_yaw.T @ (oMg.translation - kin.p_base) - self.arm_mount
+        return p, kin.R_yaw.T @ oMg.rotation

@@ -1,0 +1,72 @@
+"""A plain single-`MjData` closed loop for the controller's tests and quick checks.
+
+Stands in for `sim.world.BatchedWorld` in wbc's own tests: reset to the nominal stance, hold the
+12-d action for `substeps` physics steps (ctrl[:6] torques, ctrl[6:12] arm targets, ctrl[12:14]
+finger targets), and report the state in Pinocchio's convention plus ground-truth measures.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robot_description import DEFAULT_SPEC
+from robot_description.loaders import load_mujoco, load_pinocchio
+from robot_description.state_mapping import StateMapping
+
+from .model import RobotModel, rot_z, yaw_of
+
+
+class MujocoLoop:
+    def __init__(self, substeps: int = 4, pin_model=None):
+        import mujoco
+
+        self._mj = mujoco
+        self.model = load_mujoco()
+        self.data = mujoco.MjData(self.model)
+        self.pin_model = pin_model if pin_model is not None else load_pinocchio()
+        self.map = StateMapping(self.model, self.pin_model)
+        self.substeps = substeps
+        self.rm = RobotModel(DEFAULT_SPEC, self.pin_model)
+        self.grasp_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE,
+                                            DEFAULT_SPEC.gripper_frame)
+        self.arm_mount = np.array(DEFAULT_SPEC.params.arm_mount_xyz)
+        self.reset()
+
+    def reset(self, q_pin: np.ndarray | None = None) -> None:
+        self._mj.mj_resetData(self.model, self.data)
+        q = self.rm.neutral_stance() if q_pin is None else q_pin
+        self.data.qpos[:] = self.map.q_pin_to_mj(q)
+        self.data.ctrl[6:12] = q[self.rm.arm_q]
+        self._mj.mj_forward(self.model, self.data)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        return self.map.q_mj_to_pin(d.qpos), self.map.v_mj_to_pin(d.qpos, d.qvel)
+
+    def step(self, action: np.ndarray, fingers=(0.0, 0.0)) -> None:
+        d = self.data
+        d.ctrl[:12] = action
+        d.ctrl[12:14] = fingers
+        for _ in range(self.substeps):
+            self._mj.mj_step(self.model, d)
+
+    # ---- ground truth -----------------------------------------------------------------------
+    def base_rotation(self) -> np.ndarray:
+        return self.map.base_rotation(self.data.qpos)
+
+    def forward_speed(self) -> float:
+        """Base origin velocity along the heading [m/s] (world-frame free-joint velocity)."""
+        R_yaw = rot_z(yaw_of(self.base_rotation()))
+        return float((R_yaw.T @ self.data.qvel[0:3])[0])
+
+    def yaw_rate(self) -> float:
+        return float((self.base_rotation() @ self.data.qvel[3:6])[2])
+
+    def gripper_pos_arm(self) -> np.ndarray:
+        R_yaw = rot_z(yaw_of(self.base_rotation()))
+        p = self.data.site_xpos[self.grasp_site]
+        return R_yaw.T @ (p - self.data.qpos[0:3]) - self.arm_mount
+
+    def fallen(self, min_height: float = 0.12, max_tilt: float = 0.8) -> bool:
+        R = self.base_rotation()
+        return bool(self.data.qpos[2] < min_height or np.arccos(np.clip(R[2, 2], -1, 1)) > max_tilt)
