@@ -1,0 +1,232 @@
+"""Checkpoints of a learner (atomic, checked on load) and TorchScript export of the actor.
+
+A checkpoint holds: format version, robot spec hash, obs/action/cost dims, the learner state
+(networks incl. the observation normaliser, optimiser, iteration, learning rate), the curriculum
+state, RNG states (torch CPU/CUDA global, numpy global, python `random`, and any named
+generators passed in) and free-form `configs` / `extra` dicts. It is written to a temporary file
+in the same folder, fsync'ed and renamed over the target, so a crash never leaves a torn file.
+Loading uses `torch.load(weights_only=True)` (no arbitrary pickles) and refuses a checkpoint whose
+spec hash or dims differ from the target's, naming both values.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import random
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+import torch
+from torch import nn
+
+from robot_description import DEFAULT_SPEC
+
+from .curriculum import RewardCurriculum
+from .networks import ActorCritic
+from .ppo import PPO
+
+FORMAT_VERSION = 1
+Generators = dict[str, Union[torch.Generator, np.random.Generator]]
+
+
+class CheckpointMismatchError(ValueError):
+    """The checkpoint was made for another robot spec or other obs/action/cost sizes."""
+
+
+def _np_legacy_state() -> dict[str, Any]:
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+            "has_gauss": int(has_gauss), "cached": float(cached)}
+
+
+def _set_np_legacy_state(s: dict[str, Any]) -> None:
+    np.random.set_state((s["name"], s["keys"].numpy().astype(np.uint32), s["pos"],
+                         s["has_gauss"], s["cached"]))
+
+
+def _py_random_state() -> dict[str, Any]:
+    version, internal, gauss = random.getstate()
+    return {"version": version, "internal": list(internal), "gauss": gauss}
+
+
+def _rng_states(generators: Generators | None) -> dict[str, Any]:
+    out: dict[str, Any] = {"torch": torch.get_rng_state(), "numpy": _np_legacy_state(),
+                           "python": _py_random_state(), "generators": {}}
+    if torch.cuda.is_available():
+        out["torch_cuda"] = torch.cuda.get_rng_state_all()
+    for name, g in (generators or {}).items():
+        if isinstance(g, torch.Generator):
+            out["generators"][name] = {"kind": "torch", "state": g.get_state()}
+        else:
+            out["generators"][name] = {"kind": "numpy", "state": g.bit_generator.state}
+    return out
+
+
+def _restore_rng(states: dict[str, Any], generators: Generators | None) -> None:
+    torch.set_rng_state(states["torch"])
+    if "torch_cuda" in states and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["torch_cuda"])
+    _set_np_legacy_state(states["numpy"])
+    p = states["python"]
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss"]))
+    for name, g in (generators or {}).items():
+        saved = states["generators"].get(name)
+        if saved is None:
+            raise KeyError(f"checkpoint has no RNG state for generator {name!r}; it has "
+                           f"{sorted(states['generators'])}")
+        if isinstance(g, torch.Generator):
+            g.set_state(saved["state"])
+        else:
+            g.bit_generator.state = saved["state"]
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
+    """torch.save to a temp file beside `path`, fsync, rename over `path`, fsync the folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+    return path
+
+
+def save_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str | None = None,
+                    curriculum: RewardCurriculum | None = None,
+                    generators: Generators | None = None,
+                    configs: dict[str, Any] | None = None,
+                    extra: dict[str, Any] | None = None) -> Path:
+    """Write the learner's full training state to `path` atomically.
+
+    spec_hash: the robot spec's `hash()` (default: `DEFAULT_SPEC`). generators: named torch or
+    numpy generators whose states to keep (e.g. the env's command sampler). configs / extra:
+    plain data (dicts of numbers, strings, lists) stored as-is.
+    """
+    m = algorithm.model
+    blob = {
+        "format_version": FORMAT_VERSION,
+        "spec_hash": spec_hash if spec_hash is not None else DEFAULT_SPEC.hash(),
+        "obs_dim": m.obs_dim, "action_dim": m.action_dim, "num_cost_heads": m.num_costs,
+        "algorithm": algorithm.state_dict(),
+        "curriculum": curriculum.state_dict() if curriculum is not None else None,
+        "rng": _rng_states(generators),
+        "configs": configs or {}, "extra": extra or {},
+    }
+    return atomic_torch_save(blob, path)
+
+
+def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu"
+                    ) -> dict[str, Any]:
+    """The raw checkpoint dict (safe, weights-only unpickling)."""
+    blob = torch.load(Path(path), map_location=map_location, weights_only=True)
+    if blob.get("format_version") != FORMAT_VERSION:
+        raise CheckpointMismatchError(
+            f"{path}: checkpoint format {blob.get('format_version')!r}, this code reads "
+            f"{FORMAT_VERSION}")
+    return blob
+
+
+def _check(blob: dict[str, Any], model: ActorCritic, spec_hash: str | None, path: Any) -> None:
+    want = spec_hash if spec_hash is not None else DEFAULT_SPEC.hash()
+    problems = []
+    if blob["spec_hash"] != want:
+        problems.append(f"robot spec hash {blob['spec_hash']} (checkpoint) != {want} (now)")
+    for key, now in (("obs_dim", model.obs_dim), ("action_dim", model.action_dim),
+                     ("num_cost_heads", model.num_costs)):
+        if blob[key] != now:
+            problems.append(f"{key} {blob[key]} (checkpoint) != {now} (model)")
+    if problems:
+        raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
+
+
+def load_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str | None = None,
+                    curriculum: RewardCurriculum | None = None,
+                    generators: Generators | None = None, restore_rng: bool = True,
+                    load_optimizer: bool = True) -> dict[str, Any]:
+    """Restore a learner (and curriculum, RNGs) saved by `save_checkpoint`.
+
+    Raises CheckpointMismatchError before touching anything if the spec hash or dims differ.
+    Returns {"iteration", "configs", "extra"}.
+    """
+    blob = read_checkpoint(path, algorithm.device)
+    _check(blob, algorithm.model, spec_hash, path)
+    algorithm.load_state_dict(blob["algorithm"], load_optimizer=load_optimizer)
+    if curriculum is not None:
+        if blob["curriculum"] is None:
+            raise CheckpointMismatchError(f"{path}: checkpoint holds no curriculum state")
+        curriculum.load_state_dict(blob["curriculum"])
+    if restore_rng:
+        _restore_rng(blob["rng"], generators)
+    return {"iteration": algorithm.iteration, "configs": blob["configs"], "extra": blob["extra"]}
+
+
+def load_model(path: str | os.PathLike, model: ActorCritic, *,
+               spec_hash: str | None = None) -> ActorCritic:
+    """Load only the networks (for evaluation or export); same checks as `load_checkpoint`."""
+    blob = read_checkpoint(path, next(model.parameters()).device)
+    _check(blob, model, spec_hash, path)
+    model.load_state_dict(blob["algorithm"]["model"])
+    return model
+
+
+class DeployedPolicy(nn.Module):
+    """Deterministic actor with the observation normaliser inside: raw obs (B, D) -> action (B, A).
+
+    The normaliser's statistics are frozen into buffers (mean, std, clip), so the exported
+    module needs no training code and gives exactly `ActorCritic.act_inference`.
+    """
+
+    def __init__(self, model: ActorCritic):
+        super().__init__()
+        norm = model.normalizer
+        self.register_buffer("obs_mean", norm.mean.detach().clone())
+        self.register_buffer("obs_std", norm.std.detach().clone())
+        self.normalize: bool = bool(norm.enabled)
+        self.clip: float = float(norm.clip) if norm.clip is not None else float("inf")
+        self.net = copy.deepcopy(model.actor.mean_net)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs
+        if self.normalize:
+            x = ((obs - self.obs_mean) / self.obs_std).clamp(-self.clip, self.clip)
+        return self.net(x)
+
+
+def export_policy(model: ActorCritic, path: str | os.PathLike,
+                  spec_hash: str | None = None) -> Path:
+    """TorchScript the deterministic actor (normaliser folded in) to `path`.
+
+    The file carries `meta.json` (obs/action dims, spec hash) as an extra file; load with
+    `torch.jit.load(path)` and call it on raw observations.
+    """
+    policy = DeployedPolicy(model).cpu().eval()
+    with warnings.catch_warnings():  # torch.jit is deprecated in favour of torch.export
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.script(policy)
+    meta = {"obs_dim": model.obs_dim, "action_dim": model.action_dim,
+            "spec_hash": spec_hash if spec_hash is not None else DEFAULT_SPEC.hash()}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.jit.save(scripted, str(tmp), _extra_files={"meta.json": json.dumps(meta)})
+    os.replace(tmp, path)
+    return path

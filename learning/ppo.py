@@ -1,0 +1,280 @@
+"""PPO with a clipped surrogate, (clipped) value losses for the reward and cost critics, entropy.
+
+The algorithm is environment independent. One iteration, with any vectorised env whose
+`step(actions) -> obs, reward (N,), costs (N, K), terminated (N,), truncated (N,), info`:
+
+    for _ in range(cfg.num_steps_per_env):
+        actions = algo.act(obs)
+        obs, rew, costs, term, trunc, info = env.step(actions)
+        algo.process_env_step(rew, costs, term, trunc, final_obs=info.get("final_obs"))
+    algo.compute_returns(obs)
+    stats = algo.update()
+
+(`learning.runner.OnPolicyRunner` is that loop.) `learning.p3o.ACPPO` subclasses this and adds
+the P3O constraint penalty through the `_prepare_constraint` / `_constraint_loss` hooks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from .config import from_dict
+from .networks import ActorCritic
+from .storage import MiniBatch, RolloutStorage
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (time in control steps, 50 Hz for the robot).
+
+    schedule: "fixed" learning rate, or "adaptive" (KL-driven: lr /= 1.5 when the minibatch KL
+        exceeds 2 desired_kl, lr *= 1.5 when it falls under desired_kl / 2, within lr bounds).
+    freeze_actor_iterations: for the first N updates only the critics learn (the actor, e.g. a
+        behaviour-cloned one, is left untouched until the critics fit its returns).
+    update_normalizer: merge each rollout's observations into the running normaliser after the
+        update (turn off to keep a behaviour-cloned actor's input statistics fixed).
+    """
+
+    num_steps_per_env: int = 24
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    learning_rate: float = 1e-3
+    schedule: str = "adaptive"
+    desired_kl: float = 0.01
+    min_learning_rate: float = 1e-5
+    max_learning_rate: float = 1e-2
+    value_loss_coef: float = 1.0
+    cost_value_loss_coef: float = 1.0
+    use_clipped_value_loss: bool = True
+    entropy_coef: float = 0.005
+    max_grad_norm: float = 1.0
+    normalize_advantage: bool = True
+    freeze_actor_iterations: int = 0
+    update_normalizer: bool = True
+
+    def __post_init__(self) -> None:
+        if self.schedule not in ("fixed", "adaptive"):
+            raise ValueError(f"schedule must be 'fixed' or 'adaptive', got {self.schedule!r}")
+        if not 0.0 <= self.gamma < 1.0 or not 0.0 <= self.lam <= 1.0:
+            raise ValueError("need 0 <= gamma < 1 and 0 <= lam <= 1")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> PPOConfig:
+        return from_dict(cls, data)
+
+
+def clipped_surrogate_loss(ratio: torch.Tensor, advantages: torch.Tensor,
+                           clip: float) -> torch.Tensor:
+    """PPO-clip policy loss (to minimise): mean(max(-A r, -A clip(r, 1-eps, 1+eps)))."""
+    return torch.max(-advantages * ratio,
+                     -advantages * ratio.clamp(1.0 - clip, 1.0 + clip)).mean()
+
+
+def value_loss(new: torch.Tensor, old: torch.Tensor, returns: torch.Tensor,
+               clip: float | None) -> torch.Tensor:
+    """Squared error to the returns, PPO-clipped around the rollout values when `clip` is set.
+
+    Works for (M,) reward values and (M, K) cost values (mean over all entries).
+    """
+    err = (new - returns).square()
+    if clip is None:
+        return err.mean()
+    clipped = old + (new - old).clamp(-clip, clip)
+    return torch.max(err, (clipped - returns).square()).mean()
+
+
+def gaussian_kl(mu0: torch.Tensor, std0: torch.Tensor, mu1: torch.Tensor,
+                std1: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of KL(N(mu0, std0) || N(mu1, std1)), summed over action dims."""
+    kl = (torch.log(std1 / std0) + (std0.square() + (mu0 - mu1).square()) / (2 * std1.square())
+          - 0.5)
+    return kl.sum(-1).mean()
+
+
+def _standardise(x: torch.Tensor, dim: int | None = None) -> torch.Tensor:
+    if dim is None:
+        return (x - x.mean()) / (x.std() + 1e-8)
+    return (x - x.mean(dim)) / (x.std(dim) + 1e-8)
+
+
+class PPO:
+    """On-policy PPO learner over an `ActorCritic` and a `RolloutStorage`.
+
+    num_costs: cost channels the env reports (K). They are always stored and logged; the
+    constraint critic (present when `model.num_costs == K > 0`) is fitted to their returns.
+    """
+
+    def __init__(self, model: ActorCritic, config: PPOConfig | None, num_envs: int,
+                 num_costs: int = 0, device: str | torch.device = "cpu"):
+        self.cfg = config or PPOConfig()
+        self.device = torch.device(device)
+        self.model = model.to(self.device)
+        if model.num_costs not in (0, num_costs):
+            raise ValueError(f"model has {model.num_costs} cost heads, env reports {num_costs}")
+        self.num_envs, self.num_costs = num_envs, num_costs
+        self.storage = RolloutStorage(self.cfg.num_steps_per_env, num_envs, model.obs_dim,
+                                      model.action_dim, num_costs, model.num_costs, self.device)
+        self.learning_rate = self.cfg.learning_rate
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.learning_rate)
+        self.iteration = 0  # completed updates
+        self._pending: dict[str, torch.Tensor] | None = None
+
+    # ---- rollout -------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """Sample actions (N, A) at raw obs (N, D) and remember what the update needs."""
+        obs = obs.to(self.device, torch.float32)
+        step = self.model.act(obs)
+        self._pending = dict(obs=obs, actions=step.actions, log_probs=step.log_prob,
+                             action_mean=step.mean, action_std=step.std,
+                             values=self.model.value(obs), cost_values=self.model.cost_value(obs))
+        return step.actions
+
+    @torch.no_grad()
+    def process_env_step(self, rewards: torch.Tensor, costs: torch.Tensor | None,
+                         terminated: torch.Tensor, truncated: torch.Tensor,
+                         final_obs: torch.Tensor | None = None) -> None:
+        """Store the env's answer to the last `act`.
+
+        rewards (N,), costs (N, K), terminated / truncated (N,) bool. final_obs (N, D): the
+        observation before the env's auto-reset (needed only in truncated rows) whose value
+        bootstraps a time-out. Without it the value at the acting observation is used instead
+        (the common approximation).
+        """
+        if self._pending is None:
+            raise RuntimeError("process_env_step called without a preceding act()")
+        p, self._pending = self._pending, None
+        dev = self.device
+        terminated = terminated.to(dev, torch.bool).reshape(-1)
+        truncated = truncated.to(dev, torch.bool).reshape(-1)
+        boot_v, boot_c = p["values"], p["cost_values"]
+        if final_obs is not None and truncated.any():
+            fo = final_obs.to(dev, torch.float32)
+            boot_v = self.model.value(fo)
+            boot_c = self.model.cost_value(fo)
+        self.storage.add(
+            obs=p["obs"], actions=p["actions"], log_probs=p["log_probs"],
+            action_mean=p["action_mean"], action_std=p["action_std"],
+            rewards=rewards.to(dev, torch.float32),
+            costs=None if costs is None else costs.to(dev, torch.float32),
+            terminated=terminated, truncated=truncated, values=p["values"],
+            cost_values=p["cost_values"], bootstrap_values=boot_v, bootstrap_cost_values=boot_c)
+
+    @torch.no_grad()
+    def compute_returns(self, last_obs: torch.Tensor) -> None:
+        """GAE for the reward and the costs, bootstrapped at the observation after the rollout."""
+        last_obs = last_obs.to(self.device, torch.float32)
+        self.storage.compute_returns(self.model.value(last_obs), self.model.cost_value(last_obs),
+                                     self.cfg.gamma, self.cfg.lam)
+
+    # ---- update --------------------------------------------------------------------------
+    @property
+    def actor_frozen(self) -> bool:
+        return self.iteration < self.cfg.freeze_actor_iterations
+
+    def _prepare_constraint(self) -> dict[str, float]:
+        """Hook: per-update constraint statistics (whole batch); returns log entries."""
+        return {}
+
+    def _constraint_loss(self, batch: MiniBatch, ratio: torch.Tensor
+                         ) -> tuple[torch.Tensor | None, dict[str, float]]:
+        """Hook: extra actor loss (to minimise) for this minibatch; None for plain PPO."""
+        return None, {}
+
+    def update(self) -> dict[str, float]:
+        """Epochs of minibatch SGD on the stored rollout; clears the storage afterwards."""
+        cfg, st = self.cfg, self.storage
+        if not st.full:
+            raise RuntimeError("update() before the rollout storage is full")
+        adv_mean, adv_std = st.advantages.mean(), st.advantages.std() + 1e-8
+        frozen = self.actor_frozen
+        stats = self._rollout_stats()
+        stats.update(self._prepare_constraint())
+        sums: dict[str, float] = {}
+        n = 0
+        for batch in st.minibatches(cfg.num_mini_batches, cfg.num_learning_epochs):
+            dist = self.model.distribution(batch.obs)
+            log_prob = dist.log_prob(batch.actions).sum(-1)
+            ratio = torch.exp(log_prob - batch.old_log_probs)
+            adv = ((batch.advantages - adv_mean) / adv_std if cfg.normalize_advantage
+                   else batch.advantages)
+            surrogate = clipped_surrogate_loss(ratio, adv, cfg.clip_param)
+            entropy = dist.entropy().sum(-1).mean()
+            clip_v = cfg.clip_param if cfg.use_clipped_value_loss else None
+            v_loss = value_loss(self.model.value(batch.obs), batch.values, batch.returns, clip_v)
+            loss = cfg.value_loss_coef * v_loss
+            entry = {"loss/surrogate": surrogate.item(), "loss/value": v_loss.item(),
+                     "loss/entropy": entropy.item()}
+            if self.model.cost_critic is not None:
+                c_loss = value_loss(self.model.cost_value(batch.obs), batch.cost_values,
+                                    batch.cost_returns, clip_v)
+                loss = loss + cfg.cost_value_loss_coef * c_loss
+                entry["loss/cost_value"] = c_loss.item()
+            with torch.no_grad():
+                kl = gaussian_kl(batch.old_mean, batch.old_std, dist.mean, dist.stddev)
+            entry["policy/kl"] = kl.item()
+            if not frozen:
+                actor_loss = surrogate - cfg.entropy_coef * entropy
+                extra, extra_stats = self._constraint_loss(batch, ratio)
+                if extra is not None:
+                    actor_loss = actor_loss + extra
+                entry.update(extra_stats)
+                loss = loss + actor_loss
+                if cfg.schedule == "adaptive":
+                    self._adapt_learning_rate(kl.item())
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+            self.optimizer.step()
+            self.model.actor.clamp_std_()
+            for k, v in entry.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n += 1
+        stats.update({k: v / n for k, v in sums.items()})
+        if cfg.update_normalizer:
+            self.model.normalizer.update(st.obs.reshape(-1, st.obs.shape[-1]))
+        stats["policy/learning_rate"] = self.learning_rate
+        stats["policy/std_mean"] = self.model.actor.std.mean().item()
+        stats["policy/actor_frozen"] = float(frozen)
+        st.clear()
+        self.iteration += 1
+        return stats
+
+    def _adapt_learning_rate(self, kl: float) -> None:
+        cfg = self.cfg
+        if kl > 2.0 * cfg.desired_kl:
+            self.learning_rate = max(cfg.min_learning_rate, self.learning_rate / 1.5)
+        elif 0.0 < kl < 0.5 * cfg.desired_kl:
+            self.learning_rate = min(cfg.max_learning_rate, self.learning_rate * 1.5)
+        for g in self.optimizer.param_groups:
+            g["lr"] = self.learning_rate
+
+    def _rollout_stats(self) -> dict[str, float]:
+        st = self.storage
+        out = {"rollout/mean_step_reward": st.rewards.mean().item(),
+               "rollout/mean_value": st.values.mean().item(),
+               "rollout/mean_return": st.returns.mean().item()}
+        for k in range(st.K):
+            out[f"rollout/mean_step_cost_{k}"] = st.costs[..., k].mean().item()
+        return out
+
+    # ---- persistence ---------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "iteration": self.iteration, "learning_rate": self.learning_rate}
+
+    def load_state_dict(self, state: dict[str, Any], load_optimizer: bool = True) -> None:
+        self.model.load_state_dict(state["model"])
+        self.iteration = int(state["iteration"])
+        self.learning_rate = float(state["learning_rate"])
+        if load_optimizer and state.get("optimizer") is not None:
+            self.optimizer.load_state_dict(state["optimizer"])
+        for g in self.optimizer.param_groups:
+            g["lr"] = self.learning_rate
