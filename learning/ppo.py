@@ -188,47 +188,65 @@ class PPO:
         """Hook: extra actor loss (to minimise) for this minibatch; None for plain PPO."""
         return None, {}
 
+    def begin_update(self) -> dict[str, float]:
+        """Whole-batch statistics for this update (advantage moments, constraint terms)."""
+        st = self.storage
+        if not st.full:
+            raise RuntimeError("update() before the rollout storage is full")
+        self._adv_mean = st.advantages.mean()
+        self._adv_std = st.advantages.std() + 1e-8
+        stats = self._rollout_stats()
+        stats.update(self._prepare_constraint())
+        return stats
+
+    def minibatch_loss(self, batch: MiniBatch) -> tuple[torch.Tensor, dict[str, float], float]:
+        """(total loss to minimise, log entries, KL to the rollout policy) of one minibatch.
+
+        loss = value_coef * V-loss + cost_value_coef * Vc-loss
+               + [surrogate - entropy_coef * entropy + constraint penalty]   (actor part,
+                 left out while the actor is frozen)
+        """
+        cfg = self.cfg
+        dist = self.model.distribution(batch.obs)
+        log_prob = dist.log_prob(batch.actions).sum(-1)
+        ratio = torch.exp(log_prob - batch.old_log_probs)
+        adv = ((batch.advantages - self._adv_mean) / self._adv_std if cfg.normalize_advantage
+               else batch.advantages)
+        surrogate = clipped_surrogate_loss(ratio, adv, cfg.clip_param)
+        entropy = dist.entropy().sum(-1).mean()
+        clip_v = cfg.clip_param if cfg.use_clipped_value_loss else None
+        v_loss = value_loss(self.model.value(batch.obs), batch.values, batch.returns, clip_v)
+        loss = cfg.value_loss_coef * v_loss
+        entry = {"loss/surrogate": surrogate.item(), "loss/value": v_loss.item(),
+                 "loss/entropy": entropy.item()}
+        if self.model.cost_critic is not None:
+            c_loss = value_loss(self.model.cost_value(batch.obs), batch.cost_values,
+                                batch.cost_returns, clip_v)
+            loss = loss + cfg.cost_value_loss_coef * c_loss
+            entry["loss/cost_value"] = c_loss.item()
+        with torch.no_grad():
+            kl = gaussian_kl(batch.old_mean, batch.old_std, dist.mean, dist.stddev).item()
+        entry["policy/kl"] = kl
+        if not self.actor_frozen:
+            actor_loss = surrogate - cfg.entropy_coef * entropy
+            extra, extra_stats = self._constraint_loss(batch, ratio)
+            if extra is not None:
+                actor_loss = actor_loss + extra
+            entry.update(extra_stats)
+            loss = loss + actor_loss
+        return loss, entry, kl
+
     def update(self) -> dict[str, float]:
         """Epochs of minibatch SGD on the stored rollout; clears the storage afterwards."""
         cfg, st = self.cfg, self.storage
-        if not st.full:
-            raise RuntimeError("update() before the rollout storage is full")
-        adv_mean, adv_std = st.advantages.mean(), st.advantages.std() + 1e-8
         frozen = self.actor_frozen
-        stats = self._rollout_stats()
-        stats.update(self._prepare_constraint())
+        stats = self.begin_update()
         sums: dict[str, float] = {}
         n = 0
         for batch in st.minibatches(cfg.num_mini_batches, cfg.num_learning_epochs):
-            dist = self.model.distribution(batch.obs)
-            log_prob = dist.log_prob(batch.actions).sum(-1)
-            ratio = torch.exp(log_prob - batch.old_log_probs)
-            adv = ((batch.advantages - adv_mean) / adv_std if cfg.normalize_advantage
-                   else batch.advantages)
-            surrogate = clipped_surrogate_loss(ratio, adv, cfg.clip_param)
-            entropy = dist.entropy().sum(-1).mean()
-            clip_v = cfg.clip_param if cfg.use_clipped_value_loss else None
-            v_loss = value_loss(self.model.value(batch.obs), batch.values, batch.returns, clip_v)
-            loss = cfg.value_loss_coef * v_loss
-            entry = {"loss/surrogate": surrogate.item(), "loss/value": v_loss.item(),
-                     "loss/entropy": entropy.item()}
-            if self.model.cost_critic is not None:
-                c_loss = value_loss(self.model.cost_value(batch.obs), batch.cost_values,
-                                    batch.cost_returns, clip_v)
-                loss = loss + cfg.cost_value_loss_coef * c_loss
-                entry["loss/cost_value"] = c_loss.item()
-            with torch.no_grad():
-                kl = gaussian_kl(batch.old_mean, batch.old_std, dist.mean, dist.stddev)
-            entry["policy/kl"] = kl.item()
-            if not frozen:
-                actor_loss = surrogate - cfg.entropy_coef * entropy
-                extra, extra_stats = self._constraint_loss(batch, ratio)
-                if extra is not None:
-                    actor_loss = actor_loss + extra
-                entry.update(extra_stats)
-                loss = loss + actor_loss
-                if cfg.schedule == "adaptive":
-                    self._adapt_learning_rate(kl.item())
+            loss, entry, kl = self.minibatch_loss(batch)
+            if not frozen and cfg.schedule == "adaptive":
+                self._adapt_learning_rate(kl)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
