@@ -7,7 +7,8 @@ matter: the target is given in the yaw-aligned arm frame), minimise
     w_p ||J_p dq - k e_p||^2 + w_o ||J_o dq - k e_o||^2 + w_post ||dq - (q_post - q)||^2
     + damping ||dq||^2,      q_lo <= q + dq <= q_hi,  |dq| <= speed limit * dt
 
-with J in the yaw frame. Errors: e_p [m] (clipped to `ik_step_max`), e_o = log(R* R^T) [rad].
+with J in the yaw frame. `position_error` / `orientation_error` hold the errors before the
+last step. Errors: e_p [m] (clipped to `ik_step_max`), e_o = log(R* R^T) [rad].
 """
 
 from __future__ import annotations
@@ -57,10 +58,11 @@ class ArmIK:
             q_full[rm.arm_q] = self.q_target
             p, R, Jp, Jo = self._fk(q_full, kin)
             e_p = p_target - p
-            n = np.linalg.norm(e_p)
+            e_o = pin.log3(R_target @ R.T)
+            self.position_error, self.orientation_error = e_p, e_o  # before this step
+            n = np.sqrt(e_p @ e_p)
             if n > cfg.ik_step_max:
                 e_p = e_p * (cfg.ik_step_max / n)
-            e_o = pin.log3(R_target @ R.T)
             k = cfg.ik_gain
             wp, wo, wr = cfg.ik_position_weight, cfg.ik_orientation_weight, cfg.ik_posture_weight
             H = wp * Jp.T @ Jp + wo * Jo.T @ Jo + (wr + cfg.ik_damping) * np.eye(len(dq_max))
@@ -75,8 +77,4 @@ class ArmIK:
                 self.failures += 1
                 break
             self.q_target = np.clip(self.q_target + res.z, rm.arm_q_lo, rm.arm_q_hi)
-        q_full[rm.arm_q] = self.q_target
-        p, R, _, _ = self._fk(q_full, kin)
-        self.position_error = p_target - p
-        self.orientation_error = pin.log3(R_target @ R.T)
         return ok

@@ -52,6 +52,7 @@ class WbcConfig:
     leg_kp: float = 80.0  # [1/s^2] leg joint posture
     leg_kd: float = 14.0  # [1/s]
     leg_weight: float = 1.0
+    contact_lateral_weight: float = 100.0  # soft lateral no-slip difference of the two wheels
     arm_accel_weight: float = 0.1  # arm/finger joints: zero relative acceleration (held by PD)
     accel_reg: float = 1e-4  # Tikhonov weight on all accelerations
     force_reg: float = 1e-5  # Tikhonov weight on contact forces (lateral rows are coaxial)
@@ -64,8 +65,8 @@ class WbcConfig:
     qp_time_limit: float = 0.005  # [s] a solve slower than this counts as a timeout
 
     # ---- arm: differential IK QP, position targets --------------------------------------------
-    ik_iterations: int = 2  # IK steps per control step
-    ik_gain: float = 0.6  # fraction of the task error removed per IK step
+    ik_iterations: int = 1  # IK steps per control step
+    ik_gain: float = 0.8  # fraction of the task error removed per IK step
     ik_position_weight: float = 1.0
     ik_orientation_weight: float = 0.02  # [1/rad^2 relative to 1/m^2]
     ik_posture_weight: float = 1e-3

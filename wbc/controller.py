@@ -77,6 +77,7 @@ class WholeBodyController:
         self.arm_pd_kp = np.asarray(cfg.arm_pd_kp, dtype=float)
         # default grasp orientation: the ready pose's, level base
         kin0 = rm.update(q0, np.zeros(rm.nv))
+        pin.updateFramePlacements(rm.model, rm.data)
         _, R0 = rm.gripper_in_arm_frame(kin0)
         self.default_gripper_rotation = R0.copy()
         self.default_gripper_position = rm.gripper_in_arm_frame(kin0)[0].copy()

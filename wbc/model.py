@@ -144,68 +144,61 @@ class RobotModel:
 
     # ---- per-step kinematics ------------------------------------------------------------------
     def update(self, q: np.ndarray, v: np.ndarray) -> Kinematics:
-        """Run the kinematics and dynamics terms for (q, v); fills self.data."""
+        """Run the kinematics and dynamics terms for (q, v); fills self.data.
+
+        One `computeAllTerms` pass gives M (upper triangle), nle, joint Jacobians, the
+        zero-acceleration (drift) joint accelerations, the CoM and the centroidal inertia.
+        """
         m, d = self.model, self.data
-        pin.forwardKinematics(m, d, q, v, np.zeros(self.nv))
-        pin.computeJointJacobians(m, d, q)
-        pin.updateFramePlacements(m, d)
-        pin.crba(m, d, q)
-        pin.nonLinearEffects(m, d, q, v)
-        pin.ccrba(m, d, q, v)  # data.com[0], data.vcom[0] (via hg), data.Ig
+        pin.computeAllTerms(m, d, q, v)
         c = d.com[0]
         vcom = d.hg.linear / self.total_mass
-        R = d.oMf[self.base_frame].rotation
-        yaw = yaw_of(R)
-        R_yaw = rot_z(yaw)
+        R = d.oMi[1].rotation  # the free flyer's joint frame is the base frame
+        cy, sy = R[0, 0], R[1, 0]
+        n = np.sqrt(cy * cy + sy * sy)
+        cy, sy = (cy / n, sy / n) if n > 1e-9 else (1.0, 0.0)
+        R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         omega_world = R @ v[3:6]
-        axle = np.empty((2, 3))
-        vaxle = np.empty((2, 3))
-        spin = np.empty(2)
-        for k, jid in enumerate(self.wheel_joint_ids):
-            oMi = d.oMi[jid]
-            axle[k] = oMi.translation
-            vel = pin.getVelocity(m, d, jid, LWA)
-            vaxle[k] = vel.linear
-            spin[k] = vel.angular @ oMi.rotation[:, 2]  # about the axle (+ rolls forwards)
-        mid, vmid = axle.mean(0), vaxle.mean(0)
-        mw = self.wheel_mass
-        Mb = self.total_mass - mw
-        cb = (self.total_mass * c - 0.5 * mw * (axle[0] + axle[1])) / Mb
-        vcb = (self.total_mass * vcom - 0.5 * mw * (vaxle[0] + vaxle[1])) / Mb
+        jl, jr = self.wheel_joint_ids
+        Ml, Mr = d.oMi[jl], d.oMi[jr]
+        axle = np.array([Ml.translation, Mr.translation])
+        vl, vr = pin.getVelocity(m, d, jl, LWA), pin.getVelocity(m, d, jr, LWA)
+        Rl, Rr = Ml.rotation, Mr.rotation
+        spin = 0.5 * (vl.angular @ Rl[:, 2] + vr.angular @ Rr[:, 2])  # about the axles
+        mid = 0.5 * (axle[0] + axle[1])
+        vmid = 0.5 * (vl.linear + vr.linear)
+        mw, mt = self.wheel_mass, self.total_mass
+        Mb = mt - mw
+        cb = (mt * c - mw * mid) / Mb  # wheel masses sit on the axles (equal masses)
+        vcb = (mt * vcom - mw * vmid) / Mb
         rel = R_yaw.T @ (cb - mid)
         vrel = R_yaw.T @ (vcb - vmid)
         dx, dz = rel[0], rel[2]
+        r2 = dx * dx + dz * dz
         lean = float(np.arctan2(dx, dz))
-        lean_rate = float((dz * vrel[0] - dx * vrel[2]) / (dx * dx + dz * dz))
+        lean_rate = float((dz * vrel[0] - dx * vrel[2]) / r2)
         # pitch inertia of the body (all but the wheels) about its CoM, yaw-frame y axis
         Ig = d.Ig.inertia  # world axes, about the total CoM
         e = R_yaw[:, 1]
         I_yy = e @ Ig @ e
-        for k, jid in enumerate(self.wheel_joint_ids):
-            inert = self.wheel_inertias[k]
-            Rw = d.oMi[jid].rotation
-            r = axle[k] - c
-            r_perp2 = r @ r - (r @ e) ** 2
-            I_yy -= e @ (Rw @ inert.inertia @ Rw.T) @ e + inert.mass * r_perp2
-        s = cb - c
-        I_yy -= Mb * (s @ s - (s @ e) ** 2)  # now about the body CoM (parallel axis)
-        ez = np.array([0.0, 0.0, 1.0])
-        I_zz = float(ez @ Ig @ ez)
-        # roll of the base in the yaw frame
+        for inert, Rw, p in ((self.wheel_inertias[0], Rl, axle[0]),
+                             (self.wheel_inertias[1], Rr, axle[1])):
+            r = p - c
+            ew = Rw.T @ e
+            I_yy -= ew @ inert.inertia @ ew + inert.mass * (r @ r - (r @ e) ** 2)
+        s_ = cb - c
+        I_yy -= Mb * (s_ @ s_ - (s_ @ e) ** 2)  # now about the body CoM (parallel axis)
         Ry = R_yaw.T @ R
-        roll = float(np.arctan2(Ry[2, 1], Ry[2, 2]))
-        roll_rate = float((R_yaw.T @ omega_world)[0])
-        p_base = d.oMf[self.base_frame].translation
-        ground_z = mid[2] - self.wheel_radius
-        vbase_world = R @ v[0:3]
+        p_base = d.oMi[1].translation.copy()
+        vbase_z = R[2] @ v[0:3]
         return Kinematics(
-            R=R, R_yaw=R_yaw, p_base=p_base.copy(), omega_world=omega_world, roll=roll,
-            roll_rate=roll_rate, base_height=float(p_base[2] - ground_z),
-            height_rate=float(vbase_world[2] - vmid[2]), axle=axle, lean=lean,
-            lean_rate=lean_rate, forward_speed=float(self.wheel_radius * spin.mean()),
-            yaw_rate=float(omega_world[2]), body_mass=Mb, body_com_height=float(np.hypot(dx, dz)),
-            body_pitch_inertia=float(I_yy), yaw_inertia=I_zz,
-            track=float(np.linalg.norm(axle[0] - axle[1])))
+            R=R, R_yaw=R_yaw, p_base=p_base, omega_world=omega_world,
+            roll=float(np.arctan2(Ry[2, 1], Ry[2, 2])), roll_rate=float(R_yaw[:, 0] @ omega_world),
+            base_height=float(p_base[2] - mid[2] + self.wheel_radius),
+            height_rate=float(vbase_z - vmid[2]), axle=axle, lean=lean, lean_rate=lean_rate,
+            forward_speed=float(self.wheel_radius * spin), yaw_rate=float(omega_world[2]),
+            body_mass=Mb, body_com_height=float(np.sqrt(r2)), body_pitch_inertia=float(I_yy),
+            yaw_inertia=float(Ig[2, 2]), track=float(np.linalg.norm(axle[0] - axle[1])))
 
     def gripper_in_arm_frame(self, kin: Kinematics, data: pin.Data | None = None):
         """Grasp point [m] and rotation in the arm frame (needs frame placements in `data`)."""

@@ -70,3 +70,50 @@ class MujocoLoop:
     def fallen(self, min_height: float = 0.12, max_tilt: float = 0.8) -> bool:
         R = self.base_rotation()
         return bool(self.data.qpos[2] < min_height or np.arccos(np.clip(R[2, 2], -1, 1)) > max_tilt)
+
+
+# ---- the paper's simulation test on one world (wbc's own quick check) --------------------------
+TEST_BOX_CENTRE = np.array([0.25, 0.0, 0.15])  # [m] arm frame (DESIGN.md section 3)
+TEST_BOX_SIZE = np.array([0.25, 0.2, 0.35])  # [m]
+
+
+def run_episode(ctl, sim: MujocoLoop, vx: float, wz: float, steps: int = 500,
+                seed: int = 0, walk_step: float = 0.005, settle_steps: int = 50) -> dict:
+    """Reset, then drive at (vx, wz) while the gripper target random-walks in the test box.
+
+    Returns falls, forward-speed / yaw-rate RMSE (all steps, and after `settle_steps`), gripper
+    position error median / p95 (MuJoCo site vs target, arm frame), fault counters and timing.
+    """
+    rng = np.random.default_rng(seed)
+    lo, hi = TEST_BOX_CENTRE - TEST_BOX_SIZE / 2, TEST_BOX_CENTRE + TEST_BOX_SIZE / 2
+    target = rng.uniform(lo, hi)
+    sim.reset()
+    ctl.reset()
+    ctl.reset_counters()
+    ctl.compute_times.clear()
+    ev, ew, eg, tau_viol = [], [], [], 0
+    fallen = False
+    limit = np.r_[ctl.rm.leg_effort, ctl.rm.leg_effort[:2]]
+    for k in range(steps):
+        q, v = sim.state()
+        a = ctl.compute(q, v, vx, wz, target)
+        tau_viol += int(np.any(np.abs(a[:6]) > limit + 1e-9) or not np.all(np.isfinite(a)))
+        sim.step(a)
+        ev.append(sim.forward_speed() - vx)
+        ew.append(sim.yaw_rate() - wz)
+        eg.append(float(np.linalg.norm(sim.gripper_pos_arm() - target)))
+        if sim.fallen():
+            fallen = True
+            break
+        target = np.clip(target + rng.uniform(-walk_step, walk_step, 3), lo, hi)
+    ev, ew, eg = np.array(ev), np.array(ew), np.array(eg)
+    s = min(settle_steps, len(ev) - 1)
+    return {
+        "fallen": fallen, "steps": len(ev),
+        "vx_rmse": float(np.sqrt(np.mean(ev**2))), "wz_rmse": float(np.sqrt(np.mean(ew**2))),
+        "vx_rmse_settled": float(np.sqrt(np.mean(ev[s:] ** 2))),
+        "wz_rmse_settled": float(np.sqrt(np.mean(ew[s:] ** 2))),
+        "gripper_err_median": float(np.median(eg)), "gripper_err_p95": float(np.percentile(eg, 95)),
+        "torque_violations": tau_viol, "counters": ctl.counters.as_dict(),
+        **{f"time_{k}": v for k, v in ctl.timing_summary().items()},
+    }

@@ -59,7 +59,10 @@ class BaseHeightTask(Task):
     def rows(self, t):
         A = np.zeros((1, t.nz))
         A[0, 0:3] = t.R[2, :]
-        drift = t.R[2, :] @ np.cross(t.v[3:6], t.v[0:3])
+        w, u = t.v[3:6], t.v[0:3]
+        wxu = np.array([w[1] * u[2] - w[2] * u[1], w[2] * u[0] - w[0] * u[2],
+                        w[0] * u[1] - w[1] * u[0]])
+        drift = t.R[2, :] @ wxu
         self._err = self.target - self.height
         b = np.array([self.kp * self._err - self.kd * self.rate - drift])
         return A, b
@@ -127,11 +130,32 @@ class FloatingBaseDynamics:
 
 
 class RollingContact:
-    """Equality: wheel contact points do not accelerate (rolling without slip, flat ground)."""
+    """Equality: wheel contact points do not accelerate (rolling without slip, flat ground).
+
+    Hard rows: forward and vertical per wheel and the *mean* lateral row. The two wheels are
+    coaxial, so their lateral rows are nearly parallel (DESIGN.md section 4: rank-deficient
+    wheel tasks); their difference is left to `ContactLateralTask`, a stiff soft task.
+    """
+
+    n_rows = 5
 
     def equality(self, t):
-        A = np.hstack([t.Jc, np.zeros((6, 6))])
-        return A, -t.contact_drift
+        Jc, dr = t.Jc, t.contact_drift
+        J = np.vstack([Jc[0], Jc[2], Jc[3], Jc[5], 0.5 * (Jc[1] + Jc[4])])
+        b = -np.array([dr[0], dr[2], dr[3], dr[5], 0.5 * (dr[1] + dr[4])])
+        return np.hstack([J, np.zeros((5, 6))]), b
+
+
+class ContactLateralTask(Task):
+    """Soft: equal lateral contact-point acceleration of both wheels (see RollingContact)."""
+
+    def __init__(self, weight):
+        super().__init__("contact_lateral", weight)
+
+    def rows(self, t):
+        A = np.zeros((1, t.nz))
+        A[0, :t.nv] = t.Jc[1] - t.Jc[4]
+        return A, -np.array([t.contact_drift[1] - t.contact_drift[4]])
 
 
 class JointTorqueLimit:
@@ -179,7 +203,7 @@ class FrictionPyramid:
             C[3 * k, o + 2] = 1.0
             C[3 * k + 1, o + 1], C[3 * k + 1, o + 2] = 1.0, -self.mu
             C[3 * k + 2, o + 1], C[3 * k + 2, o + 2] = -1.0, -self.mu
-        big = 1e9
+        big = 1e5  # [N] "unbounded" (huge bounds upset the infeasibility test)
         lo = np.array([self.f_min, -big, -big] * 2)
         hi = np.array([big, 0.0, 0.0] * 2)
         return C, lo, hi

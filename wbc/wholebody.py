@@ -18,13 +18,9 @@ import pinocchio as pin
 from .config import WbcConfig
 from .model import LWA, Kinematics, RobotModel
 from .qp import DenseQP, QpResult
-from .tasks import (BaseHeightTask, BaseRollTask, DynamicsTerms, FloatingBaseDynamics,
+from .tasks import (BaseHeightTask, BaseRollTask, ContactLateralTask, DynamicsTerms, FloatingBaseDynamics,
                     FrictionPyramid, JointLimit, JointPostureTask, JointTorqueLimit,
                     Regularisation, RollingContact)
-
-
-def _skew(a: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 @dataclass
@@ -50,7 +46,8 @@ class WholeBodyQP:
         self.arm = JointPostureTask("arm_hold", cfg.arm_accel_weight,
                                     np.r_[rm.arm_v, rm.finger_v], np.r_[rm.arm_q, rm.finger_q],
                                     0.0, 0.0)
-        self.tasks = [self.height, self.roll, self.legs, self.arm]
+        self.lateral = ContactLateralTask(cfg.contact_lateral_weight)
+        self.tasks = [self.height, self.roll, self.legs, self.arm, self.lateral]
         self.reg = Regularisation(cfg.accel_reg, cfg.force_reg)
         self.base_dyn = FloatingBaseDynamics(np.arange(6))
         self.wheel_dyn = FloatingBaseDynamics(rm.wheel_v)
@@ -63,7 +60,7 @@ class WholeBodyQP:
         self.equalities = [self.base_dyn, self.wheel_dyn, self.contact]
         self.inequalities = [self.leg_torque, self.arm_torque, self.leg_limits, self.friction]
         self.nz = nv + 6
-        n_eq = 6 + len(rm.wheel_v) + 6
+        n_eq = 6 + len(rm.wheel_v) + RollingContact.n_rows
         n_in = len(rm.leg_v) + len(rm.arm_v) + len(rm.leg_v) + 6
         self.solver = DenseQP(self.nz, n_eq, n_in, cfg.qp_max_iter, cfg.qp_eps_abs,
                               cfg.qp_time_limit)
@@ -76,16 +73,18 @@ class WholeBodyQP:
         h = d.nle + rm.damping * v
         Jc = np.empty((6, rm.nv))
         drift = np.empty(6)
-        dvec = np.array([0.0, 0.0, -rm.wheel_radius])  # axle -> ground point, world
-        S = _skew(dvec)
+        r = rm.wheel_radius  # axle -> ground point is (0, 0, -r) in the world
         RyT = kin.R_yaw.T
         for k, jid in enumerate(rm.wheel_joint_ids):
             J = pin.getJointJacobian(m, d, jid, LWA)
-            Jp = J[:3] - S @ J[3:]
+            # v_point = v_axle + omega x (0, 0, -r) = v_axle + r (-w_y, w_x, 0)
+            Jp = J[:3].copy()
+            Jp[0] -= r * J[4]
+            Jp[1] += r * J[3]
             a_lin = pin.getClassicalAcceleration(m, d, jid, LWA).linear
             alpha = pin.getAcceleration(m, d, jid, LWA).angular
             Jc[3 * k:3 * k + 3] = RyT @ Jp
-            drift[3 * k:3 * k + 3] = RyT @ (a_lin + np.cross(alpha, dvec))
+            drift[3 * k:3 * k + 3] = RyT @ (a_lin + r * np.array([-alpha[1], alpha[0], 0.0]))
         return DynamicsTerms(rm.nv, M, h, Jc, drift, q, v, kin.R, kin.R_yaw)
 
     # ---- solve ---------------------------------------------------------------------------------
