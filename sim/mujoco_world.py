@@ -7,6 +7,7 @@ assembles controls before and observations after.
 
 from __future__ import annotations
 
+import copy
 import os
 
 import mujoco
@@ -42,7 +43,8 @@ class MujocoWorld(BatchedWorld):
         self.n_threads = self.cfg.n_threads or os.cpu_count() or 1
         self._rollout = mujoco.rollout.Rollout(nthread=self.n_threads if self.n_threads > 1 else 0)
         self._datas = [mujoco.MjData(self.model) for _ in range(max(1, self.n_threads))]
-        self._models = [self.model] * self.n_envs
+        self._models = [self.model] * self.n_envs  # a world gets its own copy once varied
+        self._own_model = np.zeros(self.n_envs, dtype=bool)
         self._scratch = self._datas[0]
         self.mapping = StateMapping(self.model, load_pinocchio(spec=spec))
         self._index = StateIndex.from_model(self.model, spec)
@@ -69,9 +71,15 @@ class MujocoWorld(BatchedWorld):
         self._state_out = np.zeros((B, self.decimation, self.nstate))
         self._sens_out = np.zeros((B, self.decimation, m.nsensordata))
         self._applied_torque = np.zeros((B, len(TORQUE_JOINTS)))
+        self._motor_strength = np.ones((B, len(TORQUE_JOINTS)))
+        self._floor_geom = m.geom("floor").id
+        self._payload_body = m.body(spec.link(spec.gripper_frame).parent).id
+        self._base_body = m.body("base").id
+        self._grasp_in_parent = np.array(spec.link(spec.gripper_frame).origin_xyz)
         self._commands = np.zeros((B, CMD_DIM))
         self._opening = np.full(B, self.cfg.reset.gripper_opening)
         self._rng = np.random.default_rng(self.cfg.seed)
+        self._signals: Signals | None = None
         self._nominal_qpos = self._nominal()
         self._commands[:] = self.nominal_commands()
         self.reset()
@@ -155,6 +163,7 @@ class MujocoWorld(BatchedWorld):
         return np.maximum(*drops) - p.hip_xyz[2] + p.wheel_radius
 
     def _write_state(self, ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        self._signals = None
         self._state[ids, 0] = 0.0
         self._state[ids, self._qpos_slice] = qpos
         self._state[ids, self._qvel_slice] = qvel
@@ -178,7 +187,7 @@ class MujocoWorld(BatchedWorld):
 
     def step(self, action) -> np.ndarray:
         action = check_action(action, self.n_envs)
-        tau = self._mapper.torques(action, self.qvel[:, self._torque_v])
+        tau = self._mapper.torques(action, self.qvel[:, self._torque_v]) * self._motor_strength
         self._ctrl[:, :, self._act_torque] = tau[:, None, :]
         self._ctrl[:, :, self._act_arm] = self._mapper.arm_targets(action)[:, None, :]
         self._ctrl[:, :, self._act_finger] = (self._opening * self.spec.params.finger_stroke)[:, None, None]
@@ -186,6 +195,7 @@ class MujocoWorld(BatchedWorld):
                               control_spec=mujoco.mjtState.mjSTATE_CTRL, skip_checks=True,
                               nstep=self.decimation, initial_warmstart=None,
                               state=self._state_out, sensordata=self._sens_out, chunk_size=None)
+        self._signals = None
         self._state[:] = self._state_out[:, -1]
         self._sensordata[:] = self._sens_out[:, -1]
         self._applied_torque[:] = tau
@@ -203,6 +213,12 @@ class MujocoWorld(BatchedWorld):
                           self.mapping.v_mj_to_pin(qpos, qvel))
 
     def signals(self) -> Signals:
+        """Physical signals of the current state (cached until the state changes; read-only)."""
+        if self._signals is None:
+            self._signals = self._compute_signals()
+        return self._signals
+
+    def _compute_signals(self) -> Signals:
         sd, qpos = self._sensordata, self.qpos
         rot = quat_wxyz_to_matrix(qpos[:, 3:7])
         yaw = yaw_of(rot)
@@ -240,6 +256,72 @@ class MujocoWorld(BatchedWorld):
         if not np.isfinite(opening).all():
             raise ValueError("gripper opening contains NaN or inf")
         self._opening[:] = np.clip(opening, 0.0, 1.0)
+
+    # ---- disturbances and domain randomisation ------------------------------------------------
+    def _model_of(self, i: int) -> mujoco.MjModel:
+        """World i's own model copy (made on first use), so that varying it touches no other."""
+        if not self._own_model[i]:
+            self._models[i] = copy.deepcopy(self.model)
+            self._own_model[i] = True
+        return self._models[i]
+
+    def _per_env(self, value, env_ids, name: str) -> tuple[np.ndarray, np.ndarray]:
+        ids = self._ids(env_ids)
+        value = np.broadcast_to(np.asarray(value, dtype=float), (len(ids),))
+        if not np.isfinite(value).all():
+            raise ValueError(f"{name} contains NaN or inf")
+        return ids, value
+
+    def set_friction(self, mu, env_ids=None) -> None:
+        ids, mu = self._per_env(mu, env_ids, "friction")
+        if (mu <= 0).any():
+            raise ValueError("friction must be positive")
+        for i, v in zip(ids, mu):
+            self._model_of(i).geom_friction[self._floor_geom, 0] = v
+
+    def set_payload(self, mass, env_ids=None) -> None:
+        ids, mass = self._per_env(mass, env_ids, "payload")
+        if (mass < 0).any():
+            raise ValueError("payload mass must be >= 0")
+        b = self._payload_body
+        m0, c0, i0 = self.model.body_mass[b], self.model.body_ipos[b], self.model.body_inertia[b]
+        for i, extra in zip(ids, mass):
+            mi = self._model_of(i)
+            total = m0 + extra
+            com = (m0 * c0 + extra * self._grasp_in_parent) / total
+            # parallel-axis shift of the link's own inertia; the payload is a point mass
+            d_link, d_load = c0 - com, self._grasp_in_parent - com
+            inertia = (i0 + m0 * (d_link @ d_link - d_link ** 2)
+                       + extra * (d_load @ d_load - d_load ** 2))
+            mi.body_mass[b], mi.body_ipos[b], mi.body_inertia[b] = total, com, inertia
+            mujoco.mj_setConst(mi, mujoco.MjData(mi))  # derived constants follow the new mass
+
+    def set_mass_scale(self, scale, env_ids=None) -> None:
+        ids, scale = self._per_env(scale, env_ids, "mass scale")
+        if (scale <= 0).any():
+            raise ValueError("mass scale must be positive")
+        b = self._base_body
+        for i, s in zip(ids, scale):
+            mi = self._model_of(i)
+            mi.body_mass[b] = self.model.body_mass[b] * s
+            mi.body_inertia[b] = self.model.body_inertia[b] * s
+            mujoco.mj_setConst(mi, mujoco.MjData(mi))
+
+    def set_motor_strength(self, scale, env_ids=None) -> None:
+        ids = self._ids(env_ids)
+        scale = np.broadcast_to(np.asarray(scale, dtype=float).reshape(len(ids), -1),
+                                (len(ids), len(TORQUE_JOINTS)))
+        if not np.isfinite(scale).all() or (scale < 0).any():
+            raise ValueError("motor strength must be finite and >= 0")
+        self._motor_strength[ids] = scale
+
+    def push(self, delta_v_world, env_ids=None) -> None:
+        ids = self._ids(env_ids)
+        dv = np.asarray(delta_v_world, dtype=float).reshape(len(ids), 3)
+        if not np.isfinite(dv).all():
+            raise ValueError("push velocity contains NaN or inf")
+        self._state[ids, self._qvel_slice.start:self._qvel_slice.start + 3] += dv
+        self._signals = None
 
     def close(self) -> None:
         if self._rollout is not None:

@@ -78,6 +78,27 @@ class BatchedWorld(abc.ABC):
     def set_gripper(self, opening: np.ndarray) -> None:
         """Gripper opening per world in [0, 1] (0 closed, 1 fully open)."""
 
+    # ---- disturbances and domain randomisation ------------------------------------------------
+    @abc.abstractmethod
+    def set_friction(self, mu: np.ndarray, env_ids: np.ndarray | None = None) -> None:
+        """Sliding friction coefficient of the ground under the given worlds."""
+
+    @abc.abstractmethod
+    def set_payload(self, mass: np.ndarray, env_ids: np.ndarray | None = None) -> None:
+        """Extra mass [kg] held at the grasp point of the given worlds (0 removes it)."""
+
+    @abc.abstractmethod
+    def set_mass_scale(self, scale: np.ndarray, env_ids: np.ndarray | None = None) -> None:
+        """Scale of the base body's mass and inertia of the given worlds (1 is nominal)."""
+
+    @abc.abstractmethod
+    def set_motor_strength(self, scale: np.ndarray, env_ids: np.ndarray | None = None) -> None:
+        """[B, 6] or [B] scale of the delivered wheel-leg torque (1 is nominal)."""
+
+    @abc.abstractmethod
+    def push(self, delta_v_world: np.ndarray, env_ids: np.ndarray | None = None) -> None:
+        """Add [n, 3] linear velocity [m/s] (world frame) to the base: an impulsive push."""
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release threads or devices."""
 
