@@ -1,0 +1,104 @@
+import numpy as np
+import pytest
+
+from learning.env import ActionScaling, DomainRandomizationConfig, EnvConfig, LocoManipEnv, NoiseConfig
+from learning.rewards import COST_NAMES
+from sim.layout import OBS_SLICES
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = LocoManipEnv(EnvConfig(n_envs=6, n_threads=1, episode_length_s=0.2))
+    yield e
+    e.close()
+
+
+def _hold(env):
+    return np.zeros((env.num_envs, 12), np.float32)
+
+
+def test_vector_env_api_and_logged_terms(env):
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (6, 46) and obs.dtype == np.float32
+    assert env.observation_space.shape == (6, 46) and env.action_space.shape == (6, 12)
+    obs, reward, term, trunc, info = env.step(_hold(env))
+    assert reward.shape == (6,) and term.dtype == bool and trunc.dtype == bool
+    assert info["costs"].shape == (6, len(COST_NAMES))
+    terms = {k[len("reward/"):]: v for k, v in info.items() if k.startswith("reward/")}
+    assert set(terms) == set(env.rewards.active)
+    np.testing.assert_allclose(sum(terms.values()), reward, rtol=1e-5, atol=1e-6)
+
+
+def test_commands_in_the_paper_ranges_and_targets_in_the_box(env):
+    env.reset(seed=2)
+    obs = env.world.observe()
+    vx, wz = obs[:, OBS_SLICES["cmd_vx"]], obs[:, OBS_SLICES["cmd_wz"]]
+    assert (np.abs(vx) <= 2).all() and (np.abs(wz) <= 0.5).all()
+    target = obs[:, OBS_SLICES["cmd_gripper_pos_arm"]]
+    assert (target >= env._box_lo - 1e-12).all() and (target <= env._box_hi + 1e-12).all()
+    # the curriculum starts near the gripper: offsets within 2 sigma of the start std
+    gap = np.abs(target - obs[:, OBS_SLICES["gripper_pos_arm"]])
+    assert (gap <= 2 * np.array(env.cfg.curriculum.start_std) + 1e-9).all()
+
+
+def test_time_limit_truncates_with_final_obs_and_resets(env):
+    env.reset(seed=3)
+    for _ in range(env.max_episode_steps - 1):
+        *_, trunc, info = env.step(_hold(env))
+        assert not trunc.any()
+    obs, _, term, trunc, info = env.step(_hold(env))
+    assert (trunc | term).all() and "final_obs" in info
+    assert (env.episode_step == 0).all()
+    assert not np.allclose(info["final_obs"], obs)
+
+
+def test_a_fall_terminates():
+    e = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1, episode_length_s=30.0))
+    e.reset(seed=0)
+    qpos, qvel = e.world.qpos.copy(), e.world.qvel.copy()
+    qpos[0, 3:7] = [np.cos(0.7), 0.0, np.sin(0.7), 0.0]  # pitched 80 degrees
+    e.world.set_state(qpos, qvel)
+    _, _, term, trunc, _ = e.step(_hold(e))
+    assert term[0] and not term[1] and not trunc.any()
+    e.close()
+
+
+def test_noise_and_domain_randomisation_switch():
+    quiet = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1))
+    noisy = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1, noise=NoiseConfig(enabled=True),
+                                   domain=DomainRandomizationConfig(enabled=True)))
+    a, _ = quiet.reset(seed=0)
+    b, _ = noisy.reset(seed=0)
+    assert np.abs(a - b)[:, OBS_SLICES["leg_qd"]].max() > 0
+    assert noisy.world._own_model.all() and not quiet.world._own_model.any()
+    frictions = [m.geom_friction[noisy.world._floor_geom, 0] for m in noisy.world._models]
+    assert all(0.5 <= f <= 1.2 for f in frictions)
+    quiet.close(); noisy.close()
+
+
+def test_action_scaling_round_trip():
+    s = ActionScaling()
+    x = np.random.default_rng(0).normal(size=(3, 12))
+    np.testing.assert_allclose(s.to_normalised(s.to_physical(x)), x)
+    assert np.allclose(s.to_physical(np.zeros(12))[6:], [0.0, -2.264, 2.195, 0.0, 1.04, 0.0])
+
+
+def test_unknown_config_key_is_rejected():
+    from learning.config import ConfigError
+
+    with pytest.raises(ConfigError, match="episode_lenght_s"):
+        EnvConfig.from_dict({"episode_lenght_s": 3})
+
+
+def test_rsl_rl_adapter_shapes():
+    import torch
+
+    from learning.rsl_rl_adapter import RslRlVecEnv
+
+    v = RslRlVecEnv(LocoManipEnv(EnvConfig(n_envs=3, n_threads=1)))
+    obs, _ = v.get_observations()
+    assert obs.shape == (3, v.num_obs)
+    obs, rew, dones, extras = v.step(torch.zeros(3, v.num_actions))
+    assert rew.shape == (3,) and dones.shape == (3,) and extras["costs"].shape == (3, 3)
+    assert "time_outs" in extras
+    v.close()
