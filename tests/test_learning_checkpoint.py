@@ -1,0 +1,102 @@
+"""Checkpoint round trip (identical next actions and training), mismatch errors, export."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from learning.checkpoint import (
+    CheckpointMismatchError,
+    export_policy,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+)
+from learning.curriculum import RewardCurriculum
+from learning.networks import ActorCritic, NetworkConfig
+from learning.p3o import P3OConfig, make_acppo
+from learning.ppo import PPOConfig
+from robot_description import DEFAULT_SPEC
+
+D, A, N = 46, 12, 16
+NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(32,), init_std=0.5, max_std=0.8)
+
+
+def make(seed):
+    torch.manual_seed(seed)
+    return make_acppo(D, A, N, NET, PPOConfig(num_steps_per_env=4, num_mini_batches=2),
+                      P3OConfig())
+
+
+def train_one(alg, seed):
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(alg.cfg.num_steps_per_env):
+        alg.act(torch.randn(N, D, generator=g) * 3 + 1)
+        alg.process_env_step(torch.randn(N, generator=g), torch.rand(N, 3, generator=g),
+                             torch.zeros(N, dtype=torch.bool), torch.rand(N, generator=g) < 0.2,
+                             final_obs=torch.randn(N, D, generator=g))
+    alg.compute_returns(torch.randn(N, D, generator=g))
+    return alg.update()
+
+
+def test_round_trip_gives_identical_next_actions_and_training(tmp_path):
+    alg = make(0)
+    train_one(alg, 1)
+    cur = RewardCurriculum()
+    cur.update(1.0)
+    env_rng = np.random.default_rng(7)
+    env_rng.random(3)
+    path = save_checkpoint(tmp_path / "ck" / "model.pt", alg, curriculum=cur,
+                           generators={"env": env_rng}, configs={"ppo": {"gamma": 0.99}},
+                           extra={"note": "x"})
+    assert path.exists() and [p.name for p in path.parent.iterdir()] == ["model.pt"]
+    obs = torch.randn(N, D, generator=torch.Generator().manual_seed(5))  # not the global RNG
+    a_ref = alg.act(obs)
+    e_ref = env_rng.random(4)
+    stats_ref = train_one(alg, 2)
+
+    alg2, cur2, rng2 = make(123), RewardCurriculum(), np.random.default_rng(0)
+    info = load_checkpoint(path, alg2, curriculum=cur2, generators={"env": rng2})
+    assert info["iteration"] == 1 and info["extra"] == {"note": "x"}
+    assert info["configs"]["ppo"]["gamma"] == 0.99
+    assert cur2.std.tolist() == cur.std.tolist() and cur2.level == 1
+    assert torch.equal(alg2.act(obs), a_ref)  # same weights, normaliser and torch RNG
+    assert np.array_equal(rng2.random(4), e_ref)
+    stats2 = train_one(alg2, 2)  # optimiser state and learning rate came back too
+    assert stats2["loss/value"] == pytest.approx(stats_ref["loss/value"], rel=1e-6)
+    for p1, p2 in zip(alg.model.parameters(), alg2.model.parameters()):
+        torch.testing.assert_close(p1, p2)
+
+
+def test_mismatches_are_refused_clearly(tmp_path):
+    alg = make(0)
+    path = save_checkpoint(tmp_path / "m.pt", alg, spec_hash="0123456789abcdef")
+    with pytest.raises(CheckpointMismatchError,
+                       match=f"spec hash 0123456789abcdef \\(checkpoint\\) != {DEFAULT_SPEC.hash()}"):
+        load_checkpoint(path, make(1))
+    path = save_checkpoint(tmp_path / "m.pt", alg)
+    torch.manual_seed(0)
+    wrong = make_acppo(45, A, N, NET, PPOConfig(num_steps_per_env=4), P3OConfig())
+    with pytest.raises(CheckpointMismatchError, match="obs_dim 46 \\(checkpoint\\) != 45"):
+        load_checkpoint(path, wrong)
+    with pytest.raises(CheckpointMismatchError, match="num_cost_heads 3 \\(checkpoint\\) != 0"):
+        load_model(path, ActorCritic(D, A, 0, NET))
+    assert isinstance(load_model(path, ActorCritic(D, A, 3, NET)), ActorCritic)
+
+
+def test_exported_policy_matches_and_carries_meta(tmp_path):
+    alg = make(0)
+    train_one(alg, 1)  # non-trivial normaliser statistics
+    assert alg.model.normalizer.count.item() > 0
+    path = export_policy(alg.model, tmp_path / "policy.pt")
+    extra = {"meta.json": ""}
+    with warnings.catch_warnings():  # torch 2.13 deprecates torch.jit
+        warnings.simplefilter("ignore", DeprecationWarning)
+        policy = torch.jit.load(str(path), _extra_files=extra)
+    meta = json.loads(extra["meta.json"])
+    assert meta == {"obs_dim": D, "action_dim": A, "spec_hash": DEFAULT_SPEC.hash()}
+    obs = torch.randn(7, D) * 3 + 1
+    with torch.no_grad():
+        torch.testing.assert_close(policy(obs), alg.model.act_inference(obs))
