@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+from enum import Enum
+from pathlib import Path
 
 import typer
 
@@ -43,6 +45,37 @@ def demo(
     from experiments.demo import run_demo
 
     run_demo(seconds=seconds, n_envs=envs, echo=typer.echo)
+
+
+class ControllerName(str, Enum):
+    wbc = "wbc"
+    policy = "policy"
+    hybrid = "hybrid"
+
+
+@app.command("eval")
+def eval_cmd(
+    controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
+    repetitions: int = typer.Option(4, "--repetitions", "-n", min=1,
+                                    help="worlds per velocity case (the paper uses 2024)"),
+    steps: int = typer.Option(500, "--steps", min=1, help="control steps at 50 Hz"),
+    seed: int = typer.Option(0, "--seed"),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint (policy, hybrid)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+    csv_out: Path = typer.Option(None, "--csv", help="also write per-episode rows here"),
+):
+    """Run the paper's simulation test for one controller and print its figures."""
+    from experiments.evaluate import evaluate, format_summary
+
+    if checkpoint is not None and not checkpoint.is_file():
+        raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
+    summary, episodes = evaluate(controller.value, repetitions, steps, seed, checkpoint,
+                                 progress=not as_json)
+    if csv_out is not None:
+        from experiments.tables import write_csv
+
+        write_csv(csv_out, episodes)
+    typer.echo(json.dumps(summary) if as_json else format_summary(summary))
 
 
 def main() -> None:  # pragma: no cover - console entry

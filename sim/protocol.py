@@ -40,7 +40,7 @@ class ProtocolConfig:
 class Controller(Protocol):
     """Anything that maps the batch's observation and state to a [B, 12] action."""
 
-    def reset(self, env_ids: np.ndarray) -> None: ...
+    def reset(self, env_ids: np.ndarray, state: WorldState) -> None: ...
 
     def act(self, obs: np.ndarray, state: WorldState, commands: np.ndarray) -> np.ndarray: ...
 
@@ -101,7 +101,7 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
     commands = np.concatenate([vel, p_target, np.broadcast_to(rotvec_target, (B, 3))], axis=1)
     world.set_commands(commands)
     obs = world.reset()
-    controller.reset(np.arange(B))
+    controller.reset(np.arange(B), world.state())
     retarget_every = max(1, int(round(cfg.retarget_period / world.control_dt)))
     rec: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__ if k not in
                             ("case", "control_dt", "controller_stats", "control_time")}
