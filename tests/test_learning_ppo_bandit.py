@@ -1,0 +1,66 @@
+"""A few PPO / AC-PPO iterations on tiny torch "envs" through the runner: learning happens."""
+
+import torch
+
+from learning.networks import NetworkConfig
+from learning.p3o import P3OConfig, make_acppo
+from learning.ppo import PPOConfig
+from learning.runner import OnPolicyRunner
+
+NET = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), init_std=1.0)
+
+
+class ContextBandit:
+    """One-step episodes (terminated every step). obs (N, 2) ~ N(0, 1); the best action is
+    a* = (obs_0, -obs_1) / 2 and the reward is -|a - a*|^2. One cost: relu(a_0 - 0.2).
+    A "time-out" flag on a few envs exercises the final_obs path (its value is 0 anyway)."""
+
+    def __init__(self, num_envs: int, seed: int):
+        self.num_envs = num_envs
+        self.g = torch.Generator().manual_seed(seed)
+
+    def _obs(self):
+        self.obs = torch.randn(self.num_envs, 2, generator=self.g)
+        return self.obs
+
+    def reset(self):
+        return self._obs()
+
+    def step(self, actions):
+        target = torch.stack((self.obs[:, 0], -self.obs[:, 1]), -1) * 0.5
+        reward = -(actions - target).square().sum(-1)
+        cost = torch.relu(actions[:, 0] - 0.2)[:, None]
+        final = self.obs
+        n = self.num_envs
+        return (self._obs(), reward, cost, torch.ones(n, dtype=torch.bool),
+                torch.zeros(n, dtype=torch.bool), {"final_obs": final,
+                                                   "log": {"reward/tracking": reward.mean()}})
+
+
+def run(use_constraint: bool, iterations: int, seed: int = 0):
+    torch.manual_seed(seed)
+    p3o = P3OConfig(use_constraint_critic=use_constraint, cost_names=("a0_over",),
+                    thresholds=(0.0,), kappa_start=(1.0,), kappa_final=(1.0,))
+    ppo = PPOConfig(num_steps_per_env=4, num_learning_epochs=4, num_mini_batches=2,
+                    learning_rate=3e-3, entropy_coef=0.0)
+    alg = make_acppo(2, 2, 256, NET, ppo, p3o)
+    return OnPolicyRunner(ContextBandit(256, seed), alg).learn(iterations)
+
+
+def test_ppo_raises_the_mean_reward():
+    hist = run(use_constraint=False, iterations=30)
+    first, last = hist[0]["rollout/mean_step_reward"], hist[-1]["rollout/mean_step_reward"]
+    assert first < -1.5  # std-1 noise on two action dims
+    assert last > -0.5 and last > first + 1.0
+    assert hist[-1]["policy/std_mean"] < 0.6  # exploration noise shrinks as it learns
+    assert "reward/tracking" in hist[-1] and hist[-1]["episode/length"] == 1.0
+
+
+def test_acppo_trades_reward_for_lower_cost():
+    plain = run(use_constraint=False, iterations=25)
+    constrained = run(use_constraint=True, iterations=25)
+    c_plain = sum(h["rollout/mean_step_cost_0"] for h in plain[-5:]) / 5
+    c_con = sum(h["rollout/mean_step_cost_0"] for h in constrained[-5:]) / 5
+    assert c_con < 0.6 * c_plain
+    assert constrained[-1]["loss/constraint_penalty"] >= 0.0
+    assert constrained[-1]["rollout/mean_step_reward"] > constrained[0]["rollout/mean_step_reward"]
