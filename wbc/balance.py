@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
 from .config import WbcConfig
 from .model import Kinematics
@@ -74,18 +73,57 @@ def yaw_continuous(p: PendulumParams) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+# The two solvers below are small pure-numpy routines on purpose: scipy's expm and
+# solve_discrete_are wake OpenBLAS's thread pool, which on this 2-core machine stalled the
+# control loop for ~50 ms after every relinearisation. Tests check them against scipy.
+def expm_small(M: np.ndarray, order: int = 12) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of a Taylor series (small matrices)."""
+    norm = np.abs(M).sum(axis=1).max()
+    s = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    X = M / (2.0**s)
+    E = np.eye(M.shape[0])
+    term = np.eye(M.shape[0])
+    for k in range(1, order + 1):
+        term = term @ X / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
 def discretise(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation (the action is held for dt)."""
     n, m = B.shape
     blk = np.zeros((n + m, n + m))
     blk[:n, :n], blk[:n, n:] = A, B
-    E = sla.expm(blk * dt)
+    E = expm_small(blk * dt)
     return E[:n, :n], E[:n, n:]
+
+
+def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+               tol: float = 1e-10, max_iter: int = 60) -> np.ndarray:
+    """Stabilising solution of the discrete algebraic Riccati equation (structure-preserving
+    doubling; quadratic convergence). Raises RuntimeError when it does not converge."""
+    n = A.shape[0]
+    I = np.eye(n)
+    Ak, Gk, Hk = A.copy(), B @ np.linalg.solve(R, B.T), Q.copy()
+    for _ in range(max_iter):
+        W = I + Gk @ Hk
+        WA = np.linalg.solve(W, Ak)
+        WG = np.linalg.solve(W, Gk)
+        H_next = Hk + Ak.T @ Hk @ WA
+        Gk = Gk + Ak @ WG @ Ak.T
+        Ak = Ak @ WA
+        done = np.abs(H_next - Hk).max() <= tol * max(1.0, np.abs(H_next).max())
+        Hk = H_next
+        if done:
+            return 0.5 * (Hk + Hk.T)
+    raise RuntimeError("discrete Riccati doubling did not converge (unstabilisable model?)")
 
 
 def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Discrete LQR gain K (u = -K x)."""
-    P = sla.solve_discrete_are(Ad, Bd, Q, R)
+    P = solve_dare(Ad, Bd, Q, R)
     return np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
 
 

@@ -27,16 +27,16 @@ class WbcConfig:
     # ---- reduced model: sagittal wheel-inverted pendulum, discrete LQR -------------------------
     # state: (x - x_ref [m], lean [rad], xdot - vx_ref [m/s], lean rate [rad/s]); input: the sum
     # of both wheel torques [Nm]
-    lqr_q: tuple[float, float, float, float] = (4.0, 60.0, 6.0, 2.0)
-    lqr_r: float = 1.0
+    lqr_q: tuple[float, float, float, float] = (20.0, 50.0, 100.0, 1.0)
+    lqr_r: float = 0.1
     lqr_relinearise_tol: float = 0.03  # relative change of (M, l, I) that triggers a new DARE
     lqr_min_period: int = 5  # [control steps] at most one DARE per this many steps
     position_error_max: float = 0.25  # [m] clamp on the integrated position error (anti-windup)
-    vx_accel_max: float = 1.5  # [m/s^2] slew limit of the forward speed reference
+    vx_accel_max: float = 5.0  # [m/s^2] slew limit of the forward speed reference
     # yaw rate: state (integral of wz error [rad], wz error [rad/s]); input: differential torque
     # d [Nm], left = tau/2 - d, right = tau/2 + d
-    yaw_lqr_q: tuple[float, float] = (2.0, 1.0)
-    yaw_lqr_r: float = 0.5
+    yaw_lqr_q: tuple[float, float] = (10.0, 5.0)
+    yaw_lqr_r: float = 0.1
     yaw_integral_max: float = 0.3  # [rad]
     wz_accel_max: float = 3.0  # [rad/s^2] slew limit of the yaw-rate reference
     wheel_torque_limit: float = 5.0  # [Nm] per wheel: traction at friction ~1 (DESIGN.md s4)
@@ -49,8 +49,8 @@ class WbcConfig:
     roll_kp: float = 100.0
     roll_kd: float = 16.0
     roll_weight: float = 10.0
-    leg_kp: float = 80.0  # [1/s^2] leg joint posture
-    leg_kd: float = 14.0  # [1/s]
+    leg_kp: float = 200.0  # [1/s^2] leg joint posture
+    leg_kd: float = 25.0  # [1/s]
     leg_weight: float = 1.0
     contact_lateral_weight: float = 100.0  # soft lateral no-slip difference of the two wheels
     arm_accel_weight: float = 0.1  # arm/finger joints: zero relative acceleration (held by PD)
@@ -71,7 +71,8 @@ class WbcConfig:
     ik_orientation_weight: float = 0.02  # [1/rad^2 relative to 1/m^2]
     ik_posture_weight: float = 1e-3
     ik_damping: float = 1e-4
-    ik_step_max: float = 0.08  # [m] largest position error fed to one IK step
+    ik_step_max: float = 0.012  # [m] largest position error fed to one IK step (limits the
+    # gripper's speed to ~ik_gain * ik_step_max / control_dt: fast arm swings pitch the base)
     ik_velocity_scale: float = 1.0  # fraction of the arm's speed limits used by IK
     arm_pd_kp: tuple[float, ...] = _MJCF.arm_kp  # [Nm/rad] the sim's arm position actuators
     arm_feedforward: bool = True  # add tau_ff / kp to the targets (gravity and base coupling)
