@@ -165,7 +165,7 @@ def load_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
     Raises CheckpointMismatchError before touching anything if the spec hash or dims differ.
     Returns {"iteration", "configs", "extra"}.
     """
-    blob = read_checkpoint(path, algorithm.device)
+    blob = read_checkpoint(path)  # CPU: RNG states must stay CPU tensors; weights copy over
     _check(blob, algorithm.model, spec_hash, path)
     algorithm.load_state_dict(blob["algorithm"], load_optimizer=load_optimizer)
     if curriculum is not None:
@@ -180,7 +180,7 @@ def load_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
 def load_model(path: str | os.PathLike, model: ActorCritic, *,
                spec_hash: str | None = None) -> ActorCritic:
     """Load only the networks (for evaluation or export); same checks as `load_checkpoint`."""
-    blob = read_checkpoint(path, next(model.parameters()).device)
+    blob = read_checkpoint(path)
     _check(blob, model, spec_hash, path)
     model.load_state_dict(blob["algorithm"]["model"])
     return model

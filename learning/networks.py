@@ -13,10 +13,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
 from torch.distributions import Normal
+
+from .config import from_dict
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -41,6 +44,10 @@ class NetworkConfig:
     normalize_obs: bool = True
     obs_clip: float | None = 5.0
     normalizer_eps: float = 1e-8
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> NetworkConfig:
+        return from_dict(cls, data)
 
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str,

@@ -58,6 +58,10 @@ class P3OConfig:
     thresholds: d_k, per-step average cost limits, in the cost's units (rad, m, N). The default
         0.2 m for the arm-centroid distance is a placeholder to tune against the sim (the
         horizontal offset the arm needs to reach the test box; see rewards.py).
+        Caveat of the normalised ("relu") form with d_k = 0 on a cost that is almost always 0
+        (contact force): mu = mean(A_c) is then pure constraint-critic error, and a critic that
+        under-predicts makes the violation positive and the penalty follow noise; a small
+        positive d_k avoids it.
     """
 
     use_constraint_critic: bool = True

@@ -1,15 +1,21 @@
 """The on-policy loop between a vectorised env and a learner (PPO or AC-PPO).
 
-The env contract (`VecEnv`), all tensors batched over N envs on the learner's device or CPU:
+Two env shapes plug in, batched over N envs (torch tensors or numpy arrays, moved to the
+learner's device):
 
-    reset() -> obs (N, D)
-    step(actions (N, A)) -> obs (N, D), reward (N,), costs (N, K), terminated (N,) bool,
-                            truncated (N,) bool, info dict
+- the core contract (`VecEnv`):
+      reset() -> obs (N, D)
+      step(actions (N, A)) -> obs, reward (N,), costs (N, K), terminated (N,), truncated (N,), info
+- a Gymnasium `VectorEnv` such as `learning.env.LocoManipEnv`:
+      reset() -> (obs, info);  step(actions) -> obs, reward, terminated, truncated, info
+  with the costs in info["costs"] (N, K).
 
-The env auto-resets finished envs, so the returned obs of a finished env is already the new
-episode's first observation; it puts the pre-reset observation in info["final_obs"] (N, D)
-(rows of unfinished envs arbitrary) so that time-outs bootstrap correctly. Scalars in
-info["log"] (e.g. "reward/lin_vel_tracking") are averaged over the iteration into the stats.
+The env auto-resets finished envs (same-step), so the returned obs of a finished env is already
+the new episode's first observation; the pre-reset observation goes in info["final_obs"] (N, D)
+(rows of unfinished envs arbitrary) so that time-outs bootstrap correctly. Per-step scalars or
+arrays under info keys starting with "reward/" or "cost/", and under info["log"], are averaged
+over the iteration into the stats (so "reward/gripper_pos_tracking" is the mean scaled per-step
+term, the curriculum's signal).
 """
 
 from __future__ import annotations
@@ -17,8 +23,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import numpy as np
 import torch
 
+from .curriculum import RewardCurriculum
 from .ppo import PPO
 
 
@@ -32,20 +40,63 @@ class VecEnv(Protocol):
         ...
 
 
-class OnPolicyRunner:
-    """Collects `num_steps_per_env` steps per iteration and updates the learner."""
+def _tensor(x: Any, device: torch.device, dtype: torch.dtype | None = None) -> torch.Tensor:
+    if isinstance(x, np.ndarray) and x.dtype == object:  # Gymnasium's ragged final_obs
+        rows = [r for r in x if r is not None]
+        if not rows:
+            raise ValueError("final_obs holds no observation")
+        x = np.stack([r if r is not None else np.zeros_like(rows[0]) for r in x])
+    t = torch.as_tensor(x, device=device)
+    return t.to(dtype) if dtype is not None else t
 
-    def __init__(self, env: VecEnv, algorithm: PPO):
+
+def _mean(v: Any) -> float:
+    return float(v.float().mean()) if isinstance(v, torch.Tensor) else float(np.mean(v))
+
+
+class OnPolicyRunner:
+    """Collects `num_steps_per_env` steps per iteration and updates the learner.
+
+    curriculum: optional; after each iteration it is fed stats[curriculum_signal] (when the
+    env logged it), e.g. the env's own `RewardCurriculum` with the gripper-tracking term.
+    """
+
+    def __init__(self, env: Any, algorithm: PPO, curriculum: RewardCurriculum | None = None,
+                 curriculum_signal: str = "reward/gripper_pos_tracking"):
         self.env, self.alg = env, algorithm
+        self.curriculum, self.curriculum_signal = curriculum, curriculum_signal
         self.obs: torch.Tensor | None = None
         self._ep_return = torch.zeros(env.num_envs, device=algorithm.device)
         self._ep_length = torch.zeros(env.num_envs, device=algorithm.device)
 
+    def _reset(self) -> torch.Tensor:
+        out = self.env.reset()
+        obs = out[0] if isinstance(out, tuple) else out
+        return _tensor(obs, self.alg.device, torch.float32)
+
+    def _step(self, actions: torch.Tensor):
+        if hasattr(self.env, "single_action_space"):  # Gymnasium envs take numpy
+            out = self.env.step(actions.detach().cpu().numpy())
+        else:
+            out = self.env.step(actions)
+        dev = self.alg.device
+        if len(out) == 5:  # Gymnasium vector env: costs in info
+            obs, rew, term, trunc, info = out
+            costs = info.get("costs")
+        else:
+            obs, rew, costs, term, trunc, info = out
+        costs = None if costs is None else _tensor(costs, dev, torch.float32)
+        final = info.get("final_obs")
+        final = None if final is None else _tensor(final, dev, torch.float32)
+        return (_tensor(obs, dev, torch.float32), _tensor(rew, dev, torch.float32), costs,
+                _tensor(term, dev, torch.bool).reshape(-1),
+                _tensor(trunc, dev, torch.bool).reshape(-1), final, info)
+
     def collect(self) -> dict[str, float]:
-        """One rollout into the learner's storage; returns episode and info["log"] means."""
+        """One rollout into the learner's storage; returns episode and logged means."""
         alg = self.alg
         if self.obs is None:
-            self.obs = self.env.reset().to(alg.device)
+            self.obs = self._reset()
             if alg.cfg.update_normalizer and alg.model.normalizer.count.item() == 0:
                 alg.model.normalizer.update(self.obs)  # first rollout sees sane inputs
         logs: dict[str, float] = {}
@@ -53,19 +104,21 @@ class OnPolicyRunner:
         finished_returns, finished_lengths = [], []
         for _ in range(alg.cfg.num_steps_per_env):
             actions = alg.act(self.obs)
-            obs, rew, costs, term, trunc, info = self.env.step(actions)
-            alg.process_env_step(rew, costs, term, trunc, final_obs=info.get("final_obs"))
-            self.obs = obs.to(alg.device)
-            self._ep_return += rew.to(alg.device).reshape(-1)
+            obs, rew, costs, term, trunc, final_obs, info = self._step(actions)
+            alg.process_env_step(rew, costs, term, trunc, final_obs=final_obs)
+            self.obs = obs
+            self._ep_return += rew.reshape(-1)
             self._ep_length += 1
-            done = (term | trunc).to(alg.device).reshape(-1)
+            done = term | trunc
             if done.any():
                 finished_returns.append(self._ep_return[done].clone())
                 finished_lengths.append(self._ep_length[done].clone())
                 self._ep_return[done] = 0.0
                 self._ep_length[done] = 0.0
-            for k, v in info.get("log", {}).items():
-                logs[k] = logs.get(k, 0.0) + float(v)
+            entries = {k: v for k, v in info.items() if k.startswith(("reward/", "cost/"))}
+            entries.update(info.get("log", {}))
+            for k, v in entries.items():
+                logs[k] = logs.get(k, 0.0) + _mean(v)
             n_logs += 1
         alg.compute_returns(self.obs)
         out = {k: v / n_logs for k, v in logs.items()}
@@ -78,11 +131,15 @@ class OnPolicyRunner:
               on_iteration: Callable[[int, dict[str, float]], None] | None = None
               ) -> list[dict[str, float]]:
         """Run `num_iterations` collect+update rounds; `on_iteration(iteration, stats)` after
-        each (curriculum update, logging, checkpointing). Returns every iteration's stats."""
+        each (logging, checkpointing). Returns every iteration's stats."""
         history = []
         for _ in range(num_iterations):
             stats = self.collect()
             stats.update(self.alg.update())
+            if self.curriculum is not None and self.curriculum_signal in stats:
+                stats["curriculum/widened"] = float(
+                    self.curriculum.update(stats[self.curriculum_signal]))
+                stats["curriculum/level"] = float(self.curriculum.level)
             if on_iteration is not None:
                 on_iteration(self.alg.iteration, stats)
             history.append(stats)

@@ -64,3 +64,33 @@ def test_acppo_trades_reward_for_lower_cost():
     assert c_con < 0.6 * c_plain
     assert constrained[-1]["loss/constraint_penalty"] >= 0.0
     assert constrained[-1]["rollout/mean_step_reward"] > constrained[0]["rollout/mean_step_reward"]
+
+
+class GymShapedBandit(ContextBandit):
+    """The same bandit in the Gymnasium VectorEnv shape: numpy in and out, costs in info,
+    per-term rewards as info["reward/<name>"] arrays."""
+
+    single_action_space = object()  # marks a Gymnasium-style env for the runner
+
+    def reset(self):
+        return self._obs().numpy(), {}
+
+    def step(self, actions):
+        obs, reward, cost, term, trunc, info = super().step(torch.as_tensor(actions))
+        return (obs.numpy(), reward.numpy(), term.numpy(), trunc.numpy(),
+                {"costs": cost.numpy(), "final_obs": info["final_obs"].numpy(),
+                 "reward/gripper_pos_tracking": torch.exp(reward).numpy()})
+
+
+def test_runner_takes_gymnasium_shaped_envs_and_drives_the_curriculum():
+    from learning.curriculum import CurriculumConfig, RewardCurriculum
+
+    torch.manual_seed(0)
+    alg = make_acppo(2, 2, 64, NET, PPOConfig(num_steps_per_env=4, learning_rate=3e-3,
+                                              entropy_coef=0.0),
+                     P3OConfig(cost_names=("a0_over",), thresholds=(0.0,)))
+    cur = RewardCurriculum(CurriculumConfig(max_reward=1.0, reward_fraction=0.5))
+    hist = OnPolicyRunner(GymShapedBandit(64, 0), alg, curriculum=cur).learn(20)
+    assert hist[0]["reward/gripper_pos_tracking"] < 0.5 < hist[-1]["reward/gripper_pos_tracking"]
+    assert cur.level >= 1 and hist[-1]["curriculum/level"] == cur.level
+    assert hist[-1]["rollout/mean_step_cost_0"] >= 0.0
