@@ -60,7 +60,8 @@ class WbcConfig:
     normal_force_min: float = 5.0  # [N] per wheel
     joint_limit_margin: float = 0.03  # [rad] kept clear of leg joint limits
     torque_margin: float = 0.5  # [Nm] kept clear of the motor limits inside the QP
-    qp_max_iter: int = 200
+    qp_max_iter: int = 30  # warm-started solves take 1-5; proxsuite often reports an
+    # infeasible QP as max_iter, so this bound is also what an infeasible step costs (~2 ms)
     qp_eps_abs: float = 1e-6
     qp_time_limit: float = 0.005  # [s] a solve slower than this counts as a timeout
 
@@ -69,7 +70,7 @@ class WbcConfig:
     ik_gain: float = 0.8  # fraction of the task error removed per IK step
     ik_position_weight: float = 1.0
     ik_orientation_weight: float = 0.02  # [1/rad^2 relative to 1/m^2]
-    ik_posture_weight: float = 1e-3
+    ik_posture_weight: float = 1e-5
     ik_damping: float = 1e-4
     ik_step_max: float = 0.012  # [m] largest position error fed to one IK step (limits the
     # gripper's speed to ~ik_gain * ik_step_max / control_dt: fast arm swings pitch the base)
