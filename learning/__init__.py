@@ -1,24 +1,30 @@
 """Environment-independent learning core: networks, rollout storage/GAE, PPO and AC-PPO (P3O),
 reward-aware curriculum, Table I rewards and constraint costs, checkpoints, the on-policy runner.
 
-The env (`learning/env.py`, written against `sim/`) plugs in through `learning.runner.VecEnv`.
+The env (`learning/env.py`, written against `sim/`) plugs in through `learning.runner`.
+Names are exported lazily, so `import learning.env` or `learning.dataset` does not pull in torch.
 """
 
-from .checkpoint import (CheckpointMismatchError, export_policy, load_checkpoint, load_model,
-                         save_checkpoint)
-from .config import ConfigError
-from .curriculum import CurriculumConfig, RewardCurriculum
-from .networks import ActorCritic, NetworkConfig, ObsNormalizer
-from .p3o import ACPPO, P3OConfig, make_acppo
-from .ppo import PPO, PPOConfig
-from .rewards import COST_NAMES, CostSet, RewardConfig, RewardInputs, RewardScales, RewardSet
-from .runner import OnPolicyRunner, VecEnv
-from .storage import RolloutStorage, compute_gae
+from importlib import import_module
 
-__all__ = [
-    "ACPPO", "COST_NAMES", "ActorCritic", "CheckpointMismatchError", "ConfigError", "CostSet",
-    "CurriculumConfig", "NetworkConfig", "ObsNormalizer", "OnPolicyRunner", "P3OConfig", "PPO",
-    "PPOConfig", "RewardConfig", "RewardCurriculum", "RewardInputs", "RewardScales", "RewardSet",
-    "RolloutStorage", "VecEnv", "compute_gae", "export_policy", "load_checkpoint", "load_model",
-    "make_acppo", "save_checkpoint",
-]
+_EXPORTS = {
+    "checkpoint": ("CheckpointMismatchError", "export_policy", "load_checkpoint", "load_model",
+                   "save_checkpoint"),
+    "config": ("ConfigError",),
+    "curriculum": ("CurriculumConfig", "RewardCurriculum"),
+    "networks": ("ActorCritic", "NetworkConfig", "ObsNormalizer"),
+    "p3o": ("ACPPO", "P3OConfig", "make_acppo"),
+    "ppo": ("PPO", "PPOConfig"),
+    "rewards": ("COST_NAMES", "CostSet", "RewardConfig", "RewardInputs", "RewardScales",
+                "RewardSet"),
+    "runner": ("OnPolicyRunner", "VecEnv"),
+    "storage": ("RolloutStorage", "compute_gae"),
+}
+_WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module 'learning' has no attribute {name!r}")

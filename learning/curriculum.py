@@ -11,13 +11,16 @@ one is the per-step gripper-position tracking term, whose maximum is its scale (
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from .config import from_dict
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,8 @@ class RewardCurriculum:
                ) -> np.ndarray | torch.Tensor:
         """n target offsets (n, 3) [m]: numpy array for a numpy Generator, tensor for a torch one
         (on the generator's device)."""
-        if isinstance(rng, torch.Generator):
+        torch = sys.modules.get("torch")  # only a torch caller can pass a torch.Generator
+        if torch is not None and isinstance(rng, torch.Generator):
             std = torch.as_tensor(self._std, dtype=torch.float32, device=rng.device)
             out = torch.randn(n, 3, generator=rng, device=rng.device) * std
             if self.cfg.clip_sigmas is not None:

@@ -30,34 +30,46 @@ Shapes: N envs leading; vectors (N, 3), joint arrays (N, J), contact forces (N, 
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import Any, Union
+from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
-import torch
 
 from robot_description import DEFAULT_SPEC
 
 from .config import from_dict
 
-Array = Union[torch.Tensor, np.ndarray]
+if TYPE_CHECKING:
+    import torch
+
+Array = Union["torch.Tensor", np.ndarray]
 
 COST_NAMES: tuple[str, ...] = ("arm_joint_limit", "arm_centroid_distance", "arm_contact_force")
 
 
+def _torch_of(x: Any):
+    """The torch module if x is a tensor, else None (torch is never imported here for numpy)."""
+    t = sys.modules.get("torch")
+    return t if t is not None and isinstance(x, t.Tensor) else None
+
+
 def _exp(x: Array) -> Array:
-    return torch.exp(x) if isinstance(x, torch.Tensor) else np.exp(x)
+    t = _torch_of(x)
+    return t.exp(x) if t is not None else np.exp(x)
 
 
 def _sqrt(x: Array) -> Array:
-    return torch.sqrt(x) if isinstance(x, torch.Tensor) else np.sqrt(x)
+    t = _torch_of(x)
+    return t.sqrt(x) if t is not None else np.sqrt(x)
 
 
 def _like(value: Any, ref: Array) -> Array:
     """A constant (tuple/array) as the same array type, dtype and device as `ref`."""
-    if isinstance(ref, torch.Tensor):
-        return torch.as_tensor(value, dtype=ref.dtype, device=ref.device)
+    t = _torch_of(ref)
+    if t is not None:
+        return t.as_tensor(value, dtype=ref.dtype, device=ref.device)
     return np.asarray(value, dtype=ref.dtype)
 
 
@@ -146,8 +158,9 @@ def integrate_velocity_command(p_xy: Array, yaw: Array, vx_cmd: Array, wz_cmd: A
     yaw to the base's own pose at episode start.
     """
     mid = yaw + 0.5 * wz_cmd * dt
-    if isinstance(mid, torch.Tensor):
-        step = torch.stack((torch.cos(mid), torch.sin(mid)), -1)
+    t = _torch_of(mid)
+    if t is not None:
+        step = t.stack((t.cos(mid), t.sin(mid)), -1)
     else:
         step = np.stack((np.cos(mid), np.sin(mid)), -1)
     return p_xy + (vx_cmd * dt)[..., None] * step, yaw + wz_cmd * dt
@@ -312,7 +325,8 @@ class CostSet:
             "arm_contact_force": arm_contact_force_cost(*inputs.need("arm_contact_forces")),
         }
         vals = [terms[n] for n in self.names]
-        stacked = torch.stack(vals, -1) if isinstance(q, torch.Tensor) else np.stack(vals, -1)
+        t = _torch_of(q)
+        stacked = t.stack(vals, -1) if t is not None else np.stack(vals, -1)
         return stacked, terms
 
     @staticmethod
