@@ -36,3 +36,10 @@ def test_drive_and_turn(loop):
     r = run_episode(ctl, sim, 0.5, 0.5, steps=200, seed=3)
     assert not r["fallen"]
     assert r["wz_rmse_settled"] < 0.15 and r["vx_rmse_settled"] < 0.1
+
+
+def test_controller_time_per_step(loop):
+    sim, ctl = loop
+    run_episode(ctl, sim, 0.5, 0.5, steps=100, seed=4)
+    # target: median < 1 ms on the 2-core dev CPU; the assertion is loose for slower machines
+    assert ctl.timing_summary()["median_ms"] < 5.0

@@ -1,0 +1,14 @@
+"""Layered whole-body controller: wheel-inverted-pendulum LQR, inverse-dynamics QP, arm IK QP.
+
+Public API:
+- `WbcConfig` (wbc.config): every gain, weight, limit and solver bound.
+- `WholeBodyController` (wbc.controller): `compute(q, v, vx, wz, gripper_pos_arm,
+  gripper_rotvec_yaw=None) -> action [12]`, `reset()`, `counters`, `info`, `timing_summary()`.
+- `MujocoLoop`, `run_episode` (wbc.mujoco_loop): a single-world closed loop for tests.
+"""
+
+from .config import WbcConfig
+from .controller import StepInfo, WholeBodyController
+from .fallback import FaultCounters
+
+__all__ = ["FaultCounters", "StepInfo", "WbcConfig", "WholeBodyController"]
