@@ -1,0 +1,321 @@
+"""Safety monitors of the hybrid supervisor: one small class per watched quantity.
+
+Every monitor reads one `MonitorInput` (the batch's observation, state, physical signals and the
+primary controller's proposed action) and returns a `MonitorResult`: per world, `tripped` (the
+quantity crossed its trip threshold: hand the world to the fallback) and `clear` (the quantity is
+back inside its release threshold: safe enough to count towards the hold time before handing the
+world back). Trip and release thresholds differ, which gives each monitor its own hysteresis band
+on top of the supervisor's hold time.
+
+Units and frames: angles [rad], rates [rad/s], distances [m] (world frame), forces [N]; the arm
+joint order is sim.layout's (arm_j1..arm_j6); the observation layout is sim.layout.OBS_SLICES.
+
+The paper's three constraints use learning.rewards' cost functions, so that the supervisor watches
+the very quantities the policy was trained to keep small.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
+from robot_description import DEFAULT_SPEC, RobotSpec
+from sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+from sim.world import WorldState
+
+
+@dataclass(frozen=True)
+class MonitorSignals:
+    """Physical quantities the monitors need beyond the observation, per world."""
+
+    base_com_world: np.ndarray  # [B, 3] m
+    arm_com_world: np.ndarray  # [B, 3] m
+    arm_contact_force: np.ndarray  # [B, n_arm_links, 3] N, net contact force per arm link
+
+
+@dataclass(frozen=True)
+class MonitorInput:
+    """What every monitor sees at one control step."""
+
+    obs: np.ndarray  # [B, 46] sim.layout
+    state: WorldState
+    signals: MonitorSignals
+    primary_action: np.ndarray  # [B, 12] the primary controller's proposal this step
+
+
+@dataclass(frozen=True)
+class MonitorResult:
+    name: str
+    tripped: np.ndarray  # [B] bool: cross the trip threshold now
+    clear: np.ndarray  # [B] bool: inside the release threshold (counts towards the hold time)
+    value: np.ndarray  # [B] float: the watched quantity, in the monitor's unit
+    reason: str  # what tripped, with the value of the first tripped world ("" if none)
+
+
+# ---- thresholds --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class JointLimitConfig:
+    # the WBC itself rests j5 on its limit a few percent of the time (measured over the
+    # protocol), so the trip margin sits just inside the range
+    trip_margin: float = 0.01  # [rad] trip when an arm joint comes closer than this to a limit
+    release_margin: float = 0.05  # [rad] clear once every joint is this far from its limits
+
+
+@dataclass(frozen=True)
+class CentroidConfig:
+    # learning.p3o's d_k is 0.2 m on average; the WBC stays under 0.10 m over the protocol
+    trip_distance: float = 0.25  # [m] arm CoM to base CoM, horizontal, trip above
+    release_distance: float = 0.15  # [m]
+    horizontal: bool = True  # measure in the ground plane (DESIGN.md section 6)
+
+
+@dataclass(frozen=True)
+class ContactForceConfig:
+    trip_force: float = 15.0  # [N] sum over arm links of the contact force norm, trip above
+    release_force: float = 1.0  # [N]
+
+
+@dataclass(frozen=True)
+class TiltConfig:
+    # the WBC leans up to 0.2 rad when it accelerates and reaches (protocol, measured)
+    trip_tilt: float = 0.40  # [rad] base z axis from world z (about 23 degrees), trip above
+    release_tilt: float = 0.25  # [rad]
+
+
+@dataclass(frozen=True)
+class TiltRateConfig:
+    # the WBC stays under 0.6 rad/s after the first 0.2 s of an episode (1.4 rad/s at settling)
+    trip_rate: float = 2.0  # [rad/s] roll/pitch rate of the base (body x, y), trip above
+    release_rate: float = 0.8  # [rad/s]
+
+
+@dataclass(frozen=True)
+class CriticConfig:
+    trip_cost: tuple[float, ...] = (0.5,)  # per constraint (one value broadcasts), trip above
+    release_cost: tuple[float, ...] = (0.2,)
+
+
+@dataclass(frozen=True)
+class ActionSanityConfig:
+    saturation_fraction: float = 0.98  # a torque at this fraction of its limit counts saturated
+    saturation_steps: int = 10  # trip after this many consecutive steps with any saturated torque
+    release_steps: int = 0  # clear when saturated for at most this many consecutive steps
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Thresholds of every monitor (one place); `enabled` names the monitors to build."""
+
+    joint_limit: JointLimitConfig = field(default_factory=JointLimitConfig)
+    centroid: CentroidConfig = field(default_factory=CentroidConfig)
+    contact_force: ContactForceConfig = field(default_factory=ContactForceConfig)
+    tilt: TiltConfig = field(default_factory=TiltConfig)
+    tilt_rate: TiltRateConfig = field(default_factory=TiltRateConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    action_sanity: ActionSanityConfig = field(default_factory=ActionSanityConfig)
+    enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
+                                "action_sanity")
+
+
+# ---- monitors ----------------------------------------------------------------------------------
+class Monitor(abc.ABC):
+    """One watched quantity with a trip and a release threshold."""
+
+    name: str = "monitor"
+
+    @abc.abstractmethod
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        """Evaluate the batch at this control step."""
+
+    def reset(self, env_ids: np.ndarray) -> None:  # noqa: B027 - stateless by default
+        """Forget the history of the given worlds (stateful monitors override)."""
+
+    def _result(self, tripped, clear, value, describe: Callable[[float], str]) -> MonitorResult:
+        tripped = np.asarray(tripped, bool)
+        reason = ""
+        if tripped.any():
+            first = int(np.flatnonzero(tripped)[0])
+            reason = f"world {first}: {describe(float(value[first]))}"
+        return MonitorResult(self.name, tripped, np.asarray(clear, bool), np.asarray(value, float),
+                             reason)
+
+
+class JointLimitMonitor(Monitor):
+    """Smallest distance [rad] of any arm joint to its range limits (spec joint ranges)."""
+
+    name = "joint_limit"
+
+    def __init__(self, cfg: JointLimitConfig = JointLimitConfig(), spec: RobotSpec = DEFAULT_SPEC):
+        self.cfg = cfg
+        lo, hi = spec.limits(spec.arm_joints)
+        self.lower, self.upper = np.array(lo), np.array(hi)
+        self.joint_names = spec.arm_joints
+
+    def margin(self, arm_q: np.ndarray) -> np.ndarray:
+        """[B] min over joints of min(q - lower, upper - q) [rad]; negative beyond a limit."""
+        return np.minimum(arm_q - self.lower, self.upper - arm_q).min(axis=-1)
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        arm_q = inp.obs[:, OBS_SLICES["arm_q"]]
+        m = self.margin(arm_q)
+        m = np.where(np.isfinite(m), m, -np.inf)
+        return self._result(m < self.cfg.trip_margin, m >= self.cfg.release_margin, m,
+                            lambda v: f"arm joint {v:.3f} rad from its limit "
+                                      f"(trip below {self.cfg.trip_margin} rad)")
+
+
+class CentroidDistanceMonitor(Monitor):
+    """Distance [m] between the arm's and the base's centres of mass (the paper's C_Gripper)."""
+
+    name = "centroid"
+
+    def __init__(self, cfg: CentroidConfig = CentroidConfig()):
+        self.cfg = cfg
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        d = arm_centroid_distance_cost(inp.signals.arm_com_world, inp.signals.base_com_world,
+                                       horizontal=self.cfg.horizontal)
+        d = np.where(np.isfinite(d), d, np.inf)
+        return self._result(d > self.cfg.trip_distance, d <= self.cfg.release_distance, d,
+                            lambda v: f"arm centroid {v:.3f} m from the base's "
+                                      f"(trip above {self.cfg.trip_distance} m)")
+
+
+class ContactForceMonitor(Monitor):
+    """Sum over arm links of the contact force norm [N] (the paper's C_force)."""
+
+    name = "contact_force"
+
+    def __init__(self, cfg: ContactForceConfig = ContactForceConfig()):
+        self.cfg = cfg
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        f = arm_contact_force_cost(inp.signals.arm_contact_force)
+        f = np.where(np.isfinite(f), f, np.inf)
+        return self._result(f > self.cfg.trip_force, f <= self.cfg.release_force, f,
+                            lambda v: f"arm contact force {v:.1f} N "
+                                      f"(trip above {self.cfg.trip_force} N)")
+
+
+def base_tilt(obs: np.ndarray) -> np.ndarray:
+    """[B] angle [rad] between the base z axis and world z, from the projected gravity."""
+    g = obs[:, OBS_SLICES["projected_gravity_body"]]
+    return np.arccos(np.clip(-g[:, 2] / np.maximum(np.linalg.norm(g, axis=1), 1e-12), -1.0, 1.0))
+
+
+class TiltMonitor(Monitor):
+    """Base tilt [rad] from upright."""
+
+    name = "tilt"
+
+    def __init__(self, cfg: TiltConfig = TiltConfig()):
+        self.cfg = cfg
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        t = base_tilt(inp.obs)
+        t = np.where(np.isfinite(t), t, np.inf)
+        return self._result(t > self.cfg.trip_tilt, t <= self.cfg.release_tilt, t,
+                            lambda v: f"base tilt {np.degrees(v):.1f} deg "
+                                      f"(trip above {np.degrees(self.cfg.trip_tilt):.1f} deg)")
+
+
+class TiltRateMonitor(Monitor):
+    """Roll/pitch rate [rad/s]: norm of the base angular velocity's body x and y components."""
+
+    name = "tilt_rate"
+
+    def __init__(self, cfg: TiltRateConfig = TiltRateConfig()):
+        self.cfg = cfg
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        w = inp.obs[:, OBS_SLICES["base_ang_vel_body"]]
+        r = np.linalg.norm(w[:, :2], axis=1)
+        r = np.where(np.isfinite(r), r, np.inf)
+        return self._result(r > self.cfg.trip_rate, r <= self.cfg.release_rate, r,
+                            lambda v: f"base tilt rate {v:.2f} rad/s "
+                                      f"(trip above {self.cfg.trip_rate} rad/s)")
+
+
+class CriticCostMonitor(Monitor):
+    """The constraint critic's predicted cost: `predict(obs [B, 46]) -> [B, K]`, K constraints.
+
+    `value` is the largest ratio of predicted cost to its trip threshold (1 = at the threshold).
+    """
+
+    name = "critic"
+
+    def __init__(self, predict: Callable[[np.ndarray], np.ndarray],
+                 cfg: CriticConfig = CriticConfig()):
+        self.predict, self.cfg = predict, cfg
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        cost = np.asarray(self.predict(inp.obs), dtype=float)
+        if cost.ndim == 1:
+            cost = cost[:, None]
+        trip = np.broadcast_to(np.asarray(self.cfg.trip_cost, float), cost.shape[1:])
+        release = np.broadcast_to(np.asarray(self.cfg.release_cost, float), cost.shape[1:])
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        ratio = (cost / trip).max(axis=1)
+        tripped = (cost > trip).any(axis=1)
+        clear = (cost <= release).all(axis=1)
+        return self._result(tripped, clear, ratio,
+                            lambda v: f"constraint critic predicts {v:.2f} x its cost threshold")
+
+
+class ActionSanityMonitor(Monitor):
+    """The primary's proposed action: any NaN/inf trips at once; torques held at their limit for
+    `saturation_steps` consecutive steps trip too. `value` is the saturated-step count (inf when
+    the action is not finite)."""
+
+    name = "action_sanity"
+
+    def __init__(self, n_envs: int, cfg: ActionSanityConfig = ActionSanityConfig(),
+                 spec: RobotSpec = DEFAULT_SPEC):
+        self.cfg = cfg
+        self.limit = np.array(spec.efforts(TORQUE_JOINTS))  # [Nm]
+        self.run = np.zeros(n_envs, dtype=int)  # consecutive saturated steps
+
+    def reset(self, env_ids: np.ndarray) -> None:
+        self.run[env_ids] = 0
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        a = np.asarray(inp.primary_action, dtype=float)
+        finite = np.isfinite(a).all(axis=1)
+        tau = np.where(np.isfinite(a[:, TORQUE_SLICE]), a[:, TORQUE_SLICE], 0.0)
+        saturated = (np.abs(tau) >= self.cfg.saturation_fraction * self.limit).any(axis=1)
+        self.run = np.where(saturated, self.run + 1, 0)
+        value = np.where(finite, self.run.astype(float), np.inf)
+        tripped = ~finite | (self.run >= self.cfg.saturation_steps)
+        clear = finite & (self.run <= self.cfg.release_steps)
+
+        def describe(v: float) -> str:
+            if not np.isfinite(v):
+                return "policy output has NaN/inf"
+            return f"policy torque saturated for {int(v)} steps"
+
+        return self._result(tripped, clear, value, describe)
+
+
+def build_monitors(n_envs: int, cfg: MonitorConfig = MonitorConfig(),
+                   critic: Callable[[np.ndarray], np.ndarray] | None = None,
+                   spec: RobotSpec = DEFAULT_SPEC) -> list[Monitor]:
+    """The enabled monitors, plus the critic monitor when a critic is given."""
+    makers: dict[str, Callable[[], Monitor]] = {
+        "joint_limit": lambda: JointLimitMonitor(cfg.joint_limit, spec),
+        "centroid": lambda: CentroidDistanceMonitor(cfg.centroid),
+        "contact_force": lambda: ContactForceMonitor(cfg.contact_force),
+        "tilt": lambda: TiltMonitor(cfg.tilt),
+        "tilt_rate": lambda: TiltRateMonitor(cfg.tilt_rate),
+        "action_sanity": lambda: ActionSanityMonitor(n_envs, cfg.action_sanity, spec),
+    }
+    unknown = set(cfg.enabled) - set(makers) - {"critic"}
+    if unknown:
+        raise ValueError(f"unknown monitors {sorted(unknown)}; known: {sorted(makers)} and critic")
+    monitors = [makers[name]() for name in cfg.enabled if name in makers]
+    if critic is not None:
+        monitors.append(CriticCostMonitor(critic, cfg.critic))
+    return monitors

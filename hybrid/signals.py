@@ -1,0 +1,64 @@
+"""The monitors' physical signals, recomputed from the state alone.
+
+The Controller protocol hands a controller the observation and the `WorldState`, not the world's
+`Signals`, so the supervisor recomputes what its monitors need (base and arm centres of mass, arm
+contact forces) with MuJoCo on a scratch `MjData`: the model's own sensors (`base_com`, `arm_com`,
+`<arm link>_contact`, see robot_description.mjcf) after `mj_forward` of each world's qpos, qvel.
+
+Contact forces depend on the applied controls a little; the scratch data holds the arm PD at the
+current arm angles and zero motor torque, so a resting arm contact reads its static force. Where a
+world's own `signals()` is at hand (teleop, the viewer), use `from_world_signals` instead.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from robot_description import DEFAULT_SPEC, RobotSpec
+from robot_description.loaders import load_mujoco
+from sim.world import Signals, WorldState
+
+from .monitors import MonitorSignals
+
+
+def from_world_signals(sig: Signals) -> MonitorSignals:
+    """The monitors' view of a world's own signals (exact, no recomputation)."""
+    return MonitorSignals(sig.base_com_world, sig.arm_com_world, sig.arm_contact_force)
+
+
+class StateSignals:
+    """MonitorSignals of a batch of states, by mj_forward on one scratch MjData."""
+
+    def __init__(self, model: mujoco.MjModel | None = None, spec: RobotSpec = DEFAULT_SPEC):
+        self.model = model if model is not None else load_mujoco()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+
+        def sl(name: str) -> slice:
+            s = m.sensor(name)
+            return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
+
+        self._base_com, self._arm_com = sl("base_com"), sl("arm_com")
+        self._contact = [sl(f"{n}_contact") for n in spec.arm_links]
+        self._arm_act = np.array([m.actuator(f"{n}_pd").id for n in spec.arm_joints])
+        self._arm_qpos = np.array([m.joint(n).qposadr[0] for n in spec.arm_joints])
+
+    def __call__(self, state: WorldState) -> MonitorSignals:
+        m, d = self.model, self.data
+        B = state.qpos.shape[0]
+        base = np.full((B, 3), np.nan)
+        arm = np.full((B, 3), np.nan)
+        force = np.full((B, len(self._contact), 3), np.nan)
+        for i in range(B):
+            qpos, qvel = state.qpos[i], state.qvel[i]
+            if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+                continue  # NaN signals make every monitor trip for this world
+            d.qpos[:], d.qvel[:] = qpos, qvel
+            d.ctrl[:] = 0.0
+            d.ctrl[self._arm_act] = qpos[self._arm_qpos]
+            mujoco.mj_forward(m, d)
+            sd = d.sensordata
+            base[i], arm[i] = sd[self._base_com], sd[self._arm_com]
+            force[i] = np.stack([sd[s] for s in self._contact])
+        return MonitorSignals(base, arm, force)

@@ -1,0 +1,255 @@
+"""The hybrid supervisor: the policy by default, the WBC whenever a monitor trips.
+
+Per world, every control step (50 Hz):
+
+1. both controllers act on the whole batch, so the inactive one stays warm (its integrators,
+   observation history and warm starts follow the real state; a switch never wakes a stale one);
+2. every monitor checks the state and the primary's proposal (`hybrid.monitors`);
+3. a world on the primary whose monitors trip goes to the fallback at once; a world on the
+   fallback returns to the primary once every monitor has read *clear* (inside its release
+   threshold) for `hold_time` seconds in a row (hysteresis: trip and release thresholds differ,
+   and the hold time must pass);
+4. bumpless switching: at a switch the difference between the last output and the new
+   controller's action becomes an offset that is added to the new action and shrinks by at most
+   `max_torque_step` [Nm] (torques) and `max_arm_step` [rad] (arm targets) per step, so the
+   switch itself moves no output by more than those bounds in one step.
+
+Every switch is logged (`events`) with its cause; `stats()` gives counters for the metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from sim.layout import ACTION_DIM, ARM_SLICE, TORQUE_SLICE
+from sim.protocol import Controller
+from sim.world import WorldState
+
+from .monitors import Monitor, MonitorConfig, MonitorInput, MonitorResult, MonitorSignals, build_monitors
+from .signals import StateSignals
+
+PRIMARY, FALLBACK = 0, 1
+CONTROLLER_NAMES = ("primary", "fallback")
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    control_dt: float = 0.02  # [s] control period (sim.config.SimConfig.control_dt)
+    hold_time: float = 1.0  # [s] every monitor clear this long before returning to the primary
+    max_torque_step: float = 3.0  # [Nm] per step: bound on the switch-induced torque change
+    max_arm_step: float = 0.05  # [rad] per step: bound on the switch-induced arm target change
+    max_events: int = 10_000  # switch events kept in memory (counters keep counting)
+    start_on: int = PRIMARY  # controller in charge after reset
+
+    def __post_init__(self):
+        if self.hold_time < 0 or self.control_dt <= 0:
+            raise ValueError("hold_time must be >= 0 and control_dt > 0")
+        if self.max_torque_step <= 0 or self.max_arm_step <= 0:
+            raise ValueError("the switch bounds max_torque_step and max_arm_step must be > 0")
+
+    @property
+    def hold_steps(self) -> int:
+        return int(np.ceil(self.hold_time / self.control_dt - 1e-9))
+
+
+@dataclass(frozen=True)
+class SwitchEvent:
+    step: int  # supervisor step count since construction
+    time: float  # [s] simulated time of the world
+    env: int
+    to: str  # "primary" or "fallback"
+    cause: str  # tripped monitors with their values, "hold time passed", or "forced"
+
+
+class BumplessBlender:
+    """Offsets that carry the last output across a switch and decay at a bounded rate."""
+
+    def __init__(self, n_envs: int, max_torque_step: float, max_arm_step: float):
+        self.step_bound = np.zeros(ACTION_DIM)
+        self.step_bound[TORQUE_SLICE] = max_torque_step
+        self.step_bound[ARM_SLICE] = max_arm_step
+        self.offset = np.zeros((n_envs, ACTION_DIM))
+        self.last = np.full((n_envs, ACTION_DIM), np.nan)  # nan: no output yet
+
+    def reset(self, env_ids: np.ndarray) -> None:
+        self.offset[env_ids] = 0.0
+        self.last[env_ids] = np.nan
+
+    def switch(self, env_ids: np.ndarray, new_action: np.ndarray) -> None:
+        """Worlds that change controller this step: the jump to absorb is last - new."""
+        have = np.isfinite(self.last[env_ids]).all(axis=1)
+        ids = env_ids[have]
+        self.offset[ids] = self.last[ids] - new_action[ids]
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        mag = np.maximum(np.abs(self.offset) - self.step_bound, 0.0)
+        self.offset = np.sign(self.offset) * mag
+        out = action + self.offset
+        self.last = out.copy()
+        return out
+
+    @property
+    def blending(self) -> np.ndarray:
+        """[B] bool: a switch offset is still being absorbed."""
+        return (self.offset != 0.0).any(axis=1)
+
+
+class Supervisor:
+    """Controller protocol over a batch: `reset(env_ids, state)`, `act(obs, state, commands)`.
+
+    primary, fallback: any sim.protocol.Controller (the policy and the WBC).
+    monitors: hybrid.monitors.Monitor objects; signals: state -> MonitorSignals (default: MuJoCo
+    recomputation, hybrid.signals.StateSignals).
+    """
+
+    def __init__(self, primary: Controller, fallback: Controller, monitors: list[Monitor],
+                 config: SupervisorConfig | None = None, n_envs: int | None = None,
+                 signals: Callable[[WorldState], MonitorSignals] | None = None):
+        self.primary, self.fallback = primary, fallback
+        self.monitors = list(monitors)
+        self.cfg = config or SupervisorConfig()
+        self.signals = signals
+        self.n_envs = n_envs
+        self.events: list[SwitchEvent] = []
+        self.counters: dict[str, int] = {"to_fallback": 0, "to_primary": 0, "forced": 0,
+                                         "steps": 0, "world_steps_on_fallback": 0,
+                                         "world_steps": 0}
+        self.trip_counts: dict[str, int] = {m.name: 0 for m in self.monitors}
+        self.last_results: list[MonitorResult] = []
+        self._forced: dict[int, int] = {}
+        self._alloc(n_envs or 0)
+
+    # ---- bookkeeping -------------------------------------------------------------------------
+    def _alloc(self, n: int) -> None:
+        self.n_envs = n
+        self.active = np.full(n, self.cfg.start_on, dtype=int)
+        self.safe_steps = np.zeros(n, dtype=int)
+        self.blender = BumplessBlender(n, self.cfg.max_torque_step, self.cfg.max_arm_step)
+
+    def _log(self, env_ids: np.ndarray, to: int, causes: list[str], time: np.ndarray) -> None:
+        key = "to_fallback" if to == FALLBACK else "to_primary"
+        self.counters[key] += len(env_ids)
+        for i, cause in zip(env_ids, causes):
+            if len(self.events) < self.cfg.max_events:
+                self.events.append(SwitchEvent(self.counters["steps"], float(time[i]), int(i),
+                                               CONTROLLER_NAMES[to], cause))
+
+    # ---- Controller protocol -------------------------------------------------------------------
+    def reset(self, env_ids: np.ndarray, state: WorldState) -> None:
+        env_ids = np.asarray(env_ids, dtype=int)
+        if self.n_envs in (None, 0):
+            self._alloc(state.qpos.shape[0])
+        self.primary.reset(env_ids, state)
+        self.fallback.reset(env_ids, state)
+        for m in self.monitors:
+            m.reset(env_ids)
+        self.active[env_ids] = self.cfg.start_on
+        self.safe_steps[env_ids] = 0
+        self.blender.reset(env_ids)
+
+    def force(self, env_ids, to: int) -> None:
+        """Request a switch of the given worlds to `to` (PRIMARY/FALLBACK) at the next act().
+
+        A world forced to the primary still goes to the fallback if a monitor trips."""
+        for i in np.atleast_1d(env_ids):
+            self._forced[int(i)] = int(to)
+
+    def act(self, obs: np.ndarray, state: WorldState, commands: np.ndarray) -> np.ndarray:
+        B = obs.shape[0]
+        if self.n_envs != B:
+            self._alloc(B)
+        a_primary = np.asarray(self.primary.act(obs, state, commands), dtype=float)
+        a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
+        sig = (self.signals or self._default_signals())(state)
+        inp = MonitorInput(obs, state, sig, a_primary)
+        results = [m.check(inp) for m in self.monitors]
+        self.last_results = results
+        tripped = np.zeros(B, bool)
+        clear = np.ones(B, bool)
+        for r in results:
+            tripped |= r.tripped
+            clear &= r.clear
+            self.trip_counts[r.name] += int(r.tripped.sum())
+
+        prev = self.active.copy()
+        time = state.time if state.time is not None else np.zeros(B)
+        # forced switches first (tests, teleop mode buttons)
+        forced = {i: to for i, to in self._forced.items() if i < B and prev[i] != to}
+        self._forced.clear()
+        forced_ids = np.array(sorted(forced), dtype=int)
+        for to in (PRIMARY, FALLBACK):
+            ids = np.array([i for i in forced_ids if forced[i] == to], dtype=int)
+            self.active[ids] = to
+            self.safe_steps[ids] = 0
+            self.counters["forced"] += len(ids)
+            self._log(ids, to, ["forced"] * len(ids), time)
+        # primary -> fallback on any trip
+        trip_ids = np.flatnonzero(tripped & (self.active == PRIMARY))
+        self.active[trip_ids] = FALLBACK
+        self._log(trip_ids, FALLBACK, [self._cause(results, i) for i in trip_ids], time)
+        # fallback -> primary after the hold time of all-clear (not in a world just forced there)
+        on_fb = self.active == FALLBACK
+        self.safe_steps = np.where(on_fb & clear & ~tripped, self.safe_steps + 1, 0)
+        self.safe_steps[forced_ids] = 0
+        back_ids = np.flatnonzero(on_fb & (self.safe_steps >= max(1, self.cfg.hold_steps)))
+        self.active[back_ids] = PRIMARY
+        self.safe_steps[back_ids] = 0
+        self._log(back_ids, PRIMARY, [f"all monitors clear for {self.cfg.hold_time:g} s"]
+                  * len(back_ids), time)
+
+        raw = np.where((self.active == PRIMARY)[:, None], a_primary, a_fallback)
+        switched = np.flatnonzero(self.active != prev)
+        if len(switched):
+            self.blender.switch(switched, raw)
+        # a non-finite primary proposal never reaches the output (its world is on the fallback
+        # by now; this guards a custom monitor set without the sanity monitor)
+        raw = np.where(np.isfinite(raw), raw, a_fallback)
+        out = self.blender(raw)
+        self.counters["steps"] += 1
+        self.counters["world_steps"] += B
+        self.counters["world_steps_on_fallback"] += int((self.active == FALLBACK).sum())
+        return out
+
+    def _default_signals(self) -> Callable[[WorldState], MonitorSignals]:
+        self.signals = StateSignals()
+        return self.signals
+
+    @staticmethod
+    def _cause(results: list[MonitorResult], i: int) -> str:
+        return ", ".join(f"{r.name}={r.value[i]:.3g}" for r in results if r.tripped[i])
+
+    # ---- reporting -------------------------------------------------------------------------------
+    def monitor_states(self, env: int = 0) -> dict[str, dict]:
+        """{monitor: {tripped, clear, value}} of one world at the last step (teleop readout)."""
+        return {r.name: {"tripped": bool(r.tripped[env]), "clear": bool(r.clear[env]),
+                         "value": float(r.value[env]) if np.isfinite(r.value[env]) else None}
+                for r in self.last_results}
+
+    def stats(self) -> dict:
+        ws = max(1, self.counters["world_steps"])
+        return {
+            "switches_to_fallback": self.counters["to_fallback"],
+            "switches_to_primary": self.counters["to_primary"],
+            "forced_switches": self.counters["forced"],
+            "fallback_fraction": self.counters["world_steps_on_fallback"] / ws,
+            "trips": dict(self.trip_counts),
+            "events": [asdict(e) for e in self.events],
+        }
+
+
+def build_hybrid(n_envs: int, checkpoint: Path | None = None,
+                 config: SupervisorConfig | None = None,
+                 monitors: MonitorConfig | None = None) -> Supervisor:
+    """Policy (learning.policy.PolicyController) as primary, the batched WBC as fallback, every
+    monitor; the critic monitor joins when the policy exposes `predicted_costs(obs) -> [B, K]`
+    (its constraint critic). Raises hybrid.controllers.PolicyUnavailable without a policy."""
+    from .controllers import load_policy, make_wbc
+
+    policy = load_policy(n_envs, checkpoint)
+    critic = getattr(policy, "predicted_costs", None)
+    mons = build_monitors(n_envs, monitors or MonitorConfig(), critic=critic)
+    return Supervisor(policy, make_wbc(n_envs), mons, config, n_envs=n_envs)
