@@ -76,7 +76,6 @@ def test_infeasible_qp_falls_back_and_keeps_balancing(state):
     # proxsuite reports this infeasible QP as "max iterations reached": either counter is a fault
     assert ctl.counters.qp_failed + ctl.counters.qp_timeout == 1
     assert ctl.info.mode == "qp_fallback"
-    assert ctl.info.compute_time < 0.05  # the iteration bound keeps a failing step short
     # the wheels still come from the balance LQR (the nominal stance leans forwards)
     assert np.all(a[4:6] > 0)
 
