@@ -29,7 +29,8 @@ from sim.protocol import ProtocolConfig
 
 from .config import from_dict
 from .curriculum import CurriculumConfig, RewardCurriculum
-from .rewards import COST_NAMES, CostSet, RewardConfig, RewardInputs, RewardSet, integrate_velocity_command
+from .rewards import COST_NAMES, RewardConfig
+from .task_rewards import RewardTracker
 
 
 @dataclass(frozen=True)
@@ -118,8 +119,8 @@ class LocoManipEnv(VectorEnv):
         self.single_action_space = gym.spaces.Box(-np.inf, np.inf, (ACTION_DIM,), np.float32)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
-        self.rewards = RewardSet(cfg.rewards)
-        self.costs = CostSet(cfg.rewards)
+        self.task = RewardTracker(self.num_envs, self.dt, cfg.rewards)
+        self.rewards = self.task.rewards
         self.curriculum = RewardCurriculum(cfg.curriculum)
         self.cost_names = COST_NAMES
         self._rng = np.random.default_rng(cfg.seed + 1)
@@ -131,10 +132,6 @@ class LocoManipEnv(VectorEnv):
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         n = self.num_envs
         self.episode_step = np.zeros(n, dtype=int)
-        self._vx_last = np.zeros(n)
-        self._leg_qd_last = np.zeros((n, 4))
-        self._p_base_cmd = np.zeros((n, 2))
-        self._yaw_cmd = np.zeros(n)
         self._next_push = np.full(n, np.inf)
 
     # ---- Gymnasium API ---------------------------------------------------------------------
@@ -153,7 +150,7 @@ class LocoManipEnv(VectorEnv):
         self.world.step(physical)
         self.episode_step += 1
         obs_raw = self.world.observe()
-        reward, terms, costs = self._reward_and_costs(obs_raw)
+        reward, terms, costs = self.task.step(self.world, obs_raw)
         terminated = self.cfg.falls.fallen(self.world.signals())
         truncated = (self.episode_step >= self.max_episode_steps) & ~terminated
         info = {"costs": costs.astype(np.float32),
@@ -181,13 +178,8 @@ class LocoManipEnv(VectorEnv):
         grip = self.world.signals().gripper_pos_arm[ids]
         cmd[:, 2:5] = np.clip(grip + self.curriculum.sample(self._rng, n), self._box_lo, self._box_hi)
         self.world.set_commands(cmd, ids)
-        sig = self.world.signals()
-        self._p_base_cmd[ids] = sig.base_pos_world[ids, :2]
-        self._yaw_cmd[ids] = sig.base_yaw[ids]
+        self.task.reset(self.world, ids)
         self.episode_step[ids] = 0
-        obs = self.world.observe()
-        self._vx_last[ids] = self._forward_speed()[ids]
-        self._leg_qd_last[ids] = obs[ids, OBS_SLICES["leg_qd"]]
         d = self.cfg.domain
         if d.enabled:
             r = self._rng
@@ -210,35 +202,6 @@ class LocoManipEnv(VectorEnv):
                                       np.zeros(due.size)], -1), due)
             self._next_push[due] = self.episode_step[due] + self._rng.exponential(
                 d.push_interval_s / self.dt, due.size)
-
-    def _forward_speed(self) -> np.ndarray:
-        qvel, yaw = self.world.state().qvel, self.world.signals().base_yaw
-        return np.cos(yaw) * qvel[:, 0] + np.sin(yaw) * qvel[:, 1]
-
-    def _yaw_rate(self) -> np.ndarray:
-        sig, qvel = self.world.signals(), self.world.state().qvel
-        return np.einsum("bj,bj->b", sig.base_rot_world[:, 2, :], qvel[:, 3:6])
-
-    def _reward_and_costs(self, obs: np.ndarray):
-        sig = self.world.signals()
-        cmd = obs[:, OBS_SLICES["cmd_vx"].start:]
-        vx = self._forward_speed()
-        leg_qd = obs[:, OBS_SLICES["leg_qd"]]
-        self._p_base_cmd, self._yaw_cmd = integrate_velocity_command(
-            self._p_base_cmd, self._yaw_cmd, cmd[:, 0], cmd[:, 1], self.dt)
-        inputs = RewardInputs(
-            vx=vx, vx_cmd=cmd[:, 0], vx_last=self._vx_last, wz=self._yaw_rate(), wz_cmd=cmd[:, 1],
-            projected_gravity=obs[:, OBS_SLICES["projected_gravity_body"]],
-            torques=np.concatenate([sig.applied_torque, sig.arm_torque], axis=1),
-            leg_qd=leg_qd, leg_qdd=(leg_qd - self._leg_qd_last) / self.dt,
-            p_ee=obs[:, OBS_SLICES["gripper_pos_arm"]], p_ee_cmd=obs[:, OBS_SLICES["cmd_gripper_pos_arm"]],
-            p_base=sig.base_pos_world[:, :2], p_base_cmd=self._p_base_cmd,
-            arm_q=obs[:, OBS_SLICES["arm_q"]], arm_centroid=sig.arm_com_world,
-            base_centroid=sig.base_com_world, arm_contact_forces=sig.arm_contact_force)
-        reward, terms = self.rewards.compute(inputs)
-        costs, _ = self.costs.compute(inputs)
-        self._vx_last, self._leg_qd_last = vx, leg_qd
-        return reward, terms, costs
 
     def _noisy(self, obs: np.ndarray) -> np.ndarray:
         nz = self.cfg.noise
