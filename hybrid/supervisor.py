@@ -120,6 +120,7 @@ class Supervisor:
                                          "world_steps": 0}
         self.trip_counts: dict[str, int] = {m.name: 0 for m in self.monitors}
         self.last_results: list[MonitorResult] = []
+        self.last_primary = self.last_fallback = None  # [B, 12] both proposals of the last step
         self._forced: dict[int, int] = {}
         self._alloc(n_envs or 0)
 
@@ -164,6 +165,7 @@ class Supervisor:
             self._alloc(B)
         a_primary = np.asarray(self.primary.act(obs, state, commands), dtype=float)
         a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
+        self.last_primary, self.last_fallback = a_primary, a_fallback
         sig = (self.signals or self._default_signals())(state)
         inp = MonitorInput(obs, state, sig, a_primary)
         results = [m.check(inp) for m in self.monitors]

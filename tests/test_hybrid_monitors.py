@@ -1,0 +1,144 @@
+"""Each supervisor monitor trips above (or below) its threshold and clears inside its release band."""
+
+import numpy as np
+import pytest
+
+from hybrid.monitors import (ActionSanityConfig, ActionSanityMonitor, CentroidConfig,
+                             CentroidDistanceMonitor, ContactForceConfig, ContactForceMonitor,
+                             CriticConfig, CriticCostMonitor, JointLimitConfig, JointLimitMonitor,
+                             MonitorConfig, MonitorInput, MonitorSignals, TiltConfig, TiltMonitor,
+                             TiltRateConfig, TiltRateMonitor, build_monitors)
+from robot_description import DEFAULT_SPEC
+from sim.layout import OBS_DIM, OBS_SLICES
+from sim.world import WorldState
+
+B = 3
+
+
+def make_input(obs=None, base_com=None, arm_com=None, force=None, action=None) -> MonitorInput:
+    if obs is None:
+        obs = np.zeros((B, OBS_DIM))
+        obs[:, OBS_SLICES["projected_gravity_body"]] = (0.0, 0.0, -1.0)
+        obs[:, OBS_SLICES["arm_q"]] = DEFAULT_SPEC.params.arm_ready
+    state = WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), np.zeros((B, 22)),
+                       np.zeros((B, 20)))
+    sig = MonitorSignals(np.zeros((B, 3)) if base_com is None else base_com,
+                         np.zeros((B, 3)) if arm_com is None else arm_com,
+                         np.zeros((B, 7, 3)) if force is None else force)
+    return MonitorInput(obs, state, sig, np.zeros((B, 12)) if action is None else action)
+
+
+def test_joint_limit_margin():
+    cfg = JointLimitConfig(trip_margin=0.02, release_margin=0.1)
+    mon = JointLimitMonitor(cfg)
+    inp = make_input()
+    j5 = OBS_SLICES["arm_q"].start + 4
+    upper = DEFAULT_SPEC.joint("arm_j5").upper
+    inp.obs[0, j5] = upper - 0.01  # inside the trip margin
+    inp.obs[1, j5] = upper - 0.05  # between trip and release: neither
+    inp.obs[2, j5] = upper + 0.2  # beyond the limit
+    r = mon.check(inp)
+    np.testing.assert_allclose(r.value[:2], [0.01, 0.05], atol=1e-12)
+    assert r.tripped.tolist() == [True, False, True]
+    assert r.clear.tolist() == [False, False, False]
+    assert "world 0" in r.reason and "limit" in r.reason
+    assert mon.check(make_input()).clear.all()
+
+
+def test_centroid_distance_horizontal():
+    mon = CentroidDistanceMonitor(CentroidConfig(trip_distance=0.25, release_distance=0.15))
+    arm = np.array([[0.3, 0.0, 0.5], [0.1, 0.0, 0.9], [0.0, 0.2, 0.0]])
+    r = mon.check(make_input(arm_com=arm))
+    np.testing.assert_allclose(r.value, [0.3, 0.1, 0.2])  # height does not count
+    assert r.tripped.tolist() == [True, False, False]
+    assert r.clear.tolist() == [False, True, False]
+
+
+def test_contact_force_sum_over_links():
+    mon = ContactForceMonitor(ContactForceConfig(trip_force=15.0, release_force=1.0))
+    f = np.zeros((B, 7, 3))
+    f[0, 2] = (0.0, 0.0, 20.0)
+    f[1, 1] = (6.0, 0.0, 8.0)  # 10 N
+    f[1, 3] = (0.0, 6.0, 0.0)  # + 6 N = 16 N
+    r = mon.check(make_input(force=f))
+    np.testing.assert_allclose(r.value, [20.0, 16.0, 0.0])
+    assert r.tripped.tolist() == [True, True, False]
+    assert r.clear.tolist() == [False, False, True]
+
+
+def test_tilt_and_nan_state_trips():
+    mon = TiltMonitor(TiltConfig(trip_tilt=0.4, release_tilt=0.25))
+    inp = make_input()
+    g = OBS_SLICES["projected_gravity_body"]
+    inp.obs[0, g] = (np.sin(0.5), 0.0, -np.cos(0.5))
+    inp.obs[1, g] = (0.0, np.sin(0.3), -np.cos(0.3))
+    inp.obs[2, g] = np.nan
+    r = mon.check(inp)
+    np.testing.assert_allclose(r.value[:2], [0.5, 0.3], atol=1e-9)
+    assert r.tripped.tolist() == [True, False, True]
+    assert r.clear.tolist() == [False, False, False]
+
+
+def test_tilt_rate_ignores_yaw_rate():
+    mon = TiltRateMonitor(TiltRateConfig(trip_rate=2.0, release_rate=0.8))
+    inp = make_input()
+    w = OBS_SLICES["base_ang_vel_body"]
+    inp.obs[0, w] = (0.0, 2.5, 0.0)
+    inp.obs[1, w] = (0.0, 0.0, 5.0)  # spinning on the spot is fine
+    inp.obs[2, w] = (1.2, 0.0, 0.0)
+    r = mon.check(inp)
+    assert r.tripped.tolist() == [True, False, False]
+    assert r.clear.tolist() == [False, True, False]
+
+
+def test_critic_predicted_cost_per_constraint():
+    pred = np.array([[0.1, 0.1, 0.1], [0.1, 0.9, 0.1], [0.3, 0.1, 0.1]])
+    mon = CriticCostMonitor(lambda obs: pred, CriticConfig(trip_cost=(0.5, 0.5, 0.5),
+                                                           release_cost=(0.2,)))
+    r = mon.check(make_input())
+    assert r.tripped.tolist() == [False, True, False]
+    assert r.clear.tolist() == [True, False, False]
+    np.testing.assert_allclose(r.value, [0.2, 1.8, 0.6])
+
+
+def test_action_sanity_nan_and_saturation_run():
+    cfg = ActionSanityConfig(saturation_fraction=0.98, saturation_steps=3, release_steps=0)
+    mon = ActionSanityMonitor(B, cfg)
+    a = np.zeros((B, 12))
+    a[0, 2] = np.inf
+    a[1, 4] = 35.0  # wheel torque at its limit
+    results = [mon.check(make_input(action=a)) for _ in range(3)]
+    assert results[0].tripped.tolist() == [True, False, False]
+    assert results[1].tripped.tolist() == [True, False, False]
+    assert results[2].tripped.tolist() == [True, True, False]  # third saturated step
+    assert "NaN" in results[0].reason
+    a[1, 4] = 10.0
+    r = mon.check(make_input(action=a))
+    assert r.clear.tolist() == [False, True, True]
+    a[1, 4] = 35.0
+    mon.check(make_input(action=a))
+    mon.reset(np.array([1]))
+    assert mon.run[1] == 0
+
+
+def test_build_monitors_names_and_unknown():
+    names = [m.name for m in build_monitors(B, critic=lambda obs: np.zeros((B, 3)))]
+    assert names == ["joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
+                     "action_sanity", "critic"]
+    with pytest.raises(ValueError, match="unknown monitors"):
+        build_monitors(B, MonitorConfig(enabled=("tilt", "typo")))
+
+
+def test_nominal_robot_trips_nothing():
+    from sim import SimConfig, make_world
+    from hybrid.signals import StateSignals, from_world_signals
+
+    with make_world(SimConfig(n_envs=2, n_threads=1)) as world:
+        sig_world = from_world_signals(world.signals())
+        sig_state = StateSignals(world.model)(world.state())
+        np.testing.assert_allclose(sig_state.arm_com_world, sig_world.arm_com_world, atol=1e-9)
+        np.testing.assert_allclose(sig_state.base_com_world, sig_world.base_com_world, atol=1e-9)
+        inp = MonitorInput(world.observe(), world.state(), sig_state, np.zeros((2, 12)))
+        for mon in build_monitors(2):
+            r = mon.check(inp)
+            assert not r.tripped.any(), (mon.name, r.value)

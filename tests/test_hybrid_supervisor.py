@@ -1,0 +1,215 @@
+"""Supervisor: trips hand a world to the fallback, the hold time brings it back (hysteresis),
+switches are bumpless within the configured bound, every switch is logged with its cause."""
+
+import numpy as np
+import pytest
+
+from hybrid.monitors import Monitor, MonitorResult, MonitorSignals, build_monitors
+from hybrid.supervisor import FALLBACK, PRIMARY, Supervisor, SupervisorConfig
+from sim.layout import OBS_DIM, OBS_SLICES
+from sim.world import WorldState
+
+B = 2
+
+
+class ConstantController:
+    """Stand-in controller: the same action every step; counts its calls."""
+
+    def __init__(self, value: float):
+        self.value, self.calls, self.resets = value, 0, 0
+
+    def reset(self, env_ids, state):
+        self.resets += 1
+
+    def act(self, obs, state, commands):
+        self.calls += 1
+        return np.full((obs.shape[0], 12), self.value)
+
+
+class ScriptedMonitor(Monitor):
+    """Trips / clears as the test sets `trip` and `clear` ([B] bool)."""
+
+    name = "scripted"
+
+    def __init__(self):
+        self.trip = np.zeros(B, bool)
+        self.clear_ = np.ones(B, bool)
+
+    def check(self, inp):
+        return MonitorResult(self.name, self.trip.copy(), self.clear_.copy(),
+                             self.trip.astype(float), "scripted" if self.trip.any() else "")
+
+
+def zero_signals(state):
+    n = state.qpos.shape[0]
+    return MonitorSignals(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 7, 3)))
+
+
+def fake_state(t=0.0):
+    return WorldState(np.full(B, t), np.zeros((B, 21)), np.zeros((B, 20)), np.zeros((B, 22)),
+                      np.zeros((B, 20)))
+
+
+def make_sup(hold_time=0.1, **kw):
+    mon = ScriptedMonitor()
+    p, f = ConstantController(1.0), ConstantController(-1.0)
+    cfg = SupervisorConfig(control_dt=0.02, hold_time=hold_time, **kw)
+    sup = Supervisor(p, f, [mon], cfg, n_envs=B, signals=zero_signals)
+    sup.reset(np.arange(B), fake_state())
+    return sup, mon, p, f
+
+
+def step(sup, k=0):
+    return sup.act(np.zeros((B, OBS_DIM)), fake_state(0.02 * k), np.zeros((B, 8)))
+
+
+def test_trip_hold_and_return():
+    sup, mon, p, f = make_sup(hold_time=0.1, max_torque_step=100.0, max_arm_step=100.0)
+    assert (step(sup) == 1.0).all() and (sup.active == PRIMARY).all()
+    mon.trip[0], mon.clear_[0] = True, False
+    a = step(sup, 1)
+    assert sup.active.tolist() == [FALLBACK, PRIMARY]
+    np.testing.assert_allclose(a[0], -1.0)
+    np.testing.assert_allclose(a[1], 1.0)
+    # not tripped but not clear either (inside the hysteresis band): stays on the fallback
+    mon.trip[0] = False
+    for k in range(10):
+        step(sup, 2 + k)
+    assert sup.active[0] == FALLBACK
+    # clear: back after hold_time / control_dt = 5 steps, not before
+    mon.clear_[0] = True
+    for k in range(4):
+        step(sup, 12 + k)
+        assert sup.active[0] == FALLBACK
+    step(sup, 16)
+    assert sup.active[0] == PRIMARY
+    # a trip inside the hold time restarts it
+    mon.trip[0], mon.clear_[0] = True, False
+    step(sup, 17)
+    mon.trip[0], mon.clear_[0] = False, True
+    for k in range(3):
+        step(sup, 18 + k)
+    mon.trip[0] = True
+    step(sup, 21)
+    mon.trip[0] = False
+    for k in range(4):
+        step(sup, 22 + k)
+    assert sup.active[0] == FALLBACK
+    step(sup, 26)
+    assert sup.active[0] == PRIMARY
+    st = sup.stats()
+    assert st["switches_to_fallback"] == 2 and st["switches_to_primary"] == 2
+    assert [e["to"] for e in st["events"]] == ["fallback", "primary", "fallback", "primary"]
+    assert st["events"][0]["cause"] == "scripted=1" and st["events"][0]["env"] == 0
+    assert st["trips"]["scripted"] == 3
+    # both controllers ran every step (warm)
+    assert p.calls == f.calls == 27
+
+
+def test_bumpless_switch_bounded_and_converges():
+    sup, mon, p, f = make_sup(hold_time=0.1, max_torque_step=0.5, max_arm_step=0.25)
+    prev = step(sup)
+    mon.trip[:] = True
+    outs = []
+    for k in range(10):
+        a = step(sup, 1 + k)
+        jump = np.abs(a - prev)
+        assert (jump[:, :6] <= 0.5 + 1e-12).all() and (jump[:, 6:] <= 0.25 + 1e-12).all()
+        outs.append(a)
+        prev = a
+    # 1 -> -1 is a jump of 2: four torque steps of 0.5, eight arm steps of 0.25
+    np.testing.assert_allclose(outs[3][:, :6], -1.0)
+    np.testing.assert_allclose(outs[2][:, :6], -0.5)
+    np.testing.assert_allclose(outs[7][:, 6:], -1.0)
+    assert not sup.blender.blending.any()
+
+
+def test_nan_primary_never_reaches_output():
+    sup, mon, p, f = make_sup()
+    p.value = np.nan
+    sup.monitors = build_monitors(B)[-1:]  # action sanity only
+    sup.trip_counts = {"action_sanity": 0}
+    obs = np.zeros((B, OBS_DIM))
+    obs[:, OBS_SLICES["projected_gravity_body"]] = (0, 0, -1)
+    a = sup.act(obs, fake_state(), np.zeros((B, 8)))
+    assert np.isfinite(a).all() and (sup.active == FALLBACK).all()
+    assert "action_sanity=inf" in sup.stats()["events"][0]["cause"]
+
+
+def test_forced_switch_logged():
+    sup, mon, p, f = make_sup(max_torque_step=100.0, max_arm_step=100.0)
+    sup.force([1], FALLBACK)
+    step(sup)
+    assert sup.active.tolist() == [PRIMARY, FALLBACK]
+    ev = sup.stats()["events"]
+    assert ev == [{"step": 0, "time": 0.0, "env": 1, "to": "fallback", "cause": "forced"}]
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        SupervisorConfig(max_torque_step=0.0)
+    assert SupervisorConfig(hold_time=1.0, control_dt=0.02).hold_steps == 50
+
+
+# ---- in the simulation ---------------------------------------------------------------------------
+class BiasedController:
+    """A deliberately different primary: the fallback's action plus a constant torque bias."""
+
+    def __init__(self, inner, bias):
+        self.inner, self.bias = inner, np.asarray(bias, float)
+
+    def reset(self, env_ids, state):
+        self.inner.reset(env_ids, state)
+
+    def act(self, obs, state, commands):
+        return self.inner.act(obs, state, commands) + self.bias
+
+
+def test_forced_switch_mid_motion_bounded_and_upright():
+    """Driving at 0.5 m/s on a primary whose torques differ by up to 4 Nm, a forced switch to
+    the WBC moves no torque by more than the bound beyond the WBC's own change, and nobody falls."""
+    from hybrid.controllers import make_wbc
+    from hybrid.signals import from_world_signals
+    from sim import SimConfig, make_world
+    from sim.falls import FallCriteria
+
+    bias = np.zeros(12)
+    bias[0:4] = (2.0, -2.0, 2.0, -2.0)
+    bias[4:6] = (4.0, 4.0)
+    bias[6:12] = 0.04
+    bound = 1.0
+    with make_world(SimConfig(n_envs=2, n_threads=1, seed=3)) as world:
+        primary = BiasedController(make_wbc(2), 0.0)  # the real WBC, offset
+        fallback = make_wbc(2)
+        sup = Supervisor(primary, fallback, build_monitors(2),
+                         SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02),
+                         n_envs=2, signals=lambda s: from_world_signals(world.signals()))
+        cmd = np.tile(world.nominal_commands(), (2, 1))
+        cmd[:, 0] = 0.5
+        world.set_commands(cmd)
+        world.reset()
+        sup.reset(np.arange(2), world.state())
+        falls = FallCriteria()
+        prev = prev_fb = None
+        for k in range(100):
+            primary.bias = bias if k >= 10 else 0.0  # the primary drifts from the WBC
+            if k == 60:
+                sup.force([0], FALLBACK)
+            state = world.state()
+            a = sup.act(world.observe(), state, cmd)
+            if k < 60:
+                assert sup.active[0] == PRIMARY, (k, sup.stats()["events"])
+            else:
+                # the switch-induced change is bounded: compare with the fallback's own change
+                own = np.abs(sup.last_fallback[0] - prev_fb)
+                jump = np.abs(a[0] - prev)
+                assert (jump[:6] <= bound + own[:6] + 1e-9).all(), (k, jump[:6], own[:6])
+                if k == 60:
+                    max_gap = np.abs(prev - sup.last_fallback[0])[:6].max()
+            prev, prev_fb = a[0].copy(), sup.last_fallback[0].copy()
+            world.step(a)
+            assert not falls.fallen(world.signals()).any(), k
+        assert sup.active.tolist() == [FALLBACK, PRIMARY]
+        assert max_gap > 2 * bound  # the switch had a real jump to absorb
+        speed = np.linalg.norm(world.state().qvel[:, :2], axis=1)
+        assert speed[0] > 0.2, speed  # the WBC keeps driving world 0 after the switch
