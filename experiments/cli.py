@@ -47,6 +47,30 @@ def demo(
     run_demo(seconds=seconds, n_envs=envs, echo=typer.echo)
 
 
+@app.command()
+def generate(
+    out: Path = typer.Option(Path("data/expert.h5"), "--out", "-o", help="HDF5 file to write"),
+    episodes: int = typer.Option(64, "--episodes", "-n", min=1),
+    steps: int = typer.Option(250, "--steps", min=1, help="control steps (50 Hz) per episode"),
+    envs_per_shard: int = typer.Option(16, "--envs-per-shard", min=1),
+    workers: int = typer.Option(0, "--workers", min=0, help="processes (0: every core)"),
+    seed: int = typer.Option(0, "--seed"),
+):
+    """Roll out the WBC expert over randomised commands and record an HDF5 dataset (resumable)."""
+    from experiments.generate import GenerateConfig
+    from experiments.generate import generate as run
+    from learning.dataset import DatasetError
+
+    cfg = GenerateConfig(episodes=episodes, steps=steps, envs_per_shard=envs_per_shard, seed=seed)
+    try:
+        run(cfg, out, workers=workers or None, echo=typer.echo)
+    except DatasetError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    except KeyboardInterrupt:
+        raise typer.Exit(130)
+
+
 class ControllerName(str, Enum):
     wbc = "wbc"
     policy = "policy"

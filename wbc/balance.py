@@ -191,6 +191,7 @@ class BalanceController:
     def compute(self, kin: Kinematics, vx_cmd: float, wz_cmd: float) -> BalanceOutput:
         cfg, dt = self.cfg, self.cfg.control_dt
         self.maybe_relinearise(kin)
+        vx_cmd = float(np.clip(vx_cmd, -cfg.vx_max, cfg.vx_max))
         dv = np.clip(vx_cmd - self.vx_ref, -cfg.vx_accel_max * dt, cfg.vx_accel_max * dt)
         self.vx_ref += dv
         dw = np.clip(wz_cmd - self.wz_ref, -cfg.wz_accel_max * dt, cfg.wz_accel_max * dt)

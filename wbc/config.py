@@ -33,6 +33,9 @@ class WbcConfig:
     lqr_min_period: int = 5  # [control steps] at most one DARE per this many steps
     position_error_max: float = 0.25  # [m] clamp on the integrated position error (anti-windup)
     vx_accel_max: float = 5.0  # [m/s^2] slew limit of the forward speed reference
+    # [m/s] the speed reference saturates here: at the wheels' 20 rad/s limit the motors have no
+    # torque left to catch a lean, so commands beyond it are clipped with margin for balance
+    vx_max: float = 0.75 * _P.leg_velocity * _P.wheel_radius
     # yaw rate: state (integral of wz error [rad], wz error [rad/s]); input: differential torque
     # d [Nm], left = tau/2 - d, right = tau/2 + d
     yaw_lqr_q: tuple[float, float] = (10.0, 5.0)

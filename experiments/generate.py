@@ -1,0 +1,212 @@
+"""`wlm generate`: WBC expert rollouts over randomised commands, recorded as an HDF5 dataset.
+
+Episodes run in batches ("shards") of `envs_per_shard` worlds; worker processes take shards, so
+every core works. Shard k uses seed `seed * 1_000_003 + k`, so a rerun of the same command
+rebuilds exactly the shards that are missing (an interrupted run resumes with nothing lost or
+duplicated) and the merged file does not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import platform
+import signal
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from learning.dataset import (Demo, DatasetError, finished_shards, merge_shards, shard_attrs,
+                              write_shard)
+from learning.task_rewards import RewardTracker
+from robot_description import DEFAULT_SPEC
+from sim import SimConfig, make_world
+from sim.falls import FallCriteria
+from sim.layout import ACTION_NAMES, OBS_FIELDS
+from sim.protocol import ProtocolConfig, TargetGenerator
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    episodes: int = 64
+    steps: int = 250  # control steps per episode (5 s at 50 Hz)
+    envs_per_shard: int = 16
+    seed: int = 0
+    vx_range: tuple[float, float] = (-2.0, 2.0)  # [m/s] the paper's training range
+    wz_range: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
+    command_period_s: float = 2.5  # [s] velocity commands are redrawn this often
+    retarget_period_s: float = 2.0  # [s] a fresh gripper target this often (random walk between)
+    push_probability: float = 0.01  # per step: a random push widens the states the data covers
+    push_velocity: float = 0.3  # [m/s] largest push
+
+    def __post_init__(self):
+        for name in ("episodes", "steps", "envs_per_shard"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @property
+    def n_shards(self) -> int:
+        return -(-self.episodes // self.envs_per_shard)
+
+
+def package_versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("mujoco", "pin", "placo", "proxsuite", "numpy", "h5py", "torch"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def _attrs(cfg: GenerateConfig) -> dict:
+    from wbc import WbcConfig
+
+    return {"spec_hash": DEFAULT_SPEC.hash(), "generate_config": json.dumps(asdict(cfg)),
+            "controller": "wbc", "controller_config": json.dumps(WbcConfig().to_dict(), default=str),
+            "obs_fields": json.dumps([f.name for f in OBS_FIELDS]),
+            "action_names": json.dumps(list(ACTION_NAMES)),
+            "versions": json.dumps(package_versions())}
+
+
+def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
+    """The demos of one shard: envs_per_shard WBC episodes (fewer in the last shard)."""
+    from wbc.batched import BatchedWbc
+
+    n = min(cfg.envs_per_shard, cfg.episodes - shard * cfg.envs_per_shard)
+    seed = cfg.seed * 1_000_003 + shard
+    rng = np.random.default_rng(seed)
+    falls = FallCriteria()
+    with make_world(SimConfig(n_envs=n, n_threads=1, seed=seed)) as world:
+        targets = TargetGenerator(ProtocolConfig(), n, rng)
+        nominal = world.nominal_commands()
+        cmd = np.tile(nominal, (n, 1))
+        cmd[:, 2:5] = targets.sample()
+        world.set_commands(cmd)
+        world.reset()
+        tracker = RewardTracker(n, world.control_dt)
+        tracker.reset(world, np.arange(n))
+        expert = BatchedWbc(n)
+        expert.reset(np.arange(n), world.state())
+        cmd_every = max(1, int(round(cfg.command_period_s / world.control_dt)))
+        target_every = max(1, int(round(cfg.retarget_period_s / world.control_dt)))
+        rec = {k: [] for k in ("obs", "actions", "rewards", "costs", "commands", "states")}
+        terms_rec: dict[str, list] = {}
+        alive = np.ones(n, dtype=bool)
+        length = np.full(n, cfg.steps)
+        for t in range(cfg.steps):
+            if t % cmd_every == 0:
+                cmd[:, 0] = rng.uniform(*cfg.vx_range, n)
+                cmd[:, 1] = rng.uniform(*cfg.wz_range, n)
+            cmd[:, 2:5] = targets.sample() if (t > 0 and t % target_every == 0) else targets.walk(cmd[:, 2:5])
+            world.set_commands(cmd)
+            pushed = rng.random(n) < cfg.push_probability
+            if pushed.any():
+                ang = rng.uniform(-np.pi, np.pi, pushed.sum())
+                speed = rng.uniform(0, cfg.push_velocity, pushed.sum())
+                world.push(np.stack([speed * np.cos(ang), speed * np.sin(ang), 0 * ang], -1),
+                           np.flatnonzero(pushed))
+            obs, state = world.observe(), world.state()
+            action = expert.act(obs, state, cmd)
+            obs_next = world.step(action)
+            reward, terms, costs = tracker.step(world, obs_next)
+            for key, value in (("obs", obs), ("actions", action), ("rewards", reward),
+                               ("costs", costs), ("commands", cmd.copy()),
+                               ("states", np.concatenate([state.qpos, state.qvel], axis=1))):
+                rec[key].append(value)
+            for name, value in terms.items():
+                terms_rec.setdefault(name, []).append(value)
+            fell = falls.fallen(world.signals()) & alive
+            length[fell] = t + 1
+            alive &= ~fell
+            if not alive.any():
+                break
+    arrays = {k: np.stack(v) for k, v in rec.items()}
+    term_arrays = {k: np.stack(v) for k, v in terms_rec.items()}
+    demos = []
+    for i in range(n):
+        T = int(length[i])
+        dones = np.zeros(T, dtype=bool)
+        dones[-1] = True
+        demos.append(Demo(**{k: v[:T, i] for k, v in arrays.items()}, dones=dones,
+                          reward_terms={k: v[:T, i] for k, v in term_arrays.items()}))
+    return demos
+
+
+def _worker(args) -> tuple[int, int, int]:
+    cfg, out, shard, attrs = args
+    demos = rollout_shard(cfg, shard)
+    write_shard(out, shard, shard * cfg.envs_per_shard, demos, attrs)
+    return shard, sum(len(d) for d in demos), sum(bool(d.dones[-1] and len(d) < cfg.steps)
+                                                  for d in demos)
+
+
+def _init_worker():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def generate(cfg: GenerateConfig, out: Path, workers: int | None = None, echo=print) -> dict:
+    """Run (or resume) the generation and merge the shards into `out`."""
+    out = Path(out)
+    attrs = _attrs(cfg)
+    if out.exists() and not finished_shards(out):
+        from learning.dataset import read_demos
+
+        _, existing = read_demos(out)
+        if existing.get("generate_config") == attrs["generate_config"]:
+            echo(f"{out} is already complete for these settings")
+            return {"out": str(out), "episodes": cfg.episodes, "new_transitions": 0}
+        raise DatasetError(f"{out} already exists with other settings; choose another --out or "
+                           "delete it")
+    previous = shard_attrs(out)
+    if previous is not None:
+        for key in ("spec_hash", "generate_config"):
+            if previous.get(key) != attrs[key]:
+                raise DatasetError(
+                    f"{out} has shards from a different run ({key} differs); rerun with the same "
+                    f"settings to resume, or delete {out}.parts to start over")
+    done = set(finished_shards(out))
+    todo = [k for k in range(cfg.n_shards) if k not in done]
+    if done:
+        echo(f"resuming: {len(done)} of {cfg.n_shards} shards already done")
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    t0, transitions, falls = time.perf_counter(), 0, 0
+    jobs = [(cfg, out, k, attrs) for k in todo]
+    bar = tqdm(total=len(todo), desc="shards", unit="shard")
+    try:
+        if workers == 1:
+            results = map(_worker, jobs)
+            for _, steps, fell in results:
+                transitions += steps
+                falls += fell
+                bar.update(1)
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker) as pool:
+                for _, steps, fell in pool.imap_unordered(_worker, jobs):
+                    transitions += steps
+                    falls += fell
+                    bar.update(1)
+    except KeyboardInterrupt:
+        bar.close()
+        echo(f"interrupted: {len(finished_shards(out))} of {cfg.n_shards} shards are safe on disk; "
+             "rerun the same command to resume")
+        raise
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    merge_shards(out)
+    summary = {"out": str(out), "episodes": cfg.episodes, "new_transitions": transitions,
+               "expert_falls": falls, "seconds": elapsed,
+               "transitions_per_s": transitions / elapsed if elapsed > 0 else float("nan"),
+               "workers": workers}
+    echo(f"wrote {out}: {transitions} new transitions in {elapsed:.1f} s "
+         f"({summary['transitions_per_s']:.0f} transitions/s on {workers} workers), "
+         f"expert falls: {falls}")
+    return summary
