@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from enum import Enum
 from pathlib import Path
 
@@ -12,6 +13,12 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Loco-manipulation toolkit for an arm-equipped wheel-legged robot.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print their figures.")
 app.add_typer(bench_app, name="bench")
+
+
+@app.callback()
+def _setup() -> None:
+    # one plain line per warning in a terminal tool, not Python's source-line echo
+    warnings.formatwarning = lambda message, category, *args, **kwargs: f"warning: {message}\n"
 
 
 @bench_app.command("sim")
@@ -38,13 +45,13 @@ def bench_sim(
 
 @app.command()
 def demo(
-    seconds: float = typer.Option(4.0, "--seconds", min=0.1, help="simulated time [s]"),
-    envs: int = typer.Option(4, "--envs", min=1, help="worlds to run side by side"),
+    repetitions: int = typer.Option(2, "--repetitions", "-n", min=1, help="worlds per case"),
+    steps: int = typer.Option(500, "--steps", min=1, help="control steps at 50 Hz"),
 ):
-    """Run the robot in simulation and print what happened."""
+    """Run the paper's simulation test with the WBC and print the metrics table."""
     from experiments.demo import run_demo
 
-    run_demo(seconds=seconds, n_envs=envs, echo=typer.echo)
+    run_demo(("wbc",), repetitions=repetitions, steps=steps, echo=typer.echo)
 
 
 @app.command()

@@ -1,33 +1,38 @@
-"""`wlm demo`: the robot in simulation under the best controller the toolkit has."""
+"""`wlm demo`: the paper's simulation test in simulation, with its figures as a table."""
 
 from __future__ import annotations
 
-import numpy as np
+from experiments.evaluate import evaluate
 
-from sim import SimConfig, make_world
-from sim.layout import OBS_SLICES
+# figures shown by the demo, with the targets issue 3 sets for the WBC
+DEMO_COLUMNS = (
+    ("falls_pct", "falls [%]", "0"),
+    ("vx_rmse", "vx RMSE [m/s]", "< 0.1"),
+    ("wz_rmse", "wz RMSE [rad/s]", ""),
+    ("gripper_err_median_m", "gripper err median [m]", "< 0.03"),
+    ("gripper_err_p95_m", "gripper err p95 [m]", ""),
+    ("gripper_rot_err_median_rad", "gripper rot err median [rad]", ""),
+    ("converge_time_median_s", "converge to new target [s]", ""),
+    ("torque_limit_violations", "torque-limit violations", "0"),
+    ("control_time_median_ms", "control time median [ms]", "< 1"),
+    ("control_time_p99_ms", "control time p99 [ms]", ""),
+)
 
 
-def _joint_hold(world, obs: np.ndarray) -> np.ndarray:
-    """Hold the stance with a leg PD and the arm at its reset pose; the wheels are left free."""
-    kp, kd = 40.0, 1.0
-    nominal = np.array([world.spec.nominal[n] for n in world.spec.leg_joints])
-    action = np.zeros((world.n_envs, 12))
-    q, qd = obs[:, OBS_SLICES["leg_q"]], obs[:, OBS_SLICES["leg_qd"]]
-    action[:, 0:4] = kp * (nominal - q) - kd * qd
-    action[:, 6:12] = obs[:, OBS_SLICES["arm_q"]]
-    return action
-
-
-def run_demo(seconds: float = 4.0, n_envs: int = 4, echo=print) -> dict:
-    with make_world(SimConfig(n_envs=n_envs, seed=0)) as world:
-        obs = world.reset()
-        steps = int(round(seconds / world.control_dt))
-        echo(f"{'t [s]':>6} {'height [m]':>11} {'tilt [deg]':>11}")
-        for k in range(steps):
-            obs = world.step(_joint_hold(world, obs))
-            if k % max(1, steps // 8) == 0 or k == steps - 1:
-                g = obs[:, OBS_SLICES["projected_gravity_body"]]
-                tilt = np.degrees(np.arccos(np.clip(-g[:, 2], -1, 1)))
-                echo(f"{(k + 1) * world.control_dt:6.2f} {obs[:, 0].mean():11.3f} {tilt.mean():11.1f}")
-        return {"final_height": float(obs[:, 0].mean())}
+def run_demo(controllers: tuple[str, ...] = ("wbc",), repetitions: int = 2, steps: int = 500,
+             echo=print) -> dict[str, dict]:
+    results = {}
+    for name in controllers:
+        echo(f"running the paper's simulation test with the {name} controller: 3 cases x "
+             f"{repetitions} worlds x {steps} steps at 50 Hz")
+        results[name], _ = evaluate(name, repetitions=repetitions, steps=steps, progress=True)
+    width = max(len(label) for _, label, _ in DEMO_COLUMNS)
+    echo("")
+    echo(f"{'':<{width}}  " + "  ".join(f"{n:>10}" for n in controllers) + "  target")
+    for key, label, target in DEMO_COLUMNS:
+        cells = []
+        for n in controllers:
+            v = results[n].get(key, float("nan"))
+            cells.append(f"{v:>10.4g}" if isinstance(v, float) else f"{v:>10}")
+        echo(f"{label:<{width}}  " + "  ".join(cells) + f"  {target}")
+    return results
