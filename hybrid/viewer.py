@@ -1,0 +1,272 @@
+"""meshcat view of one world: robot, gripper target, command arrows, contact forces, who's in charge.
+
+Geometry comes from the robot description (`RobotSpec` links and their box/capsule/cylinder
+geoms); body poses from MuJoCo (`mj_kinematics` on a scratch `MjData` from the world's qpos), so
+the picture is exactly the simulated one. Scene tree (meshcat paths under /meshcat):
+
+    robot/<link>                  body pose (world frame), every frame
+    robot/<link>/<geom>           the geom's fixed pose in the link frame
+    robot/<link>/<geom>/shape     the meshcat object (cylinders turned from meshcat's y to z)
+    robot/base/in_charge_<name>   the base box in the colour of the controller in charge
+    target                        gripper target (arm frame command -> world)
+    arrows/vx, arrows/wz          command arrows: 0.5 m per m/s, 0.5 m per rad/s
+    arrows/contact_<link>         arm link contact forces: 0.01 m per N (hidden under 0.5 N)
+
+Recording: `start_recording()` makes every `update()` also write a frame into a meshcat
+`Animation` (50 fps, the control rate); `save_html(path)` sets the animation and writes
+`static_html()`, a self-contained file (the viewer's JavaScript inlined) that replays offline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from robot_description import DEFAULT_SPEC, RobotSpec
+from robot_description.loaders import load_mujoco
+from sim.observation import arm_frame_to_world
+
+IN_CHARGE_COLOURS = {  # rgba of the base box per controller in charge
+    "policy": (0.20, 0.70, 0.35, 1.0),
+    "wbc": (0.95, 0.55, 0.10, 1.0),
+}
+
+
+@dataclass(frozen=True)
+class ViewerConfig:
+    velocity_arrow_scale: float = 0.5  # [m per m/s] and [m per rad/s]
+    force_arrow_scale: float = 0.01  # [m per N]
+    force_arrow_max: float = 0.5  # [m]
+    force_visible_min: float = 0.5  # [N]
+    arrow_radius: float = 0.008  # [m]
+    target_radius: float = 0.02  # [m]
+    fps: int = 50  # recording frame rate (the control rate)
+    # the orbit controls look at the world origin; the camera sits here (three.js frame, y up)
+    camera_position: tuple[float, float, float] = (1.6, 1.0, 1.6)  # [m]
+
+
+def _rgba_to_hex(rgba) -> int:
+    r, g, b = (int(round(255 * c)) for c in rgba[:3])
+    return (r << 16) | (g << 8) | b
+
+
+def _rpy_matrix(rpy) -> np.ndarray:
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def _transform(R=None, p=None, scale=None) -> np.ndarray:
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if scale is not None:
+        T[:3, :3] = T[:3, :3] @ np.diag(scale)
+    if p is not None:
+        T[:3, 3] = p
+    return T
+
+
+def _rotation_y_to(direction: np.ndarray) -> np.ndarray:
+    """A rotation taking +y (meshcat's cylinder axis) onto the unit vector `direction`."""
+    y = np.array([0.0, 1.0, 0.0])
+    d = direction / np.linalg.norm(direction)
+    v, c = np.cross(y, d), float(y @ d)
+    if c < -1 + 1e-9:
+        return np.diag([1.0, -1.0, -1.0])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def _quat_xyzw(R: np.ndarray) -> list[float]:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).reshape(9))
+    return [float(q[1]), float(q[2]), float(q[3]), float(q[0])]
+
+
+class BodyPoses:
+    """World poses (4x4) of the bodies that carry geometry, from a MuJoCo qpos."""
+
+    def __init__(self, model: mujoco.MjModel, names: list[str]):
+        self.model, self.data = model, mujoco.MjData(model)
+        self.ids = {n: model.body(n).id for n in names}
+
+    def __call__(self, qpos: np.ndarray) -> dict[str, np.ndarray]:
+        self.data.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, self.data)
+        out = {}
+        for name, i in self.ids.items():
+            R = self.data.xmat[i].reshape(3, 3)
+            out[name] = _transform(R, self.data.xpos[i])
+        return out
+
+    def position(self, name: str) -> np.ndarray:
+        return self.data.xpos[self.model.body(name).id].copy()
+
+
+class RobotViewer:
+    """Draws one world of a BatchedWorld in meshcat; `update()` once per control step."""
+
+    def __init__(self, vis, model: mujoco.MjModel | None = None, spec: RobotSpec = DEFAULT_SPEC,
+                 env: int = 0, config: ViewerConfig | None = None):
+        self.vis, self.spec, self.env = vis, spec, env
+        self.cfg = config or ViewerConfig()
+        self.model = model if model is not None else load_mujoco()
+        self.links = [link for link in spec.links if link.geoms]
+        self.poses = BodyPoses(self.model, [link.name for link in self.links])
+        self.mount = np.array(spec.params.arm_mount_xyz)
+        self.animation = None
+        self.frame = 0
+        self._sent: dict[str, object] = {}
+        self._build()
+
+    # ---- scene -------------------------------------------------------------------------------
+    def _build(self) -> None:
+        import meshcat.geometry as g
+
+        root = self.vis
+        root["robot"].delete()
+        for link in self.links:
+            for geom in link.geoms:
+                colour = {"color": _rgba_to_hex(geom.rgba), "opacity": geom.rgba[3]}
+                R = _rpy_matrix(geom.rpy)
+                if link.name == "base":  # drawn per controller in charge, below
+                    continue
+                self._add_geom(f"robot/{link.name}/{geom.name}", geom, R, colour, g)
+        base = self.spec.link("base").geoms[0]
+        for who, rgba in IN_CHARGE_COLOURS.items():
+            path = f"robot/base/in_charge_{who}"
+            self._add_geom(path, base, _rpy_matrix(base.rpy),
+                           {"color": _rgba_to_hex(rgba), "opacity": 1.0}, g)
+        root["target"]["shape"].set_object(
+            g.Sphere(self.cfg.target_radius),
+            g.MeshPhongMaterial(color=0xE03030, opacity=0.6, transparent=True))
+        self._arrow_object("arrows/vx", 0x2060FF, g)
+        self._arrow_object("arrows/wz", 0x9040E0, g)
+        for name in self.spec.arm_links:
+            self._arrow_object(f"arrows/contact_{name}", 0xFF2020, g)
+        self.show_in_charge("wbc")
+        self.vis["/Cameras/default/rotated/<object>"].set_property(
+            "position", list(self.cfg.camera_position))
+
+    def _add_geom(self, path: str, geom, R: np.ndarray, colour: dict, g) -> None:
+        mat = g.MeshPhongMaterial(color=colour["color"], opacity=colour["opacity"],
+                                  transparent=colour["opacity"] < 1.0)
+        node = self.vis[path]
+        to_z = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # meshcat y axis -> geom z
+        if geom.kind == "box":
+            node.set_transform(_transform(R, geom.pos))
+            node["shape"].set_object(g.Box([2 * s for s in geom.size]), mat)
+        elif geom.kind == "cylinder":
+            node.set_transform(_transform(R @ to_z, geom.pos))
+            node["shape"].set_object(g.Cylinder(2 * geom.size[1], geom.size[0]), mat)
+        elif geom.kind == "capsule":
+            r, h = geom.size
+            node.set_transform(_transform(R @ to_z, geom.pos))
+            node["shape"].set_object(g.Cylinder(2 * h, r), mat)
+            for end, sign in (("cap_a", 1.0), ("cap_b", -1.0)):
+                node[end].set_transform(_transform(p=(0.0, sign * h, 0.0)))
+                node[end]["shape"].set_object(g.Sphere(r), mat)
+        else:
+            raise ValueError(f"the viewer cannot draw geom kind {geom.kind!r} ({geom.name})")
+
+    def _arrow_object(self, path: str, colour: int, g) -> None:
+        """A unit arrow along +y from the origin: shaft 0..0.85, head 0.85..1 (scaled per frame)."""
+        mat = g.MeshPhongMaterial(color=colour)
+        r = self.cfg.arrow_radius
+        node = self.vis[path]
+        node["shaft"].set_transform(_transform(p=(0.0, 0.425, 0.0)))
+        node["shaft"]["shape"].set_object(g.Cylinder(0.85, r), mat)
+        node["head"].set_transform(_transform(p=(0.0, 0.925, 0.0)))
+        node["head"]["shape"].set_object(g.Cylinder(0.15, radiusTop=0.0, radiusBottom=2.5 * r), mat)
+
+    # ---- per frame ---------------------------------------------------------------------------
+    def _pose(self, path: str, R: np.ndarray, p, scale=(1.0, 1.0, 1.0)) -> None:
+        p = np.asarray(p, float)
+        key = (tuple(np.round(R, 6).ravel()), tuple(np.round(p, 6)), tuple(np.round(scale, 6)))
+        if self._sent.get(path) != key:
+            self._sent[path] = key
+            self.vis[path].set_transform(_transform(R, p, scale))
+        if self.animation is not None:
+            with self.animation.at_frame(self.vis, self.frame) as f:
+                node = f[path]
+                node.set_property("position", "vector3", [float(x) for x in p])
+                node.set_property("quaternion", "quaternion", _quat_xyzw(R))
+                node.set_property("scale", "vector3", [float(s) for s in scale])
+
+    def _visible(self, path: str, visible: bool) -> None:
+        if self._sent.get(path + "#visible") != visible:
+            self._sent[path + "#visible"] = visible
+            self.vis[path].set_property("visible", bool(visible))
+        if self.animation is not None:
+            with self.animation.at_frame(self.vis, self.frame) as f:
+                f[path].set_property("visible", "boolean", bool(visible))
+
+    def _arrow(self, path: str, origin, vector, min_length: float = 1e-3) -> None:
+        vector = np.asarray(vector, float)
+        length = float(np.linalg.norm(vector))
+        visible = length >= min_length
+        self._visible(path, visible)
+        if visible:
+            self._pose(path, _rotation_y_to(vector), origin, (1.0, length, 1.0))
+
+    def show_in_charge(self, who: str) -> None:
+        """Colour the base by the controller in charge ("policy" or "wbc")."""
+        if who not in IN_CHARGE_COLOURS:
+            raise ValueError(f"unknown controller {who!r}; one of {sorted(IN_CHARGE_COLOURS)}")
+        for name in IN_CHARGE_COLOURS:
+            self._visible(f"robot/base/in_charge_{name}", name == who)
+
+    def update(self, qpos: np.ndarray, commands: np.ndarray, in_charge: str,
+               arm_contact_force: np.ndarray | None = None) -> None:
+        """Draw one frame of the chosen world.
+
+        qpos [nq]: MuJoCo qpos of the world; commands [8]: vx, wz, gripper target (arm frame),
+        rotvec; in_charge: "policy" or "wbc"; arm_contact_force [n_arm_links, 3] N, world frame.
+        """
+        poses = self.poses(qpos)
+        for name, T in poses.items():
+            self._pose(f"robot/{name}", T[:3, :3], T[:3, 3])
+        self.show_in_charge(in_charge)
+        base_p, base_R = poses["base"][:3, 3], poses["base"][:3, :3]
+        yaw = float(np.arctan2(base_R[1, 0], base_R[0, 0]))
+        target = arm_frame_to_world(np.asarray(commands[2:5], float)[None], base_p[None],
+                                    np.array([yaw]), self.mount)[0]
+        self._pose("target", np.eye(3), target)
+        heading = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        top = base_p + np.array([0.0, 0.0, 0.12])
+        s = self.cfg.velocity_arrow_scale
+        self._arrow("arrows/vx", top, s * float(commands[0]) * heading)
+        self._arrow("arrows/wz", top, s * float(commands[1]) * np.array([0.0, 0.0, 1.0]))
+        if arm_contact_force is not None:
+            for name, f in zip(self.spec.arm_links, np.asarray(arm_contact_force, float)):
+                mag = float(np.linalg.norm(f))
+                vec = f / max(mag, 1e-9) * min(self.cfg.force_arrow_max,
+                                               self.cfg.force_arrow_scale * mag)
+                if mag < self.cfg.force_visible_min:
+                    vec = np.zeros(3)
+                self._arrow(f"arrows/contact_{name}", self.poses.position(name), vec)
+        if self.animation is not None:
+            self.frame += 1
+
+    # ---- recording ---------------------------------------------------------------------------
+    def start_recording(self) -> None:
+        from meshcat.animation import Animation
+
+        self.animation = Animation(default_framerate=self.cfg.fps)
+        self.frame = 0
+
+    def save_html(self, path: str | Path, repetitions: int = 1) -> Path:
+        """Set the recorded animation and write the self-contained HTML replay."""
+        if self.animation is None:
+            raise RuntimeError("nothing recorded: call start_recording() before the run")
+        self.vis.set_animation(self.animation, play=True, repetitions=repetitions)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.vis.static_html(), encoding="utf-8")
+        return path
