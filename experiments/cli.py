@@ -94,14 +94,22 @@ def eval_cmd(
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint (policy, hybrid)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
     csv_out: Path = typer.Option(None, "--csv", help="also write per-episode rows here"),
+    disturbance: str = typer.Option("nominal", "--disturbance", "-d",
+                                    help="robustness case from sim.disturbances"),
 ):
     """Run the paper's simulation test for one controller and print its figures."""
     from experiments.evaluate import evaluate, format_summary
+    from sim.disturbances import DISTURBANCE_CASES
+
+    if disturbance not in DISTURBANCE_CASES:
+        raise typer.BadParameter(f"unknown case {disturbance!r}; choose from "
+                                 f"{', '.join(DISTURBANCE_CASES)}", param_hint="--disturbance")
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
     summary, episodes = evaluate(controller.value, repetitions, steps, seed, checkpoint,
-                                 progress=not as_json)
+                                 progress=not as_json,
+                                 disturbance=DISTURBANCE_CASES[disturbance])
     if csv_out is not None:
         from experiments.tables import write_csv
 

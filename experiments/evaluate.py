@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from sim import SimConfig, make_world
+from sim.disturbances import NOMINAL, Disturbance
 from sim.metrics import MetricsConfig, per_episode, summarize
 from sim.protocol import ProtocolConfig, run_protocol
 
@@ -31,19 +32,16 @@ def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
 
 def evaluate(controller: str = "wbc", repetitions: int = 4, steps: int = 500, seed: int = 0,
              checkpoint: Path | None = None, progress: bool = True, n_threads: int | None = None,
-             protocol: ProtocolConfig | None = None, world_setup=None) -> tuple[dict, dict]:
-    """(summary figures, per-episode columns) of the protocol run for the named controller.
-
-    world_setup: optional callable applied to the world after it is built (disturbance cases).
-    """
+             protocol: ProtocolConfig | None = None,
+             disturbance: Disturbance = NOMINAL) -> tuple[dict, dict]:
+    """(summary figures, per-episode columns) of the protocol run for the named controller."""
     cfg = replace(protocol or ProtocolConfig(), repetitions=repetitions, steps=steps, seed=seed)
     with make_world(SimConfig(n_envs=cfg.n_envs, seed=seed, n_threads=n_threads)) as world:
-        if world_setup is not None:
-            world_setup(world)
         ctrl = build_controller(controller, world.n_envs, checkpoint)
-        trace = run_protocol(world, ctrl, cfg, progress=progress)
+        trace = run_protocol(world, ctrl, cfg, progress=progress, disturbance=disturbance)
     metrics = MetricsConfig()
-    summary = {"controller": controller, **summarize(trace, cfg=metrics)}
+    summary = {"controller": controller, "disturbance": disturbance.name,
+               **summarize(trace, cfg=metrics)}
     return summary, per_episode(trace, cfg=metrics)
 
 

@@ -126,6 +126,15 @@ class MujocoWorld(BatchedWorld):
         return ids
 
     @property
+    def state_index(self) -> StateIndex:
+        return self._index
+
+    @property
+    def total_mass(self) -> float:
+        """Nominal robot mass [kg] (before payloads or mass randomisation)."""
+        return float(self.model.body_mass.sum())
+
+    @property
     def qpos(self) -> np.ndarray:
         return self._state[:, self._qpos_slice]
 

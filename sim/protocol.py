@@ -16,6 +16,7 @@ from typing import Protocol
 import numpy as np
 from tqdm import tqdm
 
+from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
 from .world import BatchedWorld, WorldState
 
@@ -85,7 +86,8 @@ class Trace:
 
 
 def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfig | None = None,
-                 progress: bool = False, rotvec_target: np.ndarray | None = None) -> Trace:
+                 progress: bool = False, rotvec_target: np.ndarray | None = None,
+                 disturbance: Disturbance = NOMINAL) -> Trace:
     cfg = cfg or ProtocolConfig()
     B = world.n_envs
     if B != cfg.n_envs:
@@ -100,8 +102,11 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
         rotvec_target = _nominal_rotvec(world)
     commands = np.concatenate([vel, p_target, np.broadcast_to(rotvec_target, (B, 3))], axis=1)
     world.set_commands(commands)
+    disturbance.setup(world)
     obs = world.reset()
     controller.reset(np.arange(B), world.state())
+    perceive = Perception(disturbance)
+    push_rng = np.random.default_rng(cfg.seed + 7)
     retarget_every = max(1, int(round(cfg.retarget_period / world.control_dt)))
     rec: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__ if k not in
                             ("case", "control_dt", "controller_stats", "control_time")}
@@ -114,8 +119,10 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
         commands = commands.copy()
         commands[:, 2:5] = p_target
         world.set_commands(commands)
-        obs = world.observe()
-        state = world.state()
+        disturbance.before_step(t, world, push_rng)
+        obs, state = world.observe(), world.state()
+        if disturbance.perturbs_perception:
+            obs, state = perceive(obs, state, world, push_rng)
         t0 = time.perf_counter()
         action = controller.act(obs, state, commands)
         times.append(time.perf_counter() - t0)
