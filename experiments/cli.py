@@ -117,5 +117,31 @@ def eval_cmd(
     typer.echo(json.dumps(summary) if as_json else format_summary(summary))
 
 
+@app.command()
+def teleop(
+    mode: ControllerName = typer.Option(ControllerName.hybrid, "--mode", help="controller"),
+    host: str = typer.Option("127.0.0.1", "--host", help="address the control page listens on"),
+    port: int = typer.Option(8765, "--port", min=0, max=65535, help="page port (0: any free)"),
+    script: Path = typer.Option(None, "--script", help="replay timed commands (JSON lines/CSV)"),
+    record: Path = typer.Option(None, "--record", help="write a self-contained HTML replay here"),
+    seconds: float = typer.Option(None, "--seconds", min=0.02, help="stop after this sim time"),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint"),
+):
+    """Drive the robot from a browser page (keyboard, sliders, gamepad), in real time at 50 Hz."""
+    from hybrid.script import ScriptError, load_script
+    from hybrid.teleop import TeleopConfig, run_teleop
+
+    events = None
+    if script is not None:
+        try:
+            events = load_script(script)
+        except ScriptError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--script") from None
+    cfg = TeleopConfig(mode=mode.value, host=host, port=port, seconds=seconds,
+                       checkpoint=checkpoint)
+    summary = run_teleop(cfg, events, record, echo=typer.echo)
+    typer.echo(json.dumps(summary))
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()

@@ -1,0 +1,440 @@
+"""`wlm teleop`: drive one simulated robot from a browser page, in real time at 50 Hz.
+
+Pieces:
+- `TeleopSession`: the simulation side, independent of any server: one MuJoCo world, the
+  controller of the chosen mode (policy, wbc, hybrid), the current command, the watchdog, the
+  script player, the viewer. `handle(text)` takes one page message (hybrid.commands) and returns
+  the reply (an error for a rejected message, None otherwise); `step()` advances one control
+  period; `snapshot()` is the readout (commands, mode, who is in charge, monitor states).
+- `TeleopServer`: tornado on 127.0.0.1 (by default): `/` the control page
+  (hybrid/static/teleop.html, which embeds the meshcat viewer in an iframe), `/ws` its
+  websocket, `/state.json` the readout; a real-time loop on the same IOLoop steps the session at
+  the control rate, so messages and steps never race.
+- `run_teleop`: starts the loopback meshcat server, the session and the server, prints one URL.
+
+Safety: every message is parsed strictly (malformed, unknown or far out-of-range ones are
+rejected, replied to and logged; the loop never sees an exception from a message); commands are
+clamped to the trained ranges; if no valid message (the page sends a heartbeat every 0.25 s)
+arrives for `input_timeout` seconds the robot brings itself to a safe stop: vx and wz ramp to zero,
+the gripper target and orientation go back to nominal. A running script counts as the input.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from sim.config import ResetConfig, SimConfig
+from sim.falls import FallCriteria
+from sim.mujoco_world import MujocoWorld
+
+from .commands import MODES, CommandLimits, MessageError, TeleopCommand, parse_message
+from .controllers import PolicyUnavailable, load_policy, make_wbc
+from .monitors import MonitorInput, build_monitors
+from .script import ScriptEvent, ScriptPlayer
+from .signals import from_world_signals
+from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
+
+log = logging.getLogger("hybrid.teleop")
+STATIC_DIR = Path(__file__).parent / "static"
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    mode: str = "hybrid"
+    host: str = "127.0.0.1"
+    port: int = 8765  # 0: any free port
+    seconds: float | None = None  # [s] sim time limit (None: until interrupted)
+    input_timeout: float = 1.0  # [s] no valid message this long: safe stop
+    stop_decel: float = 1.5  # [m/s^2] and [rad/s^2]: how fast the safe stop ramps vx, wz down
+    readout_every: int = 5  # control steps between readouts to the page (10 Hz)
+    seed: int = 0
+    checkpoint: Path | None = None
+    limits: CommandLimits = field(default_factory=CommandLimits)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; one of {', '.join(MODES)}")
+
+
+class TeleopSession:
+    """One world, the controller of the current mode, the command and its watchdog."""
+
+    def __init__(self, cfg: TeleopConfig | None = None, script: list[ScriptEvent] | None = None,
+                 viewer_factory: Callable[[MujocoWorld], object] | None = None,
+                 clock: Callable[[], float] = time.monotonic, echo: Callable[[str], None] = print):
+        self.cfg = cfg or TeleopConfig()
+        self.clock, self.echo = clock, echo
+        self.world = MujocoWorld(SimConfig(n_envs=1, n_threads=1, seed=self.cfg.seed,
+                                           reset=ResetConfig(yaw_range=0.0)))
+        self.dt = self.world.control_dt
+        nominal = self.world.nominal_commands()
+        self.nominal_rotvec = nominal[5:8].copy()
+        lo, hi = self.cfg.limits.target_range()
+        self.nominal = TeleopCommand(target=tuple(float(x) for x in np.clip(nominal[2:5], lo, hi)))
+        self.command = self.nominal
+        self.script = ScriptPlayer(script) if script else None
+        self.viewer = viewer_factory(self.world) if viewer_factory is not None else None
+        self.falls = FallCriteria()
+        self.monitors = build_monitors(1)
+        self.blender = BumplessBlender(1, self.cfg.supervisor.max_torque_step,
+                                       self.cfg.supervisor.max_arm_step)
+        self._controllers: dict[str, object] = {}
+        self.notes: dict[str, str] = {}
+        self.policy_real = False
+        self.steps, self.t = 0, 0.0
+        self.last_input = -np.inf
+        self.stopped_reason = "waiting for the page"
+        self.rejected = 0
+        self.errors: deque[str] = deque(maxlen=50)
+        self.fallen = False
+        self.last_action = np.zeros(12)
+        self.applied_commands = self.command.vector(self.nominal_rotvec)
+        self.mode = ""
+        self.set_mode(self.cfg.mode)
+        self.reset()
+
+    # ---- controllers -------------------------------------------------------------------------
+    def _policy(self):
+        try:
+            policy = load_policy(1, self.cfg.checkpoint)
+            self.policy_real = True
+            return policy
+        except PolicyUnavailable as exc:
+            self.policy_real = False
+            return exc
+
+    def _build(self, mode: str):
+        if mode == "wbc":
+            return make_wbc(1)
+        policy = self._policy()
+        if mode == "policy":
+            if isinstance(policy, PolicyUnavailable):
+                self.notes["policy"] = f"{policy}; mode 'policy' runs the WBC instead"
+                self.echo(f"note: {self.notes['policy']}")
+                return make_wbc(1)
+            return policy
+        primary = policy
+        if isinstance(policy, PolicyUnavailable):
+            self.notes["hybrid"] = f"{policy}; mode 'hybrid' supervises a WBC stand-in primary"
+            self.echo(f"note: {self.notes['hybrid']}")
+            primary = make_wbc(1)
+        critic = getattr(primary, "predicted_costs", None)
+        return Supervisor(primary, make_wbc(1), build_monitors(1, critic=critic),
+                          self.cfg.supervisor, n_envs=1,
+                          signals=lambda state: from_world_signals(self.world.signals()))
+
+    def controller(self, mode: str | None = None):
+        mode = mode or self.mode
+        if mode not in self._controllers:
+            self._controllers[mode] = self._build(mode)
+        return self._controllers[mode]
+
+    def set_mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise MessageError(f"unknown mode {mode!r}; one of {', '.join(MODES)}")
+        if mode == self.mode:
+            return
+        ctrl = self.controller(mode)
+        if self.mode:  # a switch while running: start warm on the current state, bumpless
+            ctrl.reset(np.array([0]), self.world.state())
+            self.blender.switch(np.array([0]), self._act(ctrl))
+        self.mode = mode
+        log.info("mode %s", mode)
+
+    def in_charge(self) -> str:
+        """"policy" or "wbc": who computes the action now (a WBC stand-in counts as wbc)."""
+        ctrl = self.controller()
+        if self.mode == "hybrid":
+            on_primary = bool(ctrl.active[0] == PRIMARY)
+            return "policy" if (on_primary and self.policy_real) else "wbc"
+        return "policy" if (self.mode == "policy" and self.policy_real) else "wbc"
+
+    def in_charge_colour_key(self) -> str:
+        """Viewer colour: the primary (policy slot) is green even when a stand-in fills it."""
+        if self.mode == "hybrid":
+            return "policy" if self.controller().active[0] == PRIMARY else "wbc"
+        return self.in_charge()
+
+    # ---- lifecycle -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.world.reset()
+        state = self.world.state()
+        for ctrl in self._controllers.values():
+            ctrl.reset(np.array([0]), state)
+        for m in self.monitors:
+            m.reset(np.array([0]))
+        self.blender.reset(np.array([0]))
+        self.command = replace(self.nominal, gripper=self.command.gripper)
+        self.fallen = False
+        log.info("reset")
+
+    @property
+    def finished(self) -> bool:
+        return self.cfg.seconds is not None and self.t >= self.cfg.seconds - 1e-9
+
+    # ---- input ---------------------------------------------------------------------------------
+    def handle(self, raw) -> dict | None:
+        """Apply one page message; the reply for the page (an error dict) or None."""
+        try:
+            msg = parse_message(raw, self.cfg.limits)
+            if msg.type == "mode":
+                self.set_mode(msg.fields["mode"])
+            elif msg.type == "reset":
+                self.reset()
+            elif msg.type == "command":
+                self.command = replace(self.command, **msg.fields)
+        except MessageError as exc:
+            return self._reject(raw, str(exc))
+        except Exception as exc:  # never let a message take the loop down
+            log.exception("error while applying a message")
+            return self._reject(raw, f"internal error: {type(exc).__name__}: {exc}")
+        self.last_input = self.clock()
+        return None
+
+    def _reject(self, raw, reason: str) -> dict:
+        self.rejected += 1
+        shown = raw if isinstance(raw, str) else repr(raw)
+        shown = shown if len(shown) <= 200 else shown[:200] + "..."
+        self.errors.append(reason)
+        log.warning("rejected message %r: %s", shown, reason)
+        return {"type": "error", "error": reason, "received": shown}
+
+    def _apply_script(self) -> None:
+        for ev in self.script.due(self.t):
+            if ev.reset:
+                self.reset()
+            if ev.mode is not None:
+                self.set_mode(ev.mode)
+            self.command = replace(self.command, **ev.fields)
+
+    def _watchdog(self) -> None:
+        if self.script is not None and not self.script.done:
+            self.stopped_reason = ""
+            return
+        if self.script is not None:
+            return  # a finished script holds its last command
+        if self.clock() - self.last_input <= self.cfg.input_timeout:
+            self.stopped_reason = ""
+            return
+        if not self.stopped_reason:
+            self.stopped_reason = f"no input for {self.cfg.input_timeout:g} s: safe stop"
+            log.warning(self.stopped_reason)
+        dv = self.cfg.stop_decel * self.dt
+        c = self.command
+        self.command = replace(c, vx=float(np.sign(c.vx) * max(abs(c.vx) - dv, 0.0)),
+                               wz=float(np.sign(c.wz) * max(abs(c.wz) - dv, 0.0)),
+                               target=self.nominal.target, grip_yaw=0.0)
+
+    # ---- stepping ------------------------------------------------------------------------------
+    def _act(self, ctrl) -> np.ndarray:
+        return np.asarray(ctrl.act(self.world.observe(), self.world.state(),
+                                   self.applied_commands[None]), dtype=float)
+
+    def step(self) -> None:
+        """One control period: input, controller, physics, monitors, viewer."""
+        if self.script is not None:
+            self._apply_script()
+        self._watchdog()
+        self.applied_commands = self.command.vector(self.nominal_rotvec)
+        self.world.set_commands(self.applied_commands[None])
+        self.world.set_gripper(np.array([self.command.gripper]))
+        raw = self._act(self.controller())
+        action = self.blender(raw)
+        if not np.isfinite(action).all():  # only a broken controller gets here
+            log.error("non-finite action from mode %s; holding the last action", self.mode)
+            action = self.last_action[None]
+        self.world.step(action)
+        self.last_action = action[0].copy()
+        sig = self.world.signals()
+        self.fallen = self.fallen or bool(self.falls.fallen(sig)[0])
+        if self.mode != "hybrid":
+            inp = MonitorInput(self.world.observe(), self.world.state(), from_world_signals(sig),
+                               action)
+            self._monitor_results = [m.check(inp) for m in self.monitors]
+        if self.viewer is not None:
+            self.viewer.update(self.world.state().qpos[0], self.applied_commands,
+                               self.in_charge_colour_key(), sig.arm_contact_force[0])
+        self.steps += 1
+        self.t += self.dt
+
+    def monitor_states(self) -> dict:
+        if self.mode == "hybrid":
+            return self.controller().monitor_states(0)
+        return {r.name: {"tripped": bool(r.tripped[0]), "clear": bool(r.clear[0]),
+                         "value": float(r.value[0]) if np.isfinite(r.value[0]) else None}
+                for r in getattr(self, "_monitor_results", [])}
+
+    def snapshot(self) -> dict:
+        """The readout: commands, mode, controller in charge, monitors, robot state."""
+        sig = self.world.signals()
+        out = {
+            "type": "state", "step": self.steps, "t": round(self.t, 4), "mode": self.mode,
+            "in_charge": self.in_charge(), "command": self.command.as_dict(),
+            "applied_commands": [float(x) for x in self.applied_commands],
+            "base_pos": [float(x) for x in sig.base_pos_world[0]],
+            "fallen": self.fallen, "safe_stop": self.stopped_reason, "rejected": self.rejected,
+            "monitors": self.monitor_states(), "notes": list(self.notes.values()),
+            "script": None if self.script is None else {"done": self.script.done,
+                                                         "duration": self.script.duration},
+        }
+        if self.mode == "hybrid":
+            st = self.controller().stats()
+            out["switches"] = {"to_fallback": st["switches_to_fallback"],
+                               "to_primary": st["switches_to_primary"],
+                               "last": st["events"][-1] if st["events"] else None}
+        return out
+
+    def hello(self, meshcat_url: str | None) -> dict:
+        return {"type": "hello", "meshcat_url": meshcat_url, "modes": list(MODES),
+                "limits": self.cfg.limits.as_dict(), "nominal": self.nominal.as_dict(),
+                "state": self.snapshot()}
+
+
+class TeleopServer:
+    """tornado app: the page, its websocket and the readout; steps the session in real time."""
+
+    def __init__(self, session: TeleopSession, meshcat_url: str | None = None):
+        self.session, self.meshcat_url = session, meshcat_url
+        self.clients: set = set()
+        self.overruns = 0
+        self.port: int | None = None
+        self._loop = None
+        self._stopped = False
+
+    def make_app(self):
+        import tornado.web
+        import tornado.websocket
+
+        server = self
+
+        class PageHandler(tornado.web.RequestHandler):
+            def get(self):
+                self.set_header("Cache-Control", "no-store")
+                self.set_header("Content-Type", "text/html; charset=utf-8")
+                self.write((STATIC_DIR / "teleop.html").read_bytes())
+
+        class StateHandler(tornado.web.RequestHandler):
+            def get(self):
+                self.set_header("Content-Type", "application/json")
+                self.set_header("Cache-Control", "no-store")
+                self.write(json.dumps(server.session.snapshot()))
+
+        class SocketHandler(tornado.websocket.WebSocketHandler):
+            def open(self):
+                server.clients.add(self)
+                self.write_message(json.dumps(server.session.hello(server.meshcat_url)))
+
+            def on_message(self, message):
+                reply = server.session.handle(message)
+                if reply is not None:
+                    self.write_message(json.dumps(reply))
+
+            def on_close(self):
+                server.clients.discard(self)
+
+        return tornado.web.Application([
+            (r"/", PageHandler),
+            (r"/state.json", StateHandler),
+            (r"/ws", SocketHandler),
+            (r"/static/(.*)", tornado.web.StaticFileHandler, {"path": str(STATIC_DIR)}),
+        ], websocket_max_message_size=64 * 1024)
+
+    def listen(self, host: str, port: int) -> int:
+        import tornado.httpserver
+        import tornado.netutil
+
+        sockets = tornado.netutil.bind_sockets(port, address=host)
+        http = tornado.httpserver.HTTPServer(self.make_app())
+        http.add_sockets(sockets)
+        self.port = sockets[0].getsockname()[1]
+        return self.port
+
+    def _broadcast(self, payload: dict) -> None:
+        text = json.dumps(payload)
+        for client in list(self.clients):
+            try:
+                client.write_message(text)
+            except Exception:  # a closing socket
+                self.clients.discard(client)
+
+    def _tick(self) -> None:
+        s = self.session
+        try:
+            s.step()
+        except Exception:  # keep the loop alive: log, reset the world, go on
+            log.exception("simulation step failed; resetting the world")
+            s.reset()
+        if s.steps % self.session.cfg.readout_every == 0:
+            self._broadcast(s.snapshot())
+        if s.finished:
+            self.stop()
+            return
+        self._deadline += s.dt
+        now = self._loop.time()
+        if now > self._deadline + s.dt:  # more than one period late: count it, do not catch up
+            self.overruns += 1
+            self._deadline = now
+        self._loop.call_at(self._deadline, self._tick)
+
+    def run(self) -> None:
+        """Step in real time until the session finishes or stop() is called."""
+        import tornado.ioloop
+
+        self._loop = tornado.ioloop.IOLoop.current()
+        self._deadline = self._loop.time()
+        self._loop.add_callback(self._tick)
+        self._loop.start()
+
+    def stop(self) -> None:
+        if self._loop is not None and not self._stopped:
+            self._stopped = True
+            self._loop.add_callback(self._loop.stop)
+
+
+def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
+               record: Path | None = None, echo: Callable[[str], None] = print) -> dict:
+    """Run the meshcat server, the session and the page server until done; returns a summary."""
+    from .meshcat_server import LOOPBACK, start_meshcat
+    from .viewer import RobotViewer
+
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    if cfg.host != LOOPBACK:
+        echo(f"warning: the page is served on {cfg.host}, not only on {LOOPBACK}; "
+             "the meshcat viewer stays on 127.0.0.1")
+    meshcat = start_meshcat()
+    viewer = None
+    try:
+        def make_viewer(world):
+            nonlocal viewer
+            viewer = RobotViewer(meshcat.vis, world.model)
+            if record is not None:
+                viewer.start_recording()
+            return viewer
+
+        session = TeleopSession(cfg, script, make_viewer, echo=echo)
+        server = TeleopServer(session, meshcat.web_url)
+        port = server.listen(cfg.host, cfg.port)
+        echo(f"http://{cfg.host}:{port}/")
+        try:
+            server.run()
+        except KeyboardInterrupt:
+            pass
+        summary = {"steps": session.steps, "t": session.t, "rejected": session.rejected,
+                   "overruns": server.overruns, "fallen": session.fallen}
+        if record is not None and viewer is not None:
+            path = viewer.save_html(record)
+            summary["record"] = str(path)
+            echo(f"recorded {viewer.frame} frames to {path}")
+        return summary
+    finally:
+        meshcat.close()
