@@ -1,0 +1,125 @@
+"""Controllers side by side on the paper's simulation test, optionally under disturbances.
+
+Config (TOML, see experiments/configs/):
+
+    kind = "comparison"            # or "robustness": the same, over several disturbances
+    repetitions = 2024             # worlds per velocity case (the paper's count)
+    steps = 500
+    seed = 0
+    disturbances = ["nominal"]     # names from sim.disturbances.DISTURBANCE_CASES
+    [[controllers]]
+    label = "WBC"
+    controller = "wbc"             # wbc | policy | hybrid
+    checkpoint = ""                # policy / hybrid: path to a checkpoint ("" = shipped policy)
+
+Each (controller, disturbance) pair is one cell of the run folder: per-episode CSV, summary JSON
+and a trace sample (one world per velocity case) for the plots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from learning.rewards import COST_NAMES, arm_centroid_distance_cost, arm_contact_force_cost, arm_joint_limit_cost
+from robot_description import DEFAULT_SPEC
+from sim import SimConfig, make_world
+from sim.disturbances import disturbance as disturbance_case
+from sim.layout import OBS_SLICES
+from sim.metrics import per_episode, summarize
+from sim.protocol import ProtocolConfig, Trace, run_protocol
+
+from .evaluate import build_controller
+from .run_folder import RunFolder
+from .tables import markdown_table, write_csv
+
+TRACKING_COLUMNS = ["controller", "disturbance", "episodes", "falls_pct", "vx_rmse", "wz_rmse",
+                    "gripper_err_median_m", "gripper_err_p95_m", "gripper_rot_err_median_rad",
+                    "converge_time_median_s", "energy_per_step", "control_time_median_ms",
+                    "control_time_p99_ms"]
+CONSTRAINT_COLUMNS = ["controller", "disturbance", *(f"cost_{c}" for c in COST_NAMES),
+                      *(f"limit_exceed_{j}_rad" for j in DEFAULT_SPEC.arm_joints)]
+
+
+def constraint_costs(trace: Trace) -> dict[str, np.ndarray]:
+    """[T, B] per-step constraint costs of a trace (learning.rewards' definitions)."""
+    lo, hi = (np.array(x) for x in DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints))
+    arm_q = trace.obs[..., OBS_SLICES["arm_q"]]
+    return {"arm_joint_limit": arm_joint_limit_cost(arm_q, lo, hi),
+            "arm_centroid_distance": arm_centroid_distance_cost(trace.arm_com_world, trace.base_com_world),
+            "arm_contact_force": arm_contact_force_cost(trace.arm_contact_force)}
+
+
+def _trace_sample(trace: Trace) -> dict[str, np.ndarray]:
+    """One world per velocity case, for tracking plots."""
+    idx = np.array([np.flatnonzero(trace.case == c)[0] for c in np.unique(trace.case)])
+    s = OBS_SLICES
+    return {"case": trace.case[idx], "dt": np.array(trace.control_dt),
+            "vx": trace.base_vel_yaw[:, idx, 0], "wz": trace.yaw_rate[:, idx],
+            "cmd": trace.commands[:, idx], "fallen": trace.fallen[:, idx],
+            "gripper": trace.obs[:, idx][..., s["gripper_pos_arm"]],
+            "target": trace.obs[:, idx][..., s["cmd_gripper_pos_arm"]]}
+
+
+def run_cell(folder: RunFolder, label: str, spec: dict, case: str, cfg: ProtocolConfig,
+             progress: bool) -> dict:
+    name = f"{label}__{case}"
+    if folder.cell_done(name):
+        return folder.cell_summary(name)
+    ckpt = spec.get("checkpoint") or None
+    ckpt = Path(ckpt) if ckpt else None
+    dist = disturbance_case(case)
+    with make_world(SimConfig(n_envs=cfg.n_envs, seed=cfg.seed)) as world:
+        controller = build_controller(spec["controller"], world.n_envs, ckpt)
+        trace = run_protocol(world, controller, cfg, progress=progress, disturbance=dist)
+    summary = {"controller": label, "disturbance": case, **summarize(trace)}
+    episodes = per_episode(trace)
+    costs = constraint_costs(trace)
+    alive = ~trace.fallen
+    for cname, values in costs.items():
+        summary[f"cost_{cname}"] = float(values[alive].mean()) if alive.any() else float("nan")
+        episodes[f"cost_{cname}"] = np.where(alive, values, 0).sum(0) / np.maximum(alive.sum(0), 1)
+    write_csv(folder.cell_path(name, ".csv"), episodes)
+    tmp = folder.cell_path(name, ".tmp.npz")
+    np.savez_compressed(tmp, **_trace_sample(trace))
+    tmp.replace(folder.cell_path(name, ".npz"))
+    folder.finish_cell(name, summary)
+    return summary
+
+
+def run(config: dict, out: Path, repetitions: int | None = None, steps: int | None = None,
+        progress: bool = True, echo=print) -> Path:
+    cfg = ProtocolConfig(repetitions=int(repetitions or config.get("repetitions", 2024)),
+                         steps=int(steps or config.get("steps", 500)),
+                         seed=int(config.get("seed", 0)))
+    effective = {**config, "repetitions": cfg.repetitions, "steps": cfg.steps}
+    folder = RunFolder.open(out, effective)
+    cases = list(config.get("disturbances", ["nominal"]))
+    for case in cases:
+        disturbance_case(case)  # unknown names fail before any work
+    controllers = config.get("controllers") or []
+    if not controllers:
+        raise ValueError("the experiment config lists no [[controllers]]")
+    cells = [(c, case) for c in controllers for case in cases]
+    rows = []
+    for spec, case in tqdm(cells, desc="cells", unit="cell", disable=not progress):
+        rows.append(run_cell(folder, spec["label"], spec, case, replace(cfg), progress=False))
+    write_summary(folder, rows)
+    from .plots import comparison_plots
+
+    for path in comparison_plots(folder, [(c["label"], case) for c, case in cells]):
+        echo(f"plot: {path}")
+    echo(f"results in {folder.path}")
+    return folder.path
+
+
+def write_summary(folder: RunFolder, rows: list[dict]) -> None:
+    folder.write("summary.md", "Tracking (per-step figures after a 1 s start-up, before any fall)\n\n"
+                 + markdown_table(rows, TRACKING_COLUMNS) + "\n\nConstraints (mean per step; "
+                 "limit exceedance in rad)\n\n" + markdown_table(rows, CONSTRAINT_COLUMNS) + "\n")
+    columns = list(dict.fromkeys(TRACKING_COLUMNS + CONSTRAINT_COLUMNS))
+    write_csv(folder.path / "summary.csv", {c: np.array([r.get(c, "") for r in rows], dtype=object)
+                                            for c in columns})

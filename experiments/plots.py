@@ -1,0 +1,116 @@
+"""Figures of the experiments (matplotlib, PNG): tracking traces, error distributions, curves."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .run_folder import RunFolder  # noqa: E402
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    out = {}
+    for key in rows[0] if rows else []:
+        try:
+            out[key] = np.array([float(r[key]) if r[key] not in ("True", "False") else
+                                 float(r[key] == "True") for r in rows])
+        except ValueError:
+            out[key] = np.array([r[key] for r in rows])
+    return out
+
+
+def tracking_figure(samples: dict[str, dict], title: str) -> plt.Figure:
+    """Rows: forward speed, yaw rate, gripper x/y/z error; columns: velocity cases."""
+    first = next(iter(samples.values()))
+    n_cases = len(first["case"])
+    fig, axes = plt.subplots(3, n_cases, figsize=(4.2 * n_cases, 7.5), sharex=True, squeeze=False)
+    for label, s in samples.items():
+        t = (np.arange(s["vx"].shape[0]) + 1) * float(s["dt"])
+        for c in range(n_cases):
+            axes[0, c].plot(t, s["vx"][:, c], label=label)
+            axes[1, c].plot(t, s["wz"][:, c], label=label)
+            err = np.linalg.norm(s["gripper"][:, c] - s["target"][:, c], axis=-1)
+            axes[2, c].plot(t, 100 * err, label=label)
+    for c in range(n_cases):
+        cmd = first["cmd"][:, c]
+        t = (np.arange(cmd.shape[0]) + 1) * float(first["dt"])
+        axes[0, c].plot(t, cmd[:, 0], "k--", lw=1, label="command")
+        axes[1, c].plot(t, cmd[:, 1], "k--", lw=1, label="command")
+        axes[0, c].set_title(f"vx = {cmd[0, 0]:g} m/s, wz = {cmd[0, 1]:g} rad/s")
+        axes[2, c].set_xlabel("time [s]")
+    axes[0, 0].set_ylabel("forward speed [m/s]")
+    axes[1, 0].set_ylabel("yaw rate [rad/s]")
+    axes[2, 0].set_ylabel("gripper error [cm]")
+    axes[0, -1].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def distribution_figure(columns: dict[str, dict[str, np.ndarray]], title: str) -> plt.Figure:
+    metrics = (("gripper_err_median_m", "gripper error median [m]"), ("vx_rmse", "vx RMSE [m/s]"),
+               ("wz_rmse", "wz RMSE [rad/s]"), ("energy_per_step", "sum of torque^2 per step"))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.6))
+    labels = list(columns)
+    for ax, (key, name) in zip(axes, metrics):
+        data = [columns[l][key][np.isfinite(columns[l][key])] for l in labels]
+        ax.boxplot(data, showfliers=False)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=30, ha="right", fontsize=8)
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def comparison_plots(folder: RunFolder, cells: list[tuple[str, str]]) -> list[Path]:
+    out = []
+    for case in dict.fromkeys(c for _, c in cells):
+        labels = [l for l, c in cells if c == case]
+        samples = {l: dict(np.load(folder.cell_path(f"{l}__{case}", ".npz"))) for l in labels}
+        out.append(_save(tracking_figure(samples, f"tracking ({case})"),
+                         folder.path / f"tracking_{case}.png"))
+        cols = {l: _read_csv(folder.cell_path(f"{l}__{case}", ".csv")) for l in labels}
+        out.append(_save(distribution_figure(cols, f"per-episode distributions ({case})"),
+                         folder.path / f"distributions_{case}.png"))
+    return out
+
+
+def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel: str,
+                  title: str) -> plt.Figure:
+    """Mean and min-max band over seeds of each variant's curve (x: env steps)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, runs in curves.items():
+        n = min(len(x) for x, _ in runs)
+        if n == 0:
+            continue
+        x = runs[0][0][:n]
+        ys = np.stack([y[:n] for _, y in runs])
+        ax.plot(x, ys.mean(0), label=f"{label} ({len(runs)} seeds)")
+        ax.fill_between(x, ys.min(0), ys.max(0), alpha=0.2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save_curves(curves, ylabel: str, title: str, path: Path) -> Path:
+    return _save(curves_figure(curves, ylabel, title), path)

@@ -1,0 +1,47 @@
+"""`wlm experiment report`: one Markdown page from the latest run of every experiment."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .experiment import RESULTS_DIR
+from .run_folder import atomic_write_text, hardware, package_versions
+
+
+def _section(folder: Path) -> list[str]:
+    meta = json.loads((folder / "config.json").read_text())
+    cfg = meta["config"]
+    lines = [f"## {cfg.get('name', folder.name)} ({cfg.get('kind')})", ""]
+    budget = {k: cfg[k] for k in ("repetitions", "steps", "seed", "seeds", "iterations",
+                                  "n_envs", "bc_epochs") if k in cfg}
+    lines.append("Settings: " + ", ".join(f"{k} = {v}" for k, v in budget.items()))
+    lines.append("")
+    lines.append(f"Reproduce: `wlm experiment {cfg.get('name', folder.name)}`"
+                 + (f" (config `experiments/configs/{cfg['name']}.toml`)" if "name" in cfg else ""))
+    lines.append("")
+    if (folder / "summary.md").exists():
+        lines.append((folder / "summary.md").read_text().strip())
+        lines.append("")
+    for png in sorted(folder.glob("*.png")):
+        lines.append(f"![{png.stem}]({folder.name}/{png.name})")
+        lines.append("")
+    return lines
+
+
+def build_report(results: Path = RESULTS_DIR, out: Path | None = None) -> Path:
+    folders = sorted(p for p in results.iterdir() if (p / "config.json").exists()) if results.exists() else []
+    if not folders:
+        raise FileNotFoundError(f"no experiment runs under {results}; run `wlm experiment <name>` first")
+    hw, versions = hardware(), package_versions()
+    lines = ["# Experiment report", "",
+             f"Hardware: {hw['cpu']}, {hw['cores']} cores, {hw['gpu']}.",
+             "Packages: " + ", ".join(f"{k} {v}" for k, v in versions.items()) + ".", ""]
+    notes = results / "NOTES.md"
+    if notes.exists():
+        lines += [notes.read_text().strip(), ""]
+    for folder in folders:
+        lines += _section(folder)
+    out = out or results / "REPORT.md"
+    atomic_write_text(out, "\n".join(lines) + "\n")
+    return out

@@ -1,0 +1,105 @@
+"""One folder per experiment run: its config, package versions, finished cells and outputs.
+
+A run is a set of *cells* (one controller under one condition, or one training run); each cell
+writes its files atomically and a marker last, so an interrupted experiment resumes by skipping
+the cells whose marker exists. A folder refuses to resume under a different config.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+class RunFolderError(RuntimeError):
+    pass
+
+
+def package_versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("mujoco", "pin", "placo", "proxsuite", "casadi", "torch", "numpy", "meshcat"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def hardware() -> dict[str, str]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": str(os.cpu_count()), "host": socket.gethostname(),
+            "gpu": "none (CPU only)"}
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    return value
+
+
+@dataclass
+class RunFolder:
+    path: Path
+    config: dict
+
+    @classmethod
+    def open(cls, path: Path | str, config: dict) -> "RunFolder":
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]
+        cfg_file = path / "config.json"
+        if cfg_file.exists():
+            old = json.loads(cfg_file.read_text())
+            if old.get("digest") != digest:
+                raise RunFolderError(
+                    f"{path} holds a run with another config; use another --out or delete it")
+        else:
+            atomic_write_text(cfg_file, json.dumps({"digest": digest, "config": config,
+                                                    "versions": package_versions(),
+                                                    "hardware": hardware()}, indent=2))
+        return cls(path, config)
+
+    def cell_done(self, name: str) -> bool:
+        return (self.path / "cells" / f"{name}.done").exists()
+
+    def cell_path(self, name: str, suffix: str) -> Path:
+        return self.path / "cells" / f"{name}{suffix}"
+
+    def finish_cell(self, name: str, summary: dict) -> None:
+        atomic_write_text(self.cell_path(name, ".json"), json.dumps(_jsonable(summary), indent=2))
+        atomic_write_text(self.cell_path(name, ".done"), "")
+
+    def cell_summary(self, name: str) -> dict:
+        return json.loads(self.cell_path(name, ".json").read_text())
+
+    def write(self, relative: str, text: str) -> Path:
+        target = self.path / relative
+        atomic_write_text(target, text)
+        return target
