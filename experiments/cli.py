@@ -9,13 +9,13 @@ from pathlib import Path
 
 import typer
 
-from experiments.experiment_cli import experiment_app
+from experiments.experiment_cli import experiment
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Loco-manipulation toolkit for an arm-equipped wheel-legged robot.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print their figures.")
 app.add_typer(bench_app, name="bench")
-app.add_typer(experiment_app, name="experiment")
+app.command("experiment")(experiment)
 
 
 @app.callback()

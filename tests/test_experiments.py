@@ -1,0 +1,55 @@
+"""Every experiment config runs at its tiny budget and writes sane outputs."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from experiments.cli import app
+from experiments.experiment import available
+
+runner = CliRunner()
+
+PHYSICAL_BOUNDS = {"falls_pct": (0, 100), "vx_rmse": (0, 5), "wz_rmse": (0, 5),
+                   "gripper_err_median_m": (0, 2), "energy_per_step": (0, 1e6)}
+
+
+@pytest.mark.parametrize("name", [n for n in available() if n != "ablation"])
+def test_tiny_experiment_outputs(name, tmp_path):
+    out = tmp_path / name
+    r = runner.invoke(app, ["experiment", name, "--tiny", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    meta = json.loads((out / "config.json").read_text())
+    assert "versions" in meta and "hardware" in meta
+    with open(out / "summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and {"controller", "falls_pct", "vx_rmse", "cost_arm_joint_limit"} <= set(rows[0])
+    for row in rows:
+        for key, (lo, hi) in PHYSICAL_BOUNDS.items():
+            v = float(row[key])
+            assert np.isfinite(v) and lo <= v <= hi, (key, v)
+    assert list(out.glob("tracking_*.png")) and list(out.glob("distributions_*.png"))
+    # a second run resumes: every cell is already done, nothing is recomputed
+    stamp = {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
+    r = runner.invoke(app, ["experiment", name, "--tiny", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert stamp == {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
+
+
+def test_report_gathers_runs(tmp_path):
+    runner.invoke(app, ["experiment", "comparison", "--tiny", "--out", str(tmp_path / "comparison")])
+    r = runner.invoke(app, ["experiment", "report", "--results", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "Hardware" in text and "| WBC |" in text and "tracking_nominal.png" in text
+
+
+def test_unknown_experiment_and_changed_config(tmp_path):
+    r = runner.invoke(app, ["experiment", "nope"])
+    assert r.exit_code == 2 and "available" in r.output
+    out = tmp_path / "c"
+    assert runner.invoke(app, ["experiment", "comparison", "--tiny", "--out", str(out)]).exit_code == 0
+    r = runner.invoke(app, ["experiment", "comparison", "--tiny", "--steps", "61", "--out", str(out)])
+    assert r.exit_code != 0 and "another config" in str(r.exception)
