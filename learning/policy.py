@@ -1,0 +1,148 @@
+"""A trained policy behind the `sim.protocol.Controller` interface, and the shipped policy's path.
+
+`PolicyController.load(path)` takes either a training checkpoint (`learning.checkpoint`, the
+network sizes read from its stored config) or the TorchScript export (`export_policy`, raw
+observation -> normalised action). Per step it runs the deterministic (mean) action, maps it to
+physical units with the `ActionScaling` stored beside the weights (torques [Nm], arm joint
+targets [rad]), clips torques to the motor limits and arm targets to the joint ranges, and replaces
+any row that is not finite (a NaN observation or output) by a safe action: zero wheel-leg torque
+and the arm held where it is (ready pose if even the observation is unusable). Such rows are
+counted in `stats()`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from robot_description import DEFAULT_SPEC
+from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+
+from .checkpoint import CheckpointMismatchError, DeployedPolicy, read_checkpoint
+from .config import from_dict
+from .env import ActionScaling
+from .networks import ActorCritic, NetworkConfig
+
+POLICY_DIR = Path(__file__).resolve().parent / "policies"
+
+
+def default_checkpoint() -> Path:
+    """The shipped policy (BC + AC-PPO finetune): `learning/policies/default.pt`.
+
+    Its TorchScript export lies beside it as `default.ts`; `WLM_POLICY` overrides the path.
+    """
+    env = os.environ.get("WLM_POLICY")
+    return Path(env) if env else POLICY_DIR / "default.pt"
+
+
+def is_torchscript(path: str | os.PathLike) -> bool:
+    """True for a `torch.jit.save` archive (it holds a `code/` folder), False otherwise."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return any("/code/" in n or n.startswith("code/") for n in z.namelist())
+    except zipfile.BadZipFile:
+        return False
+
+
+def model_from_checkpoint(path: str | os.PathLike, spec_hash: str | None = None
+                          ) -> tuple[ActorCritic, dict[str, Any]]:
+    """The `ActorCritic` of a checkpoint (sizes from its `configs["network"]`) and its configs."""
+    blob = read_checkpoint(path)
+    want = spec_hash if spec_hash is not None else DEFAULT_SPEC.hash()
+    problems = []
+    if blob["spec_hash"] != want:
+        problems.append(f"robot spec hash {blob['spec_hash']} (checkpoint) != {want} (now)")
+    if blob["obs_dim"] != OBS_DIM:
+        problems.append(f"obs_dim {blob['obs_dim']} (checkpoint) != {OBS_DIM} (sim.layout)")
+    if blob["action_dim"] != ACTION_DIM:
+        problems.append(f"action_dim {blob['action_dim']} (checkpoint) != {ACTION_DIM} (sim.layout)")
+    if problems:
+        raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
+    configs = blob.get("configs") or {}
+    net = NetworkConfig.from_dict(configs.get("network"))
+    model = ActorCritic(blob["obs_dim"], blob["action_dim"], blob["num_cost_heads"], net)
+    model.load_state_dict(blob["algorithm"]["model"])
+    return model.eval(), configs
+
+
+class PolicyController:
+    """Deterministic policy as a batched controller (any batch size).
+
+    policy: a module mapping raw obs [B, 46] (float32) to normalised actions [B, 12].
+    """
+
+    def __init__(self, policy: torch.nn.Module, scaling: ActionScaling | None = None,
+                 source: str = ""):
+        self.policy = policy.eval()
+        self.scaling = scaling or ActionScaling()
+        self.source = source
+        self.torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
+        lo, hi = DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints)
+        self.arm_lo, self.arm_hi = np.array(lo), np.array(hi)
+        self.ready = self.scaling.offset()[ARM_SLICE]
+        self.counters = {"nonfinite_actions": 0, "torque_clipped": 0, "steps": 0}
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, spec_hash: str | None = None) -> PolicyController:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no policy file at {path} (train one with `wlm train`, or "
+                                    "use the shipped learning/policies/default.pt)")
+        if is_torchscript(path):
+            extra = {"meta.json": ""}
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                module = torch.jit.load(str(path), _extra_files=extra, map_location="cpu")
+            meta = json.loads(extra["meta.json"] or "{}")
+            want = spec_hash if spec_hash is not None else DEFAULT_SPEC.hash()
+            problems = [f"{k} {meta.get(k)} (policy) != {v} (now)" for k, v in
+                        (("spec_hash", want), ("obs_dim", OBS_DIM), ("action_dim", ACTION_DIM))
+                        if meta.get(k) != v]
+            if problems:
+                raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
+            scaling = from_dict(ActionScaling, meta.get("action_scaling"))
+            return cls(module, scaling, str(path))
+        model, configs = model_from_checkpoint(path, spec_hash)
+        scaling = from_dict(ActionScaling, configs.get("action"))
+        return cls(DeployedPolicy(model), scaling, str(path))
+
+    # ---- Controller protocol -------------------------------------------------------------------
+    def reset(self, env_ids: np.ndarray, state: Any = None) -> None:
+        """Stateless policy: nothing to reset."""
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, state: Any = None, commands: np.ndarray | None = None
+            ) -> np.ndarray:
+        """Physical action [B, 12] for raw observations [B, 46] (sim.layout)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
+            raise ValueError(f"observation must be [B, {OBS_DIM}], got {obs.shape}")
+        obs_ok = np.isfinite(obs).all(1)
+        x = torch.from_numpy(np.where(obs_ok[:, None], obs, 0.0).astype(np.float32))
+        out = self.policy(x).double().numpy()
+        action = self.scaling.to_physical(out)
+        ok = obs_ok & np.isfinite(action).all(1)
+        if not ok.all():
+            bad = ~ok
+            self.counters["nonfinite_actions"] += int(bad.sum())
+            hold = np.where(np.isfinite(obs[:, OBS_SLICES["arm_q"]]).all(1, keepdims=True),
+                            obs[:, OBS_SLICES["arm_q"]], self.ready)
+            action[bad, TORQUE_SLICE] = 0.0
+            action[bad, ARM_SLICE] = hold[bad]
+        clipped = np.abs(action[:, TORQUE_SLICE]) > self.torque_limit
+        self.counters["torque_clipped"] += int(clipped.any(1).sum())
+        action[:, TORQUE_SLICE] = np.clip(action[:, TORQUE_SLICE], -self.torque_limit,
+                                          self.torque_limit)
+        action[:, ARM_SLICE] = np.clip(action[:, ARM_SLICE], self.arm_lo, self.arm_hi)
+        self.counters["steps"] += len(obs)
+        return action
+
+    def stats(self) -> dict[str, int]:
+        return dict(self.counters)
