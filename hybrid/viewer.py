@@ -4,6 +4,7 @@ Geometry comes from the robot description (`RobotSpec` links and their box/capsu
 geoms); body poses from MuJoCo (`mj_kinematics` on a scratch `MjData` from the world's qpos), so
 the picture is exactly the simulated one. Scene tree (meshcat paths under /meshcat):
 
+    (the root /meshcat and the /Grid are shifted by -base xy when `follow` is on)
     robot/<link>                  body pose (world frame), every frame
     robot/<link>/<geom>           the geom's fixed pose in the link frame
     robot/<link>/<geom>/shape     the meshcat object (cylinders turned from meshcat's y to z)
@@ -44,7 +45,10 @@ class ViewerConfig:
     arrow_radius: float = 0.008  # [m]
     target_radius: float = 0.02  # [m]
     fps: int = 50  # recording frame rate (the control rate)
-    # the orbit controls look at the world origin; the camera sits here (three.js frame, y up)
+    # follow: shift the scene and the grid by -base xy each frame, so that the orbit controls
+    # (which look at the origin) keep the robot in view while the grid slides under it
+    follow: bool = True
+    # the camera sits here (three.js frame, y up)
     camera_position: tuple[float, float, float] = (1.6, 1.0, 1.6)  # [m]
 
 
@@ -238,6 +242,10 @@ class RobotViewer:
         target = arm_frame_to_world(np.asarray(commands[2:5], float)[None], base_p[None],
                                     np.array([yaw]), self.mount)[0]
         self._pose("target", np.eye(3), target)
+        if self.cfg.follow:
+            shift = (-float(base_p[0]), -float(base_p[1]), 0.0)
+            self._pose("/meshcat", np.eye(3), shift)
+            self._pose("/Grid", np.eye(3), shift)
         heading = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         top = base_p + np.array([0.0, 0.0, 0.12])
         s = self.cfg.velocity_arrow_scale

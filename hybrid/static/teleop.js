@@ -9,7 +9,7 @@ const HEARTBEAT_MS = 250;
 const GAMEPAD_MS = 50;
 
 const teleop = {
-  ws: null, limits: null, errors: [], states: 0, last_state: null, hello: null,
+  ws: null, limits: null, errors: [], states: 0, last_state: null, hello: null, lastCmdAt: -1e9,
   cmd: { vx: 0, wz: 0, target: [0.25, 0, 0.15], grip_yaw: 0, gripper: 1 },
   send(obj) { if (this.ws && this.ws.readyState === 1) this.ws.send(JSON.stringify(obj)); },
   sendRaw(text) { if (this.ws && this.ws.readyState === 1) this.ws.send(text); },
@@ -49,6 +49,7 @@ function sendCmd() {
   clampCmd();
   showCmd();
   const c = teleop.cmd;
+  teleop.lastCmdAt = performance.now();
   teleop.send({ type: "command", vx: c.vx, wz: c.wz, target: c.target, grip_yaw: c.grip_yaw,
                 gripper: c.gripper });
 }
@@ -140,7 +141,9 @@ function showState(st) {
     `gripper ${c.gripper.toFixed(2)}  fallen ${st.fallen}  rejected ${st.rejected}\n` +
     `base [${st.base_pos.map((v) => v.toFixed(2)).join(", ")}] m` +
     (st.switches ? `\nswitches: to WBC ${st.switches.to_fallback}, to policy ${st.switches.to_primary}` : "");
-  if (st.safe_stop) adopt(st.command);  // what the robot does now is what the page shows
+  // in a safe stop, show what the robot does now; but a readout sent before our latest
+  // command is stale: keep the page's values then
+  if (st.safe_stop && performance.now() - teleop.lastCmdAt > 1500) adopt(st.command);
 }
 
 function showError(msg) {

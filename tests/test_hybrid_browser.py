@@ -1,0 +1,178 @@
+"""End to end in a real headless browser (Debian's chromium driven by playwright).
+
+`wlm teleop` runs as a subprocess; the page loads, a key press changes the command the simulation
+receives, the robot moves, malformed / unknown / out-of-range websocket messages are rejected
+while the loop keeps running, and closing the page brings the robot to a safe stop. A recorded
+run's HTML replay opens offline. Skips only where chromium or playwright is missing (`.ci/run`
+installs chromium).
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium")
+                                        else None)
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
+                                "(Debian: apt-get install chromium; .ci/run does it)")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_api = pytest.importorskip("playwright.sync_api",
+                                   reason="playwright is not installed (pip install playwright)")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=5) as r:
+        return json.loads(r.read())
+
+
+def _wait(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def teleop_server():
+    log = tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from experiments.cli import app; app()", "teleop", "--mode", "wbc",
+         "--port", "0", "--seconds", "90"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=log, text=True)
+    lines: list[str] = []
+
+    def drain():
+        for line in proc.stdout:
+            lines.append(line.strip())
+
+    threading.Thread(target=drain, daemon=True).start()
+    try:
+        url = _wait(lambda: next((l for l in lines if l.startswith("http://")), None)
+                    or (proc.poll() is not None and "exited"), 60, "the teleop URL")
+        assert url != "exited", f"teleop exited: {lines}"
+        assert url.startswith("http://127.0.0.1:")
+        yield url, proc, lines
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.seek(0)
+        tail = log.read()[-3000:]
+        log.close()
+        print(tail)
+
+
+def test_teleop_page_end_to_end(browser, teleop_server):
+    url, proc, lines = teleop_server
+    state_url = url + "state.json"
+    page = browser.new_page()
+    page.goto(url)
+    page.wait_for_function("window.teleop && teleop.limits !== null && teleop.states > 0",
+                           timeout=15000)
+    src = page.get_attribute("#view", "src")
+    assert src.startswith("http://127.0.0.1:"), src  # the meshcat viewer, on loopback
+    assert page.inner_text("#status") == "connected"
+
+    before = _get(state_url)
+    assert before["mode"] == "wbc" and before["command"]["vx"] == 0.0
+    p0 = before["base_pos"]
+
+    # a key press changes the command the simulation receives
+    page.keyboard.press("w")
+    page.keyboard.press("w")
+    st = _wait(lambda: (lambda s: s if s["applied_commands"][0] == pytest.approx(0.5) else None)(
+        _get(state_url)), 5, "vx = 0.5 in the simulation")
+    assert st["command"]["vx"] == pytest.approx(0.5)
+    page.keyboard.press("ArrowUp")
+    _wait(lambda: _get(state_url)["command"]["target"][0] > before["command"]["target"][0], 5,
+          "the gripper target to move forwards")
+
+    # the robot moves
+    def moved():
+        s = _get(state_url)
+        return s if ((s["base_pos"][0] - p0[0]) ** 2 + (s["base_pos"][1] - p0[1]) ** 2) > 0.3 ** 2 \
+            else None
+    st = _wait(moved, 10, "the robot to drive 0.3 m")
+    assert not st["fallen"]
+
+    # malformed, unknown-key and out-of-range messages are rejected; the loop keeps running
+    page.evaluate("teleop.sendRaw('{not json')")
+    page.evaluate("teleop.send({type: 'command', turbo: 1})")
+    page.evaluate("teleop.send({type: 'command', vx: 50})")
+    page.wait_for_function("teleop.errors.length >= 3", timeout=5000)
+    errors = page.evaluate("teleop.errors.map(e => e.error)")
+    assert "malformed JSON" in errors[0]
+    assert "unknown command keys" in errors[1]
+    assert "out of range" in errors[2]
+    assert "malformed JSON" in page.inner_text("#errors")
+    s1 = _get(state_url)
+    time.sleep(0.5)
+    s2 = _get(state_url)
+    assert proc.poll() is None
+    assert s2["step"] > s1["step"] + 10  # still stepping at about 50 Hz
+    assert s2["rejected"] == 3
+    assert s2["command"]["vx"] == pytest.approx(0.5)  # nothing of the rejected ones applied
+
+    # the page goes away: safe stop
+    page.close()
+    st = _wait(lambda: (lambda s: s if s["safe_stop"] and s["command"]["vx"] == 0.0 else None)(
+        _get(state_url)), 5, "the safe stop after the page closed")
+    assert st["command"]["wz"] == 0.0
+    assert proc.poll() is None
+
+
+def test_recorded_replay_opens_offline(browser, tmp_path):
+    from hybrid.meshcat_server import start_meshcat
+    from hybrid.viewer import RobotViewer
+    from sim import SimConfig, make_world
+
+    handle = start_meshcat()
+    try:
+        with make_world(SimConfig(n_envs=1, n_threads=1)) as world:
+            viewer = RobotViewer(handle.vis, world.model)
+            viewer.start_recording()
+            cmd = world.nominal_commands()
+            cmd[0] = 0.3
+            for k in range(20):
+                world.step(world.observe()[:, :12] * 0.0 + 0.0)
+                viewer.update(world.state().qpos[0], cmd, "policy" if k < 10 else "wbc",
+                              world.signals().arm_contact_force[0])
+            path = viewer.save_html(tmp_path / "replay.html")
+    finally:
+        handle.close()
+    html = path.read_text()
+    assert "MeshCat.Viewer" in html and "http://" not in html.split("<script>")[0]
+    page = browser.new_page()
+    requests = []
+    page.on("request", lambda r: requests.append(r.url))
+    page.goto(path.as_uri())
+    page.wait_for_selector("canvas", timeout=10000)
+    page.wait_for_timeout(300)
+    outside = [u for u in requests if not u.startswith(("file:", "data:", "blob:"))]
+    assert outside == []  # self-contained: nothing fetched from any server
+    page.close()
