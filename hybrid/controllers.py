@@ -32,3 +32,32 @@ def load_policy(n_envs: int, checkpoint: Path | None = None):
     if path is None or not Path(path).is_file():
         raise PolicyUnavailable(f"no policy checkpoint at {path}")
     return PolicyController.load(path)
+
+
+def load_critic(checkpoint: Path | None = None):
+    """The constraint critic of a training checkpoint as `obs [B, 46] -> [B, K]` (numpy), or None
+    (TorchScript export, no checkpoint, or a checkpoint without a constraint critic).
+
+    Its outputs are discounted cost returns (learning.p3o), not per-step costs: the critic
+    monitor's thresholds must be set in those units."""
+    try:
+        import torch
+
+        from learning.policy import default_checkpoint, is_torchscript, model_from_checkpoint
+    except ImportError:
+        return None
+    path = Path(checkpoint) if checkpoint is not None else default_checkpoint()
+    if not path.is_file() or is_torchscript(path):
+        return None
+    model, _ = model_from_checkpoint(path)
+    if model.cost_critic is None:
+        return None
+
+    @torch.no_grad()
+    def predict(obs):
+        import numpy as np
+
+        x = torch.as_tensor(np.nan_to_num(np.asarray(obs, dtype=np.float32)))
+        return model.cost_value(x).double().numpy()
+
+    return predict

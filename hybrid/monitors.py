@@ -81,20 +81,25 @@ class ContactForceConfig:
 
 @dataclass(frozen=True)
 class TiltConfig:
-    # the WBC leans up to 0.2 rad when it accelerates and reaches (protocol, measured)
-    trip_tilt: float = 0.40  # [rad] base z axis from world z (about 23 degrees), trip above
-    release_tilt: float = 0.25  # [rad]
+    # the WBC leans up to 0.2 rad when it accelerates and reaches (protocol, measured) and
+    # catches an untrained policy's fall from 0.3 rad (hybrid tests), not from 0.4 rad
+    trip_tilt: float = 0.30  # [rad] base z axis from world z (about 17 degrees), trip above
+    release_tilt: float = 0.22  # [rad]
 
 
 @dataclass(frozen=True)
 class TiltRateConfig:
     # the WBC stays under 0.6 rad/s after the first 0.2 s of an episode (1.4 rad/s at settling)
-    trip_rate: float = 2.0  # [rad/s] roll/pitch rate of the base (body x, y), trip above
-    release_rate: float = 0.8  # [rad/s]
+    trip_rate: float = 1.5  # [rad/s] roll/pitch rate of the base (body x, y), trip above
+    release_rate: float = 0.7  # [rad/s]
 
 
 @dataclass(frozen=True)
 class CriticConfig:
+    """Thresholds in the critic's units: discounted cost returns of learning.p3o (the per-step
+    limit d_k corresponds to d_k / (1 - gamma)). Off unless `enabled` (tune them first)."""
+
+    enabled: bool = False
     trip_cost: tuple[float, ...] = (0.5,)  # per constraint (one value broadcasts), trip above
     release_cost: tuple[float, ...] = (0.2,)
 

@@ -8,7 +8,7 @@ Per world, every control step (50 Hz):
 3. a world on the primary whose monitors trip goes to the fallback at once; a world on the
    fallback returns to the primary once every monitor has read *clear* (inside its release
    threshold) for `hold_time` seconds in a row (hysteresis: trip and release thresholds differ,
-   and the hold time must pass);
+   and the hold time must pass); a relapse soon after a return doubles that world's hold time;
 4. bumpless switching: at a switch the difference between the last output and the new
    controller's action becomes an offset that is added to the new action and shrinks by at most
    `max_torque_step` [Nm] (torques) and `max_arm_step` [rad] (arm targets) per step, so the
@@ -40,6 +40,10 @@ CONTROLLER_NAMES = ("primary", "fallback")
 class SupervisorConfig:
     control_dt: float = 0.02  # [s] control period (sim.config.SimConfig.control_dt)
     hold_time: float = 1.0  # [s] every monitor clear this long before returning to the primary
+    # back-off: a trip within `relapse_window` of a return doubles that world's hold time (up to
+    # `max_hold_time`), so a primary that keeps failing gets control back ever more rarely
+    relapse_window: float = 2.0  # [s]
+    max_hold_time: float = 16.0  # [s]
     max_torque_step: float = 3.0  # [Nm] per step: bound on the switch-induced torque change
     max_arm_step: float = 0.05  # [rad] per step: bound on the switch-induced arm target change
     max_events: int = 10_000  # switch events kept in memory (counters keep counting)
@@ -54,6 +58,9 @@ class SupervisorConfig:
     @property
     def hold_steps(self) -> int:
         return int(np.ceil(self.hold_time / self.control_dt - 1e-9))
+
+    def steps(self, seconds: float) -> int:
+        return int(np.ceil(seconds / self.control_dt - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -129,6 +136,8 @@ class Supervisor:
         self.n_envs = n
         self.active = np.full(n, self.cfg.start_on, dtype=int)
         self.safe_steps = np.zeros(n, dtype=int)
+        self.hold = np.full(n, max(1, self.cfg.hold_steps), dtype=int)  # per world [steps]
+        self.since_return = np.full(n, np.iinfo(np.int64).max // 2, dtype=np.int64)
         self.blender = BumplessBlender(n, self.cfg.max_torque_step, self.cfg.max_arm_step)
 
     def _log(self, env_ids: np.ndarray, to: int, causes: list[str], time: np.ndarray) -> None:
@@ -150,6 +159,8 @@ class Supervisor:
             m.reset(env_ids)
         self.active[env_ids] = self.cfg.start_on
         self.safe_steps[env_ids] = 0
+        self.hold[env_ids] = max(1, self.cfg.hold_steps)
+        self.since_return[env_ids] = np.iinfo(np.int64).max // 2
         self.blender.reset(env_ids)
 
     def force(self, env_ids, to: int) -> None:
@@ -191,17 +202,22 @@ class Supervisor:
             self._log(ids, to, ["forced"] * len(ids), time)
         # primary -> fallback on any trip
         trip_ids = np.flatnonzero(tripped & (self.active == PRIMARY))
+        relapse = trip_ids[self.since_return[trip_ids] < self.cfg.steps(self.cfg.relapse_window)]
+        self.hold[relapse] = np.minimum(2 * self.hold[relapse],
+                                        max(1, self.cfg.steps(self.cfg.max_hold_time)))
         self.active[trip_ids] = FALLBACK
         self._log(trip_ids, FALLBACK, [self._cause(results, i) for i in trip_ids], time)
         # fallback -> primary after the hold time of all-clear (not in a world just forced there)
         on_fb = self.active == FALLBACK
         self.safe_steps = np.where(on_fb & clear & ~tripped, self.safe_steps + 1, 0)
         self.safe_steps[forced_ids] = 0
-        back_ids = np.flatnonzero(on_fb & (self.safe_steps >= max(1, self.cfg.hold_steps)))
+        back_ids = np.flatnonzero(on_fb & (self.safe_steps >= self.hold))
         self.active[back_ids] = PRIMARY
         self.safe_steps[back_ids] = 0
-        self._log(back_ids, PRIMARY, [f"all monitors clear for {self.cfg.hold_time:g} s"]
-                  * len(back_ids), time)
+        self._log(back_ids, PRIMARY, [f"all monitors clear for {self.hold[i] * self.cfg.control_dt:g} s"
+                                      for i in back_ids], time)
+        self.since_return += 1
+        self.since_return[back_ids] = 0
 
         raw = np.where((self.active == PRIMARY)[:, None], a_primary, a_fallback)
         switched = np.flatnonzero(self.active != prev)
@@ -247,11 +263,12 @@ def build_hybrid(n_envs: int, checkpoint: Path | None = None,
                  config: SupervisorConfig | None = None,
                  monitors: MonitorConfig | None = None) -> Supervisor:
     """Policy (learning.policy.PolicyController) as primary, the batched WBC as fallback, every
-    monitor; the critic monitor joins when the policy exposes `predicted_costs(obs) -> [B, K]`
-    (its constraint critic). Raises hybrid.controllers.PolicyUnavailable without a policy."""
-    from .controllers import load_policy, make_wbc
+    monitor; the critic monitor joins when `monitors.critic.enabled` and the checkpoint holds a
+    constraint critic. Raises hybrid.controllers.PolicyUnavailable without a policy."""
+    from .controllers import load_critic, load_policy, make_wbc
 
+    monitors = monitors or MonitorConfig()
     policy = load_policy(n_envs, checkpoint)
-    critic = getattr(policy, "predicted_costs", None)
-    mons = build_monitors(n_envs, monitors or MonitorConfig(), critic=critic)
+    critic = load_critic(checkpoint) if monitors.critic.enabled else None
+    mons = build_monitors(n_envs, monitors, critic=critic)
     return Supervisor(policy, make_wbc(n_envs), mons, config, n_envs=n_envs)

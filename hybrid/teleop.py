@@ -127,8 +127,7 @@ class TeleopSession:
             self.notes["hybrid"] = f"{policy}; mode 'hybrid' supervises a WBC stand-in primary"
             self.echo(f"note: {self.notes['hybrid']}")
             primary = make_wbc(1)
-        critic = getattr(primary, "predicted_costs", None)
-        return Supervisor(primary, make_wbc(1), build_monitors(1, critic=critic),
+        return Supervisor(primary, make_wbc(1), build_monitors(1),
                           self.cfg.supervisor, n_envs=1,
                           signals=lambda state: from_world_signals(self.world.signals()))
 

@@ -64,7 +64,8 @@ def step(sup, k=0):
 
 
 def test_trip_hold_and_return():
-    sup, mon, p, f = make_sup(hold_time=0.1, max_torque_step=100.0, max_arm_step=100.0)
+    sup, mon, p, f = make_sup(hold_time=0.1, max_torque_step=100.0, max_arm_step=100.0,
+                              relapse_window=0.0)
     assert (step(sup) == 1.0).all() and (sup.active == PRIMARY).all()
     mon.trip[0], mon.clear_[0] = True, False
     a = step(sup, 1)
@@ -104,6 +105,25 @@ def test_trip_hold_and_return():
     assert st["trips"]["scripted"] == 3
     # both controllers ran every step (warm)
     assert p.calls == f.calls == 27
+
+
+def test_relapse_doubles_the_hold_time():
+    sup, mon, p, f = make_sup(hold_time=0.1, relapse_window=1.0, max_hold_time=0.3)
+    holds = []
+    k = 0
+    for _ in range(3):
+        mon.trip[0] = True  # trip right after every return: a relapse
+        step(sup, k)
+        k += 1
+        mon.trip[0] = False
+        n = 0
+        while sup.active[0] == FALLBACK:
+            step(sup, k)
+            k, n = k + 1, n + 1
+        holds.append(n)
+    assert holds == [5, 10, 15]  # 0.1 s, doubled, capped at 0.3 s
+    sup.reset(np.arange(B), fake_state())
+    assert sup.hold[0] == 5
 
 
 def test_bumpless_switch_bounded_and_converges():
