@@ -146,5 +146,92 @@ def teleop(
     typer.echo(json.dumps(summary))
 
 
+@app.command("bc")
+def bc_cmd(
+    name: str = typer.Option("bc", "--name", help="run folder runs/<name>/"),
+    data: Path = typer.Option(None, "--data", help="expert HDF5 from `wlm generate` (none: fly "
+                              "the whole-body controller now)"),
+    config: Path = typer.Option(None, "--config", help="BCRunConfig as .json/.yaml (strict)"),
+    epochs: int = typer.Option(None, "--epochs", min=1),
+    dagger: int = typer.Option(None, "--dagger", min=0, help="DAgger rounds with the WBC expert"),
+    expert_steps: int = typer.Option(None, "--expert-steps", min=1,
+                                     help="steps per world of fresh expert data (no --data)"),
+    envs: int = typer.Option(None, "--envs", min=1, help="worlds for expert/DAgger rollouts"),
+    seed: int = typer.Option(None, "--seed"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
+):
+    """Behaviour cloning of the actor on expert data (optionally DAgger with the WBC)."""
+    from experiments.bc import run
+    from learning.config import ConfigError
+    from learning.dataset import DatasetError
+
+    if data is not None and not data.is_file():
+        raise typer.BadParameter(f"no dataset at {data}", param_hint="--data")
+    try:
+        summary = run(runs_dir / name, config, data, epochs=epochs, dagger_rounds=dagger,
+                      seed=seed, expert_steps=expert_steps, envs=envs)
+    except (ConfigError, DatasetError, KeyError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    fin = summary.get("final", {})
+    typer.echo(f"held-out action RMSE: torques {fin.get('heldout_torque_rmse_Nm', float('nan')):.3f}"
+               f" Nm, arm targets {fin.get('heldout_arm_rmse_rad', float('nan')):.4f} rad; "
+               f"{summary['wall_seconds']:.0f} s; checkpoint {summary['checkpoint']}")
+
+
+class AlgoName(str, Enum):
+    acppo = "acppo"
+    ppo = "ppo"
+
+
+@app.command("train")
+def train_cmd(
+    name: str = typer.Option("acppo", "--name", help="run folder runs/<name>/"),
+    config: Path = typer.Option(None, "--config", help="TrainConfig as .json/.yaml (strict)"),
+    algo: AlgoName = typer.Option(None, "--algo", help="acppo (constraint critic + P3O) or ppo"),
+    iterations: int = typer.Option(None, "--iterations", min=0),
+    init_from: Path = typer.Option(None, "--init-from", help="behaviour-cloning checkpoint"),
+    envs: int = typer.Option(None, "--envs", min=1),
+    seed: int = typer.Option(None, "--seed"),
+    checkpoint_every: int = typer.Option(None, "--checkpoint-every", min=1),
+    resume: bool = typer.Option(False, "--resume", help="continue runs/<name>/ identically"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
+    export_to: Path = typer.Option(None, "--export-to", help="also copy final.pt and policy.ts "
+                                   "here as <path> and <path stem>.ts"),
+):
+    """AC-PPO (or PPO) finetune on the RL env: TensorBoard, checkpoints, resume, export."""
+    import shutil
+
+    from experiments.train import run
+    from learning.checkpoint import CheckpointMismatchError
+    from learning.config import ConfigError
+    from learning.trainer import TrainingDiverged
+
+    if init_from is not None and not init_from.is_file():
+        raise typer.BadParameter(f"no checkpoint at {init_from}", param_hint="--init-from")
+    if resume and (config or algo or init_from or envs or seed is not None):
+        raise typer.BadParameter("--resume continues the saved config; only --iterations may "
+                                 "change", param_hint="--resume")
+    try:
+        trainer = run(name, runs_dir, resume, echo=typer.echo, config=config,
+                      algo=algo.value if algo else None, iterations=iterations,
+                      seed=seed, init_from=init_from, envs=envs,
+                      checkpoint_every=checkpoint_every)
+    except TrainingDiverged as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from exc
+    except (ConfigError, CheckpointMismatchError, FileExistsError, FileNotFoundError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    out = trainer.run_dir
+    typer.echo(f"done: {trainer.alg.iteration} iterations in {trainer.wall_seconds:.0f} s; "
+               f"{out / 'final.pt'}, {out / 'policy.ts'}")
+    if export_to is not None:
+        export_to.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(out / "final.pt", export_to)
+        shutil.copyfile(out / "policy.ts", export_to.with_suffix(".ts"))
+        typer.echo(f"exported to {export_to} and {export_to.with_suffix('.ts')}")
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()

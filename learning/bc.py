@@ -96,6 +96,11 @@ class RolloutConfig:
     `zero_command_fraction` of episodes stands still. Gripper targets follow the evaluation
     protocol (uniform in its test box, random walk, a fresh target every `retarget_period` s).
     Episodes last `episode_steps` control steps or end at a fall (sim.falls), and the world is reset.
+
+    action_noise: std of Gaussian noise added to the *executed* action (normalised action units:
+    x 10 Nm on the torques, rad on the arm targets; a float or 12 values), labels stay clean
+    (DART-style). It makes the data cover recoveries from the exploration noise of the RL
+    finetune.
     """
 
     n_envs: int = 32
@@ -104,6 +109,7 @@ class RolloutConfig:
     vx_range: tuple[float, float] = (-1.0, 1.0)
     wz_range: tuple[float, float] = (-0.5, 0.5)
     zero_command_fraction: float = 0.1
+    action_noise: float | tuple[float, ...] = 0.0
     seed: int = 0
 
     @classmethod
@@ -333,7 +339,8 @@ class RolloutStats:
 
 def collect(world, expert, config: RolloutConfig, policy: Callable | None = None,
             beta: float = 1.0, round_index: int = 0, progress: bool = False,
-            falls: FallCriteria | None = None) -> tuple[Transitions, RolloutStats]:
+            falls: FallCriteria | None = None, scaling: ActionScaling | None = None
+            ) -> tuple[Transitions, RolloutStats]:
     """Fly `config.steps` control steps on every world of `world` with the beta-mixture of the
     expert (a sim.protocol.Controller) and `policy` (obs -> physical action; None: expert only),
     labelling every visited state with the expert's action.
@@ -347,6 +354,8 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     if policy is None:
         beta = 1.0
     falls = falls or FallCriteria()
+    noise = np.broadcast_to(np.asarray(config.action_noise, float), (len(ACTION_NAMES),))
+    noise = noise * (scaling or ActionScaling()).scale()  # physical units
     rng = np.random.default_rng([config.seed, round_index])
     box = ProtocolConfig()
     targets = TargetGenerator(box, B, rng)
@@ -392,6 +401,8 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
                 action = label.copy()
                 action[use_policy] = policy(obs)[use_policy]
                 stats.policy_steps += int(use_policy.sum())
+        if noise.any():
+            action = action + noise * rng.standard_normal(action.shape)
         obs_out.append(obs.astype(np.float32))
         act_out.append(np.asarray(label, dtype=np.float32))
         demo_out.append(episode.copy())
@@ -419,7 +430,7 @@ def run_dagger(bc: BehaviourCloning, world, expert, config: DaggerConfig, data: 
         beta = config.beta(i)
         policy = policy_action_fn(bc.model, bc.scaling)
         new, rs = collect(world, expert, config.rollout, policy, beta, round_index=1000 + i,
-                          progress=progress)
+                          progress=progress, scaling=bc.scaling)
         data = data.concat(new)
         entry = {"round": float(i + 1), "beta": beta, "aggregate": float(len(data)),
                  **rs.as_dict("dagger")}

@@ -210,18 +210,20 @@ class DeployedPolicy(nn.Module):
 
 
 def export_policy(model: ActorCritic, path: str | os.PathLike,
-                  spec_hash: str | None = None) -> Path:
+                  spec_hash: str | None = None, meta_extra: dict[str, Any] | None = None) -> Path:
     """TorchScript the deterministic actor (normaliser folded in) to `path`.
 
     The file carries `meta.json` (obs/action dims, spec hash) as an extra file; load with
-    `torch.jit.load(path)` and call it on raw observations.
+    `torch.jit.load(path)` and call it on raw observations. `meta_extra` (plain data, e.g. the
+    action scaling that maps the output to physical units) is merged into meta.json.
     """
     policy = DeployedPolicy(model).cpu().eval()
     with warnings.catch_warnings():  # torch.jit is deprecated in favour of torch.export
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(policy)
     meta = {"obs_dim": model.obs_dim, "action_dim": model.action_dim,
-            "spec_hash": spec_hash if spec_hash is not None else DEFAULT_SPEC.hash()}
+            "spec_hash": spec_hash if spec_hash is not None else DEFAULT_SPEC.hash(),
+            **(meta_extra or {})}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")

@@ -90,7 +90,12 @@ class PolicyController:
         self.counters = {"nonfinite_actions": 0, "torque_clipped": 0, "steps": 0}
 
     @classmethod
-    def load(cls, path: str | os.PathLike, spec_hash: str | None = None) -> PolicyController:
+    def load(cls, path: str | os.PathLike, spec_hash: str | None = None,
+             torch_threads: int | None = 1) -> PolicyController:
+        """From a checkpoint or a TorchScript file. torch_threads: sets torch's intra-op threads
+        (1: the network is tiny and MuJoCo's rollout threads share the cores; None: leave it)."""
+        if torch_threads:
+            torch.set_num_threads(torch_threads)
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no policy file at {path} (train one with `wlm train`, or "

@@ -1,0 +1,41 @@
+"""`wlm train` glue: config file + flags -> `learning.trainer.Trainer`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from learning.trainer import TrainConfig, Trainer, finetune_config, read_config_file
+
+
+def build_config(config: Path | None, algo: str | None = None, iterations: int | None = None,
+                 seed: int | None = None, init_from: Path | None = None, envs: int | None = None,
+                 checkpoint_every: int | None = None) -> TrainConfig:
+    """The config file (strict: unknown keys are errors) or, without one, the finetune preset
+    (`learning.trainer.finetune_config`) for a cloned actor and the plain defaults otherwise;
+    the flags override it."""
+    if config is not None:
+        cfg = TrainConfig.from_dict(read_config_file(config))
+    elif init_from is not None:
+        cfg = finetune_config()
+    else:
+        cfg = TrainConfig()
+    run = {k: v for k, v in (("algo", algo), ("iterations", iterations), ("seed", seed),
+                             ("checkpoint_every", checkpoint_every),
+                             ("init_from", str(init_from) if init_from else None)) if v is not None}
+    return cfg.replace(run=run, env={"n_envs": envs} if envs else None)
+
+
+def run(name: str, runs_dir: Path = Path("runs"), resume: bool = False, echo=print,
+        **kwargs) -> Trainer:
+    """Train (or, with resume, continue) the run runs_dir/name; only --iterations may change
+    on a resume."""
+    if resume:
+        trainer = Trainer(None, runs_dir / name, resume=True, echo=echo,
+                          iterations=kwargs.get("iterations"))
+    else:
+        trainer = Trainer(build_config(**kwargs), runs_dir / name, echo=echo)
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+    return trainer

@@ -1,0 +1,166 @@
+"""The `wlm bc` pipeline: expert data -> cloned actor (+ DAgger) -> checkpoint and TorchScript.
+
+Output folder (`runs/<name>/` by default):
+    bc_config.json   the resolved `BCRunConfig`
+    bc.pt            checkpoint (`learning.checkpoint` format; an `ActorCritic` with the three
+                     constraint-critic heads, so `wlm train --init-from` takes it directly)
+    policy.ts        TorchScript of the deterministic actor (raw obs -> normalised action)
+    bc_metrics.json  held-out errors (physical units), DAgger rounds, wall-clock times
+    tb/              TensorBoard: per-epoch train/held-out loss and errors, per-round DAgger stats
+
+The expert comes in through `expert_factory(n_envs) -> sim.protocol.Controller`, so this module
+never imports `wbc` (the CLI passes `wbc.batched.BatchedWbc`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from robot_description import DEFAULT_SPEC
+from sim import SimConfig, make_world
+from sim.layout import ACTION_DIM, OBS_DIM
+
+from .bc import BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
+from .checkpoint import export_policy, save_checkpoint
+from .config import from_dict, to_dict
+from .env import ActionScaling
+from .networks import ActorCritic, NetworkConfig
+from .rewards import COST_NAMES
+from .trainer import _default_network, _jsonable, seed_everything
+
+
+@dataclass(frozen=True)
+class BCRunConfig:
+    """Everything `wlm bc` does. `expert` is used only when no dataset file is given: that many
+    expert-only rollout steps are flown with the expert to make the initial data."""
+
+    bc: BCConfig = field(default_factory=BCConfig)
+    dagger: DaggerConfig = field(default_factory=DaggerConfig)
+    expert: RolloutConfig = field(default_factory=lambda: RolloutConfig(n_envs=32, steps=1000))
+    network: NetworkConfig = field(default_factory=_default_network)
+    action: ActionScaling = field(default_factory=ActionScaling)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> BCRunConfig:
+        return from_dict(cls, data)
+
+
+def load_dataset(path: str | Path) -> Transitions:
+    """Expert transitions of an HDF5 file from `wlm generate` (robot spec checked)."""
+    from .dataset import load_tensors
+
+    return Transitions.from_tensors(load_tensors(path, DEFAULT_SPEC.hash())).finite()
+
+
+def run_behaviour_cloning(cfg: BCRunConfig, out_dir: str | Path,
+                          expert_factory: Callable[[int], Any] | None = None,
+                          data_path: str | Path | None = None, progress: bool = True,
+                          echo: Callable[[str], None] = print) -> dict[str, Any]:
+    """Clone, optionally DAgger, save; returns the summary written to bc_metrics.json."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bc_config.json").write_text(json.dumps(_jsonable(to_dict(cfg)), indent=1))
+    seed_everything(cfg.bc.seed)
+    torch.set_num_threads(1)  # see RunConfig.torch_threads: small nets beside MuJoCo's threads
+    t_all = time.perf_counter()
+    summary: dict[str, Any] = {"spec_hash": DEFAULT_SPEC.hash()}
+
+    needs_expert = data_path is None or cfg.dagger.rounds > 0
+    if needs_expert and expert_factory is None:
+        raise ValueError("an expert is needed (no dataset given, or DAgger rounds > 0)")
+    t0 = time.perf_counter()
+    if data_path is not None:
+        data = load_dataset(data_path)
+        summary["data"] = str(data_path)
+    else:
+        n = cfg.expert.n_envs
+        with make_world(SimConfig(n_envs=n, seed=cfg.expert.seed)) as world:
+            data, rs = collect(world, expert_factory(n), cfg.expert, progress=progress,
+                               scaling=cfg.action)
+        summary["data"] = f"{len(data)} expert transitions flown now"
+        summary["expert_rollout"] = rs.as_dict("expert")
+    summary["data_seconds"] = time.perf_counter() - t0
+    train_mask, hold_mask = split_by_demo(data.demo, cfg.bc.holdout_fraction, cfg.bc.seed)
+    train, held = data.subset(train_mask), data.subset(hold_mask)
+    echo(f"data: {len(train)} train / {len(held)} held-out transitions "
+         f"({len(np.unique(train.demo))} / {len(np.unique(held.demo))} demos)")
+
+    model = ActorCritic(OBS_DIM, ACTION_DIM, len(COST_NAMES), cfg.network)
+    bc = BehaviourCloning(model, cfg.bc, cfg.action)
+    bc.fit_normalizer(train.obs, train.actions)
+    tb = SummaryWriter(str(out / "tb"))
+    summary["before"] = bc.evaluate(held) if len(held) else {}
+    t0 = time.perf_counter()
+    hist = bc.train(train, cfg.bc.epochs, held, progress=progress)
+    summary["bc_seconds"] = time.perf_counter() - t0
+    summary["bc"] = hist[-1] if hist else {}
+
+    dagger_hist: list[dict[str, float]] = []
+    if cfg.dagger.rounds > 0:
+        n = cfg.dagger.rollout.n_envs
+        t0 = time.perf_counter()
+
+        def on_round(i: int, entry: dict[str, float]) -> None:
+            for k, v in entry.items():
+                tb.add_scalar(f"dagger/{k}", v, i)
+            echo(f"dagger round {i}: beta {entry['beta']:.3f}, falls "
+                 f"{int(entry['dagger/falls'])}/{int(entry['dagger/episodes'])} episodes, "
+                 f"aggregate {int(entry['aggregate'])}, held-out torque RMSE "
+                 f"{entry.get('heldout_torque_rmse_Nm', float('nan')):.3f} Nm")
+
+        with make_world(SimConfig(n_envs=n, seed=cfg.dagger.rollout.seed + 1)) as world:
+            _, dagger_hist = run_dagger(bc, world, expert_factory(n), cfg.dagger, train, held,
+                                        progress=progress, on_round=on_round)
+        summary["dagger_seconds"] = time.perf_counter() - t0
+        summary["dagger"] = dagger_hist
+    for entry in bc.history:
+        for k, v in entry.items():
+            if k != "epoch":
+                tb.add_scalar(f"bc/{k}", v, int(entry["epoch"]))
+    tb.close()
+
+    bc.set_std(cfg.bc.final_std) if cfg.bc.loss == "mse" else None
+    configs = {"network": _jsonable(to_dict(cfg.network)), "action": to_dict(cfg.action),
+               "bc": _jsonable(to_dict(cfg.bc)), "dagger": _jsonable(to_dict(cfg.dagger))}
+    ck = save_checkpoint(out / "bc.pt", bc, configs=configs, extra={"kind": "behaviour_cloning"})
+    ts = export_policy(model, out / "policy.ts",
+                       meta_extra={"action_scaling": to_dict(cfg.action),
+                                   "action_units": "normalised"})
+    summary["final"] = bc.evaluate(held) if len(held) else {}
+    summary["checkpoint"], summary["torchscript"] = str(ck), str(ts)
+    summary["wall_seconds"] = time.perf_counter() - t_all
+    (out / "bc_metrics.json").write_text(json.dumps(_jsonable(summary), indent=1, default=float))
+    return summary
+
+
+def cli_overrides(cfg: BCRunConfig, epochs: int | None = None, dagger_rounds: int | None = None,
+                  seed: int | None = None, expert_steps: int | None = None,
+                  envs: int | None = None) -> BCRunConfig:
+    """Apply the `wlm bc` flags on top of a config."""
+    bc, dagger, expert = cfg.bc, cfg.dagger, cfg.expert
+    if epochs is not None:
+        bc = dataclasses.replace(bc, epochs=epochs)
+    if seed is not None:
+        bc = dataclasses.replace(bc, seed=seed)
+        expert = dataclasses.replace(expert, seed=seed)
+        dagger = dataclasses.replace(dagger, rollout=dataclasses.replace(dagger.rollout, seed=seed))
+    if dagger_rounds is not None:
+        dagger = dataclasses.replace(dagger, rounds=dagger_rounds)
+    if expert_steps is not None:
+        expert = dataclasses.replace(expert, steps=expert_steps)
+    if envs is not None:
+        expert = dataclasses.replace(expert, n_envs=envs)
+        dagger = dataclasses.replace(dagger, rollout=dataclasses.replace(dagger.rollout, n_envs=envs))
+    torch.manual_seed(bc.seed)
+    return dataclasses.replace(cfg, bc=bc, dagger=dagger, expert=expert)

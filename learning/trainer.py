@@ -1,0 +1,472 @@
+"""`wlm train`: AC-PPO (or plain PPO) on `LocoManipEnv` with a run folder you can trust.
+
+Run folder `runs/<name>/`:
+    config.json             the full resolved `TrainConfig` (a resume reads it back)
+    checkpoints/it_<k>.pt   atomic checkpoints every `checkpoint_every` iterations (last few kept)
+    tb/                     TensorBoard events: every reward term (reward/<name>), every cost
+                            (cost/<name>), constraint terms, curriculum level and std, action std
+                            (per entry), value losses, env-steps/s, sim vs learning time share
+    metrics.jsonl           the same per-iteration stats as JSON lines
+    policy.ts               TorchScript export of the final deterministic actor
+    final.pt                the final checkpoint (same format as the others)
+
+Determinism and `--resume`. Runs are seeded (torch, numpy, python, the env's and the world's
+generators). Every checkpoint interval starts with a fresh reset of all worlds, in an
+uninterrupted run exactly as in a resumed one, and a checkpoint holds every generator's state,
+the curriculum, the optimiser and learning rate; so a run resumed from iteration k continues
+bit-for-bit as the uninterrupted run would have (tested). The reset truncates the episodes in
+flight, which GAE bootstraps correctly (the rollout ends with V(last obs)).
+
+Faults. A non-finite observation, reward or cost from the env, or a non-finite loss or weight
+after an update, stops the run with `TrainingDiverged` naming what and when; nothing is saved
+after the fault, so the last checkpoint on disk is the last good state.
+
+Finetuning a cloned actor (`init_from`): the actor's weights *and its observation normaliser*
+come from the behaviour-cloning checkpoint (critics start fresh); `ppo.update_normalizer` should
+stay False so that the actor keeps seeing the input statistics it was cloned under; the actor is
+frozen for `ppo.freeze_actor_iterations` updates while the critics fit its returns; and its std is
+set to `init_std` (normalised action units) with `network.max_std` capping it (see
+`finetune_config`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from robot_description import DEFAULT_SPEC
+from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
+
+from .checkpoint import CheckpointMismatchError, export_policy, load_checkpoint, read_checkpoint, save_checkpoint
+from .config import ConfigError, from_dict, to_dict
+from .env import EnvConfig, LocoManipEnv
+from .networks import ActorCritic, NetworkConfig
+from .p3o import ACPPO, P3OConfig, make_acppo
+from .ppo import PPOConfig
+from .rewards import COST_NAMES
+from .runner import OnPolicyRunner
+
+ALGOS = ("acppo", "ppo")
+
+
+class TrainingDiverged(RuntimeError):
+    """NaN/inf in observations, rewards, costs, losses or weights; the run stopped."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Run-level settings.
+
+    algo: "acppo" (reward critic + constraint critic + P3O penalty) or "ppo" (no constraint
+        critic, no penalty; costs are still logged).
+    init_from: a behaviour-cloning (or any) checkpoint whose actor and normaliser start the run.
+    init_std: the actor std after `init_from`, in normalised action units (x 10 Nm for the six
+        torques, rad for the six arm targets); a float or 12 values. None keeps the checkpoint's.
+    checkpoint_every: iterations between checkpoints (and between the full resets that make a
+        resume identical).
+    torch_threads: torch's intra-op threads. 1 by default: the networks are small and MuJoCo's
+        rollout threads hold the cores while torch waits; with 2 torch threads on this 2-core
+        machine one iteration of 64 worlds ran 3-15x slower (measured: 4.5k vs 0.2-2.4k
+        env-steps/s). None leaves torch's setting alone.
+    """
+
+    algo: str = "acppo"
+    iterations: int = 100
+    seed: int = 0
+    checkpoint_every: int = 10
+    keep_checkpoints: int = 3
+    init_from: str | None = None
+    init_std: float | tuple[float, ...] | None = 0.05
+    torch_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ConfigError(f"run.algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.iterations < 0 or self.checkpoint_every < 1 or self.keep_checkpoints < 1:
+            raise ConfigError("need run.iterations >= 0, checkpoint_every >= 1, "
+                              "keep_checkpoints >= 1")
+
+
+def _default_network() -> NetworkConfig:
+    return NetworkConfig(actor_hidden=(256, 128, 64), critic_hidden=(256, 128, 64), init_std=1.0)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    run: RunConfig = field(default_factory=RunConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    network: NetworkConfig = field(default_factory=_default_network)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    p3o: P3OConfig = field(default_factory=P3OConfig)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> TrainConfig:
+        return from_dict(cls, data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _jsonable(to_dict(self))
+
+    def replace(self, **sections: dict[str, Any]) -> TrainConfig:
+        """A copy with fields of the named sections replaced, e.g. replace(run={"seed": 1})."""
+        out = self
+        for name, changes in sections.items():
+            if not changes:
+                continue
+            current = getattr(out, name)
+            unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(current)})
+            if unknown:
+                raise ConfigError(f"{name}: unknown key(s) {unknown}")
+            merged = from_dict(type(current), {**_shallow(current), **changes})
+            out = dataclasses.replace(out, **{name: merged})
+        return out
+
+
+def _shallow(cfg) -> dict[str, Any]:
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """A config dict from a .json, .yaml or .yml file (the top level must be a mapping)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        data = yaml.safe_load(text)
+    else:
+        data = json.loads(text)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    return data
+
+
+def finetune_config(**run: Any) -> TrainConfig:
+    """The settings chosen for finetuning a cloned actor on 2 CPU cores (see module doc).
+
+    - std: init 0.05, capped at 0.1 (normalised units: 0.5 Nm / 1 Nm on the torques, 0.05 / 0.1
+      rad on the arm targets); the cloned actor keeps balancing under that noise, while at 0.3
+      it falls often (measured; the note gives the figures).
+    - 10 critic-only iterations first (actor frozen), so the first policy gradients use
+      advantages from critics that fit the cloned actor's returns instead of random ones.
+    - frozen normaliser, fixed small learning rate for the actor (adaptive KL schedule with a
+      low ceiling), short 24-step rollouts on 64 worlds.
+    - the curriculum starts at its narrow default and widens on success.
+    """
+    net = dataclasses.replace(_default_network(), init_std=0.05, max_std=0.1)
+    ppo = PPOConfig(num_steps_per_env=24, num_learning_epochs=4, num_mini_batches=4,
+                    learning_rate=3e-4, max_learning_rate=1e-3, desired_kl=0.005,
+                    entropy_coef=0.0, freeze_actor_iterations=10, update_normalizer=False)
+    return TrainConfig(run=RunConfig(**run), env=EnvConfig(n_envs=64), network=net, ppo=ppo)
+
+
+# ---- env wrapper: timing, finite checks, per-cost logging --------------------------------------
+class GuardedEnv:
+    """Wraps `LocoManipEnv`: times `step` (the simulation share), raises `TrainingDiverged` on a
+    non-finite observation/reward/cost, and logs each cost as info["cost/<name>"]."""
+
+    def __init__(self, env: LocoManipEnv):
+        self.env = env
+        self.num_envs = env.num_envs
+        self.single_action_space = env.single_action_space
+        self.sim_seconds = 0.0
+        self.steps = 0
+        self.iteration = 0
+
+    def reset(self, **kw):
+        t0 = time.perf_counter()
+        out = self.env.reset(**kw)
+        self.sim_seconds += time.perf_counter() - t0
+        self._check(out[0], None, None, "reset")
+        return out
+
+    def step(self, actions):
+        t0 = time.perf_counter()
+        obs, rew, term, trunc, info = self.env.step(actions)
+        self.sim_seconds += time.perf_counter() - t0
+        self.steps += self.num_envs
+        costs = info["costs"]
+        self._check(obs, rew, costs, "step")
+        for k, name in enumerate(self.env.cost_names):
+            info[f"cost/{name}"] = costs[:, k]
+        return obs, rew, term, trunc, info
+
+    def _check(self, obs, rew, costs, where: str) -> None:
+        for what, arr in (("observation", obs), ("reward", rew), ("cost", costs)):
+            if arr is None:
+                continue
+            bad = ~np.isfinite(np.asarray(arr))
+            if bad.any():
+                envs = sorted(set(np.nonzero(bad)[0].tolist()))[:8]
+                detail = ""
+                if what == "observation":
+                    cols = sorted(set(np.nonzero(bad)[1].tolist()))
+                    names, start = [], 0
+                    for f in OBS_FIELDS:
+                        if any(start <= c < start + f.size for c in cols):
+                            names.append(f.name)
+                        start += f.size
+                    detail = f" in fields {names}"
+                raise TrainingDiverged(f"non-finite {what} from env {where} at iteration "
+                                       f"{self.iteration + 1}, env(s) {envs}{detail}")
+
+    def close(self):
+        self.env.close()
+
+
+# ---- initialising from a cloned actor ------------------------------------------------------------
+def init_actor_from(model: ActorCritic, path: str | Path,
+                    init_std: float | tuple[float, ...] | None = None) -> dict[str, Any]:
+    """Copy the actor (mean network and std) and the observation normaliser from a checkpoint.
+
+    Checks the robot spec and dims; a different actor architecture is a clear error. Returns the
+    checkpoint's configs.
+    """
+    blob = read_checkpoint(path)
+    problems = []
+    if blob["spec_hash"] != DEFAULT_SPEC.hash():
+        problems.append(f"robot spec hash {blob['spec_hash']} (checkpoint) != "
+                        f"{DEFAULT_SPEC.hash()} (now)")
+    for key, now in (("obs_dim", model.obs_dim), ("action_dim", model.action_dim)):
+        if blob[key] != now:
+            problems.append(f"{key} {blob[key]} (checkpoint) != {now} (model)")
+    if problems:
+        raise CheckpointMismatchError(f"{path}: cannot initialise from it: " + "; ".join(problems))
+    state = blob["algorithm"]["model"]
+    take = {k: v for k, v in state.items()
+            if k.startswith(("normalizer.", "actor.")) and not k.startswith("actor.log_std_m")}
+    own = model.state_dict()
+    wrong = [f"{k}: {tuple(v.shape)} (checkpoint) vs {tuple(own[k].shape)} (model)"
+             for k, v in take.items() if k in own and own[k].shape != v.shape]
+    missing = [k for k in own if k.startswith("actor.mean_net") and k not in take]
+    if wrong or missing:
+        theirs = (blob.get("configs") or {}).get("network", {}).get("actor_hidden")
+        raise CheckpointMismatchError(
+            f"{path}: actor architecture differs (checkpoint actor_hidden={theirs}, model "
+            f"actor_hidden={model.config.actor_hidden}): {'; '.join(wrong or missing)[:300]}")
+    model.load_state_dict(take, strict=False)
+    if init_std is not None:
+        std = torch.as_tensor(init_std, dtype=torch.float32).expand(model.action_dim)
+        with torch.no_grad():
+            model.actor.log_std.copy_(std.log())
+    model.actor.clamp_std_()
+    return blob.get("configs") or {}
+
+
+# ---- the trainer -------------------------------------------------------------------------------
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _finite_stats(stats: dict[str, float]) -> list[str]:
+    return [k for k, v in stats.items() if isinstance(v, float) and not math.isfinite(v)]
+
+
+class Trainer:
+    """Builds env + learner from a `TrainConfig`, runs it in `run_dir`, resumes from it."""
+
+    def __init__(self, cfg: TrainConfig | None, run_dir: str | Path, resume: bool = False,
+                 progress: bool = True, echo: Callable[[str], None] = print,
+                 iterations: int | None = None):
+        """cfg: the run's config (ignored on resume, where the run folder's config.json is
+        read back). iterations: override of run.iterations (e.g. to extend a resumed run)."""
+        self.run_dir = Path(run_dir)
+        self.echo, self.progress = echo, progress
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        if resume:
+            saved = self.run_dir / "config.json"
+            if not saved.is_file():
+                raise FileNotFoundError(f"--resume: no run at {self.run_dir} (config.json missing)")
+            cfg = TrainConfig.from_dict(json.loads(saved.read_text()))
+        elif cfg is None:
+            raise ValueError("a TrainConfig is needed for a new run")
+        elif self.ckpt_dir.is_dir() and any(self.ckpt_dir.glob("it_*.pt")):
+            raise FileExistsError(f"{self.run_dir} already holds checkpoints: pass --resume to "
+                                  "continue it or choose another --name")
+        if iterations is not None:  # only the iteration budget may change on resume
+            cfg = cfg.replace(run={"iterations": iterations})
+        self.cfg = cfg
+        if cfg.run.torch_threads:
+            torch.set_num_threads(cfg.run.torch_threads)
+        seed_everything(cfg.run.seed)
+        env_cfg = dataclasses.replace(cfg.env, seed=cfg.run.seed)
+        self.env = GuardedEnv(LocoManipEnv(env_cfg))
+        p3o = dataclasses.replace(cfg.p3o, use_constraint_critic=cfg.run.algo == "acppo")
+        self.alg: ACPPO = make_acppo(OBS_DIM, ACTION_DIM, self.env.num_envs, cfg.network,
+                                     cfg.ppo, p3o)
+        self.curriculum = self.env.env.curriculum
+        self.runner = OnPolicyRunner(self.env, self.alg, curriculum=self.curriculum)
+        self.history: list[dict[str, float]] = []
+        self.last_checkpoint: Path | None = None
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if resume:
+            path = self.latest_checkpoint()
+            if path is None:
+                raise FileNotFoundError(f"--resume: {self.ckpt_dir} holds no checkpoint")
+            load_checkpoint(path, self.alg, curriculum=self.curriculum,
+                            generators=self._generators())
+            self.last_checkpoint = path
+            self.echo(f"resumed {self.run_dir} at iteration {self.alg.iteration} from {path.name}")
+        else:
+            if cfg.run.init_from:
+                init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std)
+                # the optimiser's lr state is fresh; Adam moments start at zero either way
+            (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+        self._writer = None
+
+    # ---- persistence ---------------------------------------------------------------------------
+    def _generators(self) -> dict[str, np.random.Generator]:
+        gens = {"env": self.env.env._rng}
+        world_rng = getattr(self.env.env.world, "_rng", None)
+        if isinstance(world_rng, np.random.Generator):
+            gens["world"] = world_rng
+        return gens
+
+    def checkpoints(self) -> list[Path]:
+        return sorted(self.ckpt_dir.glob("it_*.pt"))
+
+    def latest_checkpoint(self) -> Path | None:
+        cks = self.checkpoints()
+        return cks[-1] if cks else None
+
+    def save(self) -> Path:
+        it = self.alg.iteration
+        path = save_checkpoint(self.ckpt_dir / f"it_{it:06d}.pt", self.alg,
+                               curriculum=self.curriculum, generators=self._generators(),
+                               configs={**self.cfg.to_dict(), "action": to_dict(self.cfg.env.action)},
+                               extra={"iteration": it})
+        for old in self.checkpoints()[:-self.cfg.run.keep_checkpoints]:
+            old.unlink()
+        self.last_checkpoint = path
+        return path
+
+    def export(self) -> tuple[Path, Path]:
+        final = save_checkpoint(self.run_dir / "final.pt", self.alg, curriculum=self.curriculum,
+                                generators=self._generators(),
+                                configs={**self.cfg.to_dict(),
+                                         "action": to_dict(self.cfg.env.action)},
+                                extra={"iteration": self.alg.iteration})
+        ts = export_policy(self.alg.model, self.run_dir / "policy.ts",
+                           meta_extra={"action_scaling": to_dict(self.cfg.env.action),
+                                       "action_units": "normalised"})
+        return final, ts
+
+    # ---- logging -------------------------------------------------------------------------------
+    def writer(self):
+        if self._writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(str(self.run_dir / "tb"),
+                                         purge_step=self.alg.iteration + 1)
+        return self._writer
+
+    def _log(self, it: int, stats: dict[str, float]) -> None:
+        bad = _finite_stats(stats)
+        params_ok = all(torch.isfinite(p).all() for p in self.alg.model.parameters())
+        if bad or not params_ok:
+            what = f"stats {bad[:6]}" if bad else "network weights"
+            raise TrainingDiverged(f"non-finite {what} after update {it}")
+        w = self.writer()
+        for k, v in stats.items():
+            w.add_scalar(k, v, it)
+        with open(self.run_dir / "metrics.jsonl", "a") as f:
+            f.write(json.dumps({"iteration": it, **stats}) + "\n")
+        self.history.append({"iteration": it, **stats})
+
+    # ---- main loop -----------------------------------------------------------------------------
+    def run(self) -> list[dict[str, float]]:
+        """Train to `run.iterations`, checkpointing every `checkpoint_every`; export at the end.
+
+        Raises TrainingDiverged (after reporting the last good checkpoint) on a fault.
+        """
+        cfg = self.cfg.run
+        t_start = time.perf_counter()
+        try:
+            while self.alg.iteration < cfg.iterations:
+                # a fresh start of every world at each checkpoint boundary (see module doc)
+                self.runner.obs = None
+                self.runner._ep_return.zero_()
+                self.runner._ep_length.zero_()
+                k = cfg.checkpoint_every - self.alg.iteration % cfg.checkpoint_every
+                for _ in range(min(k, cfg.iterations - self.alg.iteration)):
+                    self._one_iteration()
+                self.save()
+        except TrainingDiverged as exc:
+            where = (f"last good checkpoint: {self.last_checkpoint} (kept)" if self.last_checkpoint
+                     else "no checkpoint was written before the fault")
+            raise TrainingDiverged(f"training stopped: {exc}; {where}") from exc
+        finally:
+            if self._writer is not None:
+                self._writer.flush()
+        final, ts = self.export()
+        self.wall_seconds = time.perf_counter() - t_start
+        return self.history
+
+    def _one_iteration(self) -> None:
+        env, alg = self.env, self.alg
+        env.iteration = alg.iteration
+        sim0, steps0 = env.sim_seconds, env.steps
+        t0 = time.perf_counter()
+        stats = self.runner.collect()
+        t1 = time.perf_counter()
+        stats.update(alg.update())
+        t2 = time.perf_counter()
+        if self.curriculum_signal in stats:
+            stats["curriculum/widened"] = float(self.curriculum.update(stats[self.curriculum_signal]))
+        total = t2 - t0
+        sim = env.sim_seconds - sim0
+        std = alg.model.actor.std.detach()
+        stats.update({
+            "curriculum/level": float(self.curriculum.level),
+            **{f"curriculum/std_{a}": float(s) for a, s in zip("xyz", self.curriculum.std)},
+            **{f"policy/std/{n}": float(s) for n, s in zip(ACTION_NAMES, std)},
+            "perf/env_steps_per_s": (env.steps - steps0) / total,
+            "perf/sim_share": sim / total,
+            "perf/learn_share": 1.0 - sim / total,
+            "perf/collect_s": t1 - t0, "perf/update_s": t2 - t1, "perf/iteration_s": total,
+        })
+        self._log(alg.iteration, stats)
+        if self.progress:
+            self.echo(self._line(stats))
+
+    curriculum_signal = "reward/gripper_pos_tracking"
+
+    def _line(self, s: dict[str, float]) -> str:
+        it = self.alg.iteration
+        parts = [f"it {it:5d}/{self.cfg.run.iterations}",
+                 f"ret {s.get('episode/return', float('nan')):8.2f}",
+                 f"len {s.get('episode/length', float('nan')):6.1f}",
+                 f"rew {s.get('rollout/mean_step_reward', float('nan')):6.3f}",
+                 f"vloss {s.get('loss/value', float('nan')):.3g}",
+                 f"std {s['policy/std_mean']:.3f}", f"cur {int(s['curriculum/level'])}",
+                 f"{s['perf/env_steps_per_s']:.0f} st/s sim {100 * s['perf/sim_share']:.0f}%"]
+        for name in COST_NAMES:
+            if f"cost/{name}" in s:
+                parts.append(f"{name[:8]} {s[f'cost/{name}']:.3g}")
+        return " | ".join(parts)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        self.env.close()

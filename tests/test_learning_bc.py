@@ -1,0 +1,130 @@
+"""Behaviour cloning: held-out loss falls on a short run, demo-wise split, dataset errors, DAgger
+aggregation with relabelled states."""
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from learning.bc import (BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions,
+                         collect, policy_action_fn, run_dagger, split_by_demo)
+from learning.bc_run import load_dataset
+from learning.dataset import DatasetError, Demo, merge_shards, write_shard
+from learning.env import ActionScaling
+from learning.networks import ActorCritic, NetworkConfig
+from robot_description import DEFAULT_SPEC
+
+NET = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(16,), init_std=0.1)
+
+
+def _expert_dataset(path, n_demos=12, T=40, seed=0, spec_hash=None):
+    """Demos whose physical actions are a fixed smooth function of the observation."""
+    rng = np.random.default_rng(seed)
+    W = rng.normal(size=(46, 12)) * 0.3
+    scaling = ActionScaling()
+    demos = []
+    for _ in range(n_demos):
+        obs = rng.normal(size=(T, 46))
+        act = scaling.to_physical(np.tanh(obs @ W))
+        demos.append(Demo(obs=obs, actions=act, rewards=np.zeros(T), costs=np.zeros((T, 3)),
+                          commands=np.zeros((T, 8)), dones=np.zeros(T, bool),
+                          states=np.zeros((T, 41)), reward_terms={}))
+    write_shard(path, 0, 0, demos, {"spec_hash": spec_hash or DEFAULT_SPEC.hash()})
+    merge_shards(path)
+    return path
+
+
+def test_short_bc_run_lowers_the_heldout_loss(tmp_path):
+    torch.manual_seed(0)
+    data = load_dataset(_expert_dataset(tmp_path / "expert.h5"))
+    assert len(data) == 12 * 40 and data.actions.shape == (480, 12)
+    tr, ho = split_by_demo(data.demo, 0.25, seed=0)
+    model = ActorCritic(46, 12, 3, NET)
+    bc = BehaviourCloning(model, BCConfig(batch_size=64, learning_rate=3e-3))
+    bc.fit_normalizer(data.subset(tr).obs, data.subset(tr).actions)
+    before = bc.evaluate(data.subset(ho))
+    hist = bc.train(data.subset(tr), 15, data.subset(ho))
+    after = hist[-1]
+    assert after["heldout_loss"] < 0.5 * before["heldout_loss"]
+    assert after["heldout_torque_rmse_Nm"] < before["heldout_torque_rmse_Nm"]  # physical units
+    assert {"heldout_rmse/l_wheel", "heldout_arm_rmse_rad"} <= set(after)
+    # the normaliser was fitted from the data and travels in the state dict
+    np.testing.assert_allclose(model.normalizer.mean.numpy(), data.subset(tr).obs.mean(0),
+                               atol=1e-4)
+    assert "normalizer.mean" in bc.state_dict()["model"]
+
+
+def test_split_holds_out_whole_demos():
+    demo = np.repeat(np.arange(10), 7)
+    tr, ho = split_by_demo(demo, 0.2, seed=3)
+    assert set(demo[tr]).isdisjoint(demo[ho]) and len(set(demo[ho])) == 2
+    assert (tr | ho).all()
+
+
+def test_dataset_errors_are_clear(tmp_path):
+    path = _expert_dataset(tmp_path / "other.h5", n_demos=2, T=5, spec_hash="not-this-robot")
+    with pytest.raises(DatasetError, match="robot spec"):
+        load_dataset(path)
+    path = _expert_dataset(tmp_path / "broken.h5", n_demos=2, T=5)
+    with h5py.File(path, "a") as f:
+        del f["data/demo_1/actions"]
+    with pytest.raises(DatasetError, match="demo_1 lacks \\['actions'\\]"):
+        load_dataset(path)
+    with pytest.raises(KeyError, match="demo_index"):
+        Transitions.from_tensors({"obs": np.zeros((2, 46)), "actions": np.zeros((2, 12))})
+    with pytest.raises(ValueError, match="expected \\[N, 46\\]"):
+        Transitions.from_tensors({"obs": np.zeros((2, 45)), "actions": np.zeros((2, 12)),
+                                  "demo_index": np.zeros(2)})
+
+
+class RecordingExpert:
+    """A Controller that holds the stance (leg PD, arm at its reset pose) and records calls."""
+
+    def __init__(self):
+        self.calls, self.resets = [], []
+
+    def reset(self, env_ids, state):
+        self.resets.append(np.asarray(env_ids).copy())
+
+    def act(self, obs, state, commands):
+        a = np.zeros((len(obs), 12))
+        a[:, 0:4] = 30.0 * (np.array([0.88, -1.54, 0.88, -1.54]) - obs[:, 10:14]) - obs[:, 14:18]
+        a[:, 6:12] = obs[:, 20:26]
+        self.calls.append((obs.copy(), a.copy()))
+        return a
+
+
+def test_dagger_aggregates_relabelled_states():
+    from sim import SimConfig, make_world
+
+    torch.manual_seed(0)
+    model = ActorCritic(46, 12, 3, NET)
+    bc = BehaviourCloning(model, BCConfig(batch_size=32))
+    expert = RecordingExpert()
+    roll = RolloutConfig(n_envs=2, steps=15, episode_steps=10)
+    executed = []
+    policy = policy_action_fn(model, bc.scaling)
+
+    def spying_policy(obs):
+        out = policy(obs)
+        executed.append(out)
+        return out
+
+    with make_world(SimConfig(n_envs=2, n_threads=1, seed=0)) as world:
+        data, stats = collect(world, expert, roll, spying_policy, beta=0.5)
+        # every visited state is labelled with the expert's action at that state
+        assert len(data) == 30 and len(expert.calls) == 15
+        np.testing.assert_allclose(data.obs, np.concatenate([c[0] for c in expert.calls]),
+                                   rtol=1e-6)
+        np.testing.assert_allclose(data.actions, np.concatenate([c[1] for c in expert.calls]),
+                                   rtol=1e-5, atol=1e-5)
+        assert 0 < stats.policy_steps < stats.steps == 30 and executed
+        assert stats.episodes == 4 and len(expert.resets) == 2  # start + the 10-step time-out
+        assert len(np.unique(data.demo)) == 4
+        bc.fit_normalizer(data.obs, data.actions)
+        agg, hist = run_dagger(bc, world, expert,
+                               DaggerConfig(rounds=2, epochs=1, rollout=roll), data)
+    assert len(agg) == 30 + 2 * 30 and len(hist) == 2
+    assert [h["beta"] for h in hist] == [0.5, 0.25]
+    assert len(np.unique(agg.demo)) == 12  # demo ids stay distinct across rounds
+    assert hist[-1]["aggregate"] == 90

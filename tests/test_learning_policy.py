@@ -1,0 +1,105 @@
+"""PolicyController: checkpoint and TorchScript give the same physical actions, the protocol runs
+through it, NaN and out-of-range outputs are made safe and counted, mismatches are refused."""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from learning.checkpoint import CheckpointMismatchError, export_policy, save_checkpoint
+from learning.config import to_dict
+from learning.env import ActionScaling
+from learning.networks import ActorCritic, NetworkConfig
+from learning.policy import PolicyController, default_checkpoint, is_torchscript
+
+NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
+
+
+class Holder:
+    def __init__(self, model):
+        self.model = model
+
+    def state_dict(self):
+        return {"model": self.model.state_dict(), "optimizer": None, "iteration": 0,
+                "learning_rate": 0.0}
+
+
+@pytest.fixture()
+def files(tmp_path):
+    torch.manual_seed(0)
+    model = ActorCritic(46, 12, 3, NET)
+    with torch.no_grad():
+        model.normalizer.update(torch.randn(64, 46) * 2 + 1)
+    scaling = ActionScaling(torque_scale=5.0)
+    ck = save_checkpoint(tmp_path / "p.pt", Holder(model),
+                         configs={"network": to_dict(NET), "action": to_dict(scaling)})
+    ts = export_policy(model, tmp_path / "p.ts", meta_extra={"action_scaling": to_dict(scaling)})
+    return model, scaling, ck, ts
+
+
+def test_checkpoint_and_torchscript_agree_in_physical_units(files):
+    model, scaling, ck, ts = files
+    assert not is_torchscript(ck) and is_torchscript(ts)
+    a, b = PolicyController.load(ck), PolicyController.load(ts)
+    obs = np.random.default_rng(1).normal(size=(6, 46)).astype(np.float32)
+    with torch.no_grad():
+        ref = scaling.to_physical(model.act_inference(torch.from_numpy(obs)).double().numpy())
+    np.testing.assert_allclose(a.act(obs), ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(b.act(obs), ref, rtol=1e-5, atol=1e-6)
+    assert a.scaling == b.scaling == scaling
+
+
+def test_nan_and_large_outputs_are_made_safe(files):
+    model, _, ck, _ = files
+    ctrl = PolicyController.load(ck)
+    obs = np.zeros((3, 46), np.float32)
+    obs[:, 20:26] = 0.3
+    obs[1, 4] = np.nan  # a broken observation row
+    out = ctrl.act(obs)
+    assert np.isfinite(out).all()
+    np.testing.assert_array_equal(out[1, :6], 0.0)  # zero torque
+    np.testing.assert_allclose(out[1, 6:], 0.3)  # arm held where it is
+    ctrl.policy = lambda x: torch.full((len(x), 12), 1e3)  # a wild network
+    out = ctrl.act(np.zeros((2, 46), np.float32))
+    assert np.abs(out[:, :6]).max() <= 35.0 + 1e-9
+    s = ctrl.stats()
+    assert s["nonfinite_actions"] == 1 and s["torque_clipped"] == 2 and s["steps"] == 5
+
+
+def test_through_the_protocol(files):
+    from sim import SimConfig, make_world
+    from sim.protocol import ProtocolConfig, run_protocol
+
+    _, _, _, ts = files
+    cfg = ProtocolConfig(repetitions=1, steps=5)
+    with make_world(SimConfig(n_envs=cfg.n_envs, n_threads=1)) as world:
+        trace = run_protocol(world, PolicyController.load(ts), cfg)
+    assert trace.action.shape == (5, 3, 12) and np.isfinite(trace.action).all()
+    assert trace.controller_stats["steps"] == 15
+
+
+def test_mismatches_are_refused(files, tmp_path):
+    model, _, _, _ = files
+    bad = save_checkpoint(tmp_path / "bad.pt", Holder(model), spec_hash="f" * 16)
+    with pytest.raises(CheckpointMismatchError, match="spec hash f+ \\(checkpoint\\)"):
+        PolicyController.load(bad)
+    ts = export_policy(model, tmp_path / "bad.ts", spec_hash="f" * 16)
+    with pytest.raises(CheckpointMismatchError, match="spec_hash f+ \\(policy\\)"):
+        PolicyController.load(ts)
+    with pytest.raises(FileNotFoundError, match="no policy file"):
+        PolicyController.load(tmp_path / "missing.pt")
+
+
+def test_default_checkpoint_is_shipped_and_loads():
+    path = default_checkpoint()
+    if not path.is_file():
+        pytest.skip("no shipped policy yet")
+    ctrl = PolicyController.load(path)
+    out = ctrl.act(np.zeros((1, 46), np.float32))
+    assert out.shape == (1, 12) and np.isfinite(out).all()
+    ts = PolicyController.load(path.with_suffix(".ts"))
+    obs = np.random.default_rng(0).normal(size=(4, 46)).astype(np.float32) * 0.1
+    np.testing.assert_allclose(ctrl.act(obs), ts.act(obs), rtol=1e-5, atol=1e-5)
+    assert path.stat().st_size < 5e6

@@ -1,0 +1,173 @@
+"""`wlm train`'s trainer on the real env: runs and logs, identical resume, NaN stop with the last
+good checkpoint kept, init from a cloned actor, config and checkpoint errors."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from learning.checkpoint import CheckpointMismatchError, save_checkpoint
+from learning.config import ConfigError
+from learning.env import EnvConfig
+from learning.networks import ActorCritic, NetworkConfig
+from learning.ppo import PPOConfig
+from learning.trainer import (RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from,
+                              read_config_file)
+from robot_description import DEFAULT_SPEC
+
+NET = NetworkConfig(actor_hidden=(32,), critic_hidden=(32,), init_std=0.3, max_std=0.5)
+
+
+def tiny(algo="acppo", iterations=2, every=1, **run):
+    return TrainConfig(run=RunConfig(algo=algo, iterations=iterations, checkpoint_every=every,
+                                     **run),
+                       env=EnvConfig(n_envs=4, n_threads=1, episode_length_s=0.3),
+                       network=NET,
+                       ppo=PPOConfig(num_steps_per_env=8, num_mini_batches=2,
+                                     num_learning_epochs=1))
+
+
+def run(cfg, path, **kw):
+    tr = Trainer(cfg, path, progress=False, **kw)
+    try:
+        tr.run()
+    finally:
+        tr.close()
+    return tr
+
+
+@pytest.mark.parametrize("algo", ["acppo", "ppo"])
+def test_a_few_iterations_run_log_checkpoint_and_export(tmp_path, algo):
+    tr = run(tiny(algo), tmp_path / "r")
+    rows = [json.loads(x) for x in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]
+    keys = set(rows[-1])
+    for k in ("reward/lin_vel_tracking", "reward/gripper_pos_tracking", "cost/arm_joint_limit",
+              "cost/arm_centroid_distance", "cost/arm_contact_force", "curriculum/level",
+              "policy/std/l_wheel", "policy/std_mean", "loss/value", "perf/env_steps_per_s",
+              "perf/sim_share", "perf/learn_share"):
+        assert k in keys, k
+    assert ("loss/cost_value" in keys) == (algo == "acppo")
+    assert (tr.alg.model.cost_critic is None) == (algo == "ppo")
+    assert list((tmp_path / "r" / "tb").glob("events.out.tfevents.*"))
+    assert [p.name for p in tr.checkpoints()] == ["it_000001.pt", "it_000002.pt"]
+    assert (tmp_path / "r" / "policy.ts").is_file() and (tmp_path / "r" / "final.pt").is_file()
+    assert 0 < rows[-1]["perf/sim_share"] < 1
+
+
+def _next_actions(tr):
+    obs = torch.as_tensor(np.random.default_rng(0).normal(size=(5, 46)), dtype=torch.float32)
+    with torch.no_grad():
+        return tr.alg.model.act_inference(obs)
+
+
+def test_resume_continues_identically(tmp_path):
+    full = run(tiny(iterations=4, every=2), tmp_path / "full")
+    part = run(tiny(iterations=2, every=2), tmp_path / "part")
+    resumed = run(None, tmp_path / "part", resume=True, iterations=4)
+    assert resumed.alg.iteration == 4
+    for a, b in zip(full.alg.model.state_dict().values(), resumed.alg.model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert torch.equal(_next_actions(full), _next_actions(resumed))
+    assert full.curriculum.state_dict() == resumed.curriculum.state_dict()
+    assert part.alg.iteration == 2
+    f_rows = (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()
+    p_rows = (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()
+    drop = ("perf/",)
+    clean = lambda r: {k: v for k, v in json.loads(r).items() if not k.startswith(drop)}  # noqa
+    assert [clean(r) for r in f_rows] == [clean(r) for r in p_rows]
+    with pytest.raises(FileExistsError, match="--resume"):
+        Trainer(tiny(), tmp_path / "full", progress=False)
+
+
+def test_nan_observation_stops_cleanly_and_keeps_the_last_good_checkpoint(tmp_path):
+    tr = Trainer(tiny(iterations=5, every=2), tmp_path / "nan", progress=False)
+    inner = tr.env.env
+    real_step = inner.step
+    calls = {"n": 0}
+
+    def poisoned(actions):
+        obs, rew, term, trunc, info = real_step(actions)
+        calls["n"] += 1
+        if calls["n"] > 3 * 8:  # during iteration 4
+            obs = obs.copy()
+            obs[1, 5] = np.nan
+        return obs, rew, term, trunc, info
+
+    inner.step = poisoned
+    with pytest.raises(TrainingDiverged, match=r"non-finite observation .* iteration 4, env\(s\) "
+                       r"\[1\] in fields \['base_ang_vel_body'\].*last good checkpoint: .*"
+                       r"it_000002.pt \(kept\)"):
+        tr.run()
+    tr.close()
+    assert [p.name for p in tr.checkpoints()] == ["it_000002.pt"]
+    resumed = Trainer(None, tmp_path / "nan", resume=True, progress=False)
+    assert resumed.alg.iteration == 2
+    resumed.close()
+
+
+def test_nan_loss_stops(tmp_path):
+    tr = Trainer(tiny(iterations=3, every=1), tmp_path / "nanloss", progress=False)
+    real_update = tr.alg.update
+
+    def bad_update():
+        stats = real_update()
+        if tr.alg.iteration == 2:
+            with torch.no_grad():
+                next(tr.alg.model.critic.parameters()).fill_(float("nan"))
+            stats["loss/value"] = float("nan")
+        return stats
+
+    tr.alg.update = bad_update
+    with pytest.raises(TrainingDiverged, match=r"non-finite stats \['loss/value'\] after update "
+                       r"2.*it_000001.pt"):
+        tr.run()
+    tr.close()
+
+
+def test_init_from_a_cloned_actor_and_mismatches(tmp_path):
+    src = ActorCritic(46, 12, 3, NET)
+    with torch.no_grad():
+        src.normalizer.mean.fill_(0.5)
+        src.actor.log_std.fill_(np.log(0.4))
+
+    class Holder:  # what save_checkpoint needs
+        model = src
+
+        def state_dict(self):
+            return {"model": src.state_dict(), "optimizer": None, "iteration": 0,
+                    "learning_rate": 0.0}
+
+    ck = save_checkpoint(tmp_path / "bc.pt", Holder(), configs={"network": {"actor_hidden": [32]}})
+    dst = ActorCritic(46, 12, 0, NET)  # plain PPO: no cost heads, still takes the actor
+    init_actor_from(dst, ck, init_std=0.05)
+    obs = torch.randn(3, 46)
+    with torch.no_grad():
+        torch.testing.assert_close(dst.act_inference(obs), src.act_inference(obs))
+    torch.testing.assert_close(dst.actor.std, torch.full((12,), 0.05))
+    other = ActorCritic(46, 12, 3, NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)))
+    with pytest.raises(CheckpointMismatchError, match="actor architecture differs"):
+        init_actor_from(other, ck)
+    bad = save_checkpoint(tmp_path / "other.pt", Holder(), spec_hash="0" * 16)
+    with pytest.raises(CheckpointMismatchError, match=f"spec hash 0+ .* != {DEFAULT_SPEC.hash()}"):
+        init_actor_from(dst, bad)
+    # the trainer wires it in (and the actor stays frozen while the critics warm up)
+    cfg = tiny(iterations=1, init_from=str(ck), init_std=0.05)
+    tr = run(cfg, tmp_path / "ft")
+    assert tr.alg.model.normalizer.mean[0].item() == pytest.approx(0.5)
+
+
+def test_config_files_are_strict(tmp_path):
+    with pytest.raises(ConfigError, match="unknown key\\(s\\) 'clip_parm'"):
+        TrainConfig.from_dict({"ppo": {"clip_parm": 0.1}})
+    with pytest.raises(ConfigError, match="unknown key\\(s\\) 'rewardz'"):
+        TrainConfig.from_dict({"rewardz": {}})
+    with pytest.raises(ConfigError, match="run.algo"):
+        TrainConfig.from_dict({"run": {"algo": "sac"}})
+    f = tmp_path / "c.yaml"
+    f.write_text("run:\n  iterations: 7\nenv:\n  n_envs: 8\nnetwork:\n  actor_hidden: [16]\n")
+    cfg = TrainConfig.from_dict(read_config_file(f))
+    assert cfg.run.iterations == 7 and cfg.env.n_envs == 8 and cfg.network.actor_hidden == (16,)
+    with pytest.raises(ConfigError, match="not found"):
+        read_config_file(tmp_path / "missing.json")
