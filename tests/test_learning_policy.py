@@ -55,12 +55,12 @@ def test_nan_and_large_outputs_are_made_safe(files):
     model, _, ck, _ = files
     ctrl = PolicyController.load(ck)
     obs = np.zeros((3, 46), np.float32)
-    obs[:, 20:26] = 0.3
+    obs[:, 20:26] = 0.1
     obs[1, 4] = np.nan  # a broken observation row
     out = ctrl.act(obs)
     assert np.isfinite(out).all()
     np.testing.assert_array_equal(out[1, :6], 0.0)  # zero torque
-    np.testing.assert_allclose(out[1, 6:], 0.3)  # arm held where it is
+    np.testing.assert_allclose(out[1, 6:], 0.1)  # arm held where it is
     ctrl.policy = lambda x: torch.full((len(x), 12), 1e3)  # a wild network
     out = ctrl.act(np.zeros((2, 46), np.float32))
     assert np.abs(out[:, :6]).max() <= 35.0 + 1e-9

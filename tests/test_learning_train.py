@@ -153,9 +153,13 @@ def test_init_from_a_cloned_actor_and_mismatches(tmp_path):
     with pytest.raises(CheckpointMismatchError, match=f"spec hash 0+ .* != {DEFAULT_SPEC.hash()}"):
         init_actor_from(dst, bad)
     # the trainer wires it in (and the actor stays frozen while the critics warm up)
-    cfg = tiny(iterations=1, init_from=str(ck), init_std=0.05)
+    cfg = tiny(iterations=2, init_from=str(ck), init_std=0.05)
+    cfg = cfg.replace(ppo={"update_normalizer": False, "freeze_actor_iterations": 2})
     tr = run(cfg, tmp_path / "ft")
-    assert tr.alg.model.normalizer.mean[0].item() == pytest.approx(0.5)
+    assert tr.alg.model.normalizer.mean[0].item() == pytest.approx(0.5)  # kept frozen
+    with torch.no_grad():  # actor frozen while the critics warm up
+        torch.testing.assert_close(tr.alg.model.act_inference(obs), src.act_inference(obs))
+    assert [h["policy/actor_frozen"] for h in tr.history] == [1.0, 1.0]
 
 
 def test_config_files_are_strict(tmp_path):
