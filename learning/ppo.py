@@ -37,6 +37,10 @@ class PPOConfig:
         behaviour-cloned one, is left untouched until the critics fit its returns).
     update_normalizer: merge each rollout's observations into the running normaliser after the
         update (turn off to keep a behaviour-cloned actor's input statistics fixed).
+    critic_learning_rate: None: one learning rate for every network (the schedule moves it).
+        A value: the critics get their own optimiser group at this fixed rate and the schedule
+        moves only the actor's (a finetune of a cloned actor needs a tiny actor rate, but the
+        fresh critics must still learn quickly).
     """
 
     num_steps_per_env: int = 24
@@ -58,6 +62,7 @@ class PPOConfig:
     normalize_advantage: bool = True
     freeze_actor_iterations: int = 0
     update_normalizer: bool = True
+    critic_learning_rate: float | None = None
 
     def __post_init__(self) -> None:
         if self.schedule not in ("fixed", "adaptive"):
@@ -122,7 +127,14 @@ class PPO:
         self.storage = RolloutStorage(self.cfg.num_steps_per_env, num_envs, model.obs_dim,
                                       model.action_dim, num_costs, model.num_costs, self.device)
         self.learning_rate = self.cfg.learning_rate
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.learning_rate)
+        if self.cfg.critic_learning_rate is None:
+            self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.learning_rate)
+        else:
+            critic = {id(p) for p in self.model.critic_parameters()}
+            rest = [p for p in self.model.parameters() if id(p) not in critic]
+            self.optimizer = torch.optim.Adam(
+                [{"params": rest, "lr": self.learning_rate},
+                 {"params": self.model.critic_parameters(), "lr": self.cfg.critic_learning_rate}])
         self.iteration = 0  # completed updates
         self._pending: dict[str, torch.Tensor] | None = None
 
@@ -271,7 +283,12 @@ class PPO:
             self.learning_rate = max(cfg.min_learning_rate, self.learning_rate / 1.5)
         elif 0.0 < kl < 0.5 * cfg.desired_kl:
             self.learning_rate = min(cfg.max_learning_rate, self.learning_rate * 1.5)
-        for g in self.optimizer.param_groups:
+        self._set_actor_lr()
+
+    def _set_actor_lr(self) -> None:
+        """The schedule's rate on every group, or only on the actor's (critic_learning_rate)."""
+        groups = self.optimizer.param_groups
+        for g in groups if self.cfg.critic_learning_rate is None else groups[:1]:
             g["lr"] = self.learning_rate
 
     def _rollout_stats(self) -> dict[str, float]:
@@ -294,5 +311,4 @@ class PPO:
         self.learning_rate = float(state["learning_rate"])
         if load_optimizer and state.get("optimizer") is not None:
             self.optimizer.load_state_dict(state["optimizer"])
-        for g in self.optimizer.param_groups:
-            g["lr"] = self.learning_rate
+        self._set_actor_lr()
