@@ -94,7 +94,7 @@ def comparison_plots(folder: RunFolder, cells: list[tuple[str, str]]) -> list[Pa
 
 def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel: str,
                   title: str) -> plt.Figure:
-    """Mean and min-max band over seeds of each variant's curve (x: env steps)."""
+    """Mean and min-max band over seeds of each variant's curve (x: training iterations)."""
     fig, ax = plt.subplots(figsize=(6, 4))
     for label, runs in curves.items():
         n = min(len(x) for x, _ in runs)
@@ -104,7 +104,7 @@ def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel
         ys = np.stack([y[:n] for _, y in runs])
         ax.plot(x, ys.mean(0), label=f"{label} ({len(runs)} seeds)")
         ax.fill_between(x, ys.min(0), ys.max(0), alpha=0.2)
-    ax.set_xlabel("environment steps")
+    ax.set_xlabel("training iteration")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=8)

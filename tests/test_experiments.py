@@ -53,3 +53,15 @@ def test_unknown_experiment_and_changed_config(tmp_path):
     assert runner.invoke(app, ["experiment", "comparison", "--tiny", "--out", str(out)]).exit_code == 0
     r = runner.invoke(app, ["experiment", "comparison", "--tiny", "--steps", "61", "--out", str(out)])
     assert r.exit_code != 0 and "another config" in str(r.exception)
+
+
+def test_tiny_ablation_writes_curves_and_table(tmp_path):
+    out = tmp_path / "ablation"
+    r = runner.invoke(app, ["experiment", "ablation", "--tiny", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert (out / "curve_reward.png").exists() and (out / "curve_action_std.png").exists()
+    with open(out / "summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4 and all("falls_pct_range" in row for row in rows)
+    for row in rows:  # falls are bounded; tracking may be NaN for a variant that never stood
+        assert 0 <= float(row["falls_pct"]) <= 100
