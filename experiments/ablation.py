@@ -118,7 +118,7 @@ def run(config: dict, out: Path, progress: bool = True, echo=print) -> Path:
             summary = run_cell(folder, f"{_slug(label)}_s{seed}", spec, "nominal", proto, False)
             summary["controller"], summary["seed"] = label, seed
             rows.append(summary)
-    write_summary(folder, _mean_over_seeds(rows))
+    write_summary(folder, _mean_over_seeds(rows), extra=("falls_pct_range", "vx_rmse_range"))
     for key, ylabel, stem in CURVES:
         if any(len(x) for runs in curves.get(key, {}).values() for x, _ in runs):
             echo(f"plot: {save_curves(curves[key], ylabel, ylabel, folder.path / f'curve_{stem}.png')}")

@@ -116,10 +116,13 @@ def run(config: dict, out: Path, repetitions: int | None = None, steps: int | No
     return folder.path
 
 
-def write_summary(folder: RunFolder, rows: list[dict]) -> None:
+def write_summary(folder: RunFolder, rows: list[dict], extra: tuple[str, ...] = ()) -> None:
+    """summary.md (a tracking and a constraint table) and summary.csv; `extra` columns join the
+    tracking table."""
+    tracking = TRACKING_COLUMNS[:4] + list(extra) + TRACKING_COLUMNS[4:]
     folder.write("summary.md", "Tracking (per-step figures after a 1 s start-up, before any fall)\n\n"
-                 + markdown_table(rows, TRACKING_COLUMNS) + "\n\nConstraints (mean per step; "
+                 + markdown_table(rows, tracking) + "\n\nConstraints (mean per step; "
                  "limit exceedance in rad)\n\n" + markdown_table(rows, CONSTRAINT_COLUMNS) + "\n")
-    columns = list(dict.fromkeys(TRACKING_COLUMNS + CONSTRAINT_COLUMNS))
+    columns = list(dict.fromkeys(tracking + CONSTRAINT_COLUMNS))
     write_csv(folder.path / "summary.csv", {c: np.array([r.get(c, "") for r in rows], dtype=object)
                                             for c in columns})

@@ -122,8 +122,13 @@ def summarize(trace: Trace, spec: RobotSpec = DEFAULT_SPEC,
     }
     for k, name in enumerate(spec.arm_joints):
         out[f"limit_exceed_{name}_rad"] = float(exceed[..., k][valid].mean()) if valid.any() else 0.0
-    for key, value in trace.controller_stats.items():
-        out[f"controller_{key}"] = value
+    for key, value in trace.controller_stats.items():  # scalars, and dicts of scalars, only
+        if isinstance(value, dict):
+            for sub, v in value.items():
+                if isinstance(v, (int, float)):
+                    out[f"controller_{key}_{sub}"] = v
+        elif isinstance(value, (int, float)):
+            out[f"controller_{key}"] = value
     for c, (vx, wz) in enumerate(sorted(set(map(tuple, np.c_[ep["cmd_vx"], ep["cmd_wz"]].tolist())))):
         sel = (ep["cmd_vx"] == vx) & (ep["cmd_wz"] == wz)
         out[f"case{c}_vx{vx:g}_wz{wz:g}_falls_pct"] = 100.0 * float(ep["fell"][sel].mean())
