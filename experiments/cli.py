@@ -51,10 +51,10 @@ def demo(
     repetitions: int = typer.Option(2, "--repetitions", "-n", min=1, help="worlds per case"),
     steps: int = typer.Option(500, "--steps", min=1, help="control steps at 50 Hz"),
 ):
-    """Run the paper's simulation test with the WBC and print the metrics table."""
+    """The paper's simulation test with the WBC, the shipped policy and the hybrid: one table."""
     from experiments.demo import run_demo
 
-    run_demo(("wbc",), repetitions=repetitions, steps=steps, echo=typer.echo)
+    run_demo(("wbc", "policy", "hybrid"), repetitions=repetitions, steps=steps, echo=typer.echo)
 
 
 @app.command()
