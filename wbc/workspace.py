@@ -42,7 +42,9 @@ class WorkspaceClamp:
             self.clamped += 1
             if not self.warned:
                 self.warned = True
-                warnings.warn(f"gripper target {np.round(p, 3).tolist()} m (arm frame) is outside "
-                              f"the reachable workspace; clamped to {np.round(out, 3).tolist()} "
-                              "(warning shown once)", RuntimeWarning, stacklevel=3)
+                # one fixed text, so Python shows it once per process however many controllers
+                warnings.warn("a gripper target lies outside the reachable workspace and was "
+                              "clamped to the nearest reachable point (counted as "
+                              "target_clamped in the controller's counters)", RuntimeWarning,
+                              stacklevel=3)
         return out
