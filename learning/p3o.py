@@ -62,6 +62,19 @@ class P3OConfig:
         (contact force): mu = mean(A_c) is then pure constraint-critic error, and a critic that
         under-predicts makes the violation positive and the penalty follow noise; a small
         positive d_k avoids it.
+    violation_units: how the "relu" form's normalised violation adds the per-step gap to the
+        advantage moments (which are in discounted-return units):
+        "step" (default; N-P3O as written): ((1-gamma)(J_c - d) + mu) / sigma, i.e. the per-step
+            gap step_cost - d_k plus mu, over sigma. The per-step gap is ~1/(1-gamma) = 100x
+            smaller than mu and sigma, so the violation is ~ mu / sigma (critic error) whatever
+            d_k is, and the penalty is active about half the time even far inside the constraint.
+        "return": ((J_c - d) + mu) / sigma with J_c - d = (step_cost - d_k) / (1 - gamma), every
+            term in return units, so a constraint met with a margin gives a clearly negative
+            violation and no penalty, and a real violation a clearly positive one.
+    min_cost_adv_std: floor on sigma = std(A_c) (the default 1e-8 only avoids a division by zero).
+        For a cost that is almost always 0 (joint limits of a cloned actor), sigma is tiny and
+        the normalised violation blows up on the smallest cost; a floor in the cost's return units
+        keeps it bounded.
     """
 
     use_constraint_critic: bool = True
@@ -74,6 +87,8 @@ class P3OConfig:
     cost_estimate: str = "step_mean"
     barrier_t: float = 20.0
     barrier_min_slack: float = 1e-2
+    violation_units: str = "step"
+    min_cost_adv_std: float = 1e-8
 
     def __post_init__(self) -> None:
         if self.form not in ("relu", "log_barrier"):
@@ -87,6 +102,11 @@ class P3OConfig:
             if n not in (1, k):
                 raise ValueError(f"P3OConfig.{name} has {n} entries; expected 1 or {k} "
                                  f"(one per cost: {', '.join(self.cost_names)})")
+        if self.violation_units not in ("step", "return"):
+            raise ValueError("violation_units must be 'step' or 'return', got "
+                             f"{self.violation_units!r}")
+        if self.min_cost_adv_std <= 0:
+            raise ValueError("min_cost_adv_std must be positive")
         if self.barrier_t <= 0 or self.barrier_min_slack <= 0:
             raise ValueError("barrier_t and barrier_min_slack must be positive")
 
@@ -173,20 +193,24 @@ class ACPPO(PPO):
         K = st.K
         adv = st.cost_advantages.reshape(-1, K)
         self._c_mu = adv.mean(0)
-        self._c_sigma = adv.std(0) + 1e-8
+        self._c_sigma = torch.clamp_min(adv.std(0) + 1e-8, self.p3o.min_cost_adv_std)
         if self.p3o.cost_estimate == "step_mean":
             self._step_cost = st.costs.reshape(-1, K).mean(0)
         else:
             self._step_cost = (1.0 - gamma) * st.cost_returns.reshape(-1, K).mean(0)
         self._d = torch.tensor(self.p3o.per_cost("thresholds"), device=self.device)
         self._kappa = torch.tensor(self.kappa, device=self.device)
-        self._violation = (self._step_cost - self._d + self._c_mu) / self._c_sigma
+        gap = self._step_cost - self._d
+        if self.p3o.violation_units == "return":
+            gap = gap / (1.0 - gamma)
+        self._violation = (gap + self._c_mu) / self._c_sigma
         out = {}
         for i, name in enumerate(self.p3o.cost_names):
             out[f"constraint/{name}/step_cost"] = self._step_cost[i].item()
             out[f"constraint/{name}/threshold"] = self._d[i].item()
             out[f"constraint/{name}/violation"] = self._violation[i].item()
             out[f"constraint/{name}/kappa"] = self._kappa[i].item()
+            out[f"constraint/{name}/adv_std"] = self._c_sigma[i].item()
         return out
 
     def _constraint_loss(self, batch: MiniBatch, ratio: torch.Tensor

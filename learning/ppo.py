@@ -16,6 +16,7 @@ the P3O constraint penalty through the `_prepare_constraint` / `_constraint_loss
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +42,19 @@ class PPOConfig:
         A value: the critics get their own optimiser group at this fixed rate and the schedule
         moves only the actor's (a finetune of a cloned actor needs a tiny actor rate, but the
         fresh critics must still learn quickly).
+    anchor_coef / anchor_coef_final / anchor_decay_iterations: a behaviour-cloning anchor
+        (DAPG-style regulariser for a finetune of a cloned actor). The actor as it is at its first
+        trainable update (i.e. the cloned actor, untouched while frozen) is kept as a frozen
+        copy, and the actor loss gets  coef * mean_batch KL(pi_anchor(.|s) || pi(.|s))  on the
+        rollout states: zero at the start, growing as the policy drifts, so the policy gradient
+        can only move the actor as far as the reward it gains pays for. coef decays linearly
+        from `anchor_coef` to `anchor_coef_final` (None: stays at anchor_coef) over
+        `anchor_decay_iterations` actor updates. anchor_coef = 0 (default): no anchor.
+    value_bias_init: at the very first update, set the output bias of the reward critic (and of
+        each constraint-critic head) to the batch mean of its return targets. A fresh critic
+        predicts ~0 while a balancing cloned actor earns returns of several hundred; with the
+        clipped value loss (values move at most clip_param per update) it then needs hundreds of
+        updates before its advantages mean anything. Off by default.
     """
 
     num_steps_per_env: int = 24
@@ -63,8 +77,15 @@ class PPOConfig:
     freeze_actor_iterations: int = 0
     update_normalizer: bool = True
     critic_learning_rate: float | None = None
+    anchor_coef: float = 0.0
+    anchor_coef_final: float | None = None
+    anchor_decay_iterations: int = 0
+    value_bias_init: bool = False
 
     def __post_init__(self) -> None:
+        if self.anchor_coef < 0 or (self.anchor_coef_final is not None
+                                    and self.anchor_coef_final < 0):
+            raise ValueError("anchor_coef and anchor_coef_final must be >= 0")
         if self.schedule not in ("fixed", "adaptive"):
             raise ValueError(f"schedule must be 'fixed' or 'adaptive', got {self.schedule!r}")
         if not 0.0 <= self.gamma < 1.0 or not 0.0 <= self.lam <= 1.0:
@@ -137,6 +158,7 @@ class PPO:
                  {"params": self.model.critic_parameters(), "lr": self.cfg.critic_learning_rate}])
         self.iteration = 0  # completed updates
         self._pending: dict[str, torch.Tensor] | None = None
+        self.anchor: nn.Module | None = None  # frozen copy of the actor (anchor_coef > 0)
 
     # ---- rollout -------------------------------------------------------------------------
     @torch.no_grad()
@@ -190,6 +212,29 @@ class PPO:
     @property
     def actor_frozen(self) -> bool:
         return self.iteration < self.cfg.freeze_actor_iterations
+
+    # ---- behaviour-cloning anchor ---------------------------------------------------------
+    def anchor_coef(self, iteration: int | None = None) -> float:
+        """The anchor's KL coefficient at update `iteration` (linear decay over actor updates)."""
+        cfg = self.cfg
+        it = self.iteration if iteration is None else iteration
+        final = cfg.anchor_coef if cfg.anchor_coef_final is None else cfg.anchor_coef_final
+        k = max(0, it - cfg.freeze_actor_iterations)
+        f = 1.0 if cfg.anchor_decay_iterations <= 0 else min(1.0, k / cfg.anchor_decay_iterations)
+        return cfg.anchor_coef + (final - cfg.anchor_coef) * f
+
+    def set_anchor(self) -> None:
+        """Freeze a copy of the current actor as the anchor (done automatically at the first
+        trainable update when anchor_coef > 0)."""
+        self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
+
+    def anchor_loss(self, obs: torch.Tensor, dist) -> torch.Tensor:
+        """mean over the batch of KL(pi_anchor(.|s) || pi_theta(.|s)) at raw obs (M, D)."""
+        with torch.no_grad():
+            obs_n = self.model.normalizer(obs)
+            mu0 = self.anchor(obs_n)
+            std0 = self.anchor.std.expand_as(mu0)
+        return gaussian_kl(mu0, std0, dist.mean, dist.stddev)
 
     def _prepare_constraint(self) -> dict[str, float]:
         """Hook: per-update constraint statistics (whole batch); returns log entries."""
@@ -245,6 +290,12 @@ class PPO:
             if extra is not None:
                 actor_loss = actor_loss + extra
             entry.update(extra_stats)
+            if self.anchor is not None:
+                coef = self.anchor_coef()
+                a_loss = self.anchor_loss(batch.obs, dist)
+                entry["loss/anchor_kl"] = a_loss.item()
+                if coef > 0:
+                    actor_loss = actor_loss + coef * a_loss
             loss = loss + actor_loss
         return loss, entry, kl
 
@@ -252,6 +303,10 @@ class PPO:
         """Epochs of minibatch SGD on the stored rollout; clears the storage afterwards."""
         cfg, st = self.cfg, self.storage
         frozen = self.actor_frozen
+        if not frozen and self.anchor is None and cfg.anchor_coef > 0:
+            self.set_anchor()
+        if cfg.value_bias_init and self.iteration == 0:
+            self._init_value_biases()
         stats = self.begin_update()
         sums: dict[str, float] = {}
         n = 0
@@ -273,9 +328,24 @@ class PPO:
         stats["policy/learning_rate"] = self.learning_rate
         stats["policy/std_mean"] = self.model.actor.std.mean().item()
         stats["policy/actor_frozen"] = float(frozen)
+        if self.anchor is not None:
+            stats["policy/anchor_coef"] = self.anchor_coef()
         st.clear()
         self.iteration += 1
         return stats
+
+    @torch.no_grad()
+    def _init_value_biases(self) -> None:
+        """Shift each critic head's output bias so its batch-mean prediction equals the batch-mean
+        return target; the stored rollout values (and hence the GAE advantages) are unchanged."""
+        st = self.storage
+        obs = st.obs.reshape(-1, st.obs.shape[-1])
+        out = self.model.critic.net[-1]
+        out.bias += st.returns.mean() - self.model.value(obs).mean()
+        if self.model.cost_critic is not None:
+            head = self.model.cost_critic.net[-1]
+            head.bias += (st.cost_returns.reshape(-1, st.K).mean(0)
+                          - self.model.cost_value(obs).mean(0))
 
     def _adapt_learning_rate(self, kl: float) -> None:
         cfg = self.cfg
@@ -302,13 +372,21 @@ class PPO:
 
     # ---- persistence ---------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "iteration": self.iteration, "learning_rate": self.learning_rate}
+        out = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+               "iteration": self.iteration, "learning_rate": self.learning_rate}
+        if self.anchor is not None:
+            out["anchor_actor"] = self.anchor.state_dict()
+        return out
 
     def load_state_dict(self, state: dict[str, Any], load_optimizer: bool = True) -> None:
         self.model.load_state_dict(state["model"])
         self.iteration = int(state["iteration"])
         self.learning_rate = float(state["learning_rate"])
+        if state.get("anchor_actor") is not None:
+            self.set_anchor()
+            self.anchor.load_state_dict(state["anchor_actor"])
+        else:
+            self.anchor = None
         if load_optimizer and state.get("optimizer") is not None:
             self.optimizer.load_state_dict(state["optimizer"])
         self._set_actor_lr()
