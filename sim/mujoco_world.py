@@ -73,6 +73,10 @@ class MujocoWorld(BatchedWorld):
         self._applied_torque = np.zeros((B, len(TORQUE_JOINTS)))
         self._motor_strength = np.ones((B, len(TORQUE_JOINTS)))
         self._floor_geom = m.geom("floor").id
+        # MuJoCo's contact friction is the larger of the two geoms' coefficients, so the ground's
+        # friction only shows when the wheels' own coefficient is set alike
+        self._ground_contact_geoms = np.array([self._floor_geom] + [
+            g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name in spec.wheel_links])
         self._payload_body = m.body(spec.link(spec.gripper_frame).parent).id
         self._base_body = m.body("base").id
         self._grasp_in_parent = np.array(spec.link(spec.gripper_frame).origin_xyz)
@@ -286,7 +290,7 @@ class MujocoWorld(BatchedWorld):
         if (mu <= 0).any():
             raise ValueError("friction must be positive")
         for i, v in zip(ids, mu):
-            self._model_of(i).geom_friction[self._floor_geom, 0] = v
+            self._model_of(i).geom_friction[self._ground_contact_geoms, 0] = v
 
     def set_payload(self, mass, env_ids=None) -> None:
         ids, mass = self._per_env(mass, env_ids, "payload")

@@ -29,6 +29,23 @@ def test_payload_and_friction_reach_the_models(world):
     for m in world._models:
         assert m.body_mass[body] == pytest.approx(world.model.body_mass[body] + 1.5)
         assert m.geom_friction[world._floor_geom, 0] == 0.3
+        wheel = m.geom("l_tire_geom").id
+        assert m.geom_friction[wheel, 0] == 0.3  # contact friction is the max of the pair
+
+
+def test_wheel_ground_contacts_get_the_set_friction():
+    import mujoco
+
+    with make_world(SimConfig(n_envs=1, n_threads=1, seed=0)) as w:
+        w.set_friction(0.3)
+        m = w._models[0]
+        d = mujoco.MjData(m)
+        d.qpos[:] = w.qpos[0]
+        mujoco.mj_forward(m, d)
+        wheel_contacts = [c for c in d.contact[:d.ncon] if "tire" in m.geom(c.geom2).name
+                          or "tire" in m.geom(c.geom1).name]
+        assert len(wheel_contacts) == 2
+        assert all(c.friction[0] == pytest.approx(0.3) for c in wheel_contacts)
 
 
 def test_noise_is_consistent_between_observation_and_state(world):
