@@ -95,6 +95,19 @@ class TiltRateConfig:
 
 
 @dataclass(frozen=True)
+class TrackingConfig:
+    # a policy pushed out of the states it was trained on stops tracking the speed command
+    # before it tilts far; the WBC recovers such states better (robustness experiment)
+    trip_error: float = 0.35  # [m/s] smoothed |forward speed - speed reference|, trip above
+    release_error: float = 0.15  # [m/s]
+    time_constant: float = 0.2  # [s] of the exponential smoothing
+    # the reference follows the vx command at this acceleration, so that a command step is not
+    # itself an error (a balancing robot must lean before it can speed up)
+    reference_accel: float = 1.0  # [m/s^2]
+    control_dt: float = 0.02  # [s]
+
+
+@dataclass(frozen=True)
 class CriticConfig:
     """Thresholds in the critic's units: discounted cost returns of learning.p3o (the per-step
     limit d_k corresponds to d_k / (1 - gamma)). Off unless `enabled` (tune them first)."""
@@ -120,10 +133,11 @@ class MonitorConfig:
     contact_force: ContactForceConfig = field(default_factory=ContactForceConfig)
     tilt: TiltConfig = field(default_factory=TiltConfig)
     tilt_rate: TiltRateConfig = field(default_factory=TiltRateConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
     action_sanity: ActionSanityConfig = field(default_factory=ActionSanityConfig)
     enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                                "action_sanity")
+                                "tracking", "action_sanity")
 
 
 # ---- monitors ----------------------------------------------------------------------------------
@@ -245,6 +259,39 @@ class TiltRateMonitor(Monitor):
                                       f"(trip above {self.cfg.trip_rate} rad/s)")
 
 
+class TrackingMonitor(Monitor):
+    """Smoothed forward-speed tracking error [m/s]: |base x velocity (body) - reference|, the
+    reference following the vx command at a bounded acceleration."""
+
+    name = "tracking"
+
+    def __init__(self, n_envs: int, cfg: TrackingConfig = TrackingConfig()):
+        self.cfg = cfg
+        self.alpha = min(1.0, cfg.control_dt / cfg.time_constant)
+        self.error = np.zeros(n_envs)
+        self.reference = np.zeros(n_envs)
+        self.fresh = np.ones(n_envs, dtype=bool)
+
+    def reset(self, env_ids: np.ndarray) -> None:
+        self.error[env_ids] = 0.0
+        self.fresh[env_ids] = True
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        speed = inp.obs[:, OBS_SLICES["base_lin_vel_body"]][:, 0]
+        cmd = inp.obs[:, OBS_SLICES["cmd_vx"]][:, 0]
+        self.reference = np.where(self.fresh, speed, self.reference)
+        self.fresh[:] = False
+        step = self.cfg.reference_accel * self.cfg.control_dt
+        self.reference += np.clip(cmd - self.reference, -step, step)
+        raw = np.abs(speed - self.reference)
+        raw = np.where(np.isfinite(raw), raw, np.inf)
+        self.error += self.alpha * (raw - self.error)
+        e = self.error
+        return self._result(e > self.cfg.trip_error, e <= self.cfg.release_error, e,
+                            lambda v: f"speed tracking error {v:.2f} m/s "
+                                      f"(trip above {self.cfg.trip_error} m/s)")
+
+
 class CriticCostMonitor(Monitor):
     """The constraint critic's predicted cost: `predict(obs [B, 46]) -> [B, K]`, K constraints.
 
@@ -315,6 +362,7 @@ def build_monitors(n_envs: int, cfg: MonitorConfig = MonitorConfig(),
         "contact_force": lambda: ContactForceMonitor(cfg.contact_force),
         "tilt": lambda: TiltMonitor(cfg.tilt),
         "tilt_rate": lambda: TiltRateMonitor(cfg.tilt_rate),
+        "tracking": lambda: TrackingMonitor(n_envs, cfg.tracking),
         "action_sanity": lambda: ActionSanityMonitor(n_envs, cfg.action_sanity, spec),
     }
     unknown = set(cfg.enabled) - set(makers) - {"critic"}

@@ -124,7 +124,7 @@ def test_action_sanity_nan_and_saturation_run():
 def test_build_monitors_names_and_unknown():
     names = [m.name for m in build_monitors(B, critic=lambda obs: np.zeros((B, 3)))]
     assert names == ["joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                     "action_sanity", "critic"]
+                     "tracking", "action_sanity", "critic"]
     with pytest.raises(ValueError, match="unknown monitors"):
         build_monitors(B, MonitorConfig(enabled=("tilt", "typo")))
 
@@ -142,3 +142,24 @@ def test_nominal_robot_trips_nothing():
         for mon in build_monitors(2):
             r = mon.check(inp)
             assert not r.tripped.any(), (mon.name, r.value)
+
+
+def test_tracking_monitor_ignores_a_command_step_but_trips_on_a_lasting_error():
+    from hybrid.monitors import TrackingConfig, TrackingMonitor
+
+    mon = TrackingMonitor(B, TrackingConfig())
+    vx, cmd = OBS_SLICES["base_lin_vel_body"].start, OBS_SLICES["cmd_vx"].start
+    inp = make_input()
+    inp.obs[:, cmd] = 0.5  # a step command from rest
+    speed = np.zeros(B)
+    tripped = np.zeros(B, bool)
+    for _ in range(100):  # world 0 follows at 0.9 m/s^2, world 1 never moves, world 2 overshoots
+        speed[0] = min(0.5, speed[0] + 0.9 * 0.02)
+        speed[2] = 1.2
+        inp.obs[:, vx] = speed
+        r = mon.check(inp)
+        tripped |= r.tripped
+    assert not tripped[0] and tripped[1] and tripped[2]
+    assert r.clear[0] and not r.clear[1]
+    mon.reset(np.array([1]))
+    assert mon.error[1] == 0.0

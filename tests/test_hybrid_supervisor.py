@@ -4,7 +4,7 @@ switches are bumpless within the configured bound, every switch is logged with i
 import numpy as np
 import pytest
 
-from hybrid.monitors import Monitor, MonitorResult, MonitorSignals, build_monitors
+from hybrid.monitors import MonitorConfig, Monitor, MonitorResult, MonitorSignals, build_monitors
 from hybrid.supervisor import FALLBACK, PRIMARY, Supervisor, SupervisorConfig
 from sim.layout import OBS_DIM, OBS_SLICES
 from sim.world import WorldState
@@ -201,7 +201,11 @@ def test_forced_switch_mid_motion_bounded_and_upright():
     with make_world(SimConfig(n_envs=2, n_threads=1, seed=3)) as world:
         primary = BiasedController(make_wbc(2), 0.0)  # the real WBC, offset
         fallback = make_wbc(2)
-        sup = Supervisor(primary, fallback, build_monitors(2),
+        # the biased primary drifts off the speed command by design: no tracking monitor here,
+        # the switch under test is the forced one
+        no_tracking = MonitorConfig(enabled=tuple(n for n in MonitorConfig().enabled
+                                                  if n != "tracking"))
+        sup = Supervisor(primary, fallback, build_monitors(2, no_tracking),
                          SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02),
                          n_envs=2, signals=lambda s: from_world_signals(world.signals()))
         cmd = np.tile(world.nominal_commands(), (2, 1))
