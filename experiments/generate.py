@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-import platform
 import signal
 import time
 from dataclasses import asdict, dataclass
@@ -28,6 +27,8 @@ from sim import SimConfig, make_world
 from sim.falls import FallCriteria
 from sim.layout import ACTION_NAMES, OBS_FIELDS
 from sim.protocol import ProtocolConfig, TargetGenerator
+
+from .run_folder import package_versions
 
 
 @dataclass(frozen=True)
@@ -51,18 +52,6 @@ class GenerateConfig:
     @property
     def n_shards(self) -> int:
         return -(-self.episodes // self.envs_per_shard)
-
-
-def package_versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version()}
-    for pkg in ("mujoco", "pin", "placo", "proxsuite", "numpy", "h5py", "torch"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            pass
-    return out
 
 
 def _attrs(cfg: GenerateConfig) -> dict:

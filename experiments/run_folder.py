@@ -26,7 +26,8 @@ def package_versions() -> dict[str, str]:
     import importlib.metadata as md
 
     out = {"python": platform.python_version()}
-    for pkg in ("mujoco", "pin", "placo", "proxsuite", "casadi", "torch", "numpy", "meshcat"):
+    for pkg in ("mujoco", "pin", "placo", "proxsuite", "casadi", "torch", "numpy", "h5py",
+                "meshcat"):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:

@@ -153,6 +153,12 @@ class Monitor(abc.ABC):
     def reset(self, env_ids: np.ndarray) -> None:  # noqa: B027 - stateless by default
         """Forget the history of the given worlds (stateful monitors override)."""
 
+    def _above(self, value, trip: float, release: float,
+               describe: Callable[[float], str]) -> MonitorResult:
+        """The common case: trip above `trip`, clear at or below `release`; NaN counts as inf."""
+        value = np.where(np.isfinite(value), value, np.inf)
+        return self._result(value > trip, value <= release, value, describe)
+
     def _result(self, tripped, clear, value, describe: Callable[[float], str]) -> MonitorResult:
         tripped = np.asarray(tripped, bool)
         reason = ""
@@ -198,8 +204,7 @@ class CentroidDistanceMonitor(Monitor):
     def check(self, inp: MonitorInput) -> MonitorResult:
         d = arm_centroid_distance_cost(inp.signals.arm_com_world, inp.signals.base_com_world,
                                        horizontal=self.cfg.horizontal)
-        d = np.where(np.isfinite(d), d, np.inf)
-        return self._result(d > self.cfg.trip_distance, d <= self.cfg.release_distance, d,
+        return self._above(d, self.cfg.trip_distance, self.cfg.release_distance,
                             lambda v: f"arm centroid {v:.3f} m from the base's "
                                       f"(trip above {self.cfg.trip_distance} m)")
 
@@ -214,8 +219,7 @@ class ContactForceMonitor(Monitor):
 
     def check(self, inp: MonitorInput) -> MonitorResult:
         f = arm_contact_force_cost(inp.signals.arm_contact_force)
-        f = np.where(np.isfinite(f), f, np.inf)
-        return self._result(f > self.cfg.trip_force, f <= self.cfg.release_force, f,
+        return self._above(f, self.cfg.trip_force, self.cfg.release_force,
                             lambda v: f"arm contact force {v:.1f} N "
                                       f"(trip above {self.cfg.trip_force} N)")
 
@@ -236,8 +240,7 @@ class TiltMonitor(Monitor):
 
     def check(self, inp: MonitorInput) -> MonitorResult:
         t = base_tilt(inp.obs)
-        t = np.where(np.isfinite(t), t, np.inf)
-        return self._result(t > self.cfg.trip_tilt, t <= self.cfg.release_tilt, t,
+        return self._above(t, self.cfg.trip_tilt, self.cfg.release_tilt,
                             lambda v: f"base tilt {np.degrees(v):.1f} deg "
                                       f"(trip above {np.degrees(self.cfg.trip_tilt):.1f} deg)")
 
@@ -253,8 +256,7 @@ class TiltRateMonitor(Monitor):
     def check(self, inp: MonitorInput) -> MonitorResult:
         w = inp.obs[:, OBS_SLICES["base_ang_vel_body"]]
         r = np.linalg.norm(w[:, :2], axis=1)
-        r = np.where(np.isfinite(r), r, np.inf)
-        return self._result(r > self.cfg.trip_rate, r <= self.cfg.release_rate, r,
+        return self._above(r, self.cfg.trip_rate, self.cfg.release_rate,
                             lambda v: f"base tilt rate {v:.2f} rad/s "
                                       f"(trip above {self.cfg.trip_rate} rad/s)")
 
@@ -286,10 +288,9 @@ class TrackingMonitor(Monitor):
         raw = np.abs(speed - self.reference)
         raw = np.where(np.isfinite(raw), raw, np.inf)
         self.error += self.alpha * (raw - self.error)
-        e = self.error
-        return self._result(e > self.cfg.trip_error, e <= self.cfg.release_error, e,
-                            lambda v: f"speed tracking error {v:.2f} m/s "
-                                      f"(trip above {self.cfg.trip_error} m/s)")
+        return self._above(self.error, self.cfg.trip_error, self.cfg.release_error,
+                           lambda v: f"speed tracking error {v:.2f} m/s "
+                                     f"(trip above {self.cfg.trip_error} m/s)")
 
 
 class CriticCostMonitor(Monitor):
