@@ -166,6 +166,11 @@ class LocoManipEnv(VectorEnv):
     def close(self, **kwargs):
         self.world.close()
 
+    @property
+    def rng(self) -> np.random.Generator:
+        """The generator of commands, targets, noise and randomisation."""
+        return self._rng
+
     # ---- internals -------------------------------------------------------------------------
     def _reset_envs(self, ids: np.ndarray) -> None:
         if not len(ids):

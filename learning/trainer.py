@@ -337,8 +337,8 @@ class Trainer:
 
     # ---- persistence ---------------------------------------------------------------------------
     def _generators(self) -> dict[str, np.random.Generator]:
-        gens = {"env": self.env.env._rng}
-        world_rng = getattr(self.env.env.world, "_rng", None)
+        gens = {"env": self.env.env.rng}
+        world_rng = getattr(self.env.env.world, "rng", None)
         if isinstance(world_rng, np.random.Generator):
             gens["world"] = world_rng
         return gens

@@ -31,7 +31,7 @@ class SimBenchmark:
 def _hold_action(world: MujocoWorld) -> np.ndarray:
     """Zero wheel-leg torques, arm held at its reset pose: the same control in both runs."""
     action = np.zeros((world.n_envs, 12))
-    action[:, 6:] = world.qpos[:, world._index.arm_q]
+    action[:, 6:] = world.qpos[:, world.state_index.arm_q]
     return action
 
 

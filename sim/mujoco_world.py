@@ -130,6 +130,11 @@ class MujocoWorld(BatchedWorld):
         return ids
 
     @property
+    def rng(self) -> np.random.Generator:
+        """The generator behind reset randomisation (checkpointed by trainers for exact resume)."""
+        return self._rng
+
+    @property
     def state_index(self) -> StateIndex:
         return self._index
 
