@@ -35,10 +35,15 @@ def tracking_figure(samples: dict[str, dict], title: str) -> plt.Figure:
     for label, s in samples.items():
         t = (np.arange(s["vx"].shape[0]) + 1) * float(s["dt"])
         for c in range(n_cases):
-            axes[0, c].plot(t, s["vx"][:, c], label=label)
-            axes[1, c].plot(t, s["wz"][:, c], label=label)
+            down = s["fallen"][:, c].astype(bool)  # a fallen robot's traces stop at the fall
+            if down.any():
+                label_c = f"{label} (fell at {t[down.argmax()]:.1f} s)"
+            else:
+                label_c = label
+            axes[0, c].plot(t, np.where(down, np.nan, s["vx"][:, c]), label=label_c)
+            axes[1, c].plot(t, np.where(down, np.nan, s["wz"][:, c]), label=label_c)
             err = np.linalg.norm(s["gripper"][:, c] - s["target"][:, c], axis=-1)
-            axes[2, c].plot(t, 100 * err, label=label)
+            axes[2, c].plot(t, np.where(down, np.nan, 100 * err), label=label_c)
     for c in range(n_cases):
         cmd = first["cmd"][:, c]
         t = (np.arange(cmd.shape[0]) + 1) * float(first["dt"])
@@ -49,7 +54,8 @@ def tracking_figure(samples: dict[str, dict], title: str) -> plt.Figure:
     axes[0, 0].set_ylabel("forward speed [m/s]")
     axes[1, 0].set_ylabel("yaw rate [rad/s]")
     axes[2, 0].set_ylabel("gripper error [cm]")
-    axes[0, -1].legend(fontsize=8)
+    for c in range(n_cases):
+        axes[0, c].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
     return fig
