@@ -108,6 +108,19 @@ class TrackingConfig:
 
 
 @dataclass(frozen=True)
+class NoveltyConfig:
+    # the policy's observation normaliser holds the mean and std of the states it was trained on;
+    # far outside them the policy extrapolates (measured: z up to ~25 at the start of a nominal
+    # run, 80-370 in the half second before a policy falls under pushes, payload or latency)
+    trip_z: float = 15.0  # smoothed max |obs - mean| / std over the dynamic fields, trip above
+    release_z: float = 6.0
+    time_constant: float = 0.1  # [s]
+    control_dt: float = 0.02  # [s]
+    fields: tuple[str, ...] = ("base_lin_vel_body", "base_ang_vel_body", "projected_gravity_body",
+                               "leg_q", "leg_qd", "wheel_qd", "arm_qd")
+
+
+@dataclass(frozen=True)
 class CriticConfig:
     """Thresholds in the critic's units: discounted cost returns of learning.p3o (the per-step
     limit d_k corresponds to d_k / (1 - gamma)). Off unless `enabled` (tune them first)."""
@@ -134,10 +147,11 @@ class MonitorConfig:
     tilt: TiltConfig = field(default_factory=TiltConfig)
     tilt_rate: TiltRateConfig = field(default_factory=TiltRateConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    novelty: NoveltyConfig = field(default_factory=NoveltyConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
     action_sanity: ActionSanityConfig = field(default_factory=ActionSanityConfig)
     enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                                "tracking", "action_sanity")
+                                "tracking", "action_sanity", "novelty")
 
 
 # ---- monitors ----------------------------------------------------------------------------------
@@ -293,6 +307,33 @@ class TrackingMonitor(Monitor):
                                      f"(trip above {self.cfg.trip_error} m/s)")
 
 
+class NoveltyMonitor(Monitor):
+    """How far the state lies outside the policy's training distribution: the smoothed largest
+    z-score of the dynamic observation fields under the policy's own normaliser statistics."""
+
+    name = "novelty"
+
+    def __init__(self, n_envs: int, mean: np.ndarray, std: np.ndarray,
+                 cfg: NoveltyConfig = NoveltyConfig()):
+        self.cfg = cfg
+        self.idx = np.concatenate([np.arange(OBS_SLICES[f].start, OBS_SLICES[f].stop)
+                                   for f in cfg.fields])
+        self.mean = np.asarray(mean, float)[self.idx]
+        self.std = np.maximum(np.asarray(std, float)[self.idx], 1e-6)
+        self.alpha = min(1.0, cfg.control_dt / cfg.time_constant)
+        self.z = np.zeros(n_envs)
+
+    def reset(self, env_ids: np.ndarray) -> None:
+        self.z[env_ids] = 0.0
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        raw = np.abs((inp.obs[:, self.idx] - self.mean) / self.std).max(axis=1)
+        raw = np.where(np.isfinite(raw), raw, np.inf)
+        self.z += self.alpha * (raw - self.z)
+        return self._above(self.z, self.cfg.trip_z, self.cfg.release_z,
+                           lambda v: f"state novelty z = {v:.1f} (trip above {self.cfg.trip_z})")
+
+
 class CriticCostMonitor(Monitor):
     """The constraint critic's predicted cost: `predict(obs [B, 46]) -> [B, K]`, K constraints.
 
@@ -355,8 +396,10 @@ class ActionSanityMonitor(Monitor):
 
 def build_monitors(n_envs: int, cfg: MonitorConfig = MonitorConfig(),
                    critic: Callable[[np.ndarray], np.ndarray] | None = None,
-                   spec: RobotSpec = DEFAULT_SPEC) -> list[Monitor]:
-    """The enabled monitors, plus the critic monitor when a critic is given."""
+                   spec: RobotSpec = DEFAULT_SPEC,
+                   obs_stats: tuple[np.ndarray, np.ndarray] | None = None) -> list[Monitor]:
+    """The enabled monitors, plus the critic monitor when a critic is given and the novelty
+    monitor when the policy's observation statistics (mean, std) are."""
     makers: dict[str, Callable[[], Monitor]] = {
         "joint_limit": lambda: JointLimitMonitor(cfg.joint_limit, spec),
         "centroid": lambda: CentroidDistanceMonitor(cfg.centroid),
@@ -366,10 +409,12 @@ def build_monitors(n_envs: int, cfg: MonitorConfig = MonitorConfig(),
         "tracking": lambda: TrackingMonitor(n_envs, cfg.tracking),
         "action_sanity": lambda: ActionSanityMonitor(n_envs, cfg.action_sanity, spec),
     }
-    unknown = set(cfg.enabled) - set(makers) - {"critic"}
+    unknown = set(cfg.enabled) - set(makers) - {"critic", "novelty"}
     if unknown:
         raise ValueError(f"unknown monitors {sorted(unknown)}; known: {sorted(makers)} and critic")
     monitors = [makers[name]() for name in cfg.enabled if name in makers]
+    if obs_stats is not None and "novelty" in cfg.enabled:
+        monitors.append(NoveltyMonitor(n_envs, *obs_stats, cfg.novelty))
     if critic is not None:
         monitors.append(CriticCostMonitor(critic, cfg.critic))
     return monitors

@@ -47,7 +47,11 @@ class SupervisorConfig:
     max_torque_step: float = 3.0  # [Nm] per step: bound on the switch-induced torque change
     max_arm_step: float = 0.05  # [rad] per step: bound on the switch-induced arm target change
     max_events: int = 10_000  # switch events kept in memory (counters keep counting)
-    start_on: int = PRIMARY  # controller in charge after reset
+    # the WBC carries the robot through the reset transient (its tilt rate trips the monitors
+    # anyway) and hands over once every monitor has been clear for the hold time; starting on
+    # the policy cost falls under latency, payload and pushes (robustness experiment)
+    start_on: int = FALLBACK  # controller in charge after reset
+    track_inactive_fallback: bool = True  # reset the idle fallback from the state every step
 
     def __post_init__(self):
         if self.hold_time < 0 or self.control_dt <= 0:
@@ -175,6 +179,13 @@ class Supervisor:
         if self.n_envs != B:
             self._alloc(B)
         a_primary = np.asarray(self.primary.act(obs, state, commands), dtype=float)
+        if self.cfg.track_inactive_fallback:
+            # the WBC's integrators (position error, yaw integral) and IK target would wind up
+            # while the policy drives; re-initialising them from the measured state each step
+            # hands over a fallback that starts from where the robot is
+            idle = np.flatnonzero(self.active == PRIMARY)
+            if len(idle):
+                self.fallback.reset(idle, state)
         a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
         self.last_primary, self.last_fallback = a_primary, a_fallback
         sig = (self.signals or self._default_signals())(state)
@@ -259,6 +270,14 @@ class Supervisor:
         }
 
 
+def policy_obs_stats(policy) -> tuple[np.ndarray, np.ndarray] | None:
+    """(mean, std) of the observations the policy was trained on, when its module carries them."""
+    module = getattr(policy, "policy", None)
+    if module is None or not hasattr(module, "obs_mean"):
+        return None
+    return module.obs_mean.detach().numpy().astype(float), module.obs_std.detach().numpy().astype(float)
+
+
 def build_hybrid(n_envs: int, checkpoint: Path | None = None,
                  config: SupervisorConfig | None = None,
                  monitors: MonitorConfig | None = None) -> Supervisor:
@@ -270,5 +289,5 @@ def build_hybrid(n_envs: int, checkpoint: Path | None = None,
     monitors = monitors or MonitorConfig()
     policy = load_policy(n_envs, checkpoint)
     critic = load_critic(checkpoint) if monitors.critic.enabled else None
-    mons = build_monitors(n_envs, monitors, critic=critic)
+    mons = build_monitors(n_envs, monitors, critic=critic, obs_stats=policy_obs_stats(policy))
     return Supervisor(policy, make_wbc(n_envs), mons, config, n_envs=n_envs)

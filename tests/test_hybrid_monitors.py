@@ -163,3 +163,18 @@ def test_tracking_monitor_ignores_a_command_step_but_trips_on_a_lasting_error():
     assert r.clear[0] and not r.clear[1]
     mon.reset(np.array([1]))
     assert mon.error[1] == 0.0
+
+
+def test_novelty_monitor_trips_far_outside_the_training_statistics():
+    from hybrid.monitors import NoveltyConfig, NoveltyMonitor
+
+    mean, std = np.zeros(OBS_DIM), np.ones(OBS_DIM)
+    mon = NoveltyMonitor(B, mean, std, NoveltyConfig(trip_z=15.0, release_z=6.0, time_constant=0.02))
+    inp = make_input(obs=np.zeros((B, OBS_DIM)))
+    wz = OBS_SLICES["base_ang_vel_body"].start
+    inp.obs[1, wz] = 40.0  # 40 sigma off
+    inp.obs[2, OBS_SLICES["cmd_vx"].start] = 40.0  # commands are not part of the check
+    r = mon.check(inp)
+    assert r.tripped.tolist() == [False, True, False] and r.clear.tolist() == [True, False, True]
+    inp.obs[1, wz] = np.nan
+    assert mon.check(inp).tripped[1]

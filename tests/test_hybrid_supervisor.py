@@ -53,6 +53,7 @@ def fake_state(t=0.0):
 def make_sup(hold_time=0.1, **kw):
     mon = ScriptedMonitor()
     p, f = ConstantController(1.0), ConstantController(-1.0)
+    kw.setdefault("start_on", PRIMARY)  # these tests follow switches away from the primary
     cfg = SupervisorConfig(control_dt=0.02, hold_time=hold_time, **kw)
     sup = Supervisor(p, f, [mon], cfg, n_envs=B, signals=zero_signals)
     sup.reset(np.arange(B), fake_state())
@@ -206,7 +207,8 @@ def test_forced_switch_mid_motion_bounded_and_upright():
         no_tracking = MonitorConfig(enabled=tuple(n for n in MonitorConfig().enabled
                                                   if n != "tracking"))
         sup = Supervisor(primary, fallback, build_monitors(2, no_tracking),
-                         SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02),
+                         SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02,
+                                          start_on=PRIMARY),
                          n_envs=2, signals=lambda s: from_world_signals(world.signals()))
         cmd = np.tile(world.nominal_commands(), (2, 1))
         cmd[:, 0] = 0.5
@@ -237,3 +239,27 @@ def test_forced_switch_mid_motion_bounded_and_upright():
         assert max_gap > 2 * bound  # the switch had a real jump to absorb
         speed = np.linalg.norm(world.state().qvel[:, :2], axis=1)
         assert speed[0] > 0.2, speed  # the WBC keeps driving world 0 after the switch
+
+
+def test_default_start_on_the_wbc_then_hand_over_when_clear():
+    mon = ScriptedMonitor()
+    p, f = ConstantController(1.0), ConstantController(-1.0)
+    sup = Supervisor(p, f, [mon], SupervisorConfig(control_dt=0.02, hold_time=0.1),
+                     n_envs=B, signals=zero_signals)
+    sup.reset(np.arange(B), fake_state())
+    assert (sup.active == FALLBACK).all()
+    for k in range(6):  # 5 clear steps make the 0.1 s hold
+        step(sup, k)
+    assert (sup.active == PRIMARY).all()
+
+
+def test_idle_fallback_is_re_initialised_from_the_state_each_step():
+    sup, mon, p, f = make_sup()
+    before = f.resets
+    step(sup)
+    step(sup, 1)
+    assert f.resets == before + 2  # both worlds on the primary: the WBC follows the state
+    sup_off, _, _, f_off = make_sup(track_inactive_fallback=False)
+    before = f_off.resets
+    step(sup_off)
+    assert f_off.resets == before
