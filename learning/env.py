@@ -221,7 +221,3 @@ class LocoManipEnv(VectorEnv):
 
     def _observe(self) -> np.ndarray:
         return self._noisy(self.world.observe()).astype(np.float32)
-
-    def manipulation_reward(self, info: dict) -> float:
-        """Mean gripper-tracking term of a step: the curriculum's signal."""
-        return float(np.mean(info["reward/gripper_pos_tracking"]))

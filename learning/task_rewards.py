@@ -15,18 +15,6 @@ from sim.world import BatchedWorld
 from .rewards import CostSet, RewardConfig, RewardInputs, RewardSet, integrate_velocity_command
 
 
-def forward_speed(world: BatchedWorld) -> np.ndarray:
-    """[B] base speed along the heading (yaw frame x) [m/s]."""
-    qvel, yaw = world.state().qvel, world.signals().base_yaw
-    return np.cos(yaw) * qvel[:, 0] + np.sin(yaw) * qvel[:, 1]
-
-
-def yaw_rate(world: BatchedWorld) -> np.ndarray:
-    """[B] world-z angular velocity of the base [rad/s]."""
-    sig, qvel = world.signals(), world.state().qvel
-    return np.einsum("bj,bj->b", sig.base_rot_world[:, 2, :], qvel[:, 3:6])
-
-
 class RewardTracker:
     def __init__(self, n_envs: int, dt: float, config: RewardConfig | None = None):
         self.dt = dt
@@ -42,19 +30,19 @@ class RewardTracker:
         sig, obs = world.signals(), world.observe()
         self._p_base_cmd[ids] = sig.base_pos_world[ids, :2]
         self._yaw_cmd[ids] = sig.base_yaw[ids]
-        self._vx_last[ids] = forward_speed(world)[ids]
+        self._vx_last[ids] = sig.base_vel_yaw[ids, 0]
         self._leg_qd_last[ids] = obs[ids, OBS_SLICES["leg_qd"]]
 
     def step(self, world: BatchedWorld, obs: np.ndarray):
         """(reward [B], {term: [B]}, costs [B, K]) of the step that led to `obs`."""
         sig = world.signals()
         cmd = obs[:, OBS_SLICES["cmd_vx"].start:]
-        vx = forward_speed(world)
+        vx = sig.base_vel_yaw[:, 0]
         leg_qd = obs[:, OBS_SLICES["leg_qd"]]
         self._p_base_cmd, self._yaw_cmd = integrate_velocity_command(
             self._p_base_cmd, self._yaw_cmd, cmd[:, 0], cmd[:, 1], self.dt)
         inputs = RewardInputs(
-            vx=vx, vx_cmd=cmd[:, 0], vx_last=self._vx_last, wz=yaw_rate(world), wz_cmd=cmd[:, 1],
+            vx=vx, vx_cmd=cmd[:, 0], vx_last=self._vx_last, wz=sig.yaw_rate, wz_cmd=cmd[:, 1],
             projected_gravity=obs[:, OBS_SLICES["projected_gravity_body"]],
             torques=np.concatenate([sig.applied_torque, sig.arm_torque], axis=1),
             leg_qd=leg_qd, leg_qdd=(leg_qd - self._leg_qd_last) / self.dt,

@@ -241,10 +241,16 @@ class MujocoWorld(BatchedWorld):
         rot = quat_wxyz_to_matrix(qpos[:, 3:7])
         yaw = yaw_of(rot)
         grip = sd[:, self._sens["gripper_pos"]].copy()
+        qvel = self.qvel
+        c, s = np.cos(yaw), np.sin(yaw)
+        vel_yaw = np.stack([c * qvel[:, 0] + s * qvel[:, 1], -s * qvel[:, 0] + c * qvel[:, 1],
+                            qvel[:, 2]], -1)
         return Signals(
             base_pos_world=qpos[:, 0:3].copy(),
             base_rot_world=rot,
             base_yaw=yaw,
+            base_vel_yaw=vel_yaw,
+            yaw_rate=np.einsum("bj,bj->b", rot[:, 2, :], qvel[:, 3:6]),
             gripper_pos_world=grip,
             gripper_pos_arm=world_to_arm_frame(grip, qpos[:, 0:3], yaw, self._mount),
             gripper_rot_world=quat_wxyz_to_matrix(sd[:, self._sens["gripper_quat"]]),

@@ -136,20 +136,11 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
                            ("base_com_world", sig.base_com_world),
                            ("arm_com_world", sig.arm_com_world),
                            ("gripper_rot_world", sig.gripper_rot_world), ("base_yaw", sig.base_yaw),
-                           *_base_rates(world, sig)):
+                           ("base_vel_yaw", sig.base_vel_yaw), ("yaw_rate", sig.yaw_rate)):
             rec[key].append(np.asarray(value))
     stats = controller.stats() if hasattr(controller, "stats") else {}
     return Trace(**{k: np.stack(v) for k, v in rec.items()}, control_time=np.array(times),
                  case=case, control_dt=world.control_dt, controller_stats=stats)
-
-
-def _base_rates(world: BatchedWorld, sig) -> tuple[tuple[str, np.ndarray], ...]:
-    qvel = world.state().qvel
-    c, s = np.cos(sig.base_yaw), np.sin(sig.base_yaw)
-    vx = c * qvel[:, 0] + s * qvel[:, 1]
-    vy = -s * qvel[:, 0] + c * qvel[:, 1]
-    yaw_rate = np.einsum("bj,bj->b", sig.base_rot_world[:, 2, :], qvel[:, 3:6])
-    return (("base_vel_yaw", np.stack([vx, vy, qvel[:, 2]], -1)), ("yaw_rate", yaw_rate))
 
 
 def _nominal_rotvec(world: BatchedWorld) -> np.ndarray:

@@ -30,6 +30,8 @@ class Signals:
     base_pos_world: np.ndarray  # [B, 3] m
     base_rot_world: np.ndarray  # [B, 3, 3] base-to-world rotation
     base_yaw: np.ndarray  # [B] rad
+    base_vel_yaw: np.ndarray  # [B, 3] m/s, base origin velocity in the yaw frame (x = forward)
+    yaw_rate: np.ndarray  # [B] rad/s, world-z angular velocity of the base
     gripper_pos_world: np.ndarray  # [B, 3] m, grasp point
     gripper_pos_arm: np.ndarray  # [B, 3] m, grasp point in the arm frame (sim.layout)
     gripper_rot_world: np.ndarray  # [B, 3, 3]

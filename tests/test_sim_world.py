@@ -72,6 +72,10 @@ def test_observation_slices_match_pinocchio(world, mj_model, pin_model, mapping)
             Rotation.from_rotvec(o["gripper_rotvec_yaw"]).as_matrix(), R_yaw.T @ grip.rotation,
             atol=1e-9)
         np.testing.assert_allclose(obs[k, OBS_SLICES["cmd_vx"].start:], cmds[k], atol=0)
+        world_vel = pin.getVelocity(pin_model, data, 1, pin.LOCAL_WORLD_ALIGNED)
+        sig = world.signals()
+        np.testing.assert_allclose(sig.base_vel_yaw[k], R_yaw.T @ world_vel.linear, atol=1e-10)
+        np.testing.assert_allclose(sig.yaw_rate[k], world_vel.angular[2], atol=1e-10)
 
 
 @pytest.mark.parametrize("k", range(12))
