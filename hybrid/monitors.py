@@ -35,6 +35,7 @@ class MonitorSignals:
     base_com_world: np.ndarray  # [B, 3] m
     arm_com_world: np.ndarray  # [B, 3] m
     arm_contact_force: np.ndarray  # [B, n_arm_links, 3] N, net contact force per arm link
+    wheel_slip: np.ndarray  # [B, 2] m/s, rim speed - hub speed per wheel (sim.wheel_slip)
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,17 @@ class NoveltyConfig:
 
 
 @dataclass(frozen=True)
+class WheelSlipConfig:
+    # the WBC backs its wheel torque off when a wheel slips (wbc.traction); the policy was
+    # trained on friction >= 0.8 and spins its wheels at 1-3 m/s before it falls on friction 0.5,
+    # while rolling wheels slip < 0.05 m/s (measured over the protocol, after the reset transient)
+    trip_slip: float = 0.4  # [m/s] smoothed largest |rim - hub speed| of the two wheels
+    release_slip: float = 0.1  # [m/s]
+    time_constant: float = 0.1  # [s]
+    control_dt: float = 0.02  # [s]
+
+
+@dataclass(frozen=True)
 class CriticConfig:
     """Thresholds in the critic's units: discounted cost returns of learning.p3o (the per-step
     limit d_k corresponds to d_k / (1 - gamma)). Off unless `enabled` (tune them first)."""
@@ -148,10 +160,11 @@ class MonitorConfig:
     tilt_rate: TiltRateConfig = field(default_factory=TiltRateConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     novelty: NoveltyConfig = field(default_factory=NoveltyConfig)
+    wheel_slip: WheelSlipConfig = field(default_factory=WheelSlipConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
     action_sanity: ActionSanityConfig = field(default_factory=ActionSanityConfig)
     enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                                "tracking", "action_sanity", "novelty")
+                                "tracking", "wheel_slip", "action_sanity", "novelty")
 
 
 # ---- monitors ----------------------------------------------------------------------------------
@@ -307,6 +320,27 @@ class TrackingMonitor(Monitor):
                                      f"(trip above {self.cfg.trip_error} m/s)")
 
 
+class WheelSlipMonitor(Monitor):
+    """Smoothed largest wheel slip [m/s]: |rim speed - hub speed|, the worse of the two wheels."""
+
+    name = "wheel_slip"
+
+    def __init__(self, n_envs: int, cfg: WheelSlipConfig = WheelSlipConfig()):
+        self.cfg = cfg
+        self.alpha = min(1.0, cfg.control_dt / cfg.time_constant)
+        self.slip = np.zeros(n_envs)
+
+    def reset(self, env_ids: np.ndarray) -> None:
+        self.slip[env_ids] = 0.0
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        raw = np.abs(inp.signals.wheel_slip).max(axis=1)
+        raw = np.where(np.isfinite(raw), raw, np.inf)
+        self.slip += self.alpha * (raw - self.slip)
+        return self._above(self.slip, self.cfg.trip_slip, self.cfg.release_slip,
+                           lambda v: f"wheel slip {v:.2f} m/s (trip above {self.cfg.trip_slip} m/s)")
+
+
 class NoveltyMonitor(Monitor):
     """How far the state lies outside the policy's training distribution: the smoothed largest
     z-score of the dynamic observation fields under the policy's own normaliser statistics."""
@@ -407,6 +441,7 @@ def build_monitors(n_envs: int, cfg: MonitorConfig = MonitorConfig(),
         "tilt": lambda: TiltMonitor(cfg.tilt),
         "tilt_rate": lambda: TiltRateMonitor(cfg.tilt_rate),
         "tracking": lambda: TrackingMonitor(n_envs, cfg.tracking),
+        "wheel_slip": lambda: WheelSlipMonitor(n_envs, cfg.wheel_slip),
         "action_sanity": lambda: ActionSanityMonitor(n_envs, cfg.action_sanity, spec),
     }
     unknown = set(cfg.enabled) - set(makers) - {"critic", "novelty"}

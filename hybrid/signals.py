@@ -2,8 +2,8 @@
 
 The Controller protocol hands a controller the observation and the `WorldState`, not the world's
 `Signals`, so the supervisor recomputes what its monitors need (base and arm centres of mass, arm
-contact forces) with MuJoCo on a scratch `MjData`: the model's own sensors (`base_com`, `arm_com`,
-`<arm link>_contact`, see robot_description.mjcf) after `mj_forward` of each world's qpos, qvel.
+contact forces, wheel slip) with MuJoCo on a scratch `MjData`: the model's own sensors (`base_com`,
+`arm_com`, `<arm link>_contact`, the wheels' frame velocities, see robot_description.mjcf) after `mj_forward` of each world's qpos, qvel.
 
 Contact forces depend on the applied controls a little; the scratch data holds the arm PD at the
 current arm angles and zero motor torque, so a resting arm contact reads its static force. Where a
@@ -17,6 +17,7 @@ import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.loaders import load_mujoco
+from sim.wheel_slip import wheel_slip
 from sim.world import Signals, WorldState
 
 from .monitors import MonitorSignals
@@ -24,7 +25,8 @@ from .monitors import MonitorSignals
 
 def from_world_signals(sig: Signals) -> MonitorSignals:
     """The monitors' view of a world's own signals (exact, no recomputation)."""
-    return MonitorSignals(sig.base_com_world, sig.arm_com_world, sig.arm_contact_force)
+    return MonitorSignals(sig.base_com_world, sig.arm_com_world, sig.arm_contact_force,
+                          sig.wheel_slip)
 
 
 class StateSignals:
@@ -41,6 +43,9 @@ class StateSignals:
 
         self._base_com, self._arm_com = sl("base_com"), sl("arm_com")
         self._contact = [sl(f"{n}_contact") for n in spec.arm_links]
+        self._wheel = [tuple(sl(f"{n}_{k}") for k in ("linvel", "angvel", "axis"))
+                       for n in spec.wheel_links]
+        self._radius = spec.params.wheel_radius
         self._arm_act = np.array([m.actuator(f"{n}_pd").id for n in spec.arm_joints])
         self._arm_qpos = np.array([m.joint(n).qposadr[0] for n in spec.arm_joints])
 
@@ -50,6 +55,7 @@ class StateSignals:
         base = np.full((B, 3), np.nan)
         arm = np.full((B, 3), np.nan)
         force = np.full((B, len(self._contact), 3), np.nan)
+        slip = np.full((B, len(self._wheel)), np.nan)
         for i in range(B):
             qpos, qvel = state.qpos[i], state.qvel[i]
             if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
@@ -61,4 +67,5 @@ class StateSignals:
             sd = d.sensordata
             base[i], arm[i] = sd[self._base_com], sd[self._arm_com]
             force[i] = np.stack([sd[s] for s in self._contact])
-        return MonitorSignals(base, arm, force)
+            slip[i] = [wheel_slip(sd[v], sd[w], sd[a], self._radius) for v, w, a in self._wheel]
+        return MonitorSignals(base, arm, force, slip)

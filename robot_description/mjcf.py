@@ -117,6 +117,10 @@ def _sensors(spec: RobotSpec) -> list[str]:
     for name in spec.arm_links:
         out.append(f'    <contact name="{name}_contact" body1="{name}" data="force" '
                    'reduce="netforce"/>')
+    for name in spec.wheel_links:  # world frame: wheel slip (sim.wheel_slip)
+        out.append(f'    <framelinvel name="{name}_linvel" objtype="xbody" objname="{name}"/>')
+        out.append(f'    <frameangvel name="{name}_angvel" objtype="xbody" objname="{name}"/>')
+        out.append(f'    <framezaxis name="{name}_axis" objtype="xbody" objname="{name}"/>')
     out.append("  </sensor>")
     return out
 

@@ -22,6 +22,7 @@ from .action import ActionMapper, check_action
 from .config import SimConfig
 from .layout import CMD_DIM, TORQUE_JOINTS
 from .observation import StateIndex, compute_observation, rotvec_of, world_to_arm_frame, yaw_of
+from .wheel_slip import wheel_slip
 from .world import BatchedWorld, Signals, WorldState
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -63,6 +64,8 @@ class MujocoWorld(BatchedWorld):
                       ("gripper_pos", "gripper_quat", "base_com", "arm_com")}
         self._sens_arm_torque = [self._sensor_slice(f"{n}_torque") for n in spec.arm_joints]
         self._sens_contact = [self._sensor_slice(f"{n}_contact") for n in spec.arm_links]
+        self._sens_wheel = [tuple(self._sensor_slice(f"{n}_{k}") for k in ("linvel", "angvel", "axis"))
+                            for n in spec.wheel_links]
 
         B = self.n_envs
         self._state = np.zeros((B, self.nstate))
@@ -259,6 +262,9 @@ class MujocoWorld(BatchedWorld):
             arm_contact_force=np.stack([sd[:, s] for s in self._sens_contact], axis=1),
             applied_torque=self._applied_torque.copy(),
             arm_torque=np.stack([sd[:, s][:, 0] for s in self._sens_arm_torque], axis=1),
+            wheel_slip=np.stack([wheel_slip(sd[:, v], sd[:, w], sd[:, a],
+                                            self.spec.params.wheel_radius)
+                                 for v, w, a in self._sens_wheel], axis=1),
         )
 
     def set_commands(self, commands, env_ids=None) -> None:

@@ -40,6 +40,7 @@ class Signals:
     arm_contact_force: np.ndarray  # [B, n_arm_links, 3] N, net contact force per arm link
     applied_torque: np.ndarray  # [B, 6] Nm, leg and wheel torques applied in the last step
     arm_torque: np.ndarray  # [B, 6] Nm, arm PD torques at the end of the last step
+    wheel_slip: np.ndarray  # [B, 2] m/s, left, right: rim speed - hub speed (sim.wheel_slip)
 
 
 class BatchedWorld(abc.ABC):

@@ -15,7 +15,8 @@ from sim.world import WorldState
 B = 3
 
 
-def make_input(obs=None, base_com=None, arm_com=None, force=None, action=None) -> MonitorInput:
+def make_input(obs=None, base_com=None, arm_com=None, force=None, action=None,
+               slip=None) -> MonitorInput:
     if obs is None:
         obs = np.zeros((B, OBS_DIM))
         obs[:, OBS_SLICES["projected_gravity_body"]] = (0.0, 0.0, -1.0)
@@ -24,7 +25,8 @@ def make_input(obs=None, base_com=None, arm_com=None, force=None, action=None) -
                        np.zeros((B, 20)))
     sig = MonitorSignals(np.zeros((B, 3)) if base_com is None else base_com,
                          np.zeros((B, 3)) if arm_com is None else arm_com,
-                         np.zeros((B, 7, 3)) if force is None else force)
+                         np.zeros((B, 7, 3)) if force is None else force,
+                         np.zeros((B, 2)) if slip is None else slip)
     return MonitorInput(obs, state, sig, np.zeros((B, 12)) if action is None else action)
 
 
@@ -124,7 +126,7 @@ def test_action_sanity_nan_and_saturation_run():
 def test_build_monitors_names_and_unknown():
     names = [m.name for m in build_monitors(B, critic=lambda obs: np.zeros((B, 3)))]
     assert names == ["joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                     "tracking", "action_sanity", "critic"]
+                     "tracking", "wheel_slip", "action_sanity", "critic"]
     with pytest.raises(ValueError, match="unknown monitors"):
         build_monitors(B, MonitorConfig(enabled=("tilt", "typo")))
 
@@ -138,6 +140,7 @@ def test_nominal_robot_trips_nothing():
         sig_state = StateSignals(world.model)(world.state())
         np.testing.assert_allclose(sig_state.arm_com_world, sig_world.arm_com_world, atol=1e-9)
         np.testing.assert_allclose(sig_state.base_com_world, sig_world.base_com_world, atol=1e-9)
+        np.testing.assert_allclose(sig_state.wheel_slip, sig_world.wheel_slip, atol=1e-9)
         inp = MonitorInput(world.observe(), world.state(), sig_state, np.zeros((2, 12)))
         for mon in build_monitors(2):
             r = mon.check(inp)
@@ -178,3 +181,26 @@ def test_novelty_monitor_trips_far_outside_the_training_statistics():
     assert r.tripped.tolist() == [False, True, False] and r.clear.tolist() == [True, False, True]
     inp.obs[1, wz] = np.nan
     assert mon.check(inp).tripped[1]
+
+
+def test_wheel_slip_monitor_smooths_trips_and_releases():
+    from hybrid.monitors import WheelSlipConfig, WheelSlipMonitor
+
+    cfg = WheelSlipConfig(trip_slip=0.4, release_slip=0.1, time_constant=0.1, control_dt=0.02)
+    mon = WheelSlipMonitor(B, cfg)
+    slip = np.array([[0.02, -0.03], [1.5, 0.0], [0.0, -0.3]])  # rolling, spinning, skidding
+    r = mon.check(make_input(slip=slip))
+    assert not r.tripped.any()  # one step of 1.5 m/s is smoothed to 0.3 m/s
+    np.testing.assert_allclose(r.value, 0.2 * np.abs(slip).max(axis=1))
+    for _ in range(20):
+        r = mon.check(make_input(slip=slip))
+    assert r.tripped.tolist() == [False, True, False]
+    assert r.clear.tolist() == [True, False, False]
+    assert "wheel slip" in r.reason and "world 1" in r.reason
+    for _ in range(30):
+        r = mon.check(make_input(slip=np.zeros((B, 2))))
+    assert r.clear.all() and not r.tripped.any()
+    nan = mon.check(make_input(slip=np.full((B, 2), np.nan)))
+    assert nan.tripped.all()
+    mon.reset(np.arange(B))
+    assert mon.check(make_input()).clear.all()

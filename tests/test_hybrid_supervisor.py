@@ -42,7 +42,7 @@ class ScriptedMonitor(Monitor):
 
 def zero_signals(state):
     n = state.qpos.shape[0]
-    return MonitorSignals(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 7, 3)))
+    return MonitorSignals(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 7, 3)), np.zeros((n, 2)))
 
 
 def fake_state(t=0.0):
@@ -193,6 +193,8 @@ def test_forced_switch_mid_motion_bounded_and_upright():
     from hybrid.signals import from_world_signals
     from sim import SimConfig, make_world
     from sim.falls import FallCriteria
+    from wbc import WbcConfig
+    from wbc.batched import BatchedWbc
 
     bias = np.zeros(12)
     bias[0:4] = (2.0, -2.0, 2.0, -2.0)
@@ -200,12 +202,14 @@ def test_forced_switch_mid_motion_bounded_and_upright():
     bias[6:12] = 0.04
     bound = 1.0
     with make_world(SimConfig(n_envs=2, n_threads=1, seed=3)) as world:
-        primary = BiasedController(make_wbc(2), 0.0)  # the real WBC, offset
+        # the real WBC, offset; without traction control, which would fight its own wheel bias
+        # (the bias spins the wheels, and a WBC that backs off leaves the bias in charge)
+        primary = BiasedController(BatchedWbc(2, WbcConfig(slip_threshold=np.inf)), 0.0)
         fallback = make_wbc(2)
-        # the biased primary drifts off the speed command by design: no tracking monitor here,
-        # the switch under test is the forced one
+        # the biased primary drifts off the speed command and spins its wheels (9 Nm) by design:
+        # no tracking or wheel-slip monitor here, the switch under test is the forced one
         no_tracking = MonitorConfig(enabled=tuple(n for n in MonitorConfig().enabled
-                                                  if n != "tracking"))
+                                                  if n not in ("tracking", "wheel_slip")))
         sup = Supervisor(primary, fallback, build_monitors(2, no_tracking),
                          SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02,
                                           start_on=PRIMARY),

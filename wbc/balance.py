@@ -23,6 +23,7 @@ import numpy as np
 
 from .config import WbcConfig
 from .model import Kinematics
+from .traction import TractionLimit
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,7 @@ def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.nda
 
 @dataclass
 class BalanceOutput:
-    wheel_torque: np.ndarray  # [2] left, right [Nm], traction-limited
+    wheel_torque: np.ndarray  # [2] left, right [Nm], within the traction limit
     total_torque: float  # [Nm] sagittal LQR output before splitting
     diff_torque: float  # [Nm]
     state: np.ndarray  # [4] sagittal LQR state
@@ -153,9 +154,12 @@ class BalanceController:
         self.Ad = self.Bd = None
         self.relinearisations = 0
         self._since_update = 0
+        self.traction = TractionLimit(cfg)
         self.reset()
 
     def reset(self) -> None:
+        self.traction.reset()
+        self.last_wheel_torque = np.zeros(2)
         self.pos_err = 0.0
         self.yaw_int = 0.0
         self.vx_ref = 0.0
@@ -205,9 +209,10 @@ class BalanceController:
         self.yaw_int = float(np.clip(self.yaw_int + ew * dt, -cfg.yaw_integral_max,
                                      cfg.yaw_integral_max))
         d = float(-(self.K_yaw @ np.array([self.yaw_int, ew]))[0])
-        lim = cfg.wheel_torque_limit
+        lim = self.traction.update(kin.rim_speed - kin.hub_speed, self.last_wheel_torque)
         half = float(np.clip(0.5 * tau, -lim, lim))  # balance first, then yaw in what is left
         room = lim - abs(half)
         d = float(np.clip(d, -room, room))
         wheel = np.array([half - d, half + d])
+        self.last_wheel_torque = wheel
         return BalanceOutput(wheel, tau, d, x)

@@ -43,6 +43,11 @@ class WbcConfig:
     yaw_integral_max: float = 0.3  # [rad]
     wz_accel_max: float = 3.0  # [rad/s^2] slew limit of the yaw-rate reference
     wheel_torque_limit: float = 5.0  # [Nm] per wheel: traction at friction ~1 (DESIGN.md s4)
+    # traction control (wbc.traction): a wheel slips when its rim and hub speeds part by this much
+    slip_threshold: float = 0.15  # [m/s]
+    traction_backoff: float = 0.7  # on slip, the bound becomes this fraction of what slipped
+    traction_torque_min: float = 1.0  # [Nm] the bound never drops below this
+    traction_recovery: float = 5.0  # [Nm/s] the bound regrows at this rate while no wheel slips
 
     # ---- whole-body QP (task-space inverse dynamics, proxsuite) -------------------------------
     base_height: float = field(default_factory=DEFAULT_SPEC.stance_base_height)  # [m] target
@@ -92,7 +97,7 @@ class WbcConfig:
     # ---- faults and the safe damped action ------------------------------------------------------
     lean_max: float = 0.6  # [rad] lean beyond this is a diverging balance state
     lean_rate_max: float = 6.0  # [rad/s]
-    speed_max: float = 3.0  # [m/s] wheel odometry beyond this is diverging
+    speed_max: float = 3.0  # [m/s] axle ground speed beyond this is diverging
     safe_leg_kp: float = 40.0  # [Nm/rad] fallback leg PD
     safe_leg_kd: float = 2.0  # [Nm s/rad]
     safe_wheel_kd: float = 0.3  # [Nm s/rad] fallback wheel damping

@@ -87,7 +87,7 @@ class WholeBodyController:
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def reset(self, q: np.ndarray | None = None) -> None:
-        """Reset internal references (integrators, IK target) for a new episode."""
+        """Reset internal references (integrators, IK target, traction bound) for a new episode."""
         self.balance.reset()
         q_arm = None
         if q is not None and np.all(np.isfinite(q)) and len(q) == self.rm.nq:
@@ -155,6 +155,7 @@ class WholeBodyController:
 
         # 1. balance layer
         bal = self.balance.compute(kin, float(vx), float(wz))
+        self.counters.wheel_slip += int(self.balance.traction.slipping)
         # 3. (targets first: cheap) gripper target in the reachable workspace
         p_t = self.default_gripper_position if p_target is None else np.asarray(p_target, float)
         p_c = self.workspace(p_t)

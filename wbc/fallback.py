@@ -30,6 +30,7 @@ class FaultCounters:
     invalid_input: int = 0  # non-finite or wrongly sized state / command
     target_clamped: int = 0  # gripper target moved into the reachable workspace
     output_sanitised: int = 0  # a non-finite or out-of-limit value had to be fixed at the end
+    wheel_slip: int = 0  # steps a wheel slipped and the traction bound backed off (wbc.traction)
 
     def as_dict(self) -> dict:
         return asdict(self)

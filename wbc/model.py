@@ -49,7 +49,10 @@ class Kinematics:
     axle: np.ndarray  # [2, 3] world positions of the wheel centres
     lean: float  # [rad] axle-midpoint -> body-CoM line from vertical, + leaning forwards
     lean_rate: float  # [rad/s] from the gyro and joint rates (independent of base velocity)
-    forward_speed: float  # [m/s] wheel odometry, r * mean absolute wheel rate about the axle
+    forward_speed: float  # [m/s] ground speed of the axle midpoint along the heading (the
+    # pendulum's xdot; on a real robot, odometry fused with the IMU)
+    rim_speed: np.ndarray  # [2] [m/s] left, right: r * absolute wheel rate about its axle
+    hub_speed: np.ndarray  # [2] [m/s] left, right wheel centre along the heading; rim - hub = slip
     yaw_rate: float  # [rad/s] world z
     body_mass: float  # [kg] all but the wheels
     body_com_height: float  # [m] body CoM above the axle midpoint (pendulum length)
@@ -164,9 +167,10 @@ class RobotModel:
         axle = np.array([Ml.translation, Mr.translation])
         vl, vr = pin.getVelocity(m, d, jl, LWA), pin.getVelocity(m, d, jr, LWA)
         Rl, Rr = Ml.rotation, Mr.rotation
-        spin = 0.5 * (vl.angular @ Rl[:, 2] + vr.angular @ Rr[:, 2])  # about the axles
+        rim = self.wheel_radius * np.array([vl.angular @ Rl[:, 2], vr.angular @ Rr[:, 2]])
         mid = 0.5 * (axle[0] + axle[1])
         vmid = 0.5 * (vl.linear + vr.linear)
+        hub = np.array([R_yaw[:, 0] @ vl.linear, R_yaw[:, 0] @ vr.linear])
         mw, mt = self.wheel_mass, self.total_mass
         Mb = mt - mw
         cb = (mt * c - mw * mid) / Mb  # wheel masses sit on the axles (equal masses)
@@ -196,7 +200,8 @@ class RobotModel:
             roll=float(np.arctan2(Ry[2, 1], Ry[2, 2])), roll_rate=float(R_yaw[:, 0] @ omega_world),
             base_height=float(p_base[2] - mid[2] + self.wheel_radius),
             height_rate=float(vbase_z - vmid[2]), axle=axle, lean=lean, lean_rate=lean_rate,
-            forward_speed=float(self.wheel_radius * spin), yaw_rate=float(omega_world[2]),
+            forward_speed=float(R_yaw[:, 0] @ vmid), rim_speed=rim, hub_speed=hub,
+            yaw_rate=float(omega_world[2]),
             body_mass=Mb, body_com_height=float(np.sqrt(r2)), body_pitch_inertia=float(I_yy),
             yaw_inertia=float(Ig[2, 2]), track=float(np.linalg.norm(axle[0] - axle[1])))
 

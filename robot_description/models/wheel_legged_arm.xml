@@ -121,5 +121,11 @@
     <contact name="arm_link4_contact" body1="arm_link4" data="force" reduce="netforce"/>
     <contact name="arm_link5_contact" body1="arm_link5" data="force" reduce="netforce"/>
     <contact name="arm_link6_contact" body1="arm_link6" data="force" reduce="netforce"/>
+    <framelinvel name="l_tire_linvel" objtype="xbody" objname="l_tire"/>
+    <frameangvel name="l_tire_angvel" objtype="xbody" objname="l_tire"/>
+    <framezaxis name="l_tire_axis" objtype="xbody" objname="l_tire"/>
+    <framelinvel name="r_tire_linvel" objtype="xbody" objname="r_tire"/>
+    <frameangvel name="r_tire_angvel" objtype="xbody" objname="r_tire"/>
+    <framezaxis name="r_tire_axis" objtype="xbody" objname="r_tire"/>
   </sensor>
 </mujoco>
