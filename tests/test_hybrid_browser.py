@@ -131,10 +131,10 @@ def test_teleop_page_end_to_end(browser, teleop_server):
     assert "out of range" in errors[2]
     assert "malformed JSON" in page.inner_text("#errors")
     s1 = _get(state_url)
-    time.sleep(0.5)
-    s2 = _get(state_url)
+    # still stepping (a fixed sleep is not enough when other jobs share the cores)
+    s2 = _wait(lambda: (lambda s: s if s["step"] > s1["step"] + 10 else None)(_get(state_url)),
+               5, "the loop to keep stepping")
     assert proc.poll() is None
-    assert s2["step"] > s1["step"] + 10  # still stepping at about 50 Hz
     assert s2["rejected"] == 3
     assert s2["command"]["vx"] == pytest.approx(0.5)  # nothing of the rejected ones applied
 
