@@ -8,26 +8,29 @@ from wbc import WbcConfig
 from wbc.traction import TractionLimit
 
 
-def test_bound_backs_off_on_slip_and_regrows():
+def test_each_bound_backs_off_on_its_wheels_driven_slip_and_regrows():
     cfg = WbcConfig(wheel_torque_limit=5.0, slip_threshold=0.15, traction_backoff=0.7,
                     traction_torque_min=1.0, traction_recovery=5.0, control_dt=0.02)
     tl = TractionLimit(cfg)
-    assert tl.update([0.01, -0.02], [4.0, 4.0]) == 5.0 and not tl.slipping
-    # the left wheel slips under 4 Nm: the bound drops to 0.7 x 4 Nm
-    assert tl.update([0.5, 0.0], [4.0, 2.0]) == pytest.approx(2.8) and tl.slipping
-    # still slipping (now at the bound): it keeps dropping, never below the minimum
+    np.testing.assert_allclose(tl.update([0.01, -0.02], [4.0, 4.0]), [5.0, 5.0])
+    # the left wheel spins ahead under 4 Nm: its bound drops to 0.7 x 4 Nm, the right keeps 5
+    np.testing.assert_allclose(tl.update([0.5, 0.0], [4.0, 2.0]), [2.8, 5.0])
+    assert tl.slipping.tolist() == [True, False]
+    # slip against the torque (a push drags the wheel along) is not the torque's doing
+    np.testing.assert_allclose(tl.update([0.0, -0.5], [2.8, 3.0]), [2.9, 5.0])
+    # braking too hard (skid under negative torque) counts; it keeps dropping to the minimum
     for _ in range(10):
-        tl.update([0.0, -0.4], [2.8, 2.8])
-    assert tl.limit == pytest.approx(1.0)
+        tl.update([0.0, -0.4], [2.9, -3.0])
+    np.testing.assert_allclose(tl.limit, [3.9, 1.0])  # meanwhile the left regrows
     # rolling again: regrows at 5 Nm/s = 0.1 Nm per 20 ms step, up to the configured budget
-    tl.update([0.0, 0.0], [1.0, 1.0])
-    assert tl.limit == pytest.approx(1.1) and not tl.slipping
+    np.testing.assert_allclose(tl.update([0.0, 0.0], [1.0, 1.0]), [4.0, 1.1])
     for _ in range(100):
         tl.update([0.0, 0.0], [1.0, 1.0])
-    assert tl.limit == 5.0
+    np.testing.assert_allclose(tl.limit, [5.0, 5.0])
     tl.update([0.3, 0.3], [3.0, 3.0])
     tl.reset()
-    assert tl.limit == 5.0 and not tl.slipping
+    np.testing.assert_allclose(tl.limit, [5.0, 5.0])
+    assert not tl.slipping.any()
 
 
 def _falls_on(friction: float, cfg: WbcConfig, steps: int = 150):

@@ -210,9 +210,9 @@ class BalanceController:
                                      cfg.yaw_integral_max))
         d = float(-(self.K_yaw @ np.array([self.yaw_int, ew]))[0])
         lim = self.traction.update(kin.rim_speed - kin.hub_speed, self.last_wheel_torque)
-        half = float(np.clip(0.5 * tau, -lim, lim))  # balance first, then yaw in what is left
-        room = lim - abs(half)
+        half = np.clip(0.5 * tau, -lim, lim)  # [2] balance first, then yaw in what is left
+        room = float(np.min(lim - np.abs(half)))
         d = float(np.clip(d, -room, room))
-        wheel = np.array([half - d, half + d])
+        wheel = half + np.array([-d, d])
         self.last_wheel_torque = wheel
         return BalanceOutput(wheel, tau, d, x)

@@ -47,7 +47,9 @@ class WbcConfig:
     slip_threshold: float = 0.15  # [m/s]
     traction_backoff: float = 0.7  # on slip, the bound becomes this fraction of what slipped
     traction_torque_min: float = 1.0  # [Nm] the bound never drops below this
-    traction_recovery: float = 5.0  # [Nm/s] the bound regrows at this rate while no wheel slips
+    # [Nm/s] a bound regrows at this rate while its wheel rolls: fast, since a wheel that spun in
+    # the air after a sideways push must carry the robot again as soon as it lands
+    traction_recovery: float = 20.0
 
     # ---- whole-body QP (task-space inverse dynamics, proxsuite) -------------------------------
     base_height: float = field(default_factory=DEFAULT_SPEC.stance_base_height)  # [m] target

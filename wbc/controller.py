@@ -155,7 +155,7 @@ class WholeBodyController:
 
         # 1. balance layer
         bal = self.balance.compute(kin, float(vx), float(wz))
-        self.counters.wheel_slip += int(self.balance.traction.slipping)
+        self.counters.wheel_slip += int(self.balance.traction.slipping.any())
         # 3. (targets first: cheap) gripper target in the reachable workspace
         p_t = self.default_gripper_position if p_target is None else np.asarray(p_target, float)
         p_c = self.workspace(p_t)

@@ -17,26 +17,30 @@ from .config import WbcConfig
 
 
 class TractionLimit:
-    """Per-wheel torque bound [Nm] from wheel slip (rim speed - hub speed [m/s])."""
+    """Torque bound [Nm] of each wheel (left, right) from its slip (rim - hub speed [m/s]).
+
+    Each wheel has its own bound: after a sideways push one wheel may lift and spin freely while
+    the other still carries the robot, and that one must keep its full torque.
+    """
 
     def __init__(self, cfg: WbcConfig):
         self.cfg = cfg
         self.reset()
 
     def reset(self) -> None:
-        self.limit = self.cfg.wheel_torque_limit
-        self.slipping = False
+        self.limit = np.full(2, self.cfg.wheel_torque_limit)
+        self.slipping = np.zeros(2, dtype=bool)
 
-    def update(self, slip: np.ndarray, last_torque: np.ndarray) -> float:
-        """slip [2] [m/s] per wheel, last_torque [2] [Nm] the torques that produced it."""
+    def update(self, slip: np.ndarray, last_torque: np.ndarray) -> np.ndarray:
+        """slip [2] [m/s] per wheel, last_torque [2] [Nm] the torques that produced it;
+        returns the bounds [2] [Nm] for this step."""
         cfg = self.cfg
-        slip = np.abs(np.asarray(slip, float))
-        slipping = bool(np.max(slip) > cfg.slip_threshold)
-        if slipping:
-            worst = float(np.abs(np.asarray(last_torque, float))[np.argmax(slip)])
-            self.limit = cfg.traction_backoff * min(self.limit, worst)
-        else:
-            self.limit += cfg.traction_recovery * cfg.control_dt
-        self.limit = float(np.clip(self.limit, cfg.traction_torque_min, cfg.wheel_torque_limit))
-        self.slipping = slipping
-        return self.limit
+        slip, tau = np.asarray(slip, float), np.asarray(last_torque, float)
+        # only slip the torque drives counts: a wheel spun ahead of the ground or braked behind
+        # it; a push that drags the wheels along is no sign of too much torque
+        self.slipping = (slip * tau > 0) & (np.abs(slip) > cfg.slip_threshold)
+        backed_off = cfg.traction_backoff * np.minimum(self.limit, np.abs(tau))
+        regrown = self.limit + cfg.traction_recovery * cfg.control_dt
+        self.limit = np.clip(np.where(self.slipping, backed_off, regrown),
+                             cfg.traction_torque_min, cfg.wheel_torque_limit)
+        return self.limit.copy()
