@@ -5,7 +5,8 @@ commanded configuration, kept here): with the base at its measured orientation (
 matter: the target is given in the yaw-aligned arm frame), minimise
 
     w_p ||J_p dq - k e_p||^2 + w_o ||J_o dq - k e_o||^2 + w_post ||dq - (q_post - q)||^2
-    + damping ||dq||^2,      q_lo <= q + dq <= q_hi,  |dq| <= speed limit * dt
+    + damping ||dq||^2,      q_lo <= q + dq <= q_hi,  |dq| <= speed limit * dt,
+                             arm spheres clear of the chassis (wbc.clearance)
 
 with J in the yaw frame. `position_error` / `orientation_error` hold the errors before the
 last step. Errors: e_p [m] (clipped to `ik_step_max`), e_o = log(R* R^T) [rad].
@@ -16,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from .clearance import INACTIVE, ChassisClearance
 from .config import WbcConfig
 from .model import LWA, Kinematics, RobotModel
 from .qp import DenseQP
@@ -28,8 +30,11 @@ class ArmIK:
         self.q_posture = np.asarray(q_posture, dtype=float).copy()
         self.q_target = self.q_posture.copy()
         n = len(rm.arm_v)
-        self.solver = DenseQP(n, 0, n, cfg.qp_max_iter, cfg.qp_eps_abs, cfg.qp_time_limit)
-        self._C = np.eye(n)
+        self.clearance = ChassisClearance(cfg, rm)
+        k = self.clearance.n_rows
+        self.solver = DenseQP(n, 0, n + k, cfg.qp_max_iter, cfg.qp_eps_abs, cfg.qp_time_limit)
+        self._C = np.vstack([np.eye(n), np.zeros((k, n))])
+        self._hi_clear = np.full(k, -INACTIVE)
         self.position_error = np.zeros(3)
         self.orientation_error = np.zeros(3)
         self.failures = 0
@@ -40,9 +45,9 @@ class ArmIK:
 
     def _fk(self, q_full: np.ndarray, kin: Kinematics):
         rm, m, d = self.rm, self.rm.model, self.data
-        pin.forwardKinematics(m, d, q_full)
+        pin.computeJointJacobians(m, d, q_full)  # also the forward kinematics
         pin.updateFramePlacements(m, d)
-        J = pin.computeFrameJacobian(m, d, q_full, rm.grasp_frame, LWA)[:, rm.arm_v]
+        J = pin.getFrameJacobian(m, d, rm.grasp_frame, LWA)[:, rm.arm_v]
         p, R = rm.gripper_in_arm_frame(kin, d)
         RyT = kin.R_yaw.T
         return p, R, RyT @ J[:3], RyT @ J[3:]
@@ -71,7 +76,10 @@ class ArmIK:
             lo = np.maximum(rm.arm_q_lo - self.q_target, -dq_max)
             hi = np.minimum(rm.arm_q_hi - self.q_target, dq_max)
             lo = np.minimum(lo, hi)
-            res = self.solver.solve(H, g, None, None, self._C, lo, hi)
+            C_clear, lo_clear = self.clearance.rows(self.data, q_full)
+            self._C[len(dq_max):] = C_clear
+            res = self.solver.solve(H, g, None, None, self._C, np.r_[lo, lo_clear],
+                                    np.r_[hi, self._hi_clear])
             if not res.ok:
                 ok = False
                 self.failures += 1

@@ -85,6 +85,11 @@ class WbcConfig:
     ik_step_max: float = 0.012  # [m] largest position error fed to one IK step (limits the
     # gripper's speed to ~ik_gain * ik_step_max / control_dt: fast arm swings pitch the base)
     ik_velocity_scale: float = 1.0  # fraction of the arm's speed limits used by IK
+    # arm-chassis clearance rows of the IK (wbc.clearance): the arm must not press on the body
+    chassis_clearance: float = 0.01  # [m] kept between the arm's spheres and the base box
+    chassis_activation: float = 0.05  # [m] a row is active within this of the clearance
+    chassis_gain: float = 0.5  # fraction of the remaining gap the arm may close per IK step
+    chassis_push_max: float = 0.01  # [m] largest push-out one IK step is asked for
     arm_pd_kp: tuple[float, ...] = _MJCF.arm_kp  # [Nm/rad] the sim's arm position actuators
     arm_feedforward: bool = True  # add tau_ff / kp to the targets (gravity and base coupling)
     arm_feedforward_max: float = 0.3  # [rad] cap on that offset

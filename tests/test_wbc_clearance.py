@@ -1,0 +1,107 @@
+"""The arm IK keeps the arm clear of the chassis: sphere cover, distance rows against finite
+differences, and MuJoCo's own collision check at the IK's targets."""
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from robot_description import DEFAULT_SPEC
+from wbc import WbcConfig
+from wbc.clearance import arm_spheres, box_distance
+from wbc.controller import WholeBodyController
+
+
+def test_box_distance_outside_inside_and_direction():
+    c, h = np.zeros(3), np.array([0.1, 0.2, 0.3])
+    p = np.array([[0.4, 0.0, 0.0],  # in front
+                  [0.13, 0.24, 0.0],  # past a vertical edge
+                  [0.0, 0.0, -0.25]])  # inside, nearest the bottom face
+    d, n = box_distance(p, c, h)
+    np.testing.assert_allclose(d, [0.3, 0.05, -0.05])
+    np.testing.assert_allclose(n, [[1, 0, 0], [0.6, 0.8, 0], [0, 0, -1]])
+
+
+def test_spheres_cover_the_arm_geoms():
+    spheres = arm_spheres(DEFAULT_SPEC)
+    frames = {s.frame for s in spheres}
+    with_geoms = {n for n in DEFAULT_SPEC.arm_links[1:] if DEFAULT_SPEC.link(n).geoms}
+    assert frames == with_geoms
+    palm = DEFAULT_SPEC.link("arm_link6").geoms[0]
+    half = np.asarray(palm.size)
+    corner = np.asarray(palm.pos) + half  # every corner of the palm box lies in some sphere
+    assert min(np.linalg.norm(corner - s.centre) - s.radius for s in spheres
+               if s.frame == "arm_link6") <= 1e-9
+
+
+def _rows(ctl, q):
+    d = ctl.ik.data
+    pin.computeJointJacobians(ctl.rm.model, d, q)
+    pin.updateFramePlacements(ctl.rm.model, d)
+    C, lo = ctl.ik.clearance.rows(d, q)
+    return C, lo, ctl.ik.clearance.distance.copy()
+
+
+def test_distance_rows_match_finite_differences():
+    # activation wide enough that every row is live
+    ctl = WholeBodyController(WbcConfig(chassis_activation=10.0))
+    rm = ctl.rm
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = rm.neutral_stance()
+        q[rm.arm_q] = rng.uniform(rm.arm_q_lo, rm.arm_q_hi)
+        C, _, d0 = _rows(ctl, q)
+        dq = rng.normal(size=len(rm.arm_q)) * 1e-6
+        q1 = q.copy()
+        q1[rm.arm_q] += dq
+        _, _, d1 = _rows(ctl, q1)
+        np.testing.assert_allclose(C @ dq, d1 - d0, atol=1e-10)
+
+
+def _arm_chassis_contacts(q_arm, base_pitch: float = 0.0) -> float:
+    """Deepest penetration [m] between an arm geom and the base geom in MuJoCo (0: none)."""
+    from robot_description.loaders import load_mujoco
+
+    m = load_mujoco()
+    d = mujoco.MjData(m)
+    d.qpos[2] = 1.0  # up in the air: only self-contacts
+    d.qpos[3:7] = np.cos(base_pitch / 2), 0.0, np.sin(base_pitch / 2), 0.0
+    for name, v in zip(DEFAULT_SPEC.arm_joints, q_arm):
+        d.qpos[m.joint(name).qposadr[0]] = v
+    mujoco.mj_forward(m, d)
+    base = m.body("base").id
+    arm = {m.body(n).id for n in DEFAULT_SPEC.arm_links}
+    worst = 0.0
+    for c in d.contact[:d.ncon]:
+        b = {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]}
+        if base in b and b & arm:
+            worst = max(worst, -c.dist)
+    return worst
+
+
+@pytest.mark.parametrize("pitch", [0.0, 0.15])
+def test_ik_reaching_low_and_close_keeps_the_palm_off_the_chassis(pitch):
+    """From a folded arm (as a policy may leave it at a hand-over) to a target low and close in
+    front, base level or pitched towards the gripper: without the rows the IK's targets put the
+    palm into the chassis (MuJoCo's collision check), with them never, at the same final error."""
+    target = np.array([0.15, 0.0, -0.02])  # arm frame, in the protocol's test box
+    folded = np.array([0.1, -2.16, 2.79, -0.13, 0.54, 0.17])
+
+    def reach(cfg):
+        ctl = WholeBodyController(cfg)
+        q = ctl.rm.neutral_stance()
+        q[3:7] = 0.0, np.sin(pitch / 2), 0.0, np.cos(pitch / 2)  # pinocchio: x y z w
+        kin = ctl.rm.update(q, np.zeros(ctl.rm.nv))
+        ctl.ik.reset(folded)
+        worst = 0.0
+        for _ in range(150):
+            q[ctl.rm.arm_q] = ctl.ik.q_target
+            ctl.ik.step(q, kin, target, ctl.default_gripper_rotation)
+            worst = max(worst, _arm_chassis_contacts(ctl.ik.q_target, pitch))
+        return worst, np.linalg.norm(ctl.ik.position_error)
+
+    unguarded, err_u = reach(WbcConfig(chassis_activation=-1e9))
+    assert unguarded > 0.002
+    guarded, err_g = reach(WbcConfig())
+    assert guarded == 0.0
+    assert err_g <= err_u + 0.002
