@@ -1,4 +1,5 @@
-"""Layered whole-body controller: wheel-inverted-pendulum LQR, inverse-dynamics QP, arm IK QP.
+"""Layered whole-body controller: wheel-inverted-pendulum LQR with traction control,
+inverse-dynamics QP, arm IK QP with chassis clearance.
 
 Public API:
 - `WbcConfig` (wbc.config): every gain, weight, limit and solver bound.

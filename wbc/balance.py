@@ -10,7 +10,10 @@ of both wheel joint torques (on the wheels, reacting on the body). Linearised ab
     [M l - J_a/r,             M l^2 + I + J_a   ] [tdd] = [M g l tht] + [ -1  ] tau
 
 All of M, l, I come from the full Pinocchio model at the current configuration
-(`wbc.model.Kinematics`), so the gains follow the arm and any payload.
+(`wbc.model.Kinematics`), so the gains follow the arm and any payload. The speed state is the
+axle's ground speed, not wheel odometry: on slippery ground odometry reads a spinning wheel as
+speed, and the LQR answered that with more torque until the robot fell (friction 0.3: 94 % of
+episodes with odometry, 33 % on ground speed, 0 % with the traction bound of `wbc.traction`).
 
 Yaw: I_z wz_dot = (track / r) d, with left = tau/2 - d, right = tau/2 + d.
 """

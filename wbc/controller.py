@@ -2,11 +2,13 @@
 
 Layers, top to bottom, each step (50 Hz):
 1. balance (`wbc.balance`): wheel-inverted-pendulum LQR from the full model's current mass, CoM
-   height and inertia -> sagittal wheel torque; yaw-rate LQR -> differential wheel torque;
+   height and inertia -> sagittal wheel torque; yaw-rate LQR -> differential wheel torque; each
+   wheel's torque within a bound that backs off while it slips (`wbc.traction`);
 2. whole-body QP (`wbc.wholebody`): inverse dynamics with the wheel torques fixed -> leg torques
    for base height, roll and leg posture, plus the arm's feed-forward torque;
 3. arm IK QP (`wbc.arm_ik`): gripper position/orientation in the arm frame -> arm joint targets,
-   offset by tau_ff / kp of the sim's arm PD so the arm does not sag;
+   kept clear of the chassis (`wbc.clearance`), offset by tau_ff / kp of the sim's arm PD so the
+   arm does not sag;
 4. faults (`wbc.fallback`): counted, safe damped action, output sanitised.
 
 Action (sim/layout.py): [l_hip, l_knee, r_hip, r_knee, l_wheel, r_wheel] torques [Nm], then
