@@ -21,11 +21,15 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+import pinocchio as pin
 
 from learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
 from robot_description import DEFAULT_SPEC, RobotSpec
 from sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 from sim.world import WorldState
+from wbc import WbcConfig
+from wbc.clearance import ChassisClearance
+from wbc.model import RobotModel
 
 
 @dataclass(frozen=True)
@@ -122,13 +126,29 @@ class NoveltyConfig:
 
 
 @dataclass(frozen=True)
+class ArmClearanceConfig:
+    # the WBC's IK keeps the arm's collision spheres 1 cm off the chassis (wbc.clearance); the
+    # policy knows no such rule, and handed a low, close target it may press the palm on the body
+    trip_clearance: float = 0.0  # [m] smallest sphere-to-chassis distance, trip below
+    release_clearance: float = 0.03  # [m]
+
+
+@dataclass(frozen=True)
 class WheelSlipConfig:
     # the WBC backs its wheel torque off when a wheel slips (wbc.traction); the policy was
-    # trained on friction >= 0.8 and spins its wheels at 1-3 m/s before it falls on friction 0.5,
-    # while rolling wheels slip < 0.05 m/s (measured over the protocol, after the reset transient)
-    trip_slip: float = 0.4  # [m/s] smoothed largest |rim - hub speed| of the two wheels
-    release_slip: float = 0.1  # [m/s]
-    time_constant: float = 0.1  # [s]
+    # trained on friction 1.0 and spins its wheels at 1-3 m/s before it falls on friction 0.5,
+    # and taking over from it that late on friction 0.3 the WBC does not always recover. The WBC
+    # itself slips < 0.015 m/s on friction 1.0 after the landing, 0.09 m/s (median) on 0.3
+    trip_slip: float = 0.25  # [m/s] smoothed largest |rim - hub speed| of the two wheels
+    release_slip: float = 0.05  # [m/s]
+    time_constant: float = 0.04  # [s]
+    # slippery ground does not go away: once the slip has exceeded the release level the monitor
+    # stays not clear this long (10 s: the rest of a protocol episode), so a robot that slipped
+    # under the WBC is not handed to the policy, and one that slipped under the policy not again
+    latch_time: float = 10.0  # [s]
+    # the sim sets the robot down at rest with a wheel a few mm up: the landing reads as slip for
+    # two control steps (up to 1.8 m/s), which says nothing about the ground
+    settle_time: float = 0.1  # [s] after a reset, slip is not watched
     control_dt: float = 0.02  # [s]
 
 
@@ -161,10 +181,12 @@ class MonitorConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     novelty: NoveltyConfig = field(default_factory=NoveltyConfig)
     wheel_slip: WheelSlipConfig = field(default_factory=WheelSlipConfig)
+    arm_clearance: ArmClearanceConfig = field(default_factory=ArmClearanceConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
     action_sanity: ActionSanityConfig = field(default_factory=ActionSanityConfig)
     enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                                "tracking", "wheel_slip", "action_sanity", "novelty")
+                                "tracking", "wheel_slip", "arm_clearance", "action_sanity",
+                                "novelty")
 
 
 # ---- monitors ----------------------------------------------------------------------------------
@@ -320,8 +342,38 @@ class TrackingMonitor(Monitor):
                                      f"(trip above {self.cfg.trip_error} m/s)")
 
 
+class ArmClearanceMonitor(Monitor):
+    """Smallest distance [m] between the arm's collision spheres and the chassis box, from the
+    arm joints of the state (the WBC's own clearance model, wbc.clearance)."""
+
+    name = "arm_clearance"
+
+    def __init__(self, cfg: ArmClearanceConfig = ArmClearanceConfig()):
+        self.cfg = cfg
+        self.rm = RobotModel()
+        self.data = self.rm.model.createData()
+        self.clearance = ChassisClearance(WbcConfig(), self.rm)
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        m, d = self.rm.model, self.data
+        q = np.asarray(inp.state.q, float)
+        value = np.full(q.shape[0], -np.inf)  # a state that cannot be read trips
+        for i in range(q.shape[0]):
+            if not np.isfinite(q[i]).all() or q[i].shape[0] != m.nq:
+                continue
+            qi = q[i].copy()
+            qi[3:7] /= max(np.linalg.norm(qi[3:7]), 1e-12)
+            pin.forwardKinematics(m, d, qi)
+            pin.updateFramePlacements(m, d)
+            value[i] = self.clearance.distances(d)[0].min()
+        return self._result(value < self.cfg.trip_clearance, value >= self.cfg.release_clearance,
+                            value, lambda v: f"arm {v * 100:.1f} cm from the chassis "
+                                             f"(trip below {self.cfg.trip_clearance * 100:.1f} cm)")
+
+
 class WheelSlipMonitor(Monitor):
-    """Smoothed largest wheel slip [m/s]: |rim speed - hub speed|, the worse of the two wheels."""
+    """Smoothed largest wheel slip [m/s]: |rim speed - hub speed|, the worse of the two wheels;
+    not clear for `latch_time` after it last exceeded the release level."""
 
     name = "wheel_slip"
 
@@ -329,16 +381,26 @@ class WheelSlipMonitor(Monitor):
         self.cfg = cfg
         self.alpha = min(1.0, cfg.control_dt / cfg.time_constant)
         self.slip = np.zeros(n_envs)
+        self.latch_steps = int(round(cfg.latch_time / cfg.control_dt))
+        self.latched = np.zeros(n_envs, dtype=int)  # steps left before it may clear again
+        self.settle_steps = int(round(cfg.settle_time / cfg.control_dt))
+        self.settling = np.full(n_envs, self.settle_steps)
 
     def reset(self, env_ids: np.ndarray) -> None:
         self.slip[env_ids] = 0.0
+        self.latched[env_ids] = 0
+        self.settling[env_ids] = self.settle_steps
 
     def check(self, inp: MonitorInput) -> MonitorResult:
         raw = np.abs(inp.signals.wheel_slip).max(axis=1)
         raw = np.where(np.isfinite(raw), raw, np.inf)
+        raw = np.where(self.settling > 0, 0.0, raw)
+        self.settling = np.maximum(self.settling - 1, 0)
         self.slip += self.alpha * (raw - self.slip)
-        return self._above(self.slip, self.cfg.trip_slip, self.cfg.release_slip,
-                           lambda v: f"wheel slip {v:.2f} m/s (trip above {self.cfg.trip_slip} m/s)")
+        r = self._above(self.slip, self.cfg.trip_slip, self.cfg.release_slip,
+                        lambda v: f"wheel slip {v:.2f} m/s (trip above {self.cfg.trip_slip} m/s)")
+        self.latched = np.where(~r.clear, self.latch_steps, np.maximum(self.latched - 1, 0))
+        return MonitorResult(r.name, r.tripped, r.clear & (self.latched == 0), r.value, r.reason)
 
 
 class NoveltyMonitor(Monitor):
@@ -442,6 +504,7 @@ def build_monitors(n_envs: int, cfg: MonitorConfig = MonitorConfig(),
         "tilt_rate": lambda: TiltRateMonitor(cfg.tilt_rate),
         "tracking": lambda: TrackingMonitor(n_envs, cfg.tracking),
         "wheel_slip": lambda: WheelSlipMonitor(n_envs, cfg.wheel_slip),
+        "arm_clearance": lambda: ArmClearanceMonitor(cfg.arm_clearance),
         "action_sanity": lambda: ActionSanityMonitor(n_envs, cfg.action_sanity, spec),
     }
     unknown = set(cfg.enabled) - set(makers) - {"critic", "novelty"}

@@ -126,7 +126,7 @@ def test_action_sanity_nan_and_saturation_run():
 def test_build_monitors_names_and_unknown():
     names = [m.name for m in build_monitors(B, critic=lambda obs: np.zeros((B, 3)))]
     assert names == ["joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                     "tracking", "wheel_slip", "action_sanity", "critic"]
+                     "tracking", "wheel_slip", "arm_clearance", "action_sanity", "critic"]
     with pytest.raises(ValueError, match="unknown monitors"):
         build_monitors(B, MonitorConfig(enabled=("tilt", "typo")))
 
@@ -186,7 +186,8 @@ def test_novelty_monitor_trips_far_outside_the_training_statistics():
 def test_wheel_slip_monitor_smooths_trips_and_releases():
     from hybrid.monitors import WheelSlipConfig, WheelSlipMonitor
 
-    cfg = WheelSlipConfig(trip_slip=0.4, release_slip=0.1, time_constant=0.1, control_dt=0.02)
+    cfg = WheelSlipConfig(trip_slip=0.4, release_slip=0.1, time_constant=0.1, latch_time=0.0,
+                          settle_time=0.0, control_dt=0.02)
     mon = WheelSlipMonitor(B, cfg)
     slip = np.array([[0.02, -0.03], [1.5, 0.0], [0.0, -0.3]])  # rolling, spinning, skidding
     r = mon.check(make_input(slip=slip))
@@ -204,3 +205,45 @@ def test_wheel_slip_monitor_smooths_trips_and_releases():
     assert nan.tripped.all()
     mon.reset(np.arange(B))
     assert mon.check(make_input()).clear.all()
+
+
+def test_wheel_slip_monitor_ignores_the_landing_and_latches_a_trip():
+    from hybrid.monitors import WheelSlipConfig, WheelSlipMonitor
+
+    cfg = WheelSlipConfig(trip_slip=0.2, release_slip=0.05, time_constant=0.02, latch_time=1.0,
+                          settle_time=0.1, control_dt=0.02)
+    mon = WheelSlipMonitor(B, cfg)
+    landing = np.full((B, 2), 1.8)
+    for _ in range(5):  # the settling time: slip after the reset is not watched
+        r = mon.check(make_input(slip=landing))
+        assert r.clear.all() and not r.tripped.any()
+    r = mon.check(make_input(slip=landing))
+    assert r.tripped.all()
+    for k in range(49):  # rolling again, but slippery ground lasts: not clear for 1 s
+        r = mon.check(make_input(slip=np.zeros((B, 2))))
+        assert not r.clear.any() and not r.tripped.any(), k
+    assert mon.check(make_input(slip=np.zeros((B, 2)))).clear.all()
+    mon.reset(np.array([0]))
+    r = mon.check(make_input(slip=landing))
+    assert r.clear[0] and not r.tripped[0] and r.tripped[1:].all()
+
+
+def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
+    from hybrid.monitors import ArmClearanceConfig, ArmClearanceMonitor
+    from wbc.model import RobotModel
+
+    rm = RobotModel()
+    ready = rm.neutral_stance()
+    folded = ready.copy()
+    folded[rm.arm_q] = (0.1, -2.3, 2.95, -0.13, 0.54, 0.17)  # palm in the chassis (MuJoCo)
+    near = ready.copy()
+    near[rm.arm_q] = (0.1, -2.16, 2.79, -0.13, 0.54, 0.17)  # palm just touching
+    q = np.stack([ready, folded, near])
+    inp = make_input()
+    inp = MonitorInput(inp.obs, WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), q,
+                                           np.zeros((B, 20))), inp.signals, inp.primary_action)
+    r = ArmClearanceMonitor(ArmClearanceConfig(trip_clearance=0.0, release_clearance=0.03)).check(inp)
+    assert r.value[0] > 0.1 and r.value[1] < 0 and r.value[2] < 0.03
+    assert r.tripped.tolist() == [False, True, r.value[2] < 0]
+    assert r.clear.tolist() == [True, False, False]
+    assert "chassis" in r.reason

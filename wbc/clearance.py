@@ -101,10 +101,10 @@ class ChassisClearance:
     def n_rows(self) -> int:
         return len(self.spheres)
 
-    def rows(self, data: pin.Data, q_full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(C [K, n_arm], l [K]) for the configuration whose frames and joint Jacobians `data`
-        holds (after computeJointJacobians and updateFramePlacements)."""
-        cfg, rm = self.cfg, self.rm
+    def distances(self, data: pin.Data):
+        """(d [K] [m] from each sphere's surface to the chassis box, outward normals [K, 3] in the
+        base frame, sphere offsets from their frames [K, 3] in world axes) for the configuration
+        whose frame placements `data` holds."""
         oMb = data.oMi[self.base_joint]
         Rb, pb = oMb.rotation, oMb.translation
         K = self.n_rows
@@ -115,8 +115,16 @@ class ChassisClearance:
             offsets[idx] = centres @ oMf.rotation.T
             p_base[idx] = (oMf.translation + offsets[idx] - pb) @ Rb
         d, n = box_distance(p_base, self.box_centre, self.box_half)
-        d = d - self.radius
+        return d - self.radius, n, offsets
+
+    def rows(self, data: pin.Data, q_full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C [K, n_arm], l [K]) for the configuration whose frames and joint Jacobians `data`
+        holds (after computeJointJacobians and updateFramePlacements)."""
+        cfg, rm = self.cfg, self.rm
+        Rb = data.oMi[self.base_joint].rotation
+        d, n, offsets = self.distances(data)
         self.distance = d
+        K = self.n_rows
         C = np.zeros((K, len(rm.arm_v)))
         lo = np.full(K, INACTIVE)
         live = d < cfg.chassis_clearance + cfg.chassis_activation
