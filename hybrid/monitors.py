@@ -380,24 +380,26 @@ class WheelSlipMonitor(Monitor):
     def __init__(self, n_envs: int, cfg: WheelSlipConfig = WheelSlipConfig()):
         self.cfg = cfg
         self.alpha = min(1.0, cfg.control_dt / cfg.time_constant)
-        self.slip = np.zeros(n_envs)
+        self.slip_wheels = np.zeros((n_envs, 2))  # signed, smoothed per wheel [m/s]
         self.latch_steps = int(round(cfg.latch_time / cfg.control_dt))
         self.latched = np.zeros(n_envs, dtype=int)  # steps left before it may clear again
         self.settle_steps = int(round(cfg.settle_time / cfg.control_dt))
         self.settling = np.full(n_envs, self.settle_steps)
 
     def reset(self, env_ids: np.ndarray) -> None:
-        self.slip[env_ids] = 0.0
+        self.slip_wheels[env_ids] = 0.0
         self.latched[env_ids] = 0
         self.settling[env_ids] = self.settle_steps
 
     def check(self, inp: MonitorInput) -> MonitorResult:
-        raw = np.abs(inp.signals.wheel_slip).max(axis=1)
-        raw = np.where(np.isfinite(raw), raw, np.inf)
-        raw = np.where(self.settling > 0, 0.0, raw)
+        raw = np.asarray(inp.signals.wheel_slip, float)
+        raw = np.where(self.settling[:, None] > 0, 0.0, raw)
         self.settling = np.maximum(self.settling - 1, 0)
-        self.slip += self.alpha * (raw - self.slip)
-        r = self._above(self.slip, self.cfg.trip_slip, self.cfg.release_slip,
+        # smoothed with its sign, so that zero-mean velocity noise averages out while a wheel
+        # that keeps spinning (or skidding) one way stands out
+        self.slip_wheels += self.alpha * (np.nan_to_num(raw) - self.slip_wheels)
+        value = np.where(np.isfinite(raw).all(axis=1), np.abs(self.slip_wheels).max(axis=1), np.inf)
+        r = self._above(value, self.cfg.trip_slip, self.cfg.release_slip,
                         lambda v: f"wheel slip {v:.2f} m/s (trip above {self.cfg.trip_slip} m/s)")
         self.latched = np.where(~r.clear, self.latch_steps, np.maximum(self.latched - 1, 0))
         return MonitorResult(r.name, r.tripped, r.clear & (self.latched == 0), r.value, r.reason)
