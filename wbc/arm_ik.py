@@ -76,7 +76,7 @@ class ArmIK:
             lo = np.maximum(rm.arm_q_lo - self.q_target, -dq_max)
             hi = np.minimum(rm.arm_q_hi - self.q_target, dq_max)
             lo = np.minimum(lo, hi)
-            C_clear, lo_clear = self.clearance.rows(self.data, q_full)
+            C_clear, lo_clear = self.clearance.rows(self.data)
             self._C[len(dq_max):] = C_clear
             res = self.solver.solve(H, g, None, None, self._C, np.r_[lo, lo_clear],
                                     np.r_[hi, self._hi_clear])

@@ -117,7 +117,7 @@ class ChassisClearance:
         d, n = box_distance(p_base, self.box_centre, self.box_half)
         return d - self.radius, n, offsets
 
-    def rows(self, data: pin.Data, q_full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def rows(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray]:
         """(C [K, n_arm], l [K]) for the configuration whose frames and joint Jacobians `data`
         holds (after computeJointJacobians and updateFramePlacements)."""
         cfg, rm = self.cfg, self.rm
