@@ -38,7 +38,7 @@ def _rows(ctl, q):
     d = ctl.ik.data
     pin.computeJointJacobians(ctl.rm.model, d, q)
     pin.updateFramePlacements(ctl.rm.model, d)
-    C, lo = ctl.ik.clearance.rows(d)
+    C, lo, _ = ctl.ik.clearance.rows(d)
     return C, lo, ctl.ik.clearance.distance.copy()
 
 

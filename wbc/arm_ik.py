@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .clearance import INACTIVE, ChassisClearance
+from .clearance import ChassisClearance
 from .config import WbcConfig
 from .model import LWA, Kinematics, RobotModel
 from .qp import DenseQP
@@ -32,9 +32,15 @@ class ArmIK:
         n = len(rm.arm_v)
         self.clearance = ChassisClearance(cfg, rm)
         k = self.clearance.n_rows
-        self.solver = DenseQP(n, 0, n + k, cfg.qp_max_iter, cfg.qp_eps_abs, cfg.qp_time_limit)
-        self._C = np.vstack([np.eye(n), np.zeros((k, n))])
-        self._hi_clear = np.full(k, -INACTIVE)
+        # two kept solvers: box rows only while no arm sphere is near the chassis (the usual
+        # case), and box + clearance rows; the IK QP is poorly conditioned, and idle extra rows
+        # made its warm-started iterates (and so the targets, by up to 7e-4 rad) depend on
+        # 1e-14 differences of the state
+        self.solver = DenseQP(n, 0, n, cfg.qp_max_iter, cfg.qp_eps_abs, cfg.qp_time_limit)
+        self.solver_clear = DenseQP(n, 0, n + k, cfg.qp_max_iter, cfg.qp_eps_abs,
+                                    cfg.qp_time_limit)
+        self._I = np.eye(n)
+        self._C = np.vstack([self._I, np.zeros((k, n))])
         self.position_error = np.zeros(3)
         self.orientation_error = np.zeros(3)
         self.failures = 0
@@ -42,6 +48,7 @@ class ArmIK:
     def reset(self, q_arm: np.ndarray | None = None) -> None:
         self.q_target = (self.q_posture if q_arm is None else np.asarray(q_arm, float)).copy()
         self.solver.reset()
+        self.solver_clear.reset()
 
     def _fk(self, q_full: np.ndarray, kin: Kinematics):
         rm, m, d = self.rm, self.rm.model, self.data
@@ -76,10 +83,13 @@ class ArmIK:
             lo = np.maximum(rm.arm_q_lo - self.q_target, -dq_max)
             hi = np.minimum(rm.arm_q_hi - self.q_target, dq_max)
             lo = np.minimum(lo, hi)
-            C_clear, lo_clear = self.clearance.rows(self.data)
-            self._C[len(dq_max):] = C_clear
-            res = self.solver.solve(H, g, None, None, self._C, np.r_[lo, lo_clear],
-                                    np.r_[hi, self._hi_clear])
+            C_clear, lo_clear, hi_clear = self.clearance.rows(self.data)
+            if self.clearance.live.any():
+                self._C[len(dq_max):] = C_clear
+                res = self.solver_clear.solve(H, g, None, None, self._C, np.r_[lo, lo_clear],
+                                              np.r_[hi, hi_clear])
+            else:
+                res = self.solver.solve(H, g, None, None, self._I, lo, hi)
             if not res.ok:
                 ok = False
                 self.failures += 1

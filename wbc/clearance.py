@@ -25,7 +25,10 @@ from robot_description.spec import GROUP_ARM
 from .config import WbcConfig
 from .model import RobotModel
 
-INACTIVE = -1e20  # lower bound of a row that does not constrain
+# a row that does not constrain bounds one joint's step [rad] (or a sphere's approach [m]) by
+# this, far beyond what one control step can move (rather than a zero row with 1e20 bounds,
+# which a QP solver's scaling handles poorly)
+SLACK_BOUND = 1.0
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,7 @@ class ChassisClearance:
         self.radius = np.array([s.radius for s in self.spheres])
         self.base_joint = 1  # the free flyer: the chassis box lives in its frame
         self.distance = np.full(len(self.spheres), np.inf)  # [m] surface to box, last call
+        self.live = np.zeros(len(self.spheres), dtype=bool)  # rows that constrain, last call
 
     @property
     def n_rows(self) -> int:
@@ -117,19 +121,21 @@ class ChassisClearance:
         d, n = box_distance(p_base, self.box_centre, self.box_half)
         return d - self.radius, n, offsets
 
-    def rows(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray]:
-        """(C [K, n_arm], l [K]) for the configuration whose frames and joint Jacobians `data`
-        holds (after computeJointJacobians and updateFramePlacements)."""
+    def rows(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(C [K, n_arm], l [K], u [K]) for the configuration whose frames and joint Jacobians
+        `data` holds (after computeJointJacobians and updateFramePlacements); inactive rows are
+        slack bounds on single joints."""
         cfg, rm = self.cfg, self.rm
         Rb = data.oMi[self.base_joint].rotation
         d, n, offsets = self.distances(data)
         self.distance = d
         K = self.n_rows
-        C = np.zeros((K, len(rm.arm_v)))
-        lo = np.full(K, INACTIVE)
-        live = d < cfg.chassis_clearance + cfg.chassis_activation
+        n_arm = len(rm.arm_v)
+        C = np.eye(n_arm)[np.arange(K) % n_arm]
+        lo, hi = np.full(K, -SLACK_BOUND), np.full(K, SLACK_BOUND)
+        live = self.live = d < cfg.chassis_clearance + cfg.chassis_activation
         if not live.any():
-            return C, lo
+            return C, lo, hi
         for fid, idx, _ in self._groups:
             idx = idx[live[idx]]
             if len(idx) == 0:
@@ -143,4 +149,4 @@ class ChassisClearance:
                 C[i] = (n[i] @ Rb.T) @ J_point
         lo[live] = np.minimum(-cfg.chassis_gain * (d[live] - cfg.chassis_clearance),
                               cfg.chassis_push_max)
-        return C, lo
+        return C, lo, hi
