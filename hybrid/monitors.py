@@ -397,8 +397,9 @@ class WheelSlipMonitor(Monitor):
         self.settling = np.maximum(self.settling - 1, 0)
         # smoothed with its sign, so that zero-mean velocity noise averages out while a wheel
         # that keeps spinning (or skidding) one way stands out
-        self.slip_wheels += self.alpha * (np.nan_to_num(raw) - self.slip_wheels)
-        value = np.where(np.isfinite(raw).all(axis=1), np.abs(self.slip_wheels).max(axis=1), np.inf)
+        finite = np.isfinite(raw)
+        self.slip_wheels += self.alpha * (np.where(finite, raw, 0.0) - self.slip_wheels)
+        value = np.where(finite.all(axis=1), np.abs(self.slip_wheels).max(axis=1), np.inf)
         r = self._above(value, self.cfg.trip_slip, self.cfg.release_slip,
                         lambda v: f"wheel slip {v:.2f} m/s (trip above {self.cfg.trip_slip} m/s)")
         self.latched = np.where(~r.clear, self.latch_steps, np.maximum(self.latched - 1, 0))

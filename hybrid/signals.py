@@ -2,8 +2,9 @@
 
 The Controller protocol hands a controller the observation and the `WorldState`, not the world's
 `Signals`, so the supervisor recomputes what its monitors need (base and arm centres of mass, arm
-contact forces, wheel slip) with MuJoCo on a scratch `MjData`: the model's own sensors (`base_com`,
-`arm_com`, `<arm link>_contact`, the wheels' frame velocities, see robot_description.mjcf) after `mj_forward` of each world's qpos, qvel.
+contact forces, wheel slip) with MuJoCo on a scratch `MjData`: the model's own sensors
+(`base_com`, `arm_com`, `<arm link>_contact`, the wheels' frame velocities, see
+robot_description.mjcf) after `mj_forward` of each world's qpos, qvel.
 
 Contact forces depend on the applied controls a little; the scratch data holds the arm PD at the
 current arm angles and zero motor torque, so a resting arm contact reads its static force. Where a

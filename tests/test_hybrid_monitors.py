@@ -243,7 +243,8 @@ def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
     inp = MonitorInput(inp.obs, WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), q,
                                            np.zeros((B, 20))), inp.signals, inp.primary_action)
     r = ArmClearanceMonitor(ArmClearanceConfig(trip_clearance=0.0, release_clearance=0.03)).check(inp)
-    assert r.value[0] > 0.1 and r.value[1] < 0 and r.value[2] < 0.03
-    assert r.tripped.tolist() == [False, True, r.value[2] < 0]
+    # the sphere cover is conservative: a palm just touching reads inside (-8 mm)
+    assert r.value[0] > 0.1 and r.value[1] < r.value[2] < 0
+    assert r.tripped.tolist() == [False, True, True]
     assert r.clear.tolist() == [True, False, False]
     assert "chassis" in r.reason

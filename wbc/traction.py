@@ -5,8 +5,8 @@ The wheel torque budget in `WbcConfig.wheel_torque_limit` is the traction on gro
 of the hub, and the pendulum loses the ground force it was counting on. Like a car's traction
 control, the bound drops to a fraction of the torque that slipped as soon as the rim and hub
 speeds part, and regrows once they agree again. (The sim sets the robot down at rest with a wheel
-a few mm up, so the landing itself reads as slip for two control steps; the bound regrows from
-that within a second.)
+a few mm up, so the landing itself reads as slip for two control steps; at 20 Nm/s the bound
+regrows from its 1 Nm floor in 0.2 s.)
 """
 
 from __future__ import annotations
