@@ -81,6 +81,20 @@ def generate(
         raise typer.Exit(130)
 
 
+RANDOMIZATION_HELP = ("domain-randomisation preset of sim.randomization (none, robust); "
+                      "overrides the config's")
+
+
+def _preset(name: str | None) -> str | None:
+    """A known randomisation preset name (or None), else a usage error."""
+    from sim.randomization import RANDOMIZATION_PRESETS
+
+    if name is not None and name not in RANDOMIZATION_PRESETS:
+        raise typer.BadParameter(f"unknown preset {name!r}; choose from "
+                                 f"{', '.join(RANDOMIZATION_PRESETS)}", param_hint="--randomization")
+    return name
+
+
 class ControllerName(str, Enum):
     wbc = "wbc"
     policy = "policy"
@@ -158,6 +172,7 @@ def bc_cmd(
                                      help="steps per world of fresh expert data (no --data)"),
     envs: int = typer.Option(None, "--envs", min=1, help="worlds for expert/DAgger rollouts"),
     seed: int = typer.Option(None, "--seed"),
+    randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
 ):
     """Behaviour cloning of the actor on expert data (optionally DAgger with the WBC)."""
@@ -169,7 +184,8 @@ def bc_cmd(
         raise typer.BadParameter(f"no dataset at {data}", param_hint="--data")
     try:
         summary = run(runs_dir / name, config, data, epochs=epochs, dagger_rounds=dagger,
-                      seed=seed, expert_steps=expert_steps, envs=envs)
+                      seed=seed, expert_steps=expert_steps, envs=envs,
+                      randomization=_preset(randomization))
     except (ConfigError, DatasetError, KeyError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
@@ -194,6 +210,7 @@ def train_cmd(
     envs: int = typer.Option(None, "--envs", min=1),
     seed: int = typer.Option(None, "--seed"),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", min=1),
+    randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     resume: bool = typer.Option(False, "--resume", help="continue runs/<name>/ identically"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
     export_to: Path = typer.Option(None, "--export-to", help="also copy final.pt and policy.ts "
@@ -209,14 +226,14 @@ def train_cmd(
 
     if init_from is not None and not init_from.is_file():
         raise typer.BadParameter(f"no checkpoint at {init_from}", param_hint="--init-from")
-    if resume and (config or algo or init_from or envs or seed is not None):
+    if resume and (config or algo or init_from or envs or randomization or seed is not None):
         raise typer.BadParameter("--resume continues the saved config; only --iterations may "
                                  "change", param_hint="--resume")
     try:
         trainer = run(name, runs_dir, resume, echo=typer.echo, config=config,
                       algo=algo.value if algo else None, iterations=iterations,
                       seed=seed, init_from=init_from, envs=envs,
-                      checkpoint_every=checkpoint_every)
+                      checkpoint_every=checkpoint_every, randomization=_preset(randomization))
     except TrainingDiverged as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from exc

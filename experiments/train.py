@@ -9,7 +9,8 @@ from learning.trainer import TrainConfig, Trainer, finetune_config, read_config_
 
 def build_config(config: Path | None, algo: str | None = None, iterations: int | None = None,
                  seed: int | None = None, init_from: Path | None = None, envs: int | None = None,
-                 checkpoint_every: int | None = None) -> TrainConfig:
+                 checkpoint_every: int | None = None,
+                 randomization: str | None = None) -> TrainConfig:
     """The config file (strict: unknown keys are errors) or, without one, the finetune preset
     (`learning.trainer.finetune_config`) for a cloned actor and the plain defaults otherwise;
     the flags override it."""
@@ -22,7 +23,8 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
     run = {k: v for k, v in (("algo", algo), ("iterations", iterations), ("seed", seed),
                              ("checkpoint_every", checkpoint_every),
                              ("init_from", str(init_from) if init_from else None)) if v is not None}
-    return cfg.replace(run=run, env={"n_envs": envs} if envs else None)
+    env = {k: v for k, v in (("n_envs", envs), ("randomization", randomization)) if v}
+    return cfg.replace(run=run, env=env or None)
 
 
 def run(name: str, runs_dir: Path = Path("runs"), resume: bool = False, echo=print,

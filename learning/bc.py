@@ -42,6 +42,7 @@ from tqdm import tqdm
 from sim.falls import FallCriteria
 from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, TORQUE_SLICE
 from sim.protocol import ProtocolConfig, TargetGenerator
+from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import from_dict
 from .env import ActionScaling
@@ -101,6 +102,10 @@ class RolloutConfig:
     x 10 Nm on the torques, rad on the arm targets; a float or 12 values), labels stay clean
     (DART-style). It makes the data cover recoveries from the exploration noise of the RL
     finetune.
+
+    randomization: per-episode physics, pushes, sensor noise and latency (sim.randomization; a
+    preset name in config files). The learner acts on, and the data stores, the observation as
+    perceived (noise, latency); the expert labels from the true state, as a privileged teacher.
     """
 
     n_envs: int = 32
@@ -110,6 +115,7 @@ class RolloutConfig:
     wz_range: tuple[float, float] = (-0.5, 0.5)
     zero_command_fraction: float = 0.1
     action_noise: float | tuple[float, ...] = 0.0
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     seed: int = 0
 
     @classmethod
@@ -357,10 +363,11 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     noise = np.broadcast_to(np.asarray(config.action_noise, float), (len(ACTION_NAMES),))
     noise = noise * (scaling or ActionScaling()).scale()  # physical units
     rng = np.random.default_rng([config.seed, round_index])
+    randomizer = DomainRandomizer(world, config.randomization, rng)
     box = ProtocolConfig()
     targets = TargetGenerator(box, B, rng)
     retarget_every = max(1, int(round(box.retarget_period / world.control_dt)))
-    nominal = world.nominal_commands() if hasattr(world, "nominal_commands") else np.zeros(8)
+    nominal = world.nominal_commands()
     commands = np.tile(nominal, (B, 1)).astype(np.float64)
     episode = np.zeros(B, dtype=np.int64)
     ep_step = np.zeros(B, dtype=np.int64)
@@ -377,6 +384,7 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         commands[ids, 2:5] = targets.sample(n)
         world.set_commands(commands[ids], ids)
         world.reset(ids)
+        randomizer.reset(ids)
         expert.reset(ids, world.state())
         episode[ids] = next_episode + np.arange(n)
         ep_step[ids] = 0
@@ -392,18 +400,20 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         walk = targets.walk(commands[:, 2:5])
         commands[:, 2:5] = np.where(retarget[:, None], targets.sample(B), walk)
         world.set_commands(commands)
+        randomizer.before_step(ep_step)
         obs = world.observe()
+        seen = randomizer.perceive(obs)[0]
         label = expert.act(obs, world.state(), commands.copy())
         action = label
         if policy is not None and beta < 1.0:
             use_policy = rng.random(B) >= beta
             if use_policy.any():
                 action = label.copy()
-                action[use_policy] = policy(obs)[use_policy]
+                action[use_policy] = policy(seen)[use_policy]
                 stats.policy_steps += int(use_policy.sum())
         if noise.any():
             action = action + noise * rng.standard_normal(action.shape)
-        obs_out.append(obs.astype(np.float32))
+        obs_out.append(seen.astype(np.float32))
         act_out.append(np.asarray(label, dtype=np.float32))
         demo_out.append(episode.copy())
         world.step(np.asarray(action, dtype=np.float64))

@@ -28,6 +28,7 @@ import torch
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.layout import ACTION_DIM, OBS_DIM
+from sim.randomization import RandomizationConfig
 
 from .bc import BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
 from .checkpoint import export_policy, save_checkpoint
@@ -146,9 +147,15 @@ def run_behaviour_cloning(cfg: BCRunConfig, out_dir: str | Path,
 
 def cli_overrides(cfg: BCRunConfig, epochs: int | None = None, dagger_rounds: int | None = None,
                   seed: int | None = None, expert_steps: int | None = None,
-                  envs: int | None = None) -> BCRunConfig:
-    """Apply the `wlm bc` flags on top of a config."""
+                  envs: int | None = None, randomization: str | None = None) -> BCRunConfig:
+    """Apply the `wlm bc` flags on top of a config (`randomization`: a preset name of
+    sim.randomization for the expert and the DAgger rollouts)."""
     bc, dagger, expert = cfg.bc, cfg.dagger, cfg.expert
+    if randomization is not None:
+        draws = RandomizationConfig.preset(randomization)
+        expert = dataclasses.replace(expert, randomization=draws)
+        dagger = dataclasses.replace(dagger, rollout=dataclasses.replace(dagger.rollout,
+                                                                         randomization=draws))
     if epochs is not None:
         bc = dataclasses.replace(bc, epochs=epochs)
     if seed is not None:

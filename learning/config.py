@@ -51,6 +51,11 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
         return value
     if dataclasses.is_dataclass(hint) and isinstance(value, dict):
         return from_dict(hint, value)
+    if dataclasses.is_dataclass(hint) and isinstance(value, str) and hasattr(hint, "preset"):
+        try:  # a named preset, e.g. randomization: robust
+            return hint.preset(value)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]

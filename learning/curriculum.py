@@ -112,3 +112,56 @@ class RewardCurriculum:
         self._std = np.asarray(state["std"], dtype=np.float64)
         self.level = int(state["level"])
         self._cooldown = int(state.get("cooldown", 0))
+
+
+@dataclass(frozen=True)
+class LevelCurriculumConfig:
+    """A scalar difficulty level in [0, 1] (e.g. the domain-randomisation level, sim.randomization)
+    that rises by `step` whenever the logged `signal` of an update exceeds `reward_fraction` of
+    `max_reward` (the paper's 90 % rule, applied to the disturbance level). `enabled` False keeps
+    the level where the randomisation config starts it."""
+
+    enabled: bool = False
+    start: float = 0.25
+    step: float = 0.25
+    signal: str = "reward/lin_vel_tracking"
+    max_reward: float = 1.0
+    reward_fraction: float = 0.9
+    cooldown_updates: int = 5
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.start <= 1.0 and self.step >= 0.0):
+            raise ValueError("LevelCurriculumConfig needs start in [0, 1] and step >= 0")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> LevelCurriculumConfig:
+        return from_dict(cls, data)
+
+
+class LevelCurriculum:
+    """The level of a `LevelCurriculumConfig`; never falls; checkpointable."""
+
+    def __init__(self, config: LevelCurriculumConfig | None = None):
+        self.cfg = config or LevelCurriculumConfig()
+        self.level = float(self.cfg.start)
+        self._cooldown = 0
+
+    def update(self, stats: dict[str, float]) -> bool:
+        """Feed one update's stats; True if the level rose."""
+        if self._cooldown > 0:
+            self._cooldown -= 1
+            return False
+        value = stats.get(self.cfg.signal)
+        if value is None or value <= self.cfg.reward_fraction * self.cfg.max_reward:
+            return False
+        new = min(1.0, self.level + self.cfg.step)
+        if new <= self.level:
+            return False
+        self.level, self._cooldown = new, self.cfg.cooldown_updates
+        return True
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"level": self.level, "cooldown": self._cooldown}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.level, self._cooldown = float(state["level"]), int(state.get("cooldown", 0))

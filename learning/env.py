@@ -9,6 +9,12 @@ Commands follow the paper: vx ~ U[-2, 2] m/s, wz ~ U[-0.5, 0.5] rad/s, drawn at 
 resampled on termination); the gripper target is the reset gripper position plus a curriculum
 offset (learning.curriculum), kept inside the reachable test box.
 
+Domain randomisation (`EnvConfig.randomization`, sim.randomization; preset `none` by default):
+each episode draws friction, payload, mass and motor strength, is pushed at random times, and the
+policy sees its observation through the episode's sensor noise and latency. Rewards, costs and
+falls are computed on the true state. `randomization_curriculum` can raise the randomisation
+level as the policy copes (the trainer feeds it).
+
 The policy acts in normalised units: `ActionScaling` maps its output to the 12-d physical action
 (torques [Nm], arm targets [rad]); datasets store physical actions.
 """
@@ -24,11 +30,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, TORQUE_JOINTS, TORQUE_SLICE
 from sim.protocol import ProtocolConfig
+from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import from_dict
-from .curriculum import CurriculumConfig, RewardCurriculum
+from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
 from .task_rewards import RewardTracker
 
@@ -58,34 +65,6 @@ class ActionScaling:
 
 
 @dataclass(frozen=True)
-class NoiseConfig:
-    """Gaussian observation noise std per field (sim.layout units); off unless enabled."""
-
-    enabled: bool = False
-    base_lin_vel_body: float = 0.05
-    base_ang_vel_body: float = 0.05
-    projected_gravity_body: float = 0.02
-    leg_q: float = 0.01
-    leg_qd: float = 0.2
-    wheel_qd: float = 0.2
-    arm_q: float = 0.01
-    arm_qd: float = 0.1
-
-
-@dataclass(frozen=True)
-class DomainRandomizationConfig:
-    """Per-episode physics variation (drawn at each reset); off unless enabled."""
-
-    enabled: bool = False
-    friction: tuple[float, float] = (0.5, 1.2)  # ground sliding friction
-    base_mass_scale: tuple[float, float] = (0.9, 1.1)
-    payload: tuple[float, float] = (0.0, 0.5)  # [kg] at the grasp point
-    motor_strength: tuple[float, float] = (0.9, 1.1)
-    push_interval_s: float = 5.0  # mean time between pushes [s]; 0 disables
-    push_velocity: float = 0.3  # [m/s] max horizontal velocity change of a push
-
-
-@dataclass(frozen=True)
 class EnvConfig:
     n_envs: int = 64
     seed: int = 0
@@ -96,8 +75,8 @@ class EnvConfig:
     rewards: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     action: ActionScaling = field(default_factory=ActionScaling)
-    noise: NoiseConfig = field(default_factory=NoiseConfig)
-    domain: DomainRandomizationConfig = field(default_factory=DomainRandomizationConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    randomization_curriculum: LevelCurriculumConfig = field(default_factory=LevelCurriculumConfig)
     falls: FallCriteria = field(default_factory=FallCriteria)
 
     @classmethod
@@ -130,14 +109,13 @@ class LocoManipEnv(VectorEnv):
         self._nominal_cmd = self.world.nominal_commands()
         self._scale = cfg.action
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
-        n = self.num_envs
-        self.episode_step = np.zeros(n, dtype=int)
-        self._next_push = np.full(n, np.inf)
+        self.randomizer = DomainRandomizer(self.world, cfg.randomization, self._rng)
+        self.episode_step = np.zeros(self.num_envs, dtype=int)
 
     # ---- Gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._rng = self.randomizer.rng = np.random.default_rng(seed)
         self._reset_envs(np.arange(self.num_envs))
         return self._observe(), {}
 
@@ -146,7 +124,7 @@ class LocoManipEnv(VectorEnv):
         physical = self._scale.to_physical(actions)
         physical[:, TORQUE_SLICE] = np.clip(physical[:, TORQUE_SLICE], -self._torque_limit,
                                             self._torque_limit)
-        self._apply_pushes()
+        self.randomizer.before_step(self.episode_step)
         self.world.step(physical)
         self.episode_step += 1
         obs_raw = self.world.observe()
@@ -156,9 +134,12 @@ class LocoManipEnv(VectorEnv):
         info = {"costs": costs.astype(np.float32),
                 **{f"reward/{k}": v for k, v in terms.items()},
                 "curriculum_level": self.curriculum.level}
+        if self.randomizer.enabled:
+            info["log"] = self.randomizer.log_dict()
         done = terminated | truncated
         if done.any():
-            info["final_obs"] = self._noisy(obs_raw).astype(np.float32)
+            # the critic bootstraps from it: sensor noise, no latency (the buffer steps once)
+            info["final_obs"] = self.randomizer.noisy(obs_raw).astype(np.float32)
             info["_final_obs"] = done
             self._reset_envs(np.flatnonzero(done))
         return self._observe(), reward.astype(np.float32), terminated, truncated, info
@@ -185,39 +166,8 @@ class LocoManipEnv(VectorEnv):
         self.world.set_commands(cmd, ids)
         self.task.reset(self.world, ids)
         self.episode_step[ids] = 0
-        d = self.cfg.domain
-        if d.enabled:
-            r = self._rng
-            self.world.set_friction(r.uniform(*d.friction, n), ids)
-            self.world.set_mass_scale(r.uniform(*d.base_mass_scale, n), ids)
-            self.world.set_payload(r.uniform(*d.payload, n), ids)
-            self.world.set_motor_strength(r.uniform(*d.motor_strength, (n, len(TORQUE_JOINTS))), ids)
-            if d.push_interval_s > 0:
-                self._next_push[ids] = r.exponential(d.push_interval_s / self.dt, n)
-
-    def _apply_pushes(self) -> None:
-        d = self.cfg.domain
-        if not d.enabled or d.push_interval_s <= 0:
-            return
-        due = np.flatnonzero(self.episode_step >= self._next_push)
-        if due.size:
-            angle = self._rng.uniform(-np.pi, np.pi, due.size)
-            speed = self._rng.uniform(0, d.push_velocity, due.size)
-            self.world.push(np.stack([speed * np.cos(angle), speed * np.sin(angle),
-                                      np.zeros(due.size)], -1), due)
-            self._next_push[due] = self.episode_step[due] + self._rng.exponential(
-                d.push_interval_s / self.dt, due.size)
-
-    def _noisy(self, obs: np.ndarray) -> np.ndarray:
-        nz = self.cfg.noise
-        if not nz.enabled:
-            return obs
-        obs = obs.copy()
-        for name in ("base_lin_vel_body", "base_ang_vel_body", "projected_gravity_body", "leg_q",
-                     "leg_qd", "wheel_qd", "arm_q", "arm_qd"):
-            s = OBS_SLICES[name]
-            obs[:, s] += getattr(nz, name) * self._rng.standard_normal((obs.shape[0], s.stop - s.start))
-        return obs
-
+        self.randomizer.reset(ids)
     def _observe(self) -> np.ndarray:
-        return self._noisy(self.world.observe()).astype(np.float32)
+        """What the policy sees: the world's observation through the episode's sensor noise and
+        latency (sim.randomization)."""
+        return self.randomizer.perceive(self.world.observe())[0].astype(np.float32)

@@ -49,6 +49,7 @@ from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 
 from .checkpoint import CheckpointMismatchError, export_policy, load_checkpoint, read_checkpoint, save_checkpoint
 from .config import ConfigError, from_dict, to_dict
+from .curriculum import LevelCurriculum
 from .env import EnvConfig, LocoManipEnv
 from .networks import ActorCritic, NetworkConfig
 from .p3o import ACPPO, P3OConfig, make_acppo
@@ -316,6 +317,9 @@ class Trainer:
         self.alg: ACPPO = make_acppo(OBS_DIM, ACTION_DIM, self.env.num_envs, cfg.network,
                                      cfg.ppo, p3o)
         self.curriculum = self.env.env.curriculum
+        self.randomization_curriculum = (
+            LevelCurriculum(cfg.env.randomization_curriculum)
+            if cfg.env.randomization_curriculum.enabled and cfg.env.randomization.enabled else None)
         self.runner = OnPolicyRunner(self.env, self.alg, curriculum=self.curriculum)
         self.history: list[dict[str, float]] = []
         self.last_checkpoint: Path | None = None
@@ -324,8 +328,11 @@ class Trainer:
             path = self.latest_checkpoint()
             if path is None:
                 raise FileNotFoundError(f"--resume: {self.ckpt_dir} holds no checkpoint")
-            load_checkpoint(path, self.alg, curriculum=self.curriculum,
-                            generators=self._generators())
+            saved = load_checkpoint(path, self.alg, curriculum=self.curriculum,
+                                    generators=self._generators())
+            if self.randomization_curriculum is not None:
+                self.randomization_curriculum.load_state_dict(
+                    saved["extra"]["randomization_curriculum"])
             self.last_checkpoint = path
             self.echo(f"resumed {self.run_dir} at iteration {self.alg.iteration} from {path.name}")
         else:
@@ -333,6 +340,8 @@ class Trainer:
                 init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std)
                 # the optimiser's lr state is fresh; Adam moments start at zero either way
             (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+        if self.randomization_curriculum is not None:
+            self.env.env.randomizer.level = self.randomization_curriculum.level
         self._writer = None
 
     # ---- persistence ---------------------------------------------------------------------------
@@ -350,12 +359,18 @@ class Trainer:
         cks = self.checkpoints()
         return cks[-1] if cks else None
 
+    def _extra(self) -> dict[str, Any]:
+        extra: dict[str, Any] = {"iteration": self.alg.iteration}
+        if self.randomization_curriculum is not None:
+            extra["randomization_curriculum"] = self.randomization_curriculum.state_dict()
+        return extra
+
     def save(self) -> Path:
         it = self.alg.iteration
         path = save_checkpoint(self.ckpt_dir / f"it_{it:06d}.pt", self.alg,
                                curriculum=self.curriculum, generators=self._generators(),
                                configs={**self.cfg.to_dict(), "action": to_dict(self.cfg.env.action)},
-                               extra={"iteration": it})
+                               extra=self._extra())
         for old in self.checkpoints()[:-self.cfg.run.keep_checkpoints]:
             old.unlink()
         self.last_checkpoint = path
@@ -366,7 +381,7 @@ class Trainer:
                                 generators=self._generators(),
                                 configs={**self.cfg.to_dict(),
                                          "action": to_dict(self.cfg.env.action)},
-                                extra={"iteration": self.alg.iteration})
+                                extra=self._extra())
         ts = export_policy(self.alg.model, self.run_dir / "policy.ts",
                            meta_extra={"action_scaling": to_dict(self.cfg.env.action),
                                        "action_units": "normalised"})
@@ -434,6 +449,9 @@ class Trainer:
         t2 = time.perf_counter()
         if self.curriculum_signal in stats:
             stats["curriculum/widened"] = float(self.curriculum.update(stats[self.curriculum_signal]))
+        if self.randomization_curriculum is not None:
+            stats["randomization/raised"] = float(self.randomization_curriculum.update(stats))
+            self.env.env.randomizer.level = self.randomization_curriculum.level
         total = t2 - t0
         sim = env.sim_seconds - sim0
         std = alg.model.actor.std.detach()

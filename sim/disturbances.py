@@ -3,20 +3,32 @@
 A `Disturbance` acts in three places of a protocol run (sim.protocol.run_protocol):
 - `setup(world)`: physics changes that last the whole run (payload, ground friction);
 - `before_step(t, world, rng)`: impulsive pushes on the base at given times;
-- `perceive(obs, state, world, rng)`: what the controller sees: velocity and joint-angle noise in
-  the MuJoCo state space, mapped consistently into the observation and the Pinocchio state, and
-  a latency of whole control steps.
+- `Perception(disturbance)(obs, state, world, rng)`: what the controller sees: velocity and
+  joint-angle noise and a latency of whole control steps (sim.perception).
+
+Training draws the same kinds of disturbance per episode from ranges (sim.randomization), through
+the same push and perception code.
 """
 
 from __future__ import annotations
 
-from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
+from dataclasses import fields as dataclass_fields
 
 import numpy as np
 
-from .layout import OBS_SLICES
+from .perception import LatencyBuffer, noisy_view
 from .world import BatchedWorld, WorldState
+
+
+def push_base(world: BatchedWorld, impulse: np.ndarray, angle: np.ndarray,
+              env_ids: np.ndarray | None = None, extra_mass: np.ndarray | float = 0.0) -> None:
+    """Horizontal impulse `impulse` [N s] on the base of the given worlds, in the world-frame
+    direction `angle` [rad]; the speed change is impulse / (robot mass + extra_mass) [m/s]."""
+    ids = np.arange(world.n_envs) if env_ids is None else np.asarray(env_ids, int)
+    dv = np.asarray(impulse, float) / (world.total_mass + np.asarray(extra_mass, float))
+    dv = np.broadcast_to(dv, (len(ids),))
+    world.push(np.stack([dv * np.cos(angle), dv * np.sin(angle), np.zeros(len(ids))], -1), ids)
 
 
 @dataclass(frozen=True)
@@ -41,64 +53,45 @@ class Disturbance:
             return
         steps = {int(round(s / world.control_dt)) for s in self.push_times}
         if t in steps:
-            mass = getattr(world, "total_mass", 13.7) + self.payload
             angle = rng.uniform(-np.pi, np.pi, world.n_envs)
-            dv = self.push_impulse / mass
-            world.push(np.stack([dv * np.cos(angle), dv * np.sin(angle),
-                                 np.zeros(world.n_envs)], -1))
+            push_base(world, np.full(world.n_envs, self.push_impulse), angle,
+                      extra_mass=self.payload)
 
     @property
     def perturbs_perception(self) -> bool:
         return self.velocity_noise > 0 or self.joint_noise > 0 or self.latency_steps > 0
 
 
-@dataclass
 class Perception:
     """Applies a disturbance's sensor noise and latency to (obs, state) each step."""
 
-    disturbance: Disturbance
-    history: deque = field(default_factory=deque)
+    def __init__(self, disturbance: Disturbance):
+        self.disturbance = disturbance
+        self._latency: LatencyBuffer | None = None
 
     def __call__(self, obs: np.ndarray, state: WorldState, world: BatchedWorld,
                  rng: np.random.Generator) -> tuple[np.ndarray, WorldState]:
         d = self.disturbance
         if d.velocity_noise > 0 or d.joint_noise > 0:
-            obs, state = _noisy(obs, state, world, rng, d.velocity_noise, d.joint_noise)
+            obs, state = noisy_view(obs, state, world, rng, d.velocity_noise, d.joint_noise)
         if d.latency_steps <= 0:
             return obs, state
-        self.history.append((obs, state))
-        while len(self.history) > d.latency_steps + 1:
-            self.history.popleft()
-        return self.history[0]
+        if self._latency is None:
+            self._latency = LatencyBuffer(len(obs), d.latency_steps)
+            self._latency.set_delay(d.latency_steps)
+        return delayed(self._latency, obs, state)
 
 
-def _noisy(obs, state, world, rng, vel_std: float, joint_std: float):
-    """Noise drawn in MuJoCo's qvel / joint space, mapped into both views alike."""
-    mapping = world.mapping
-    index = world.state_index
-    B, nv = state.qvel.shape
-    qvel = state.qvel + vel_std * rng.standard_normal((B, nv))
-    qpos = state.qpos.copy()
-    joints = np.concatenate([index.leg_q, index.arm_q])
-    qpos[:, joints] += joint_std * rng.standard_normal((B, len(joints)))
-    noisy_state = replace(state, qpos=qpos, qvel=qvel, q=mapping.q_mj_to_pin(qpos),
-                          v=mapping.v_mj_to_pin(qpos, qvel))
-    obs = obs.copy()
-    rot = mapping.base_rotation(qpos)
-    s = OBS_SLICES
-    obs[:, s["base_lin_vel_body"]] = np.einsum("bji,bj->bi", rot, qvel[:, 0:3])
-    obs[:, s["base_ang_vel_body"]] = qvel[:, 3:6]
-    obs[:, s["leg_q"]] = qpos[:, index.leg_q]
-    obs[:, s["leg_qd"]] = qvel[:, index.leg_v]
-    obs[:, s["wheel_qd"]] = qvel[:, index.wheel_v]
-    obs[:, s["arm_q"]] = qpos[:, index.arm_q]
-    obs[:, s["arm_qd"]] = qvel[:, index.arm_v]
-    return obs, noisy_state
+def delayed(buffer: LatencyBuffer, obs: np.ndarray, state: WorldState
+            ) -> tuple[np.ndarray, WorldState]:
+    """(obs, state) through a latency buffer, every field of the state delayed alike."""
+    obs, *fields = buffer(obs, *(getattr(state, f.name) for f in dataclass_fields(WorldState)))
+    return obs, WorldState(*fields)
 
 
 NOMINAL = Disturbance()
 
-# The robustness suite shared by the hybrid evaluation and the experiments (issue 5 and 6).
+# The robustness suite shared by the hybrid evaluation and the experiments.
 DISTURBANCE_CASES: dict[str, Disturbance] = {
     "nominal": NOMINAL,
     # impulses of 5-20 N s change the 13.7 kg robot's speed by 0.36-1.46 m/s

@@ -144,5 +144,4 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
 
 
 def _nominal_rotvec(world: BatchedWorld) -> np.ndarray:
-    nominal = getattr(world, "nominal_commands", None)
-    return nominal()[5:8] if nominal is not None else np.zeros(3)
+    return world.nominal_commands()[5:8]

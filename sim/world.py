@@ -9,7 +9,14 @@ from __future__ import annotations
 import abc
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from robot_description.state_mapping import StateMapping
+
+    from .observation import StateIndex
 
 
 @dataclass(frozen=True)
@@ -48,6 +55,17 @@ class BatchedWorld(abc.ABC):
 
     n_envs: int
     control_dt: float  # [s]
+    mapping: "StateMapping"  # MuJoCo <-> Pinocchio state conventions (robot_description)
+    state_index: "StateIndex"  # where each joint sits in qpos / qvel (sim.observation)
+
+    @property
+    @abc.abstractmethod
+    def total_mass(self) -> float:
+        """Nominal robot mass [kg] (before payloads or mass randomisation)."""
+
+    @abc.abstractmethod
+    def nominal_commands(self) -> np.ndarray:
+        """[8] commands of the ready pose: zero velocity, its grasp point and orientation."""
 
     @abc.abstractmethod
     def reset(self, env_ids: np.ndarray | None = None) -> np.ndarray:

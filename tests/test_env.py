@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from learning.env import ActionScaling, DomainRandomizationConfig, EnvConfig, LocoManipEnv, NoiseConfig
+from learning.env import ActionScaling, EnvConfig, LocoManipEnv
+from sim.randomization import RandomizationConfig
 from learning.rewards import COST_NAMES
 from sim.layout import OBS_SLICES
 
@@ -63,17 +64,45 @@ def test_a_fall_terminates():
     e.close()
 
 
-def test_noise_and_domain_randomisation_switch():
+def test_robust_randomisation_reaches_the_env():
     quiet = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1))
-    noisy = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1, noise=NoiseConfig(enabled=True),
-                                   domain=DomainRandomizationConfig(enabled=True)))
+    noisy = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1,
+                                   randomization=RandomizationConfig.preset("robust")))
     a, _ = quiet.reset(seed=0)
     b, _ = noisy.reset(seed=0)
-    assert np.abs(a - b)[:, OBS_SLICES["leg_qd"]].max() > 0
     assert noisy.world._own_model.all() and not quiet.world._own_model.any()
     frictions = [m.geom_friction[noisy.world._floor_geom, 0] for m in noisy.world._models]
-    assert all(0.5 <= f <= 1.2 for f in frictions)
+    assert all(0.3 <= f <= 1.2 for f in frictions)
+    _, _, _, _, info = noisy.step(np.zeros((2, 12)))
+    assert 0.3 <= info["log"]["randomization/friction"] <= 1.2
     quiet.close(); noisy.close()
+
+
+def test_none_preset_is_todays_env_exactly():
+    """`none` draws nothing: the same seed gives the same rollout as an env without the field."""
+    runs = []
+    for cfg in (EnvConfig(n_envs=2, n_threads=1),
+                EnvConfig(n_envs=2, n_threads=1, randomization=RandomizationConfig.preset("none"))):
+        e = LocoManipEnv(cfg)
+        obs, _ = e.reset(seed=3)
+        out = [obs]
+        for _ in range(5):
+            obs, rew, *_ = e.step(np.full((2, 12), 0.01))
+            out += [obs, rew]
+        out.append(e.rng.random(3))
+        runs.append(out)
+        e.close()
+    for x, y in zip(*runs):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_randomisation_preset_from_a_config_file_value():
+    cfg = EnvConfig.from_dict({"randomization": "robust"})
+    assert cfg.randomization.friction == (0.3, 1.2)
+    from learning.config import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown randomization preset 'icy'"):
+        EnvConfig.from_dict({"randomization": "icy"})
 
 
 def test_action_scaling_round_trip():

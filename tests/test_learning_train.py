@@ -19,10 +19,11 @@ from robot_description import DEFAULT_SPEC
 NET = NetworkConfig(actor_hidden=(32,), critic_hidden=(32,), init_std=0.3, max_std=0.5)
 
 
-def tiny(algo="acppo", iterations=2, every=1, **run):
+def tiny(algo="acppo", iterations=2, every=1, env=None, **run):
     return TrainConfig(run=RunConfig(algo=algo, iterations=iterations, checkpoint_every=every,
                                      **run),
-                       env=EnvConfig(n_envs=4, n_threads=1, episode_length_s=0.3),
+                       env=EnvConfig.from_dict({"n_envs": 4, "n_threads": 1,
+                                                "episode_length_s": 0.3, **(env or {})}),
                        network=NET,
                        ppo=PPOConfig(num_steps_per_env=8, num_mini_batches=2,
                                      num_learning_epochs=1))
@@ -62,9 +63,16 @@ def _next_actions(tr):
         return tr.alg.model.act_inference(obs)
 
 
-def test_resume_continues_identically(tmp_path):
-    full = run(tiny(iterations=4, every=2), tmp_path / "full")
-    part = run(tiny(iterations=2, every=2), tmp_path / "part")
+# randomised worlds with a level curriculum that rises on every update (max_reward 0)
+ROBUST_RISING = {"randomization": "robust",
+                 "randomization_curriculum": {"enabled": True, "start": 0.25, "step": 0.25,
+                                              "max_reward": 0.0, "cooldown_updates": 0}}
+
+
+@pytest.mark.parametrize("env", [None, ROBUST_RISING], ids=["nominal", "randomised"])
+def test_resume_continues_identically(tmp_path, env):
+    full = run(tiny(iterations=4, every=2, env=env), tmp_path / "full")
+    part = run(tiny(iterations=2, every=2, env=env), tmp_path / "part")
     resumed = run(None, tmp_path / "part", resume=True, iterations=4)
     assert resumed.alg.iteration == 4
     for a, b in zip(full.alg.model.state_dict().values(), resumed.alg.model.state_dict().values()):
@@ -77,6 +85,10 @@ def test_resume_continues_identically(tmp_path):
     drop = ("perf/",)
     clean = lambda r: {k: v for k, v in json.loads(r).items() if not k.startswith(drop)}  # noqa
     assert [clean(r) for r in f_rows] == [clean(r) for r in p_rows]
+    if env is not None:
+        levels = [json.loads(r)["randomization/level"] for r in f_rows]
+        assert levels == [0.25, 0.5, 0.75, 1.0]  # logged before each raise
+        assert resumed.env.env.randomizer.level == full.env.env.randomizer.level == 1.0
     with pytest.raises(FileExistsError, match="--resume"):
         Trainer(tiny(), tmp_path / "full", progress=False)
 

@@ -1,0 +1,37 @@
+# wlm bc --config learning/policies/bc_robust.yaml --name robust_bc
+# Cloning and DAgger in randomised worlds (sim.randomization preset `robust`): the WBC labels
+# from the true state, the learner acts on the perceived (noisy, delayed) observation.
+bc:
+  epochs: 30
+  batch_size: 512
+  learning_rate: 0.001
+  holdout_fraction: 0.1
+  loss: mse
+  weighting: inverse_variance
+  final_std: 0.02
+  seed: 0
+expert:
+  n_envs: 32
+  steps: 1000
+  episode_steps: 250
+  vx_range: [-1.0, 1.0]
+  wz_range: [-0.5, 0.5]
+  randomization: robust
+  seed: 0
+dagger:
+  rounds: 10
+  beta0: 0.5
+  beta_decay: 0.6
+  epochs: 10
+  rollout:
+    n_envs: 32
+    steps: 500
+    episode_steps: 250
+    vx_range: [-1.0, 1.0]
+    wz_range: [-0.5, 0.5]
+    action_noise: [0.03, 0.03, 0.03, 0.03, 0.03, 0.03, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
+    randomization: robust
+    seed: 1
+network:
+  actor_hidden: [256, 128, 64]
+  critic_hidden: [256, 128, 64]
