@@ -49,6 +49,7 @@ from .env import ActionScaling
 from .networks import ActorCritic
 
 LOSSES = ("mse", "nll")
+EXPERT_VIEWS = ("true", "perceived")
 WEIGHTINGS = ("uniform", "inverse_variance")
 
 
@@ -105,7 +106,11 @@ class RolloutConfig:
 
     randomization: per-episode physics, pushes, sensor noise and latency (sim.randomization; a
     preset name in config files). The learner acts on, and the data stores, the observation as
-    perceived (noise, latency); the expert labels from the true state, as a privileged teacher.
+    perceived (noise, latency).
+    expert_view: what the expert labels from: "true" (the world's true state, a privileged
+    teacher whose label the learner can only estimate from what it sees) or "perceived" (the
+    same noisy, delayed view as the learner: labels a memoryless learner can reproduce, from an
+    expert that stays up under that view).
     """
 
     n_envs: int = 32
@@ -116,7 +121,13 @@ class RolloutConfig:
     zero_command_fraction: float = 0.1
     action_noise: float | tuple[float, ...] = 0.0
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    expert_view: str = "true"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.expert_view not in EXPERT_VIEWS:
+            raise ValueError(f"RolloutConfig.expert_view must be one of {EXPERT_VIEWS}, got "
+                             f"{self.expert_view!r}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> RolloutConfig:
@@ -401,9 +412,11 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         commands[:, 2:5] = np.where(retarget[:, None], targets.sample(B), walk)
         world.set_commands(commands)
         randomizer.before_step(ep_step)
-        obs = world.observe()
-        seen = randomizer.perceive(obs)[0]
-        label = expert.act(obs, world.state(), commands.copy())
+        obs, state = world.observe(), world.state()
+        seen, seen_state = randomizer.perceive(obs, state)
+        if config.expert_view == "perceived":
+            obs, state = seen, seen_state
+        label = expert.act(obs, state, commands.copy())
         action = label
         if policy is not None and beta < 1.0:
             use_policy = rng.random(B) >= beta

@@ -97,6 +97,8 @@ DISTURBANCE_CASES: dict[str, Disturbance] = {
     # impulses of 5-20 N s change the 13.7 kg robot's speed by 0.36-1.46 m/s
     "push_5Ns": Disturbance("push_5Ns", push_impulse=5.0),
     "push_10Ns": Disturbance("push_10Ns", push_impulse=10.0),
+    # where the WBC starts to fall (0 % at 10 N s, a third of the episodes at 15 N s)
+    "push_12.5Ns": Disturbance("push_12.5Ns", push_impulse=12.5),
     "push_15Ns": Disturbance("push_15Ns", push_impulse=15.0),
     "push_20Ns": Disturbance("push_20Ns", push_impulse=20.0),
     "payload_1kg": Disturbance("payload_1kg", payload=1.0),
@@ -105,6 +107,10 @@ DISTURBANCE_CASES: dict[str, Disturbance] = {
     "friction_0.3": Disturbance("friction_0.3", friction=0.3),
     "sensor_noise": Disturbance("sensor_noise", velocity_noise=0.05, joint_noise=0.005),
     "latency_1step": Disturbance("latency_1step", latency_steps=1),
+    "latency_2steps": Disturbance("latency_2steps", latency_steps=2),
+    # several at once: an untold load on slippery ground, noisy sensors, late, and a push
+    "combined": Disturbance("combined", push_impulse=10.0, payload=1.0, friction=0.5,
+                            velocity_noise=0.05, joint_noise=0.005, latency_steps=1),
 }
 
 

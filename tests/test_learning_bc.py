@@ -128,3 +128,49 @@ def test_dagger_aggregates_relabelled_states():
     assert [h["beta"] for h in hist] == [0.5, 0.25]
     assert len(np.unique(agg.demo)) == 12  # demo ids stay distinct across rounds
     assert hist[-1]["aggregate"] == 90
+
+
+def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states():
+    """Cloned on nominal expert data, the actor's labels are off in randomised worlds; DAgger
+    rounds flown in those worlds (the WBC labelling) bring the error down there."""
+    from sim import SimConfig, make_world
+    from sim.randomization import RandomizationConfig
+    from wbc.batched import BatchedWbc
+
+    torch.manual_seed(0)
+    robust = RandomizationConfig.preset("robust")
+    nominal = RolloutConfig(n_envs=8, steps=150, episode_steps=150, seed=0)
+    varied = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=1)
+    probe = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=9)
+    model = ActorCritic(46, 12, 3, NetworkConfig(actor_hidden=(128, 64), critic_hidden=(16,)))
+    bc = BehaviourCloning(model, BCConfig(batch_size=256, learning_rate=2e-3))
+    with make_world(SimConfig(n_envs=8, n_threads=1, seed=0)) as world:
+        expert = BatchedWbc(8)
+        data, _ = collect(world, expert, nominal)
+        bc.fit_normalizer(data.obs, data.actions)
+        bc.train(data, 20)
+        policy = policy_action_fn(model, bc.scaling)
+        held, _ = collect(world, expert, probe, policy, beta=0.0)  # the learner's own states
+        before = bc.evaluate(held)["heldout_torque_rmse_Nm"]
+        run_dagger(bc, world, expert, DaggerConfig(rounds=2, beta0=0.5, epochs=10,
+                                                   rollout=varied), data)
+        after = bc.evaluate(held)["heldout_torque_rmse_Nm"]
+    assert after < 0.8 * before, (before, after)
+
+
+def test_randomised_rollouts_store_what_the_learner_sees():
+    from sim import SimConfig, make_world
+    from sim.randomization import RandomizationConfig
+
+    noisy = RandomizationConfig(velocity_noise=(0.05, 0.05), latency_steps=(1, 1))
+    for view in ("true", "perceived"):
+        expert = RecordingExpert()
+        roll = RolloutConfig(n_envs=2, steps=6, episode_steps=10, randomization=noisy,
+                             expert_view=view)
+        with make_world(SimConfig(n_envs=2, n_threads=1, seed=0)) as world:
+            data, _ = collect(world, expert, roll)
+        labelled_obs = np.concatenate([c[0] for c in expert.calls])
+        np.testing.assert_allclose(data.actions, np.concatenate([c[1] for c in expert.calls]),
+                                   rtol=1e-5, atol=1e-5)
+        same = np.allclose(data.obs, labelled_obs, atol=1e-6)
+        assert same == (view == "perceived")  # a "true" expert labels from the clean state
