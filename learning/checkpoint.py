@@ -112,12 +112,15 @@ def save_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
                     curriculum: RewardCurriculum | None = None,
                     generators: Generators | None = None,
                     configs: dict[str, Any] | None = None,
-                    extra: dict[str, Any] | None = None) -> Path:
+                    extra: dict[str, Any] | None = None,
+                    env_state: dict[str, Any] | None = None) -> Path:
     """Write the learner's full training state to `path` atomically.
 
     spec_hash: the robot spec's `hash()` (default: `DEFAULT_SPEC`). generators: named torch or
     numpy generators whose states to keep (e.g. the env's command sampler). configs / extra:
-    plain data (dicts of numbers, strings, lists) stored as-is.
+    plain data (dicts of numbers, strings, lists) stored as-is. env_state: a snapshot of the
+    episodes in flight (nested dicts and lists of numpy arrays, stored as tensors), so that a
+    resumed run continues them instead of starting every world afresh.
     """
     m = algorithm.model
     blob = {
@@ -128,8 +131,33 @@ def save_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
         "curriculum": curriculum.state_dict() if curriculum is not None else None,
         "rng": _rng_states(generators),
         "configs": configs or {}, "extra": extra or {},
+        "env_state": _as_tensors(env_state),
     }
     return atomic_torch_save(blob, path)
+
+
+def _as_tensors(x: Any) -> Any:
+    """numpy arrays -> tensors inside nested dicts/lists (weights-only loading takes tensors)."""
+    if isinstance(x, dict):
+        return {k: _as_tensors(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_as_tensors(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(x).copy())
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def as_arrays(x: Any) -> Any:
+    """The inverse of the env-state storing: tensors -> numpy arrays inside nested dicts/lists."""
+    if isinstance(x, dict):
+        return {k: as_arrays(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [as_arrays(v) for v in x]
+    if isinstance(x, torch.Tensor):
+        return x.numpy().copy()
+    return x
 
 
 def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu"
@@ -163,7 +191,7 @@ def load_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
     """Restore a learner (and curriculum, RNGs) saved by `save_checkpoint`.
 
     Raises CheckpointMismatchError before touching anything if the spec hash or dims differ.
-    Returns {"iteration", "configs", "extra"}.
+    Returns {"iteration", "configs", "extra", "env_state"} (env_state None if none was saved).
     """
     blob = read_checkpoint(path)  # CPU: RNG states must stay CPU tensors; weights copy over
     _check(blob, algorithm.model, spec_hash, path)
@@ -174,7 +202,8 @@ def load_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
         curriculum.load_state_dict(blob["curriculum"])
     if restore_rng:
         _restore_rng(blob["rng"], generators)
-    return {"iteration": algorithm.iteration, "configs": blob["configs"], "extra": blob["extra"]}
+    return {"iteration": algorithm.iteration, "configs": blob["configs"], "extra": blob["extra"],
+            "env_state": as_arrays(blob.get("env_state"))}
 
 
 def load_model(path: str | os.PathLike, model: ActorCritic, *,

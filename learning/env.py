@@ -152,6 +152,18 @@ class LocoManipEnv(VectorEnv):
         """The generator of commands, targets, noise and randomisation."""
         return self._rng
 
+    def state_dict(self) -> dict:
+        """A snapshot of the episodes in flight (world, counters, reward memory, randomisation);
+        with the generators' states (checkpointed apart) the env continues exactly from it."""
+        return {"world": self.world.state_dict(), "episode_step": self.episode_step.copy(),
+                "task": self.task.state_dict(), "randomizer": self.randomizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.world.load_state_dict(state["world"])
+        self.episode_step[:] = state["episode_step"]
+        self.task.load_state_dict(state["task"])
+        self.randomizer.load_state_dict(state["randomizer"])
+
     # ---- internals -------------------------------------------------------------------------
     def _reset_envs(self, ids: np.ndarray) -> None:
         if not len(ids):

@@ -69,6 +69,18 @@ class OnPolicyRunner:
         self._ep_return = torch.zeros(env.num_envs, device=algorithm.device)
         self._ep_length = torch.zeros(env.num_envs, device=algorithm.device)
 
+    def state_dict(self) -> dict[str, Any]:
+        """The episodes in flight as the learner sees them: last observation, running returns."""
+        return {"obs": None if self.obs is None else self.obs.cpu().numpy().copy(),
+                "ep_return": self._ep_return.cpu().numpy().copy(),
+                "ep_length": self._ep_length.cpu().numpy().copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        dev = self.alg.device
+        self.obs = None if state["obs"] is None else torch.as_tensor(state["obs"], device=dev)
+        self._ep_return = torch.as_tensor(state["ep_return"], device=dev)
+        self._ep_length = torch.as_tensor(state["ep_length"], device=dev)
+
     def _reset(self) -> torch.Tensor:
         out = self.env.reset()
         obs = out[0] if isinstance(out, tuple) else out

@@ -33,6 +33,14 @@ class RewardTracker:
         self._vx_last[ids] = sig.base_vel_yaw[ids, 0]
         self._leg_qd_last[ids] = obs[ids, OBS_SLICES["leg_qd"]]
 
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"vx_last": self._vx_last.copy(), "leg_qd_last": self._leg_qd_last.copy(),
+                "p_base_cmd": self._p_base_cmd.copy(), "yaw_cmd": self._yaw_cmd.copy()}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        for k, v in state.items():
+            setattr(self, f"_{k}", np.array(v))
+
     def step(self, world: BatchedWorld, obs: np.ndarray):
         """(reward [B], {term: [B]}, costs [B, K]) of the step that led to `obs`."""
         sig = world.signals()

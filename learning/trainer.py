@@ -11,11 +11,12 @@ Run folder `runs/<name>/`:
     final.pt                the final checkpoint (same format as the others)
 
 Determinism and `--resume`. Runs are seeded (torch, numpy, python, the env's and the world's
-generators). Every checkpoint interval starts with a fresh reset of all worlds, in an
-uninterrupted run exactly as in a resumed one, and a checkpoint holds every generator's state,
-the curriculum, the optimiser and learning rate; so a run resumed from iteration k continues
-bit-for-bit as the uninterrupted run would have (tested). The reset truncates the episodes in
-flight, which GAE bootstraps correctly (the rollout ends with V(last obs)).
+generators). A checkpoint holds every generator's state, the curricula, the optimiser and
+learning rate, and a snapshot of the episodes in flight (every world's physics state, episode
+counters, reward memory, randomisation draws and latency buffers, the runner's last observation
+and running returns); so a run resumed from iteration k continues bit-for-bit as the
+uninterrupted run would have, and checkpointing itself changes nothing (both tested). Episodes
+are never cut at a checkpoint.
 
 Faults. A non-finite observation, reward or cost from the env, or a non-finite loss or weight
 after an update, stops the run with `TrainingDiverged` naming what and when; nothing is saved
@@ -73,8 +74,7 @@ class RunConfig:
     init_from: a behaviour-cloning (or any) checkpoint whose actor and normaliser start the run.
     init_std: the actor std after `init_from`, in normalised action units (x 10 Nm for the six
         torques, rad for the six arm targets); a float or 12 values. None keeps the checkpoint's.
-    checkpoint_every: iterations between checkpoints (and between the full resets that make a
-        resume identical).
+    checkpoint_every: iterations between checkpoints (episodes run on across them).
     torch_threads: torch's intra-op threads. 1 by default: the networks are small and MuJoCo's
         rollout threads hold the cores while torch waits; with 2 torch threads on this 2-core
         machine one iteration of 64 worlds ran 3-15x slower (measured: 4.5k vs 0.2-2.4k
@@ -330,6 +330,9 @@ class Trainer:
                 raise FileNotFoundError(f"--resume: {self.ckpt_dir} holds no checkpoint")
             saved = load_checkpoint(path, self.alg, curriculum=self.curriculum,
                                     generators=self._generators())
+            if saved["env_state"] is not None:
+                self.env.env.load_state_dict(saved["env_state"]["env"])
+                self.runner.load_state_dict(saved["env_state"]["runner"])
             if self.randomization_curriculum is not None:
                 self.randomization_curriculum.load_state_dict(
                     saved["extra"]["randomization_curriculum"])
@@ -359,6 +362,9 @@ class Trainer:
         cks = self.checkpoints()
         return cks[-1] if cks else None
 
+    def _env_state(self) -> dict[str, Any]:
+        return {"env": self.env.env.state_dict(), "runner": self.runner.state_dict()}
+
     def _extra(self) -> dict[str, Any]:
         extra: dict[str, Any] = {"iteration": self.alg.iteration}
         if self.randomization_curriculum is not None:
@@ -370,7 +376,7 @@ class Trainer:
         path = save_checkpoint(self.ckpt_dir / f"it_{it:06d}.pt", self.alg,
                                curriculum=self.curriculum, generators=self._generators(),
                                configs={**self.cfg.to_dict(), "action": to_dict(self.cfg.env.action)},
-                               extra=self._extra())
+                               extra=self._extra(), env_state=self._env_state())
         for old in self.checkpoints()[:-self.cfg.run.keep_checkpoints]:
             old.unlink()
         self.last_checkpoint = path
@@ -419,10 +425,6 @@ class Trainer:
         t_start = time.perf_counter()
         try:
             while self.alg.iteration < cfg.iterations:
-                # a fresh start of every world at each checkpoint boundary (see module doc)
-                self.runner.obs = None
-                self.runner._ep_return.zero_()
-                self.runner._ep_length.zero_()
                 k = cfg.checkpoint_every - self.alg.iteration % cfg.checkpoint_every
                 for _ in range(min(k, cfg.iterations - self.alg.iteration)):
                     self._one_iteration()

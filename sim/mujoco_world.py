@@ -75,6 +75,8 @@ class MujocoWorld(BatchedWorld):
         self._sens_out = np.zeros((B, self.decimation, m.nsensordata))
         self._applied_torque = np.zeros((B, len(TORQUE_JOINTS)))
         self._motor_strength = np.ones((B, len(TORQUE_JOINTS)))
+        # what each world's own model was varied to (restored from a snapshot)
+        self._friction, self._payload, self._mass_scale = np.ones(B), np.zeros(B), np.ones(B)
         self._floor_geom = m.geom("floor").id
         # MuJoCo's contact friction is the larger of the two geoms' coefficients, so the ground's
         # friction only shows when the wheels' own coefficient is set alike
@@ -308,6 +310,7 @@ class MujocoWorld(BatchedWorld):
             raise ValueError("friction must be positive")
         for i, v in zip(ids, mu):
             self._model_of(i).geom_friction[self._ground_contact_geoms, 0] = v
+        self._friction[ids] = mu
 
     def set_payload(self, mass, env_ids=None) -> None:
         ids, mass = self._per_env(mass, env_ids, "payload")
@@ -325,6 +328,7 @@ class MujocoWorld(BatchedWorld):
                        + extra * (d_load @ d_load - d_load ** 2))
             mi.body_mass[b], mi.body_ipos[b], mi.body_inertia[b] = total, com, inertia
             mujoco.mj_setConst(mi, mujoco.MjData(mi))  # derived constants follow the new mass
+        self._payload[ids] = mass
 
     def set_mass_scale(self, scale, env_ids=None) -> None:
         ids, scale = self._per_env(scale, env_ids, "mass scale")
@@ -336,6 +340,7 @@ class MujocoWorld(BatchedWorld):
             mi.body_mass[b] = self.model.body_mass[b] * s
             mi.body_inertia[b] = self.model.body_inertia[b] * s
             mujoco.mj_setConst(mi, mujoco.MjData(mi))
+        self._mass_scale[ids] = scale
 
     def set_motor_strength(self, scale, env_ids=None) -> None:
         ids = self._ids(env_ids)
@@ -351,6 +356,31 @@ class MujocoWorld(BatchedWorld):
         if not np.isfinite(dv).all():
             raise ValueError("push velocity contains NaN or inf")
         self._state[ids, self._qvel_slice.start:self._qvel_slice.start + 3] += dv
+        self._signals = None
+
+    # ---- snapshots ------------------------------------------------------------------------------
+    _SNAPSHOT = ("_state", "_ctrl", "_sensordata", "_commands", "_opening", "_applied_torque",
+                 "_motor_strength", "_friction", "_payload", "_mass_scale", "_own_model")
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Everything that the next steps depend on (physics state, controls, commands, the
+        per-world model variations), as arrays; the reset generator is checkpointed apart."""
+        return {k.lstrip("_"): getattr(self, k).copy() for k in self._SNAPSHOT}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        for k in self._SNAPSHOT:
+            value = np.asarray(state[k.lstrip("_")])
+            if value.shape != getattr(self, k).shape:
+                raise ValueError(f"world snapshot {k.lstrip('_')} has shape {value.shape}, this "
+                                 f"world {getattr(self, k).shape}: another batch size?")
+        varied = np.flatnonzero(np.asarray(state["own_model"], bool))
+        for k in self._SNAPSHOT:
+            if k != "_own_model":  # set below, as the varied worlds get their model copies
+                getattr(self, k)[...] = state[k.lstrip("_")]
+        if varied.size:
+            self.set_friction(self._friction[varied], varied)
+            self.set_payload(self._payload[varied], varied)
+            self.set_mass_scale(self._mass_scale[varied], varied)
         self._signals = None
 
     def close(self) -> None:

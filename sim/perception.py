@@ -93,3 +93,13 @@ class LatencyBuffer:
         slot = (self._head - self.delay) % depth
         rows = np.arange(self.n_envs)
         return tuple(h[slot, rows] for h in self._history)
+
+    def state_dict(self) -> dict:
+        return {"delay": self.delay.copy(), "fresh": self._fresh.copy(), "head": self._head,
+                "history": None if self._history is None else [h.copy() for h in self._history]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.delay[:], self._fresh[:] = state["delay"], state["fresh"]
+        self._head = int(state["head"])
+        hist = state["history"]
+        self._history = None if hist is None else [np.array(h) for h in hist]

@@ -48,7 +48,9 @@ class RandomizationConfig:
     magnitude of a horizontal push [N s] in a random direction; pushes come at exponentially
     distributed intervals of mean `push_interval_s` [s] (0: no pushes). velocity_noise [m/s,
     rad/s] and joint_noise [rad]: std of the sensor noise of the episode (sim.perception).
-    latency_steps: whole control steps between measuring and acting. level: the starting level.
+    latency_steps: whole control steps between measuring and acting. nominal_fraction: share of
+    episodes that draw nothing (the nominal world), so that precision on nominal ground is not
+    traded for robustness. level: the starting level.
     """
 
     friction: Range = (1.0, 1.0)
@@ -60,6 +62,7 @@ class RandomizationConfig:
     velocity_noise: Range = (0.0, 0.0)
     joint_noise: Range = (0.0, 0.0)
     latency_steps: tuple[int, int] = (0, 0)
+    nominal_fraction: float = 0.0
     level: float = 1.0
 
     def __post_init__(self) -> None:
@@ -75,6 +78,8 @@ class RandomizationConfig:
             raise ValueError("randomization payload, strength, push, noise and latency must be >= 0")
         if self.push_interval_s < 0:
             raise ValueError("randomization.push_interval_s must be >= 0 (0: no pushes)")
+        if not 0.0 <= self.nominal_fraction <= 1.0:
+            raise ValueError("randomization.nominal_fraction must lie in [0, 1]")
         if not 0.0 <= self.level <= 1.0:
             raise ValueError(f"randomization.level must lie in [0, 1], got {self.level}")
 
@@ -145,6 +150,7 @@ class DomainRandomizer:
         self.draws = EpisodeDraws.nominal(n)
         self._next_push = np.full(n, np.inf)  # episode step of each world's next push
         self._latency = LatencyBuffer(n, config.latency_steps[1])
+        self._nominal: np.ndarray | None = None  # during reset: which drawn worlds stay nominal
         self.pushes_applied = 0
 
     @property
@@ -153,7 +159,10 @@ class DomainRandomizer:
 
     def _uniform(self, name: str, shape) -> np.ndarray:
         lo, hi = self.cfg.range_at(name, self.level)
-        return self.rng.uniform(lo, hi, shape)
+        out = self.rng.uniform(lo, hi, shape)
+        if self._nominal is not None:  # the worlds drawn nominal for this episode
+            out[self._nominal] = NOMINAL_VALUES[name]
+        return out
 
     def reset(self, env_ids: np.ndarray) -> None:
         """Fresh draws for the given worlds, applied to their physics."""
@@ -161,6 +170,8 @@ class DomainRandomizer:
         if not self.enabled or not len(ids):
             return
         n, d, w = len(ids), self.draws, self.world
+        self._nominal = (self.rng.random(n) < self.cfg.nominal_fraction
+                         if self.cfg.nominal_fraction > 0 else None)
         d.friction[ids] = self._uniform("friction", n)
         d.payload_kg[ids] = self._uniform("payload_kg", n)
         d.mass_scale[ids] = self._uniform("mass_scale", n)
@@ -169,13 +180,19 @@ class DomainRandomizer:
         d.joint_noise[ids] = self._uniform("joint_noise", n)
         lo, hi = self.cfg.range_at("latency_steps", self.level)
         d.latency_steps[ids] = self.rng.integers(round(lo), round(hi) + 1, n)
+        if self._nominal is not None:
+            d.latency_steps[ids[self._nominal]] = 0
         w.set_friction(d.friction[ids], ids)
         w.set_payload(d.payload_kg[ids], ids)
         w.set_mass_scale(d.mass_scale[ids], ids)
         w.set_motor_strength(d.motor_strength[ids], ids)
         self._latency.set_delay(d.latency_steps[ids], ids)
         self._latency.reset(ids)
-        self._next_push[ids] = self._push_gap(n) if self.cfg.pushes else np.inf
+        gap = self._push_gap(n) if self.cfg.pushes else np.full(n, np.inf)
+        if self._nominal is not None:
+            gap[self._nominal] = np.inf
+        self._next_push[ids] = gap
+        self._nominal = None
 
     def _push_gap(self, n: int) -> np.ndarray:
         """Control steps to the next push (at least one)."""
@@ -221,6 +238,19 @@ class DomainRandomizer:
         if state is None:
             return self._latency(obs)[0], None
         return delayed(self._latency, obs, state)
+
+    def state_dict(self) -> dict:
+        return {"level": self.level, "draws": {k: v.copy() for k, v in vars(self.draws).items()},
+                "next_push": self._next_push.copy(), "pushes_applied": self.pushes_applied,
+                "latency": self._latency.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.level = float(state["level"])
+        for k, v in state["draws"].items():
+            getattr(self.draws, k)[...] = v
+        self._next_push[:] = state["next_push"]
+        self.pushes_applied = int(state["pushes_applied"])
+        self._latency.load_state_dict(state["latency"])
 
     def log_dict(self, prefix: str = "randomization") -> dict[str, float]:
         """Level and the batch means of the current draws (for TensorBoard)."""

@@ -120,6 +120,14 @@ class BatchedWorld(abc.ABC):
     def push(self, delta_v_world: np.ndarray, env_ids: np.ndarray | None = None) -> None:
         """Add [n, 3] linear velocity [m/s] (world frame) to the base: an impulsive push."""
 
+    @abc.abstractmethod
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """A snapshot of every world (physics, controls, commands, variations) as arrays."""
+
+    @abc.abstractmethod
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Restore a `state_dict` snapshot taken from a world of the same batch size."""
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release threads or devices."""
 

@@ -85,6 +85,12 @@ def test_resume_continues_identically(tmp_path, env):
     drop = ("perf/",)
     clean = lambda r: {k: v for k, v in json.loads(r).items() if not k.startswith(drop)}  # noqa
     assert [clean(r) for r in f_rows] == [clean(r) for r in p_rows]
+    # checkpointing changes nothing: the same run with a single checkpoint at the end
+    once = run(tiny(iterations=4, every=4, env=env), tmp_path / "once")
+    for a, b in zip(full.alg.model.state_dict().values(), once.alg.model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    o_rows = (tmp_path / "once" / "metrics.jsonl").read_text().splitlines()
+    assert [clean(r) for r in f_rows] == [clean(r) for r in o_rows]
     if env is not None:
         levels = [json.loads(r)["randomization/level"] for r in f_rows]
         assert levels == [0.25, 0.5, 0.75, 1.0]  # logged before each raise

@@ -113,3 +113,17 @@ def test_bad_ranges_are_clear_errors():
     with pytest.raises(ValueError, match="unknown randomization preset"):
         RandomizationConfig.preset("icy")
     assert not RANDOMIZATION_PRESETS["none"].enabled and ROBUST.enabled
+
+
+def test_a_nominal_fraction_of_episodes_draws_the_nominal_world(world):
+    cfg = RandomizationConfig(friction=(0.3, 0.5), latency_steps=(1, 2), push_impulse_Ns=(5, 10),
+                              push_interval_s=1.0, nominal_fraction=0.5)
+    r = DomainRandomizer(world, cfg, np.random.default_rng(2))
+    nominal = []
+    for _ in range(10):
+        r.reset(np.arange(world.n_envs))
+        calm = r.draws.friction == 1.0
+        assert (r.draws.latency_steps[calm] == 0).all() and np.isinf(r._next_push[calm]).all()
+        assert ((r.draws.friction[~calm] <= 0.5) & (r.draws.latency_steps[~calm] >= 1)).all()
+        nominal.append(calm.mean())
+    assert 0.3 < np.mean(nominal) < 0.7

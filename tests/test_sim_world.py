@@ -202,3 +202,27 @@ def test_bench_reports_a_ratio():
     r = run(n_envs=8, control_steps=5, n_threads=2, repeats=1)
     assert 0 < r.ratio < 5 and r.raw_physics_steps_per_s > 0
     assert r.physics_steps_per_control == 4
+
+
+def test_a_snapshot_continues_bit_for_bit_in_another_world():
+    """state_dict / load_state_dict carry physics, controls and per-world model variations."""
+    from sim import SimConfig, make_world
+
+    hold = lambda w: np.c_[np.zeros((3, 6)), w.qpos[:, w.state_index.arm_q]]  # noqa: E731
+    with make_world(SimConfig(n_envs=3, n_threads=1, seed=0)) as a, \
+            make_world(SimConfig(n_envs=3, n_threads=1, seed=5)) as b:
+        a.set_payload([0.0, 1.5, 0.0], [0, 1, 2])
+        a.set_friction([0.3], [2])
+        a.push(np.array([[0.3, 0.0, 0.0]]), [0])
+        for _ in range(5):
+            a.step(hold(a))
+        b.load_state_dict(a.state_dict())
+        for _ in range(20):
+            a.step(hold(a))
+            b.step(hold(b))
+        np.testing.assert_array_equal(a.qpos, b.qpos)
+        np.testing.assert_array_equal(a.observe(), b.observe())
+        assert b._models[2].geom_friction[b._floor_geom, 0] == 0.3
+        assert b.model.geom_friction[b._floor_geom, 0] == 1.0  # the shared model untouched
+    with make_world(SimConfig(n_envs=2, n_threads=1)) as c, pytest.raises(ValueError, match="batch"):
+        c.load_state_dict(a.state_dict())
