@@ -46,6 +46,38 @@ def bench_sim(
                f"{result.physics_steps_per_control} physics steps per control step)")
 
 
+@bench_app.command("train")
+def bench_train(
+    config: Path = typer.Option(Path("learning/policies/finetune.yaml"), "--config",
+                                help="training config (YAML/JSON) whose iterations to time"),
+    envs: int = typer.Option(None, "--envs", min=1, help="override the config's worlds"),
+    repeats: int = typer.Option(5, "--repeats", min=1, help="timed iterations (after 1 warm-up)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+):
+    """Env-steps/s of whole training iterations next to raw mujoco.rollout of the same steps."""
+    from learning.benchmark import run
+    from learning.config import ConfigError
+
+    if not config.is_file():
+        raise typer.BadParameter(f"no config file at {config}", param_hint="--config")
+    try:
+        result = run(config, repeats=repeats, n_envs=envs)
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    if as_json:
+        typer.echo(json.dumps(result.as_dict()))
+        return
+    typer.echo(f"training : {result.train_env_steps_per_s:,.0f} env-steps/s (collect + update, "
+               f"{result.n_envs} worlds x {result.steps_per_env} steps, {result.iteration_s:.2f} s "
+               "per iteration)")
+    typer.echo(f"raw      : {result.raw_env_steps_per_s:,.0f} env-steps/s (the same steps "
+               f"replayed by mujoco.rollout, {result.n_threads} threads)")
+    typer.echo(f"ratio    : {result.ratio:.2f} (min {result.ratio_min:.2f}, max "
+               f"{result.ratio_max:.2f} over {result.repeats} repeats)")
+    typer.echo("split    : " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in result.split.items()))
+
+
 @app.command()
 def demo(
     repetitions: int = typer.Option(2, "--repetitions", "-n", min=1, help="worlds per case"),

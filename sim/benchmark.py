@@ -71,3 +71,21 @@ def run(n_envs: int = 256, control_steps: int = 100, n_threads: int | None = Non
         raw_physics_steps_per_s=physics / best_raw,
         ratio=best_raw / best_world,
     )
+
+
+def replay_seconds(world: MujocoWorld, start: np.ndarray, controls: np.ndarray) -> float:
+    """Wall time of one raw `mujoco.rollout` call that replays logged controls [B, T, nu] (each
+    held for the world's decimation) from `start` on the world's own models and thread count:
+    the physics-only cost of what the world stepped."""
+    dec = world.decimation
+    ctrl = np.ascontiguousarray(np.repeat(controls, dec, axis=1))
+    n, T = ctrl.shape[:2]
+    state = np.zeros((n, T, world.nstate))
+    sens = np.zeros((n, T, world.model.nsensordata))
+    datas = [mujoco.MjData(world.model) for _ in range(world.n_threads)]
+    with mujoco.rollout.Rollout(nthread=world.n_threads if world.n_threads > 1 else 0) as pool:
+        t0 = time.perf_counter()
+        pool.rollout(list(world._models), datas, start, ctrl,
+                     control_spec=mujoco.mjtState.mjSTATE_CTRL, skip_checks=True, nstep=T,
+                     initial_warmstart=None, state=state, sensordata=sens, chunk_size=None)
+        return time.perf_counter() - t0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import os
+import time
 
 import mujoco
 import mujoco.rollout
@@ -89,6 +90,9 @@ class MujocoWorld(BatchedWorld):
         self._opening = np.full(B, self.cfg.reset.gripper_opening)
         self._rng = np.random.default_rng(self.cfg.seed)
         self._signals: Signals | None = None
+        self.physics_seconds = 0.0  # wall time spent inside mujoco.rollout (benchmarks read it)
+        self._control_log: list[np.ndarray] | None = None
+        self._log_start: np.ndarray | None = None
         self._nominal_qpos = self._nominal()
         self._commands[:] = self.nominal_commands()
         self.reset()
@@ -214,10 +218,14 @@ class MujocoWorld(BatchedWorld):
         self._ctrl[:, :, self._act_torque] = tau[:, None, :]
         self._ctrl[:, :, self._act_arm] = self._mapper.arm_targets(action)[:, None, :]
         self._ctrl[:, :, self._act_finger] = (self._opening * self.spec.params.finger_stroke)[:, None, None]
+        t0 = time.perf_counter()
         self._rollout.rollout(self._models, self._datas, self._state, self._ctrl,
                               control_spec=mujoco.mjtState.mjSTATE_CTRL, skip_checks=True,
                               nstep=self.decimation, initial_warmstart=None,
                               state=self._state_out, sensordata=self._sens_out, chunk_size=None)
+        self.physics_seconds += time.perf_counter() - t0
+        if self._control_log is not None:
+            self._control_log.append(self._ctrl[:, 0].copy())
         self._signals = None
         self._state[:] = self._state_out[:, -1]
         self._sensordata[:] = self._sens_out[:, -1]
@@ -357,6 +365,19 @@ class MujocoWorld(BatchedWorld):
             raise ValueError("push velocity contains NaN or inf")
         self._state[ids, self._qvel_slice.start:self._qvel_slice.start + 3] += dv
         self._signals = None
+
+    # ---- control log (benchmarks replay what a run applied) ------------------------------------
+    def start_control_log(self) -> None:
+        """Record the physics state now and the controls of every following step."""
+        self._log_start, self._control_log = self._state.copy(), []
+
+    def stop_control_log(self) -> tuple[np.ndarray, np.ndarray]:
+        """(state at the start [B, nstate], controls [B, T, nu]) of the logged steps."""
+        if self._control_log is None:
+            raise RuntimeError("start_control_log() was not called")
+        start, log = self._log_start, self._control_log
+        self._log_start, self._control_log = None, None
+        return start, np.stack(log, axis=1) if log else np.zeros((self.n_envs, 0, self.model.nu))
 
     # ---- snapshots ------------------------------------------------------------------------------
     _SNAPSHOT = ("_state", "_ctrl", "_sensordata", "_commands", "_opening", "_applied_torque",
