@@ -15,7 +15,6 @@ they were instead, which costs about the same physics.
 from __future__ import annotations
 
 import tempfile
-import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -62,29 +61,26 @@ def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | Non
 
 
 def _measure(trainer: Trainer, name: str, repeats: int, warmup: int) -> TrainBenchmark:
-    env, alg, runner = trainer.env, trainer.alg, trainer.runner
+    env, alg = trainer.env, trainer.alg
     world = env.env.world
     steps = env.num_envs * alg.cfg.num_steps_per_env
     rows = []
     for r in range(warmup + repeats):
         world.start_control_log()
         phys0, sim0 = world.physics_seconds, env.sim_seconds
-        t0 = time.perf_counter()
-        runner.collect()
-        t1 = time.perf_counter()
-        alg.update()
-        t2 = time.perf_counter()
+        stats = trainer.iteration()
+        collect, update = stats["perf/collect_s"], stats["perf/update_s"]
         start, controls = world.stop_control_log()
         raw = replay_seconds(world, start, controls)
         if r < warmup:
             continue
         physics = world.physics_seconds - phys0
         env_s = env.sim_seconds - sim0
-        total = t2 - t0
+        total = collect + update
         rows.append({"train": steps / total, "raw": steps / raw, "ratio": raw / total,
                      "iteration_s": total, "physics": physics / total,
                      "env_python": (env_s - physics) / total,
-                     "inference": (t1 - t0 - env_s) / total, "update": (t2 - t1) / total})
+                     "inference": (collect - env_s) / total, "update": update / total})
     med = {k: float(np.median([row[k] for row in rows])) for k in rows[0]}
     return TrainBenchmark(
         config=name, n_envs=env.num_envs, steps_per_env=alg.cfg.num_steps_per_env,

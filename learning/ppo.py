@@ -158,17 +158,21 @@ class PPO:
                  {"params": self.model.critic_parameters(), "lr": self.cfg.critic_learning_rate}])
         self.iteration = 0  # completed updates
         self._pending: dict[str, torch.Tensor] | None = None
+        self._bootstrap_obs: list[tuple[int, torch.Tensor, torch.Tensor]] = []  # (t, rows, obs)
         self.anchor: nn.Module | None = None  # frozen copy of the actor (anchor_coef > 0)
 
     # ---- rollout -------------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """Sample actions (N, A) at raw obs (N, D) and remember what the update needs."""
+        """Sample actions (N, A) at raw obs (N, D) and remember what the update needs.
+
+        Only the actor runs here; the critics evaluate the whole rollout at once in
+        `compute_returns` (their weights do not change during a rollout, and one batched pass
+        over T x N observations costs far less than T passes over N)."""
         obs = obs.to(self.device, torch.float32)
         step = self.model.act(obs)
         self._pending = dict(obs=obs, actions=step.actions, log_probs=step.log_prob,
-                             action_mean=step.mean, action_std=step.std,
-                             values=self.model.value(obs), cost_values=self.model.cost_value(obs))
+                             action_mean=step.mean, action_std=step.std)
         return step.actions
 
     @torch.no_grad()
@@ -188,25 +192,43 @@ class PPO:
         dev = self.device
         terminated = terminated.to(dev, torch.bool).reshape(-1)
         truncated = truncated.to(dev, torch.bool).reshape(-1)
-        boot_v, boot_c = p["values"], p["cost_values"]
-        if final_obs is not None and truncated.any():
-            fo = final_obs.to(dev, torch.float32)
-            boot_v = self.model.value(fo)
-            boot_c = self.model.cost_value(fo)
+        rows = torch.nonzero(truncated & ~terminated).reshape(-1)
+        if rows.numel():  # evaluated with the rollout's other values in compute_returns
+            source = p["obs"] if final_obs is None else final_obs.to(dev, torch.float32)
+            self._bootstrap_obs.append((self.storage.step, rows, source[rows].clone()))
         self.storage.add(
             obs=p["obs"], actions=p["actions"], log_probs=p["log_probs"],
             action_mean=p["action_mean"], action_std=p["action_std"],
             rewards=rewards.to(dev, torch.float32),
             costs=None if costs is None else costs.to(dev, torch.float32),
-            terminated=terminated, truncated=truncated, values=p["values"],
-            cost_values=p["cost_values"], bootstrap_values=boot_v, bootstrap_cost_values=boot_c)
+            terminated=terminated, truncated=truncated)
 
     @torch.no_grad()
     def compute_returns(self, last_obs: torch.Tensor) -> None:
-        """GAE for the reward and the costs, bootstrapped at the observation after the rollout."""
+        """Critic values of the whole rollout (and of the time-out observations), then GAE for
+        the reward and the costs, bootstrapped at the observation after the rollout."""
+        st, m = self.storage, self.model
         last_obs = last_obs.to(self.device, torch.float32)
-        self.storage.compute_returns(self.model.value(last_obs), self.model.cost_value(last_obs),
-                                     self.cfg.gamma, self.cfg.lam)
+        T, N = st.T, st.N
+        boot = [b[2] for b in self._bootstrap_obs]
+        every = torch.cat([st.obs.reshape(T * N, -1), last_obs, *boot])
+        values = m.value(every)
+        cost_values = m.cost_value(every) if st.has_cost_values else None
+        st.values[:] = values[:T * N].reshape(T, N)
+        last_v = values[T * N:T * N + N]
+        if cost_values is not None:
+            st.cost_values[:] = cost_values[:T * N].reshape(T, N, -1)
+        st.bootstrap_values.zero_()
+        st.bootstrap_cost_values.zero_()
+        at = T * N + N
+        for t, rows, o in self._bootstrap_obs:
+            st.bootstrap_values[t, rows] = values[at:at + len(o)]
+            if cost_values is not None:
+                st.bootstrap_cost_values[t, rows] = cost_values[at:at + len(o)]
+            at += len(o)
+        self._bootstrap_obs = []
+        last_c = cost_values[T * N:T * N + N] if cost_values is not None else None
+        st.compute_returns(last_v, last_c, self.cfg.gamma, self.cfg.lam)
 
     # ---- update --------------------------------------------------------------------------
     @property

@@ -119,7 +119,7 @@ class RolloutStorage:
     def add(self, *, obs: torch.Tensor, actions: torch.Tensor, log_probs: torch.Tensor,
             action_mean: torch.Tensor, action_std: torch.Tensor, rewards: torch.Tensor,
             costs: torch.Tensor | None, terminated: torch.Tensor, truncated: torch.Tensor,
-            values: torch.Tensor, cost_values: torch.Tensor | None = None,
+            values: torch.Tensor | None = None, cost_values: torch.Tensor | None = None,
             bootstrap_values: torch.Tensor | None = None,
             bootstrap_cost_values: torch.Tensor | None = None) -> None:
         """Store one step of all N envs.
@@ -127,7 +127,8 @@ class RolloutStorage:
         obs (N, D) is the observation the action was taken at; rewards (N,), costs (N, K);
         terminated / truncated (N,) bool; values (N,), cost_values (N, K) at obs;
         bootstrap_values (N,) / bootstrap_cost_values (N, K): critic values of the final
-        observation, read only where truncated & ~terminated.
+        observation, read only where truncated & ~terminated. The value fields may be left out
+        here and filled for the whole rollout before `compute_returns` (as PPO does).
         """
         if self.full:
             raise RuntimeError("rollout storage is full; call clear() after the update")
@@ -146,13 +147,12 @@ class RolloutStorage:
             self.costs[t] = costs.reshape(self.N, self.K)
         self.dones[t] = terminated | trunc
         self.truncated[t] = trunc
-        self.values[t] = values.reshape(self.N)
+        if values is not None:
+            self.values[t] = values.reshape(self.N)
         tf = trunc.to(torch.float32)
         self.bootstrap_values[t] = (0.0 if bootstrap_values is None
                                     else bootstrap_values.reshape(self.N) * tf)
-        if self.has_cost_values:
-            if cost_values is None:
-                raise ValueError("storage expects cost_values from the constraint critic")
+        if self.has_cost_values and cost_values is not None:
             self.cost_values[t] = cost_values.reshape(self.N, self.K)
             self.bootstrap_cost_values[t] = (
                 0.0 if bootstrap_cost_values is None

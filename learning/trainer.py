@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import random
 import time
 from collections.abc import Callable
@@ -79,6 +80,8 @@ class RunConfig:
         rollout threads hold the cores while torch waits; with 2 torch threads on this 2-core
         machine one iteration of 64 worlds ran 3-15x slower (measured: 4.5k vs 0.2-2.4k
         env-steps/s). None leaves torch's setting alone.
+    update_threads: torch's intra-op threads during the update, when the physics threads are
+        idle (0: every core; None: as torch_threads).
     """
 
     algo: str = "acppo"
@@ -89,6 +92,7 @@ class RunConfig:
     init_from: str | None = None
     init_std: float | tuple[float, ...] | None = 0.05
     torch_threads: int | None = 1
+    update_threads: int | None = 0
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -427,7 +431,7 @@ class Trainer:
             while self.alg.iteration < cfg.iterations:
                 k = cfg.checkpoint_every - self.alg.iteration % cfg.checkpoint_every
                 for _ in range(min(k, cfg.iterations - self.alg.iteration)):
-                    self._one_iteration()
+                    self.iteration()
                 self.save()
         except TrainingDiverged as exc:
             where = (f"last good checkpoint: {self.last_checkpoint} (kept)" if self.last_checkpoint
@@ -440,14 +444,25 @@ class Trainer:
         self.wall_seconds = time.perf_counter() - t_start
         return self.history
 
-    def _one_iteration(self) -> None:
+    def _update(self) -> dict[str, float]:
+        threads = self.cfg.run.update_threads
+        if threads is None or not self.cfg.run.torch_threads:
+            return self.alg.update()
+        torch.set_num_threads(threads or os.cpu_count() or 1)
+        try:
+            return self.alg.update()
+        finally:
+            torch.set_num_threads(self.cfg.run.torch_threads)
+
+    def iteration(self) -> dict[str, float]:
+        """One collect + update + curricula + logging; returns the logged stats."""
         env, alg = self.env, self.alg
         env.iteration = alg.iteration
         sim0, steps0 = env.sim_seconds, env.steps
         t0 = time.perf_counter()
         stats = self.runner.collect()
         t1 = time.perf_counter()
-        stats.update(alg.update())
+        stats.update(self._update())
         t2 = time.perf_counter()
         if self.curriculum_signal in stats:
             stats["curriculum/widened"] = float(self.curriculum.update(stats[self.curriculum_signal]))
@@ -469,6 +484,7 @@ class Trainer:
         self._log(alg.iteration, stats)
         if self.progress:
             self.echo(self._line(stats))
+        return stats
 
     curriculum_signal = "reward/gripper_pos_tracking"
 

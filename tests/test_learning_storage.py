@@ -76,16 +76,16 @@ def test_storage_keeps_truncation_apart_and_bootstraps_final_obs():
     st = alg.storage
     assert st.dones[0].tolist() == [True, True, True]
     assert st.truncated[0].tolist() == [False, True, False]
+    obs1 = torch.randn(N, D)
+    alg.act(obs1)
+    alg.process_env_step(torch.zeros(N), torch.zeros(N, K), torch.zeros(N, dtype=torch.bool),
+                         torch.zeros(N, dtype=torch.bool))
+    alg.compute_returns(torch.randn(N, D))  # the critics evaluate the whole rollout here
     with torch.no_grad():
         v_final, c_final = model.value(final), model.cost_value(final)
     assert st.bootstrap_values[0].tolist() == pytest.approx([0.0, v_final[1].item(), 0.0])
     assert st.bootstrap_cost_values[0, 1].tolist() == pytest.approx(c_final[1].tolist())
     assert st.bootstrap_cost_values[0, 0].abs().sum() == 0
-    obs1 = torch.randn(N, D)
-    alg.act(obs1)
-    alg.process_env_step(torch.zeros(N), torch.zeros(N, K), torch.zeros(N, dtype=torch.bool),
-                         torch.zeros(N, dtype=torch.bool))
-    alg.compute_returns(torch.randn(N, D))
     with torch.no_grad():
         v0 = model.value(obs0)
     # step 0 of env 1 (time-out): A = 1 + 0.9 V(final) - V(obs0), no trace from step 1
