@@ -90,6 +90,8 @@ class MujocoWorld(BatchedWorld):
         self._opening = np.full(B, self.cfg.reset.gripper_opening)
         self._rng = np.random.default_rng(self.cfg.seed)
         self._signals: Signals | None = None
+        self._obs: np.ndarray | None = None  # observation cache, cleared when state or commands change
+        self._view: WorldState | None = None  # state() cache, cleared when the state changes
         self.physics_seconds = 0.0  # wall time spent inside mujoco.rollout (benchmarks read it)
         self._control_log: list[np.ndarray] | None = None
         self._log_start: np.ndarray | None = None
@@ -190,7 +192,7 @@ class MujocoWorld(BatchedWorld):
         return np.maximum(*drops) - p.hip_xyz[2] + p.wheel_radius
 
     def _write_state(self, ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        self._signals = None
+        self._signals = self._obs = self._view = None
         self._state[ids, 0] = 0.0
         self._state[ids, self._qpos_slice] = qpos
         self._state[ids, self._qvel_slice] = qvel
@@ -226,22 +228,30 @@ class MujocoWorld(BatchedWorld):
         self.physics_seconds += time.perf_counter() - t0
         if self._control_log is not None:
             self._control_log.append(self._ctrl[:, 0].copy())
-        self._signals = None
+        self._signals = self._obs = self._view = None
         self._state[:] = self._state_out[:, -1]
         self._sensordata[:] = self._sens_out[:, -1]
         self._applied_torque[:] = tau
         return self.observe()
 
     def observe(self) -> np.ndarray:
-        sd = self._sensordata
-        return compute_observation(self.qpos, self.qvel, sd[:, self._sens["gripper_pos"]],
-                                   sd[:, self._sens["gripper_quat"]], self._commands, self._index,
-                                   self._mount)
+        if self._obs is None:
+            sd = self._sensordata
+            self._obs = compute_observation(self.qpos, self.qvel, sd[:, self._sens["gripper_pos"]],
+                                            sd[:, self._sens["gripper_quat"]], self._commands,
+                                            self._index, self._mount)
+        return self._obs.copy()
 
     def state(self) -> WorldState:
-        qpos, qvel = self.qpos.copy(), self.qvel.copy()
-        return WorldState(self._state[:, 0].copy(), qpos, qvel, self.mapping.q_mj_to_pin(qpos),
-                          self.mapping.v_mj_to_pin(qpos, qvel))
+        """Both views of the state (cached until it changes; its arrays are read-only)."""
+        if self._view is None:
+            qpos, qvel = self.qpos.copy(), self.qvel.copy()
+            view = WorldState(self._state[:, 0].copy(), qpos, qvel,
+                              self.mapping.q_mj_to_pin(qpos), self.mapping.v_mj_to_pin(qpos, qvel))
+            for a in (view.time, view.qpos, view.qvel, view.q, view.v):
+                a.flags.writeable = False
+            self._view = view
+        return self._view
 
     def signals(self) -> Signals:
         """Physical signals of the current state (cached until the state changes; read-only)."""
@@ -286,6 +296,7 @@ class MujocoWorld(BatchedWorld):
         if not np.isfinite(commands).all():
             raise ValueError("commands contain NaN or inf")
         self._commands[ids] = commands
+        self._obs = None
 
     @property
     def commands(self) -> np.ndarray:
@@ -335,7 +346,7 @@ class MujocoWorld(BatchedWorld):
             inertia = (i0 + m0 * (d_link @ d_link - d_link ** 2)
                        + extra * (d_load @ d_load - d_load ** 2))
             mi.body_mass[b], mi.body_ipos[b], mi.body_inertia[b] = total, com, inertia
-            mujoco.mj_setConst(mi, mujoco.MjData(mi))  # derived constants follow the new mass
+            mujoco.mj_setConst(mi, self._scratch)  # derived constants follow the new mass
         self._payload[ids] = mass
 
     def set_mass_scale(self, scale, env_ids=None) -> None:
@@ -347,7 +358,7 @@ class MujocoWorld(BatchedWorld):
             mi = self._model_of(i)
             mi.body_mass[b] = self.model.body_mass[b] * s
             mi.body_inertia[b] = self.model.body_inertia[b] * s
-            mujoco.mj_setConst(mi, mujoco.MjData(mi))
+            mujoco.mj_setConst(mi, self._scratch)
         self._mass_scale[ids] = scale
 
     def set_motor_strength(self, scale, env_ids=None) -> None:
@@ -364,7 +375,7 @@ class MujocoWorld(BatchedWorld):
         if not np.isfinite(dv).all():
             raise ValueError("push velocity contains NaN or inf")
         self._state[ids, self._qvel_slice.start:self._qvel_slice.start + 3] += dv
-        self._signals = None
+        self._signals = self._obs = self._view = None
 
     # ---- control log (benchmarks replay what a run applied) ------------------------------------
     def start_control_log(self) -> None:
@@ -402,7 +413,7 @@ class MujocoWorld(BatchedWorld):
             self.set_friction(self._friction[varied], varied)
             self.set_payload(self._payload[varied], varied)
             self.set_mass_scale(self._mass_scale[varied], varied)
-        self._signals = None
+        self._signals = self._obs = self._view = None
 
     def close(self) -> None:
         if self._rollout is not None:
