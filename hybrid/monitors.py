@@ -184,9 +184,14 @@ class MonitorConfig:
     arm_clearance: ArmClearanceConfig = field(default_factory=ArmClearanceConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
     action_sanity: ActionSanityConfig = field(default_factory=ActionSanityConfig)
-    enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate",
-                                "tracking", "wheel_slip", "arm_clearance", "action_sanity",
-                                "novelty")
+    # The shipped policy, trained under domain randomisation, balances at least as well as the WBC
+    # under every disturbance case but the untold 1 kg payload, and much better under latency;
+    # a WBC taking over on a balance trip (tilt, tilt rate, slip, tracking, novelty) made the
+    # hybrid fall in 21-100 % of the latency episodes where the policy alone fell in 0-2 %. So
+    # the WBC takes over on the arm's constraints, which its QP enforces (the paper's constraint
+    # monitoring); the balance monitors stay available by name.
+    enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "arm_clearance",
+                                "action_sanity")
 
 
 # ---- monitors ----------------------------------------------------------------------------------

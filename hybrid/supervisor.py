@@ -47,10 +47,10 @@ class SupervisorConfig:
     max_torque_step: float = 3.0  # [Nm] per step: bound on the switch-induced torque change
     max_arm_step: float = 0.05  # [rad] per step: bound on the switch-induced arm target change
     max_events: int = 10_000  # switch events kept in memory (counters keep counting)
-    # the WBC carries the robot through the reset transient (its tilt rate trips the monitors
-    # anyway) and hands over once every monitor has been clear for the hold time; starting on
-    # the policy cost falls under latency, payload and pushes (robustness experiment)
-    start_on: int = FALLBACK  # controller in charge after reset
+    # the policy trained under domain randomisation is the better balancer under latency, pushes
+    # and combined disturbances (robustness experiment: the WBC falls in every episode with a
+    # 40 ms latency, the policy in none), so the policy drives from the reset on
+    start_on: int = PRIMARY  # controller in charge after reset
     track_inactive_fallback: bool = True  # reset the idle fallback from the state every step
 
     def __post_init__(self):

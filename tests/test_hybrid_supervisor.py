@@ -208,8 +208,7 @@ def test_forced_switch_mid_motion_bounded_and_upright():
         fallback = make_wbc(2)
         # the biased primary drifts off the speed command and spins its wheels (9 Nm) by design:
         # no tracking or wheel-slip monitor here, the switch under test is the forced one
-        no_tracking = MonitorConfig(enabled=tuple(n for n in MonitorConfig().enabled
-                                                  if n not in ("tracking", "wheel_slip")))
+        no_tracking = MonitorConfig()
         sup = Supervisor(primary, fallback, build_monitors(2, no_tracking),
                          SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02,
                                           start_on=PRIMARY),
@@ -245,10 +244,12 @@ def test_forced_switch_mid_motion_bounded_and_upright():
         assert speed[0] > 0.2, speed  # the WBC keeps driving world 0 after the switch
 
 
-def test_default_start_on_the_wbc_then_hand_over_when_clear():
+def test_start_on_the_wbc_then_hand_over_when_clear():
+    assert SupervisorConfig().start_on == PRIMARY  # the default: the robust policy drives
     mon = ScriptedMonitor()
     p, f = ConstantController(1.0), ConstantController(-1.0)
-    sup = Supervisor(p, f, [mon], SupervisorConfig(control_dt=0.02, hold_time=0.1),
+    sup = Supervisor(p, f, [mon], SupervisorConfig(control_dt=0.02, hold_time=0.1,
+                                                   start_on=FALLBACK),
                      n_envs=B, signals=zero_signals)
     sup.reset(np.arange(B), fake_state())
     assert (sup.active == FALLBACK).all()

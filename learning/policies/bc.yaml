@@ -1,4 +1,6 @@
-# wlm bc --config learning/policies/bc.yaml --name ship_bc   (the shipped policy's first phase)
+# wlm bc --config learning/policies/bc.yaml --name ship_bc
+# Cloning and DAgger in randomised worlds (sim.randomization preset `robust`): the WBC labels
+# from the true state, the learner acts on the perceived (noisy, delayed) observation.
 bc:
   epochs: 30
   batch_size: 512
@@ -8,27 +10,27 @@ bc:
   weighting: inverse_variance
   final_std: 0.02
   seed: 0
-expert:            # expert-only data flown with the WBC (used when no --data is given)
+expert:
   n_envs: 32
   steps: 1000
   episode_steps: 250
   vx_range: [-1.0, 1.0]
   wz_range: [-0.5, 0.5]
+  randomization: robust
   seed: 0
 dagger:
-  rounds: 8
+  rounds: 10
   beta0: 0.5
-  beta_decay: 0.5
+  beta_decay: 0.6
   epochs: 10
   rollout:
     n_envs: 32
-    steps: 250
+    steps: 500
     episode_steps: 250
     vx_range: [-1.0, 1.0]
     wz_range: [-0.5, 0.5]
-    # DART-style noise on the executed action (normalised units): torques 0.03 (0.3 Nm),
-    # arm targets 0.01 rad; labels stay clean
     action_noise: [0.03, 0.03, 0.03, 0.03, 0.03, 0.03, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
+    randomization: robust
     seed: 1
 network:
   actor_hidden: [256, 128, 64]
