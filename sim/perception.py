@@ -22,10 +22,12 @@ from .world import BatchedWorld, WorldState
 
 
 def noisy_view(obs: np.ndarray, state: WorldState, world: BatchedWorld, rng: np.random.Generator,
-               vel_std: float | np.ndarray, joint_std: float | np.ndarray
-               ) -> tuple[np.ndarray, WorldState]:
+               vel_std: float | np.ndarray, joint_std: float | np.ndarray,
+               with_state: bool = True) -> tuple[np.ndarray, WorldState | None]:
     """(obs, state) with noise of std `vel_std` [m/s, rad/s] on every generalised velocity and
-    `joint_std` [rad] on leg and arm joint angles; a std is a float or one per world [B]."""
+    `joint_std` [rad] on leg and arm joint angles; a std is a float or one per world [B].
+    with_state False skips the noisy Pinocchio state (None in its place): a policy needs only
+    the observation."""
     mapping, index = world.mapping, world.state_index
     B, nv = state.qvel.shape
     vel_std = np.broadcast_to(np.asarray(vel_std, float), (B,))[:, None]
@@ -34,8 +36,8 @@ def noisy_view(obs: np.ndarray, state: WorldState, world: BatchedWorld, rng: np.
     qpos = state.qpos.copy()
     joints = np.concatenate([index.leg_q, index.arm_q])
     qpos[:, joints] += joint_std * rng.standard_normal((B, len(joints)))
-    noisy_state = replace(state, qpos=qpos, qvel=qvel, q=mapping.q_mj_to_pin(qpos),
-                          v=mapping.v_mj_to_pin(qpos, qvel))
+    noisy_state = (replace(state, qpos=qpos, qvel=qvel, q=mapping.q_mj_to_pin(qpos),
+                           v=mapping.v_mj_to_pin(qpos, qvel)) if with_state else None)
     obs = obs.copy()
     rot = mapping.base_rotation(qpos)
     s = OBS_SLICES

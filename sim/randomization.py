@@ -218,7 +218,7 @@ class DomainRandomizer:
         if not self.enabled or not (d.velocity_noise.any() or d.joint_noise.any()):
             return obs
         return noisy_view(obs, self.world.state(), self.world, self.rng, d.velocity_noise,
-                          d.joint_noise)[0]
+                          d.joint_noise, with_state=False)[0]
 
     def perceive(self, obs: np.ndarray, state: WorldState | None = None
                  ) -> tuple[np.ndarray, WorldState | None]:
@@ -229,10 +229,9 @@ class DomainRandomizer:
             return obs, state
         d = self.draws
         if d.velocity_noise.any() or d.joint_noise.any():
-            if state is None:
-                state = self.world.state()
-            obs, state = noisy_view(obs, state, self.world, self.rng, d.velocity_noise,
-                                    d.joint_noise)
+            wanted = state is not None
+            obs, state = noisy_view(obs, state if wanted else self.world.state(), self.world,
+                                    self.rng, d.velocity_noise, d.joint_noise, with_state=wanted)
         if self._latency.max_delay == 0:
             return obs, state
         if state is None:
