@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from enum import Enum
 from pathlib import Path
@@ -280,6 +281,61 @@ def train_cmd(
         shutil.copyfile(out / "final.pt", export_to)
         shutil.copyfile(out / "policy.ts", export_to.with_suffix(".ts"))
         typer.echo(f"exported to {export_to} and {export_to.with_suffix('.ts')}")
+
+
+class ExportFormat(str, Enum):
+    onnx = "onnx"
+    torchscript = "torchscript"
+
+
+@app.command("export")
+def export_cmd(
+    fmt: ExportFormat = typer.Option(..., "--format", "-f", help="onnx or torchscript"),
+    out: Path = typer.Option(..., "--out", "-o", help="file to write"),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="training checkpoint or "
+                                    "TorchScript policy (default: the shipped policy)"),
+):
+    """Write the deterministic actor (raw obs -> normalised action) for deployment, with the
+    action scaling, observation layout and robot spec hash beside the weights."""
+    from learning.checkpoint import CheckpointMismatchError, save_torchscript
+    from learning.config import to_dict
+    from learning.policy import PolicyController, default_checkpoint
+    from robot_description import DEFAULT_SPEC
+    from sim.layout import ACTION_DIM, OBS_DIM
+
+    source = checkpoint if checkpoint is not None else default_checkpoint()
+    if not source.is_file():
+        raise typer.BadParameter(f"no policy file at {source}", param_hint="--checkpoint")
+    if out.is_dir():
+        raise typer.BadParameter(f"{out} is a folder; give a file name", param_hint="--out")
+    parent = out.resolve().parent
+    while not parent.exists():  # the first folder that exists must take the new file or folders
+        parent = parent.parent
+    if not os.access(parent, os.W_OK):
+        raise typer.BadParameter(f"cannot write under {parent}", param_hint="--out")
+    try:
+        ctrl = PolicyController.load(source, torch_threads=None)
+    except CheckpointMismatchError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    except Exception as exc:  # a truncated or foreign file: torch, zip or pickle errors
+        typer.echo(f"error: {source}: not a readable checkpoint or TorchScript policy "
+                   f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})",
+                   err=True)
+        raise typer.Exit(2) from exc
+    if fmt is ExportFormat.onnx:
+        from learning.onnx_export import OnnxUnavailableError, export_onnx
+
+        try:
+            path = export_onnx(ctrl.policy, out, ctrl.scaling)
+        except OnnxUnavailableError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+    else:
+        meta = {"obs_dim": OBS_DIM, "action_dim": ACTION_DIM, "spec_hash": DEFAULT_SPEC.hash(),
+                "action_scaling": to_dict(ctrl.scaling), "action_units": "normalised"}
+        path = save_torchscript(ctrl.policy, out, meta)
+    typer.echo(f"exported {source} to {path} ({fmt.value})")
 
 
 def main() -> None:  # pragma: no cover - console entry

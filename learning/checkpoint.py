@@ -1,5 +1,8 @@
 """Checkpoints of a learner (atomic, checked on load) and TorchScript export of the actor.
 
+The ONNX export, with the action scaling and observation layout as metadata, is in
+`learning.onnx_export`.
+
 A checkpoint holds: format version, robot spec hash, obs/action/cost dims, the learner state
 (networks incl. the observation normaliser, optimiser, iteration, learning rate), the curriculum
 state, RNG states (torch CPU/CUDA global, numpy global, python `random`, and any named
@@ -246,13 +249,22 @@ def export_policy(model: ActorCritic, path: str | os.PathLike,
     `torch.jit.load(path)` and call it on raw observations. `meta_extra` (plain data, e.g. the
     action scaling that maps the output to physical units) is merged into meta.json.
     """
-    policy = DeployedPolicy(model).cpu().eval()
-    with warnings.catch_warnings():  # torch.jit is deprecated in favour of torch.export
-        warnings.simplefilter("ignore", DeprecationWarning)
-        scripted = torch.jit.script(policy)
     meta = {"obs_dim": model.obs_dim, "action_dim": model.action_dim,
             "spec_hash": spec_hash if spec_hash is not None else DEFAULT_SPEC.hash(),
             **(meta_extra or {})}
+    return save_torchscript(DeployedPolicy(model), path, meta)
+
+
+def save_torchscript(policy: nn.Module, path: str | os.PathLike, meta: dict[str, Any]) -> Path:
+    """TorchScript `policy` (raw obs -> normalised action) to `path` with `meta` as meta.json.
+
+    A module that is already TorchScript is saved as it is. Written beside `path` and renamed
+    over it, so a failed save leaves no torn file.
+    """
+    policy = policy.cpu().eval()
+    with warnings.catch_warnings():  # torch.jit is deprecated in favour of torch.export
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = policy if isinstance(policy, torch.jit.ScriptModule) else torch.jit.script(policy)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
