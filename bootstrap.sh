@@ -11,5 +11,6 @@ if [ ! -x .venv/bin/python ]; then
 fi
 # constraints.txt pins the working set: placo 0.10.2 needs pin 3.8.0 exactly, and torch 2.13.0 is
 # the CPU build that lies on local disk (a looser spec pulls a multi-GB CUDA build).
-# the optional extras are installed too, so that the tests of the ONNX export run for real
-.venv/bin/python -m pip install -q -c constraints.txt -e ".[test,onnx]"
+# the optional extras are installed too, so that the tests of the ONNX export and of the rsl_rl
+# adapter run with the real packages
+.venv/bin/python -m pip install -q -c constraints.txt -e ".[test,onnx,rsl_rl]"

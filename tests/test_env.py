@@ -117,17 +117,3 @@ def test_unknown_config_key_is_rejected():
 
     with pytest.raises(ConfigError, match="episode_lenght_s"):
         EnvConfig.from_dict({"episode_lenght_s": 3})
-
-
-def test_rsl_rl_adapter_shapes():
-    import torch
-
-    from learning.rsl_rl_adapter import RslRlVecEnv
-
-    v = RslRlVecEnv(LocoManipEnv(EnvConfig(n_envs=3, n_threads=1)))
-    obs, _ = v.get_observations()
-    assert obs.shape == (3, v.num_obs)
-    obs, rew, dones, extras = v.step(torch.zeros(3, v.num_actions))
-    assert rew.shape == (3,) and dones.shape == (3,) and extras["costs"].shape == (3, 3)
-    assert "time_outs" in extras
-    v.close()
