@@ -16,7 +16,20 @@ falls are computed on the true state. `randomization_curriculum` can raise the r
 level as the policy copes (the trainer feeds it).
 
 The policy acts in normalised units: `ActionScaling` maps its output to the 12-d physical action
-(torques [Nm], arm targets [rad]); datasets store physical actions.
+(torques [Nm], arm targets [rad]); datasets store physical actions. The action space is the box
+where an action still has an effect, `ActionScaling.bounds()`: torques up to the motor limit
+(35 Nm / torque_scale = 3.5 units by default; the env clips beyond it) and arm targets over the
+joint ranges (MuJoCo clamps position targets to them). Actions outside the box are accepted and
+clipped so; the box is what wrappers and samplers (`action_space.sample()`) use.
+
+Gymnasium conventions: `reset(seed=s)` reseeds every generator the env draws from (its own, used
+for commands, targets, noise and randomisation, and the world's reset generator), so the same
+seed gives the same initial states and the same episode under the same actions, whatever seed
+the env was built with; without a seed the generators run on. The env is registered as
+`WheelLeggedLocoManip-v0` with a vector entry point: `gymnasium.make_vec("WheelLeggedLocoManip-v0",
+num_envs=N, **EnvConfig fields)` after `import learning.env` (or with the id
+"learning.env:WheelLeggedLocoManip-v0"). It is a batched env itself, so only the
+"vector_entry_point" vectorisation mode applies (sync/async would wrap single envs it has not).
 """
 
 from __future__ import annotations
@@ -63,6 +76,18 @@ class ActionScaling:
     def to_normalised(self, physical: np.ndarray) -> np.ndarray:
         return (physical - self.offset()) / self.scale()
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) normalised actions that reach the motor limits [Nm] and the arm joint
+        ranges [rad]; beyond them the physical action is clipped (torques by the env, arm
+        targets by MuJoCo's control range)."""
+        effort = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
+        arm_lo, arm_hi = (np.array(x) for x in DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints))
+        lo, hi = np.empty(ACTION_DIM), np.empty(ACTION_DIM)
+        lo[TORQUE_SLICE], hi[TORQUE_SLICE] = -effort, effort
+        lo[ARM_SLICE], hi[ARM_SLICE] = arm_lo, arm_hi
+        lo, hi = self.to_normalised(lo), self.to_normalised(hi)
+        return np.minimum(lo, hi), np.maximum(lo, hi)  # a negative scale swaps them
+
 
 @dataclass(frozen=True)
 class EnvConfig:
@@ -95,7 +120,9 @@ class LocoManipEnv(VectorEnv):
         self.dt = self.world.control_dt
         self.max_episode_steps = int(round(cfg.episode_length_s / self.dt))
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
-        self.single_action_space = gym.spaces.Box(-np.inf, np.inf, (ACTION_DIM,), np.float32)
+        low, high = cfg.action.bounds()
+        self.single_action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32),
+                                                  (ACTION_DIM,), np.float32)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self.task = RewardTracker(self.num_envs, self.dt, cfg.rewards)
@@ -116,6 +143,10 @@ class LocoManipEnv(VectorEnv):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._rng = self.randomizer.rng = np.random.default_rng(seed)
+            # the world's reset noise from a child stream of the same seed, set in place (the
+            # world and the trainer's checkpoints hold that generator object)
+            child = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+            self.world.rng.bit_generator.state = child.bit_generator.state
         self._reset_envs(np.arange(self.num_envs))
         return self._observe(), {}
 
@@ -179,7 +210,27 @@ class LocoManipEnv(VectorEnv):
         self.task.reset(self.world, ids)
         self.episode_step[ids] = 0
         self.randomizer.reset(ids)
+
     def _observe(self) -> np.ndarray:
         """What the policy sees: the world's observation through the episode's sensor noise and
         latency (sim.randomization)."""
         return self.randomizer.perceive(self.world.observe())[0].astype(np.float32)
+
+
+ENV_ID = "WheelLeggedLocoManip-v0"
+
+
+def make_vec_env(num_envs: int = 64, config: EnvConfig | None = None, **fields) -> LocoManipEnv:
+    """The vector entry point of `ENV_ID`: `config` (default EnvConfig()) with n_envs = num_envs
+    and any EnvConfig fields given by name (checked and coerced as in a config file)."""
+    import dataclasses
+
+    cfg = config or EnvConfig()
+    if fields:
+        parsed = EnvConfig.from_dict(fields)
+        cfg = dataclasses.replace(cfg, **{k: getattr(parsed, k) for k in fields})
+    return LocoManipEnv(dataclasses.replace(cfg, n_envs=num_envs))
+
+
+if ENV_ID not in gym.registry:
+    gym.register(ENV_ID, vector_entry_point=f"{__name__}:make_vec_env")

@@ -1,0 +1,95 @@
+"""Gymnasium conventions of LocoManipEnv: a seeded reset reproduces initial states and episodes,
+the action space is the box of effective actions in normalised units, and the registered id
+builds the env with gymnasium.make_vec. An env never given a seed behaves as before."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from learning.env import ENV_ID, ActionScaling, EnvConfig, LocoManipEnv
+from robot_description import DEFAULT_SPEC
+from sim.layout import TORQUE_JOINTS
+from sim.randomization import RandomizationConfig
+
+
+def _rollout(env: LocoManipEnv, seed: int | None, steps: int = 4):
+    obs, _ = env.reset(seed=seed)
+    out = [obs, env.world.qpos.copy(), env.world.qvel.copy()]
+    actions = np.random.default_rng(9).uniform(-0.2, 0.2, (steps, env.num_envs, 12))
+    for a in actions:
+        obs, rew, term, trunc, info = env.step(a)
+        out += [obs, rew, info["costs"]]
+    return out
+
+
+@pytest.mark.parametrize("preset", ["none", "robust"])
+def test_same_seed_same_initial_states_and_episode(preset):
+    rand = RandomizationConfig.preset(preset)
+    a = LocoManipEnv(EnvConfig(n_envs=3, n_threads=1, seed=0, randomization=rand))
+    b = LocoManipEnv(EnvConfig(n_envs=3, n_threads=1, seed=5, randomization=rand))
+    try:
+        b.step(np.zeros((3, 12)))  # b's generators have moved on as well
+        first = _rollout(a, seed=11)
+        for x, y in zip(first, _rollout(b, seed=11)):
+            np.testing.assert_array_equal(x, y)
+        for x, y in zip(first, _rollout(a, seed=11)):  # and again after an episode
+            np.testing.assert_array_equal(x, y)
+        other = _rollout(a, seed=12)
+        assert not np.allclose(first[1], other[1])  # another seed, other initial poses
+    finally:
+        a.close()
+        b.close()
+
+
+def test_unseeded_reset_leaves_the_generators_running():
+    e = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1))
+    try:
+        state = e.world.rng.bit_generator.state
+        q0 = e.world.qpos.copy()
+        e.reset()
+        assert e.world.rng.bit_generator.state != state
+        assert not np.allclose(q0, e.world.qpos)
+    finally:
+        e.close()
+
+
+def test_action_space_is_the_box_of_effective_actions():
+    scaling = ActionScaling()
+    e = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1, action=scaling))
+    try:
+        space = e.single_action_space
+        assert np.isfinite(space.low).all() and np.isfinite(space.high).all()
+        effort = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
+        np.testing.assert_allclose(space.high[:6], effort / scaling.torque_scale, rtol=1e-6)
+        np.testing.assert_allclose(space.low[:6], -effort / scaling.torque_scale, rtol=1e-6)
+        lo, hi = DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints)
+        np.testing.assert_allclose(scaling.to_physical(space.low.astype(float))[6:], lo, atol=1e-6)
+        np.testing.assert_allclose(scaling.to_physical(space.high.astype(float))[6:], hi, atol=1e-6)
+        assert e.action_space.shape == (2, 12) and e.action_space.contains(e.action_space.sample())
+        # the zero action (ready pose, no torque) lies inside
+        assert space.contains(np.zeros(12, np.float32))
+    finally:
+        e.close()
+    half = ActionScaling(torque_scale=5.0, arm_scale=-0.5)
+    low, high = half.bounds()
+    assert (low < high).all() and np.isclose(high[0], 7.0)
+
+
+def test_make_vec_builds_the_env_from_the_registered_id():
+    env = gym.make_vec(ENV_ID, num_envs=3, n_threads=1, episode_length_s=0.5,
+                       randomization="robust")
+    try:
+        assert isinstance(env.unwrapped, LocoManipEnv) and env.num_envs == 3
+        assert env.unwrapped.cfg.randomization == RandomizationConfig.preset("robust")
+        assert env.unwrapped.max_episode_steps == 25 and env.spec.id == ENV_ID
+        obs, _ = env.reset(seed=0)
+        obs, rew, *_ = env.step(np.zeros((3, 12), np.float32))
+        assert obs.shape == (3, 46) and rew.shape == (3,)
+    finally:
+        env.close()
+    same = gym.make_vec(f"learning.env:{ENV_ID}", num_envs=2, n_threads=1)
+    same.close()
+    from learning.config import ConfigError
+
+    with pytest.raises(ConfigError, match="episode_lenght_s"):
+        gym.make_vec(ENV_ID, num_envs=2, episode_lenght_s=1.0)
