@@ -5,6 +5,10 @@ default) but starts its web file server with `app.listen(port)`, i.e. on every i
 module runs the same bridge with the web server pinned to 127.0.0.1, as a subprocess
 (`python -m hybrid.meshcat_server`, printing `zmq_url=...` and `web_url=...` like meshcat's own),
 and `start_meshcat()` launches it and returns a connected `meshcat.Visualizer`.
+
+The server exits by itself when the process that started it is gone (its parent changes), so
+that a parent killed without cleaning up (SIGKILL, a crash) leaves no server behind; SIGTERM and
+SIGHUP end it at once.
 """
 
 from __future__ import annotations
@@ -12,8 +16,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -47,6 +54,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.zmq_url is not None and f"//{LOOPBACK}:" not in args.zmq_url:
         parser.error(f"--zmq-url must be on {LOOPBACK}")
+    _exit_with_parent(os.getppid())
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, lambda *_: os._exit(0))  # nothing to save: the bridge is stateless
     bridge = _bridge_class()(zmq_url=args.zmq_url, host=LOOPBACK, port=args.web_port)
     print(f"zmq_url={bridge.zmq_url}", flush=True)
     print(f"web_url={bridge.web_url}", flush=True)
@@ -54,6 +64,16 @@ def main(argv: list[str] | None = None) -> None:
         bridge.run()
     except KeyboardInterrupt:
         pass
+
+
+def _exit_with_parent(parent: int, period: float = 0.5) -> None:
+    """Exit when the parent process is gone (then this process is re-parented)."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
 @dataclass

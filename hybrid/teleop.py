@@ -17,17 +17,29 @@ rejected, replied to and logged; the loop never sees an exception from a message
 clamped to the trained ranges; if no valid message (the page sends a heartbeat every 0.25 s)
 arrives for `input_timeout` seconds the robot brings itself to a safe stop: vx and wz ramp to zero,
 the gripper target and orientation go back to nominal. A running script counts as the input.
+
+One connection drives at a time: the first page to connect; later ones watch (they get the
+readouts, their messages are refused and count as no input). When the driver's connection
+closes the robot comes to the same safe stop at once, and the stop holds until the next driver
+sends a command (its heartbeats alone do not restart what the closed page last commanded); the
+oldest watcher takes over driving. Every request must name the served port on a loopback name
+(or the configured host) in its `Host` header, and a browser's `Origin` must be such an http URL:
+a page that rebinds its own DNS name to 127.0.0.1 sends its own name in both and gets 403.
+SIGTERM and SIGHUP stop the loop like Ctrl-C: the meshcat server is stopped and the `--record`
+replay written.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import signal
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -44,6 +56,7 @@ from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
 
 log = logging.getLogger("hybrid.teleop")
 STATIC_DIR = Path(__file__).parent / "static"
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 
 
 @dataclass(frozen=True)
@@ -92,6 +105,7 @@ class TeleopSession:
         self.policy_real = False
         self.steps, self.t = 0, 0.0
         self.last_input = -np.inf
+        self.hold_stop = False  # set when the driver left: stop until a new driver commands
         self.stopped_reason = "waiting for the page"
         self.rejected = 0
         self.errors: deque[str] = deque(maxlen=50)
@@ -197,7 +211,16 @@ class TeleopSession:
             log.exception("error while applying a message")
             return self._reject(raw, f"internal error: {type(exc).__name__}: {exc}")
         self.last_input = self.clock()
+        if msg.type != "heartbeat":
+            self.hold_stop = False
         return None
+
+    def release_input(self, reason: str) -> None:
+        """The driver is gone: safe stop from the next step on, held until a new command."""
+        self.last_input = -np.inf
+        self.hold_stop = True
+        self.stopped_reason = f"{reason}: safe stop"
+        log.warning(self.stopped_reason)
 
     def _reject(self, raw, reason: str) -> dict:
         self.rejected += 1
@@ -221,7 +244,7 @@ class TeleopSession:
             return
         if self.script is not None:
             return  # a finished script holds its last command
-        if self.clock() - self.last_input <= self.cfg.input_timeout:
+        if self.clock() - self.last_input <= self.cfg.input_timeout and not self.hold_stop:
             self.stopped_reason = ""
             return
         if not self.stopped_reason:
@@ -301,13 +324,67 @@ class TeleopSession:
 class TeleopServer:
     """tornado app: the page, its websocket and the readout; steps the session in real time."""
 
-    def __init__(self, session: TeleopSession, meshcat_url: str | None = None):
-        self.session, self.meshcat_url = session, meshcat_url
-        self.clients: set = set()
+    def __init__(self, session: TeleopSession, meshcat_url: str | None = None,
+                 host: str = "127.0.0.1"):
+        self.session, self.meshcat_url, self.host = session, meshcat_url, host
+        self.clients: dict = {}  # connection -> None, in order of arrival (oldest first)
+        self.driver = None  # the one connection whose messages are applied
         self.overruns = 0
+        self.refused = 0  # requests refused for their Host or Origin header
         self.port: int | None = None
         self._loop = None
         self._stopped = False
+        self.stopped_by: str | None = None
+
+    # ---- who may talk to the server ----------------------------------------------------------
+    def allowed_hosts(self) -> set[str]:
+        """`Host` header values accepted: a loopback name (or the configured host) and the port."""
+        names = {*LOOPBACK_NAMES, self.host.lower()}
+        return {f"{n}:{self.port}" for n in names}
+
+    def host_ok(self, host: str | None) -> bool:
+        return bool(host) and host.lower() in self.allowed_hosts()
+
+    def origin_ok(self, origin: str | None) -> bool:
+        """A browser's `Origin` must be this server on an allowed host; no Origin (a non-browser
+        client, which no web page can make) is accepted."""
+        if origin is None:
+            return True
+        try:
+            parts = urlsplit(origin)
+        except ValueError:
+            return False
+        return parts.scheme == "http" and parts.netloc.lower() in self.allowed_hosts()
+
+    def _check_request(self, handler) -> None:
+        import tornado.web
+
+        host, origin = handler.request.headers.get("Host"), handler.request.headers.get("Origin")
+        if not self.host_ok(host) or not self.origin_ok(origin):
+            self.refused += 1
+            log.warning("refused %s with Host %r, Origin %r", handler.request.path, host, origin)
+            raise tornado.web.HTTPError(403, reason="Host or Origin not allowed")
+
+    def _join(self, conn) -> str:
+        self.clients[conn] = None
+        if self.driver is None:
+            self.driver = conn
+        return "driver" if conn is self.driver else "watcher"
+
+    def _leave(self, conn) -> None:
+        self.clients.pop(conn, None)
+        if conn is not self.driver:
+            return
+        self.driver = None
+        self.session.release_input("the driving connection closed")
+        for other in list(self.clients):  # the oldest watcher drives next
+            try:
+                other.write_message(json.dumps({"type": "role", "role": "driver"}))
+            except Exception:  # a closing socket
+                self.clients.pop(other, None)
+                continue
+            self.driver = other
+            break
 
     def make_app(self):
         import tornado.web
@@ -316,29 +393,46 @@ class TeleopServer:
         server = self
 
         class PageHandler(tornado.web.RequestHandler):
+            def prepare(self):
+                server._check_request(self)
+
             def get(self):
                 self.set_header("Cache-Control", "no-store")
                 self.set_header("Content-Type", "text/html; charset=utf-8")
                 self.write((STATIC_DIR / "teleop.html").read_bytes())
 
         class StateHandler(tornado.web.RequestHandler):
+            def prepare(self):
+                server._check_request(self)
+
             def get(self):
                 self.set_header("Content-Type", "application/json")
                 self.set_header("Cache-Control", "no-store")
                 self.write(json.dumps(server.session.snapshot()))
 
         class SocketHandler(tornado.websocket.WebSocketHandler):
+            def prepare(self):
+                server._check_request(self)
+
+            def check_origin(self, origin):
+                return server.origin_ok(origin)
+
             def open(self):
-                server.clients.add(self)
-                self.write_message(json.dumps(server.session.hello(server.meshcat_url)))
+                role = server._join(self)
+                self.write_message(json.dumps({**server.session.hello(server.meshcat_url),
+                                               "role": role}))
 
             def on_message(self, message):
-                reply = server.session.handle(message)
+                if self is not server.driver:
+                    reply = {"type": "error", "error": "watching: another connection drives "
+                             "the robot; this one only receives the readout"}
+                else:
+                    reply = server.session.handle(message)
                 if reply is not None:
                     self.write_message(json.dumps(reply))
 
             def on_close(self):
-                server.clients.discard(self)
+                server._leave(self)
 
         return tornado.web.Application([
             (r"/", PageHandler),
@@ -362,8 +456,8 @@ class TeleopServer:
         for client in list(self.clients):
             try:
                 client.write_message(text)
-            except Exception:  # a closing socket
-                self.clients.discard(client)
+            except Exception:  # a closing socket: its on_close hands the driving on
+                pass
 
     def _tick(self) -> None:
         s = self.session
@@ -396,7 +490,17 @@ class TeleopServer:
     def stop(self) -> None:
         if self._loop is not None and not self._stopped:
             self._stopped = True
-            self._loop.add_callback(self._loop.stop)
+            self._loop.add_callback(self._loop.stop)  # thread- and signal-safe
+
+    def stop_on_signals(self, signums=(signal.SIGTERM, signal.SIGHUP)) -> dict:
+        """Make these signals stop the loop as Ctrl-C does (main thread only); returns the
+        previous handlers for `signal.signal` to restore."""
+        def handler(signum, frame):  # noqa: ARG001
+            self.stopped_by = signal.Signals(signum).name
+            log.warning("%s: stopping", self.stopped_by)
+            self.stop()
+
+        return {s: signal.signal(s, handler) for s in signums}
 
 
 def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
@@ -421,15 +525,20 @@ def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
             return viewer
 
         session = TeleopSession(cfg, script, make_viewer, echo=echo)
-        server = TeleopServer(session, meshcat.web_url)
+        server = TeleopServer(session, meshcat.web_url, host=cfg.host)
         port = server.listen(cfg.host, cfg.port)
+        previous = server.stop_on_signals()
         echo(f"http://{cfg.host}:{port}/")
         try:
             server.run()
         except KeyboardInterrupt:
-            pass
+            server.stopped_by = "SIGINT"
+        finally:
+            for signum, old in previous.items():
+                signal.signal(signum, old)
         summary = {"steps": session.steps, "t": session.t, "rejected": session.rejected,
-                   "overruns": server.overruns, "fallen": session.fallen}
+                   "overruns": server.overruns, "fallen": session.fallen,
+                   "refused": server.refused, "stopped_by": server.stopped_by}
         if record is not None and viewer is not None:
             path = viewer.save_html(record)
             summary["record"] = str(path)
