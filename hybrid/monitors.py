@@ -189,9 +189,11 @@ class MonitorConfig:
     # a WBC taking over on a balance trip (tilt, tilt rate, slip, tracking, novelty) made the
     # hybrid fall in 21-100 % of the latency episodes where the policy alone fell in 0-2 %. So
     # the WBC takes over on the arm's constraints, which its QP enforces (the paper's constraint
-    # monitoring); the balance monitors stay available by name.
-    enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "arm_clearance",
-                                "action_sanity")
+    # monitoring). Arm-chassis clearance is left out too: every hybrid fall under a 1.5 kg
+    # payload or a 40 ms latency (7 of 96 episodes) came within 1.7 s of a WBC take-over on a
+    # grazing palm (clearance -0.1 to -6 mm); a palm that presses trips the contact-force monitor.
+    # Every monitor stays available by name.
+    enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "action_sanity")
 
 
 # ---- monitors ----------------------------------------------------------------------------------

@@ -173,7 +173,7 @@ def test_session_mode_switch_and_reset(session):
     assert s.mode == "hybrid"
     s.step()
     snap = s.snapshot()
-    assert set(snap["monitors"]) >= {"joint_limit", "centroid", "contact_force", "arm_clearance"}
+    assert set(snap["monitors"]) >= {"joint_limit", "centroid", "contact_force", "action_sanity"}
     assert "switches" in snap
     assert s.handle('{"type": "reset"}') is None
     assert s.command.vx == 0.0
