@@ -136,7 +136,10 @@ def test_teleop_page_end_to_end(browser, teleop_server):
                5, "the loop to keep stepping")
     assert proc.poll() is None
     assert s2["rejected"] == 3
-    assert s2["command"]["vx"] == pytest.approx(0.5)  # nothing of the rejected ones applied
+    # nothing of the rejected ones applied: vx is still the 0.5 the keys set, or less if a stall of
+    # the page's heartbeat timer (software-rendered viewer in the same browser) tripped the watchdog
+    assert 0.0 <= s2["command"]["vx"] <= 0.5 + 1e-9, s2
+    assert "turbo" not in s2["command"]
 
     # the page goes away: safe stop
     page.close()
