@@ -19,18 +19,12 @@ onnx = pytest.importorskip("onnx", reason="the optional extra 'onnx' is not inst
 ort = pytest.importorskip("onnxruntime", reason="the optional extra 'onnx' is not installed")
 
 from learning.onnx_export import read_metadata  # noqa: E402
+from support import Holder  # noqa: E402
 
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
 runner = CliRunner()
 
 
-class Holder:
-    def __init__(self, model):
-        self.model = model
-
-    def state_dict(self):
-        return {"model": self.model.state_dict(), "optimizer": None, "iteration": 0,
-                "learning_rate": 0.0}
 
 
 @pytest.fixture()

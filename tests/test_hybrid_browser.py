@@ -19,6 +19,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from support import wait_until  # noqa: E402
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium")
                                         else None)
@@ -45,14 +46,6 @@ def _get(url: str) -> dict:
         return json.loads(r.read())
 
 
-def _wait(predicate, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +63,7 @@ def teleop_server():
 
     threading.Thread(target=drain, daemon=True).start()
     try:
-        url = _wait(lambda: next((l for l in lines if l.startswith("http://")), None)
+        url = wait_until(lambda: next((l for l in lines if l.startswith("http://")), None)
                     or (proc.poll() is not None and "exited"), 60, "the teleop URL")
         assert url != "exited", f"teleop exited: {lines}"
         assert url.startswith("http://127.0.0.1:")
@@ -105,11 +98,11 @@ def test_teleop_page_end_to_end(browser, teleop_server):
     # a key press changes the command the simulation receives
     page.keyboard.press("w")
     page.keyboard.press("w")
-    st = _wait(lambda: (lambda s: s if s["applied_commands"][0] == pytest.approx(0.5) else None)(
+    st = wait_until(lambda: (lambda s: s if s["applied_commands"][0] == pytest.approx(0.5) else None)(
         _get(state_url)), 5, "vx = 0.5 in the simulation")
     assert st["command"]["vx"] == pytest.approx(0.5)
     page.keyboard.press("ArrowUp")
-    _wait(lambda: _get(state_url)["command"]["target"][0] > before["command"]["target"][0], 5,
+    wait_until(lambda: _get(state_url)["command"]["target"][0] > before["command"]["target"][0], 5,
           "the gripper target to move forwards")
 
     # the robot moves
@@ -117,7 +110,7 @@ def test_teleop_page_end_to_end(browser, teleop_server):
         s = _get(state_url)
         return s if ((s["base_pos"][0] - p0[0]) ** 2 + (s["base_pos"][1] - p0[1]) ** 2) > 0.3 ** 2 \
             else None
-    st = _wait(moved, 10, "the robot to drive 0.3 m")
+    st = wait_until(moved, 10, "the robot to drive 0.3 m")
     assert not st["fallen"]
 
     # malformed, unknown-key and out-of-range messages are rejected; the loop keeps running
@@ -132,7 +125,7 @@ def test_teleop_page_end_to_end(browser, teleop_server):
     assert "malformed JSON" in page.inner_text("#errors")
     s1 = _get(state_url)
     # still stepping (a fixed sleep is not enough when other jobs share the cores)
-    s2 = _wait(lambda: (lambda s: s if s["step"] > s1["step"] + 10 else None)(_get(state_url)),
+    s2 = wait_until(lambda: (lambda s: s if s["step"] > s1["step"] + 10 else None)(_get(state_url)),
                5, "the loop to keep stepping")
     assert proc.poll() is None
     assert s2["rejected"] == 3
@@ -143,7 +136,7 @@ def test_teleop_page_end_to_end(browser, teleop_server):
 
     # the page goes away: safe stop
     page.close()
-    st = _wait(lambda: (lambda s: s if s["safe_stop"] and s["command"]["vx"] == 0.0 else None)(
+    st = wait_until(lambda: (lambda s: s if s["safe_stop"] and s["command"]["vx"] == 0.0 else None)(
         _get(state_url)), 5, "the safe stop after the page closed")
     assert st["command"]["wz"] == 0.0
     assert proc.poll() is None

@@ -20,18 +20,11 @@ ws_client = pytest.importorskip("websockets.sync.client", reason="websockets is 
 from websockets.exceptions import InvalidStatus  # noqa: E402
 
 from hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession  # noqa: E402
+from support import wait_until  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _wait(predicate, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +106,7 @@ def test_one_driver_others_watch_and_a_closed_driver_stops_the_robot(served):
         reply = _recv_until(b, lambda m: m["type"] == "error")
         assert "watching" in reply["error"]
         a.send('{"type": "command", "vx": 0.4, "wz": 0.2}')
-        _wait(lambda: session.command.vx == pytest.approx(0.4), 3, "the driver's command")
+        wait_until(lambda: session.command.vx == pytest.approx(0.4), 3, "the driver's command")
         # the watcher's messages are neither applied nor counted as input
         b.send('{"type": "command", "vx": -0.5}')
         _recv_until(b, lambda m: m["type"] == "error")
@@ -125,12 +118,12 @@ def test_one_driver_others_watch_and_a_closed_driver_stops_the_robot(served):
         for _ in range(10):  # the new driver's heartbeats do not restart the old command
             b.send('{"type": "heartbeat"}')
             time.sleep(0.05)
-        _wait(lambda: session.command.vx == 0.0 and session.command.wz == 0.0, 3, "the stop")
+        wait_until(lambda: session.command.vx == 0.0 and session.command.wz == 0.0, 3, "the stop")
         assert session.stopped_reason
         b.send('{"type": "command", "vx": 0.3}')
-        _wait(lambda: session.command.vx == pytest.approx(0.3) and not session.stopped_reason, 3,
+        wait_until(lambda: session.command.vx == pytest.approx(0.3) and not session.stopped_reason, 3,
               "the new driver's command")
-    _wait(lambda: server.driver is None and not server.clients, 3, "both connections closed")
+    wait_until(lambda: server.driver is None and not server.clients, 3, "both connections closed")
 
 
 def test_a_silent_driver_stops_the_robot_though_a_watcher_talks(served):
@@ -138,7 +131,7 @@ def test_a_silent_driver_stops_the_robot_though_a_watcher_talks(served):
     with _connect(server) as a, _connect(server) as b:
         assert json.loads(a.recv(timeout=5))["role"] == "driver"
         a.send('{"type": "command", "vx": 0.6}')
-        _wait(lambda: session.command.vx == pytest.approx(0.6) and not session.stopped_reason,
+        wait_until(lambda: session.command.vx == pytest.approx(0.6) and not session.stopped_reason,
               3, "the command")
         deadline = time.monotonic() + 1.5  # the driver says nothing; the watcher heartbeats
         while time.monotonic() < deadline:
@@ -179,7 +172,7 @@ def test_a_signal_stops_teleop_cleanly_and_saves_the_recording(tmp_path, signum)
     proc, out = _teleop(tmp_path, "--record", str(record))
     kids: list[int] = []
     try:
-        url = _wait(lambda: next((l for l in Path(out.name).read_text().splitlines()
+        url = wait_until(lambda: next((l for l in Path(out.name).read_text().splitlines()
                                   if l.startswith("http://")), None) or proc.poll() is not None,
                     90, "the teleop URL")
         assert url is not True, Path(out.name).read_text()
@@ -191,7 +184,7 @@ def test_a_signal_stops_teleop_cleanly_and_saves_the_recording(tmp_path, signum)
         summary = json.loads(Path(out.name).read_text().strip().splitlines()[-1])
         assert summary["stopped_by"] == signal.Signals(signum).name
         assert record.is_file() and "MeshCat" in record.read_text()[:200000]
-        _wait(lambda: all(_gone(k) for k in kids), 10, "the meshcat server to exit")
+        wait_until(lambda: all(_gone(k) for k in kids), 10, "the meshcat server to exit")
     finally:
         for pid in [proc.pid, *kids]:
             if not _gone(pid):
@@ -210,7 +203,7 @@ def test_the_meshcat_server_exits_when_its_parent_is_killed():
         child = int(parent.stdout.readline())
         parent.kill()  # no cleanup runs in the parent
         parent.wait(timeout=10)
-        _wait(lambda: _gone(child), 10, "the orphaned meshcat server to exit")
+        wait_until(lambda: _gone(child), 10, "the orphaned meshcat server to exit")
     finally:
         if parent.poll() is None:
             parent.kill()

@@ -13,17 +13,11 @@ from learning.config import to_dict
 from learning.env import ActionScaling
 from learning.networks import ActorCritic, NetworkConfig
 from learning.policy import PolicyController, default_checkpoint, is_torchscript
+from support import Holder  # noqa: E402
 
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
 
 
-class Holder:
-    def __init__(self, model):
-        self.model = model
-
-    def state_dict(self):
-        return {"model": self.model.state_dict(), "optimizer": None, "iteration": 0,
-                "learning_rate": 0.0}
 
 
 @pytest.fixture()
