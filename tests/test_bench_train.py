@@ -1,0 +1,35 @@
+"""`wlm bench train`: the JSON carries the training rate, the raw replay rate, their ratio and the
+split of an iteration."""
+
+import json
+
+from typer.testing import CliRunner
+
+from experiments.cli import app
+
+TINY = """
+env: {n_envs: 4, n_threads: 1, episode_length_s: 0.3}
+network: {actor_hidden: [16], critic_hidden: [16]}
+ppo: {num_steps_per_env: 6, num_mini_batches: 2, num_learning_epochs: 1}
+"""
+
+
+def test_bench_train_json_has_its_fields(tmp_path):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "2",
+                                   "--json"])
+    assert out.exit_code == 0, out.output
+    r = json.loads(out.output.strip().splitlines()[-1])
+    assert r["n_envs"] == 4 and r["steps_per_env"] == 6 and r["repeats"] == 2
+    for k in ("train_env_steps_per_s", "raw_env_steps_per_s", "ratio", "iteration_s"):
+        assert r[k] > 0, k
+    assert r["ratio_min"] <= r["ratio"] <= r["ratio_max"]
+    assert set(r["split"]) == {"physics", "env_python", "inference", "update"}
+    assert abs(sum(r["split"].values()) - 1.0) < 1e-6
+    assert 0 < r["split"]["physics"] < 1
+
+
+def test_bench_train_names_a_missing_config(tmp_path):
+    out = CliRunner().invoke(app, ["bench", "train", "--config", str(tmp_path / "no.yaml")])
+    assert out.exit_code == 2 and "no config file" in out.output
