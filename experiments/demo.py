@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from experiments.evaluate import evaluate
 
-# figures shown by the demo, with the targets issue 3 sets for the WBC
+# figures shown by the demo, with the targets set for the WBC
 DEMO_COLUMNS = (
     ("falls_pct", "falls [%]", "0"),
     ("vx_rmse", "vx RMSE [m/s]", "< 0.1"),

@@ -75,7 +75,7 @@ class CentroidConfig:
     # learning.p3o's d_k is 0.2 m on average; the WBC stays under 0.10 m over the protocol
     trip_distance: float = 0.25  # [m] arm CoM to base CoM, horizontal, trip above
     release_distance: float = 0.15  # [m]
-    horizontal: bool = True  # measure in the ground plane (DESIGN.md section 6)
+    horizontal: bool = True  # measure in the ground plane (docs/design.md)
 
 
 @dataclass(frozen=True)

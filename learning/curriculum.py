@@ -1,6 +1,6 @@
 """Reward-aware curriculum for the gripper target (paper: Method, Reward-Aware Curriculum; Exp.).
 
-Reading chosen (DESIGN section 6 notes the paper's two descriptions differ): the gripper target
+Reading chosen (docs/design.md notes the paper's two descriptions differ): the gripper target
 is placed at an offset from the gripper's reset position, offset ~ N(0, diag(std^2)) per axis
 (x, y, z of the arm frame, metres). `std` starts small (`start_std`), so early targets are
 reachable almost without moving, and widens by `step` (paper: [0.5, 0.1, 0.1] m) -- clipped at

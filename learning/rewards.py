@@ -6,7 +6,7 @@ default scales are the Table I coefficients, so e.g. the orientation penalty is
 -1.2 * (g_x^2 + g_y^2). Rewards are per control step (no dt factor). A term whose scale is 0 is
 not computed, so its inputs may be left None.
 
-Readings of the paper (DESIGN section 6), chosen here:
+Readings of the paper (docs/design.md), chosen here:
 - Orientation R_x, R_y: the x and y components of the projected gravity in the body frame
   (zero when level; sin of tilt for small angles).
 - Leg motion: Table I prints -1e-7 (|qd|^2 - 2.5 |qdd|^2), which would *reward* joint

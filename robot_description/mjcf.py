@@ -1,6 +1,6 @@
 """Write the MJCF (free joint, actuators, contacts, sensors, for MuJoCo) from a `RobotSpec`.
 
-MuJoCo's URDF import welds the root and drops the base mass (DESIGN.md section 4), so the MJCF
+MuJoCo's URDF import welds the root and drops the base mass (docs/design.md), so the MJCF
 is generated from the same spec as the URDF instead, body for body.
 """
 
@@ -26,7 +26,7 @@ _CONTACT_BITS = {
 class MjcfOptions:
     """Simulation-side figures that live in the MJCF rather than in the robot's physics."""
 
-    timestep: float = 0.005  # [s]; DESIGN.md section 4: 5 ms was more forgiving than 2 ms
+    timestep: float = 0.005  # [s]; docs/design.md: 5 ms was more forgiving than 2 ms
     solver_iterations: int = 20
     ls_iterations: int = 10
     ground_friction: float = 1.0  # sliding friction coefficient of the floor

@@ -1,6 +1,6 @@
 """The robot's single source of truth: figures in, a kinematic tree out.
 
-`RobotParams` holds the physical figures (DESIGN.md section 2: the paper's wheel-legged base and an
+`RobotParams` holds the physical figures (docs/design.md: the paper's wheel-legged base and an
 AIRBOT-Play-like arm). `build_spec` turns them into a `RobotSpec`: a tree of links, joints, inertias
 and collision geometry from which `urdf.py` and `mjcf.py` write the two model files.
 
@@ -77,7 +77,7 @@ class Link:
 
 @dataclass(frozen=True)
 class RobotParams:
-    """Physical figures of the arm-equipped wheel-legged robot (DESIGN.md section 2)."""
+    """Physical figures of the arm-equipped wheel-legged robot (docs/design.md)."""
 
     # Base (chassis body)
     base_mass: float = 4.67
@@ -99,7 +99,7 @@ class RobotParams:
     wheel_izz: float = 0.00143
     leg_effort: float = 35.0
     leg_velocity: float = 20.0
-    leg_damping: float = 1.5  # DESIGN.md section 4: a 50 Hz torque loop needs it
+    leg_damping: float = 1.5  # docs/design.md: a 50 Hz torque loop needs it
     leg_armature: float = 0.01
     wheel_damping: float = 0.0
     wheel_armature: float = 0.005
@@ -130,7 +130,7 @@ class RobotParams:
     finger_stroke: float = 0.04
     finger_effort: float = 20.0
     finger_offset: float = 0.12  # along link6 from j6 [m]
-    # Nominal stance (DESIGN.md section 2) and arm ready pose
+    # Nominal stance (docs/design.md) and arm ready pose
     stance_hip: float = 0.88
     stance_knee: float = -1.54
     arm_ready: tuple[float, ...] = (0.0, -2.264, 2.195, 0.0, 1.04, 0.0)  # grasp at the test box centre
@@ -345,7 +345,7 @@ def _validate(spec: RobotSpec) -> None:
     names = [l.name for l in spec.links]
     joints = list(spec.joint_names)
     clash = set(names) & set(joints)
-    if clash:  # DESIGN.md section 4: same-named link and joint break frame lookup
+    if clash:  # docs/design.md: same-named link and joint break frame lookup
         raise ValueError(f"link and joint names must differ; both use {sorted(clash)}")
     if len(set(names)) != len(names) or len(set(joints)) != len(joints):
         raise ValueError("link and joint names must be unique")

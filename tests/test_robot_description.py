@@ -30,7 +30,7 @@ def test_groups_limits_and_names():
     link_names = {l.name for l in s.links}
     assert not link_names & set(s.joint_names)
     assert set(s.contact_frames) <= link_names
-    assert s.total_mass == pytest.approx(13.708, abs=1e-6)  # DESIGN.md: about 13.7 kg
+    assert s.total_mass == pytest.approx(13.708, abs=1e-6)  # docs/design.md: about 13.7 kg
     assert set(s.nominal) == set(s.joint_names)
 
 

@@ -37,7 +37,7 @@ def test_params_come_from_the_model(rm):
 
 def test_pendulum_is_open_loop_unstable(rm):
     A, _ = pendulum_continuous(_params(rm, rm.neutral_stance()), 9.81)
-    assert np.max(np.linalg.eigvals(A).real) > 3.0  # the pitch pole (DESIGN.md: ~8.8 rad/s)
+    assert np.max(np.linalg.eigvals(A).real) > 3.0  # the pitch pole (docs/design.md: ~8.8 rad/s)
 
 
 def test_small_solvers_match_scipy():

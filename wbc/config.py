@@ -42,7 +42,7 @@ class WbcConfig:
     yaw_lqr_r: float = 0.1
     yaw_integral_max: float = 0.3  # [rad]
     wz_accel_max: float = 3.0  # [rad/s^2] slew limit of the yaw-rate reference
-    wheel_torque_limit: float = 5.0  # [Nm] per wheel: traction at friction ~1 (DESIGN.md s4)
+    wheel_torque_limit: float = 5.0  # [Nm] per wheel: traction at friction ~1 (docs/design.md)
     # traction control (wbc.traction): a wheel slips when its rim and hub speeds part by this much
     slip_threshold: float = 0.15  # [m/s]
     traction_backoff: float = 0.7  # on slip, the bound becomes this fraction of what slipped

@@ -73,7 +73,7 @@ class MujocoLoop:
 
 
 # ---- the paper's simulation test on one world (wbc's own quick check) --------------------------
-TEST_BOX_CENTRE = np.array([0.25, 0.0, 0.15])  # [m] arm frame (DESIGN.md section 3)
+TEST_BOX_CENTRE = np.array([0.25, 0.0, 0.15])  # [m] arm frame (docs/design.md)
 TEST_BOX_SIZE = np.array([0.25, 0.2, 0.35])  # [m]
 
 

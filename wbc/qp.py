@@ -3,7 +3,7 @@
     minimise 1/2 z^T H z + g^T z   s.t.   A z = b,   l <= C z <= u
 
 The solver object is built once for fixed sizes and then only updated, warm-starting from the
-previous solution (DESIGN.md section 4: rebuilding costs ~4x, and proxsuite's default 10000
+previous solution (docs/design.md: rebuilding costs ~4x, and proxsuite's default 10000
 iterations can take minutes on a falling state, so the bound is set here and checked).
 """
 

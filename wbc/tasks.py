@@ -133,7 +133,7 @@ class RollingContact:
     """Equality: wheel contact points do not accelerate (rolling without slip, flat ground).
 
     Hard rows: forward and vertical per wheel and the *mean* lateral row. The two wheels are
-    coaxial, so their lateral rows are nearly parallel (DESIGN.md section 4: rank-deficient
+    coaxial, so their lateral rows are nearly parallel (docs/design.md: rank-deficient
     wheel tasks); their difference is left to `ContactLateralTask`, a stiff soft task.
     """
 
