@@ -29,6 +29,7 @@ from sim.layout import ACTION_NAMES, OBS_FIELDS
 from sim.protocol import ProtocolConfig, TargetGenerator
 
 from .run_folder import package_versions
+from sim.layout import CMD_GRIPPER_POS
 
 
 @dataclass(frozen=True)
@@ -76,7 +77,7 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
         targets = TargetGenerator(ProtocolConfig(), n, rng)
         nominal = world.nominal_commands()
         cmd = np.tile(nominal, (n, 1))
-        cmd[:, 2:5] = targets.sample()
+        cmd[:, CMD_GRIPPER_POS] = targets.sample()
         world.set_commands(cmd)
         world.reset()
         tracker = RewardTracker(n, world.control_dt)
@@ -93,7 +94,7 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
             if t % cmd_every == 0:
                 cmd[:, 0] = rng.uniform(*cfg.vx_range, n)
                 cmd[:, 1] = rng.uniform(*cfg.wz_range, n)
-            cmd[:, 2:5] = targets.sample() if (t > 0 and t % target_every == 0) else targets.walk(cmd[:, 2:5])
+            cmd[:, CMD_GRIPPER_POS] = targets.sample() if (t > 0 and t % target_every == 0) else targets.walk(cmd[:, CMD_GRIPPER_POS])
             world.set_commands(cmd)
             pushed = rng.random(n) < cfg.push_probability
             if pushed.any():

@@ -53,6 +53,7 @@ from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
 from .signals import from_world_signals
 from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
+from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 
 log = logging.getLogger("hybrid.teleop")
 STATIC_DIR = Path(__file__).parent / "static"
@@ -90,9 +91,9 @@ class TeleopSession:
                                            reset=ResetConfig(yaw_range=0.0)))
         self.dt = self.world.control_dt
         nominal = self.world.nominal_commands()
-        self.nominal_rotvec = nominal[5:8].copy()
+        self.nominal_rotvec = nominal[CMD_GRIPPER_ROTVEC].copy()
         lo, hi = self.cfg.limits.target_range()
-        self.nominal = TeleopCommand(target=tuple(float(x) for x in np.clip(nominal[2:5], lo, hi)))
+        self.nominal = TeleopCommand(target=tuple(float(x) for x in np.clip(nominal[CMD_GRIPPER_POS], lo, hi)))
         self.command = self.nominal
         self.script = ScriptPlayer(script) if script else None
         self.viewer = viewer_factory(self.world) if viewer_factory is not None else None

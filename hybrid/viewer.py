@@ -29,6 +29,7 @@ import numpy as np
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.loaders import load_mujoco
 from sim.observation import arm_frame_to_world
+from sim.layout import CMD_GRIPPER_POS
 
 IN_CHARGE_COLOURS = {  # rgba of the base box per controller in charge
     "policy": (0.20, 0.70, 0.35, 1.0),
@@ -239,7 +240,7 @@ class RobotViewer:
         self.show_in_charge(in_charge)
         base_p, base_R = poses["base"][:3, 3], poses["base"][:3, :3]
         yaw = float(np.arctan2(base_R[1, 0], base_R[0, 0]))
-        target = arm_frame_to_world(np.asarray(commands[2:5], float)[None], base_p[None],
+        target = arm_frame_to_world(np.asarray(commands[CMD_GRIPPER_POS], float)[None], base_p[None],
                                     np.array([yaw]), self.mount)[0]
         self._pose("target", np.eye(3), target)
         if self.cfg.follow:

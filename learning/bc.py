@@ -47,6 +47,7 @@ from sim.randomization import DomainRandomizer, RandomizationConfig
 from .config import from_dict
 from .env import ActionScaling
 from .networks import ActorCritic
+from sim.layout import CMD_GRIPPER_POS
 
 LOSSES = ("mse", "nll")
 EXPERT_VIEWS = ("true", "perceived")
@@ -392,7 +393,7 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         commands[ids, 1] = rng.uniform(*config.wz_range, n)
         still = rng.random(n) < config.zero_command_fraction
         commands[ids[still], :2] = 0.0
-        commands[ids, 2:5] = targets.sample(n)
+        commands[ids, CMD_GRIPPER_POS] = targets.sample(n)
         world.set_commands(commands[ids], ids)
         world.reset(ids)
         randomizer.reset(ids)
@@ -408,8 +409,8 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     for _ in tqdm(range(config.steps), desc=f"rollout beta={beta:.2f}", unit="step",
                   disable=not progress):
         retarget = (ep_step > 0) & (ep_step % retarget_every == 0)
-        walk = targets.walk(commands[:, 2:5])
-        commands[:, 2:5] = np.where(retarget[:, None], targets.sample(B), walk)
+        walk = targets.walk(commands[:, CMD_GRIPPER_POS])
+        commands[:, CMD_GRIPPER_POS] = np.where(retarget[:, None], targets.sample(B), walk)
         world.set_commands(commands)
         randomizer.before_step(ep_step)
         obs, state = world.observe(), world.state()

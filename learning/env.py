@@ -51,6 +51,7 @@ from .config import from_dict
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
 from .task_rewards import RewardTracker
+from sim.layout import CMD_GRIPPER_POS
 
 
 @dataclass(frozen=True)
@@ -205,7 +206,7 @@ class LocoManipEnv(VectorEnv):
         cmd[:, 0] = self._rng.uniform(*self.cfg.vx_range, n)
         cmd[:, 1] = self._rng.uniform(*self.cfg.wz_range, n)
         grip = self.world.signals().gripper_pos_arm[ids]
-        cmd[:, 2:5] = np.clip(grip + self.curriculum.sample(self._rng, n), self._box_lo, self._box_hi)
+        cmd[:, CMD_GRIPPER_POS] = np.clip(grip + self.curriculum.sample(self._rng, n), self._box_lo, self._box_hi)
         self.world.set_commands(cmd, ids)
         self.task.reset(self.world, ids)
         self.episode_step[ids] = 0

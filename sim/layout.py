@@ -67,5 +67,9 @@ TORQUE_SLICE = slice(0, len(TORQUE_JOINTS))
 ARM_SLICE = slice(len(TORQUE_JOINTS), ACTION_DIM)
 assert ACTION_DIM == 12
 
-# Command vector layout held by the world (observed at cmd_*): vx, wz, gripper pos (3), rotvec (3).
+# Command vector layout held by the world (observed at cmd_*): vx [m/s], wz [rad/s], gripper
+# target position (arm frame) [m], gripper target rotation vector (yaw frame) [rad].
+CMD_VX, CMD_WZ = 0, 1
+CMD_GRIPPER_POS = slice(2, 5)
+CMD_GRIPPER_ROTVEC = slice(5, 8)
 CMD_DIM = 8

@@ -19,6 +19,7 @@ from tqdm import tqdm
 from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
 from .world import BatchedWorld, WorldState
+from .layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
         if t > 0:
             p_target = np.where(retarget[:, None], targets.sample(), targets.walk(p_target))
         commands = commands.copy()
-        commands[:, 2:5] = p_target
+        commands[:, CMD_GRIPPER_POS] = p_target
         world.set_commands(commands)
         disturbance.before_step(t, world, push_rng)
         obs, state = world.observe(), world.state()
@@ -144,4 +145,4 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
 
 
 def _nominal_rotvec(world: BatchedWorld) -> np.ndarray:
-    return world.nominal_commands()[5:8]
+    return world.nominal_commands()[CMD_GRIPPER_ROTVEC]

@@ -8,6 +8,7 @@ import numpy as np
 
 from .config import WbcConfig
 from .controller import WholeBodyController
+from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 
 
 class BatchedWbc:
@@ -30,7 +31,8 @@ class BatchedWbc:
         out = np.empty((len(self.controllers), 12))
         for i, ctl in enumerate(self.controllers):
             c = commands[i]
-            out[i] = ctl.compute(state.q[i], state.v[i], c[0], c[1], c[2:5], c[5:8])
+            out[i] = ctl.compute(state.q[i], state.v[i], c[CMD_VX], c[CMD_WZ], c[CMD_GRIPPER_POS],
+                                 c[CMD_GRIPPER_ROTVEC])
         return out
 
     def modes(self) -> list[str]:
