@@ -25,11 +25,10 @@ from learning.task_rewards import RewardTracker
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, OBS_FIELDS
+from sim.layout import ACTION_NAMES, CMD_GRIPPER_POS, OBS_FIELDS
 from sim.protocol import ProtocolConfig, TargetGenerator
 
 from .run_folder import package_versions
-from sim.layout import CMD_GRIPPER_POS
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ import numpy as np
 
 from sim.config import ResetConfig, SimConfig
 from sim.falls import FallCriteria
+from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 from sim.mujoco_world import MujocoWorld
 
 from .commands import MODES, CommandLimits, MessageError, TeleopCommand, parse_message
@@ -53,7 +54,6 @@ from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
 from .signals import from_world_signals
 from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
-from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 
 log = logging.getLogger("hybrid.teleop")
 STATIC_DIR = Path(__file__).parent / "static"

@@ -28,8 +28,8 @@ import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.loaders import load_mujoco
-from sim.observation import arm_frame_to_world
 from sim.layout import CMD_GRIPPER_POS
+from sim.observation import arm_frame_to_world
 
 IN_CHARGE_COLOURS = {  # rgba of the base box per controller in charge
     "policy": (0.20, 0.70, 0.35, 1.0),

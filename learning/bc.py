@@ -40,17 +40,15 @@ import torch
 from tqdm import tqdm
 
 from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, TORQUE_SLICE
+from sim.layout import ACTION_NAMES, ARM_SLICE, CMD_GRIPPER_POS, OBS_DIM, TORQUE_SLICE
 from sim.protocol import ProtocolConfig, TargetGenerator
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import from_dict
 from .env import ActionScaling
 from .networks import ActorCritic
-from sim.layout import CMD_GRIPPER_POS
 
 LOSSES = ("mse", "nll")
-EXPERT_VIEWS = ("true", "perceived")
 WEIGHTINGS = ("uniform", "inverse_variance")
 
 
@@ -108,10 +106,9 @@ class RolloutConfig:
     randomization: per-episode physics, pushes, sensor noise and latency (sim.randomization; a
     preset name in config files). The learner acts on, and the data stores, the observation as
     perceived (noise, latency).
-    expert_view: what the expert labels from: "true" (the world's true state, a privileged
-    teacher whose label the learner can only estimate from what it sees) or "perceived" (the
-    same noisy, delayed view as the learner: labels a memoryless learner can reproduce, from an
-    expert that stays up under that view).
+    The expert labels from the world's true state, a privileged teacher (labels from the
+    learner's own noisy, delayed view were measured worse: the WBC itself falls with a 40 ms
+    latency).
     """
 
     n_envs: int = 32
@@ -122,13 +119,7 @@ class RolloutConfig:
     zero_command_fraction: float = 0.1
     action_noise: float | tuple[float, ...] = 0.0
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
-    expert_view: str = "true"
     seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.expert_view not in EXPERT_VIEWS:
-            raise ValueError(f"RolloutConfig.expert_view must be one of {EXPERT_VIEWS}, got "
-                             f"{self.expert_view!r}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> RolloutConfig:
@@ -413,11 +404,9 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         commands[:, CMD_GRIPPER_POS] = np.where(retarget[:, None], targets.sample(B), walk)
         world.set_commands(commands)
         randomizer.before_step(ep_step)
-        obs, state = world.observe(), world.state()
-        seen, seen_state = randomizer.perceive(obs, state)
-        if config.expert_view == "perceived":
-            obs, state = seen, seen_state
-        label = expert.act(obs, state, commands.copy())
+        obs = world.observe()
+        seen = randomizer.perceive(obs)[0]
+        label = expert.act(obs, world.state(), commands.copy())
         action = label
         if policy is not None and beta < 1.0:
             use_policy = rng.random(B) >= beta

@@ -43,7 +43,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, TORQUE_JOINTS, TORQUE_SLICE
+from sim.layout import ACTION_DIM, ARM_SLICE, CMD_GRIPPER_POS, OBS_DIM, TORQUE_JOINTS, TORQUE_SLICE
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
@@ -51,7 +51,6 @@ from .config import from_dict
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
 from .task_rewards import RewardTracker
-from sim.layout import CMD_GRIPPER_POS
 
 
 @dataclass(frozen=True)

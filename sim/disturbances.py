@@ -13,11 +13,10 @@ the same push and perception code.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from dataclasses import fields as dataclass_fields
 
 import numpy as np
 
-from .perception import LatencyBuffer, noisy_view
+from .perception import LatencyBuffer, delayed, noisy_view
 from .world import BatchedWorld, WorldState
 
 
@@ -80,13 +79,6 @@ class Perception:
             self._latency = LatencyBuffer(len(obs), d.latency_steps)
             self._latency.set_delay(d.latency_steps)
         return delayed(self._latency, obs, state)
-
-
-def delayed(buffer: LatencyBuffer, obs: np.ndarray, state: WorldState
-            ) -> tuple[np.ndarray, WorldState]:
-    """(obs, state) through a latency buffer, every field of the state delayed alike."""
-    obs, *fields = buffer(obs, *(getattr(state, f.name) for f in dataclass_fields(WorldState)))
-    return obs, WorldState(*fields)
 
 
 NOMINAL = Disturbance()

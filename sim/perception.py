@@ -13,7 +13,7 @@ and a trained-on draw mean the same thing.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -49,6 +49,13 @@ def noisy_view(obs: np.ndarray, state: WorldState, world: BatchedWorld, rng: np.
     obs[:, s["arm_q"]] = qpos[:, index.arm_q]
     obs[:, s["arm_qd"]] = qvel[:, index.arm_v]
     return obs, noisy_state
+
+
+def delayed(buffer: LatencyBuffer, obs: np.ndarray, state: WorldState
+            ) -> tuple[np.ndarray, WorldState]:
+    """(obs, state) through a latency buffer, every field of the state delayed alike."""
+    obs, *rest = buffer(obs, *(getattr(state, f.name) for f in fields(WorldState)))
+    return obs, WorldState(*rest)
 
 
 class LatencyBuffer:

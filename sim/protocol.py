@@ -18,8 +18,8 @@ from tqdm import tqdm
 
 from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
-from .world import BatchedWorld, WorldState
 from .layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
+from .world import BatchedWorld, WorldState
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .disturbances import delayed, push_base
+from .disturbances import push_base
 from .layout import TORQUE_JOINTS
-from .perception import LatencyBuffer, noisy_view
+from .perception import LatencyBuffer, delayed, noisy_view
 from .world import BatchedWorld, WorldState
 
 Range = tuple[float, float]
@@ -150,7 +150,6 @@ class DomainRandomizer:
         self.draws = EpisodeDraws.nominal(n)
         self._next_push = np.full(n, np.inf)  # episode step of each world's next push
         self._latency = LatencyBuffer(n, config.latency_steps[1])
-        self._nominal: np.ndarray | None = None  # during reset: which drawn worlds stay nominal
         self.pushes_applied = 0
 
     @property
@@ -159,10 +158,7 @@ class DomainRandomizer:
 
     def _uniform(self, name: str, shape) -> np.ndarray:
         lo, hi = self.cfg.range_at(name, self.level)
-        out = self.rng.uniform(lo, hi, shape)
-        if self._nominal is not None:  # the worlds drawn nominal for this episode
-            out[self._nominal] = NOMINAL_VALUES[name]
-        return out
+        return self.rng.uniform(lo, hi, shape)
 
     def reset(self, env_ids: np.ndarray) -> None:
         """Fresh draws for the given worlds, applied to their physics."""
@@ -170,18 +166,17 @@ class DomainRandomizer:
         if not self.enabled or not len(ids):
             return
         n, d, w = len(ids), self.draws, self.world
-        self._nominal = (self.rng.random(n) < self.cfg.nominal_fraction
-                         if self.cfg.nominal_fraction > 0 else None)
-        d.friction[ids] = self._uniform("friction", n)
-        d.payload_kg[ids] = self._uniform("payload_kg", n)
-        d.mass_scale[ids] = self._uniform("mass_scale", n)
-        d.motor_strength[ids] = self._uniform("motor_strength", (n, len(TORQUE_JOINTS)))
-        d.velocity_noise[ids] = self._uniform("velocity_noise", n)
-        d.joint_noise[ids] = self._uniform("joint_noise", n)
+        calm = (self.rng.random(n) < self.cfg.nominal_fraction if self.cfg.nominal_fraction > 0
+                else np.zeros(n, dtype=bool))  # worlds that stay nominal this episode
+        # drawn in this order (the seeded runs depend on it)
+        for name in ("friction", "payload_kg", "mass_scale", "motor_strength", "velocity_noise",
+                     "joint_noise"):
+            shape = (n, len(TORQUE_JOINTS)) if name == "motor_strength" else n
+            draw = self._uniform(name, shape)
+            mask = calm[:, None] if draw.ndim == 2 else calm
+            getattr(d, name)[ids] = np.where(mask, NOMINAL_VALUES[name], draw)
         lo, hi = self.cfg.range_at("latency_steps", self.level)
-        d.latency_steps[ids] = self.rng.integers(round(lo), round(hi) + 1, n)
-        if self._nominal is not None:
-            d.latency_steps[ids[self._nominal]] = 0
+        d.latency_steps[ids] = np.where(calm, 0, self.rng.integers(round(lo), round(hi) + 1, n))
         w.set_friction(d.friction[ids], ids)
         w.set_payload(d.payload_kg[ids], ids)
         w.set_mass_scale(d.mass_scale[ids], ids)
@@ -189,10 +184,7 @@ class DomainRandomizer:
         self._latency.set_delay(d.latency_steps[ids], ids)
         self._latency.reset(ids)
         gap = self._push_gap(n) if self.cfg.pushes else np.full(n, np.inf)
-        if self._nominal is not None:
-            gap[self._nominal] = np.inf
-        self._next_push[ids] = gap
-        self._nominal = None
+        self._next_push[ids] = np.where(calm, np.inf, gap)
 
     def _push_gap(self, n: int) -> np.ndarray:
         """Control steps to the next push (at least one)."""

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-
 from typing import TYPE_CHECKING
 
 import numpy as np

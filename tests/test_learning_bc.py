@@ -163,14 +163,12 @@ def test_randomised_rollouts_store_what_the_learner_sees():
     from sim.randomization import RandomizationConfig
 
     noisy = RandomizationConfig(velocity_noise=(0.05, 0.05), latency_steps=(1, 1))
-    for view in ("true", "perceived"):
-        expert = RecordingExpert()
-        roll = RolloutConfig(n_envs=2, steps=6, episode_steps=10, randomization=noisy,
-                             expert_view=view)
-        with make_world(SimConfig(n_envs=2, n_threads=1, seed=0)) as world:
-            data, _ = collect(world, expert, roll)
-        labelled_obs = np.concatenate([c[0] for c in expert.calls])
-        np.testing.assert_allclose(data.actions, np.concatenate([c[1] for c in expert.calls]),
-                                   rtol=1e-5, atol=1e-5)
-        same = np.allclose(data.obs, labelled_obs, atol=1e-6)
-        assert same == (view == "perceived")  # a "true" expert labels from the clean state
+    expert = RecordingExpert()
+    roll = RolloutConfig(n_envs=2, steps=6, episode_steps=10, randomization=noisy)
+    with make_world(SimConfig(n_envs=2, n_threads=1, seed=0)) as world:
+        data, _ = collect(world, expert, roll)
+    labelled_obs = np.concatenate([c[0] for c in expert.calls])
+    np.testing.assert_allclose(data.actions, np.concatenate([c[1] for c in expert.calls]),
+                               rtol=1e-5, atol=1e-5)
+    # the expert labels from the clean state; the data holds the noisy, delayed observation
+    assert np.abs(data.obs - labelled_obs).max() > 1e-3

@@ -6,9 +6,10 @@ from dataclasses import asdict
 
 import numpy as np
 
+from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
+
 from .config import WbcConfig
 from .controller import WholeBodyController
-from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 
 
 class BatchedWbc:
