@@ -2,7 +2,8 @@
 
 Units. Datasets (`learning.dataset`) store *physical* actions (6 wheel-leg torques [Nm], 6 arm
 joint position targets [rad]); the actor outputs *normalised* actions, physical =
-`ActionScaling.to_physical(normalised)` (10 Nm per unit, ready pose + 1 rad per unit). Cloning
+`ActionScaling.to_physical(normalised, obs)` (10 Nm per unit; the arm 1 rad per unit from the
+observed arm angles, learning.action_scaling). Cloning
 regresses the actor's mean on the normalised expert action; held-out errors are reported back in
 physical units (Nm for the torques, rad for the arm targets).
 
@@ -45,7 +46,7 @@ from sim.protocol import ProtocolConfig, TargetGenerator
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import from_dict
-from .env import ActionScaling
+from .action_scaling import ActionScaling
 from .networks import ActorCritic
 
 LOSSES = ("mse", "nll")
@@ -216,8 +217,11 @@ class BehaviourCloning:
         self.history: list[dict[str, float]] = []
 
     # ---- data -----------------------------------------------------------------------------
-    def normalised_actions(self, physical: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(self.scaling.to_normalised(np.asarray(physical, np.float64)),
+    def normalised_actions(self, physical: np.ndarray, obs: np.ndarray) -> torch.Tensor:
+        """Expert actions [N, 12] in the actor's units, relative to the observations [N, 46]
+        they were labelled on where the scaling's arm reference is the measured arm."""
+        return torch.as_tensor(self.scaling.to_normalised(np.asarray(physical, np.float64),
+                                                          np.asarray(obs, np.float64)),
                                dtype=torch.float32)
 
     def fit_normalizer(self, obs: np.ndarray, actions: np.ndarray) -> None:
@@ -228,7 +232,7 @@ class BehaviourCloning:
         norm.count.zero_()
         norm.update(torch.as_tensor(obs, dtype=torch.float32))
         if self.cfg.weighting == "inverse_variance":
-            var = self.normalised_actions(actions).var(0)
+            var = self.normalised_actions(actions, obs).var(0)
             self.weights = 1.0 / torch.clamp(var, min=1e-4)
             self.weights = self.weights / self.weights.mean()
         else:
@@ -252,7 +256,7 @@ class BehaviourCloning:
               progress: bool = False, desc: str = "bc") -> list[dict[str, float]]:
         """`epochs` passes of minibatch SGD on `train`; held-out metrics after each epoch."""
         obs = torch.as_tensor(train.obs, dtype=torch.float32)
-        tgt = self.normalised_actions(train.actions)
+        tgt = self.normalised_actions(train.actions, train.obs)
         n, bs = len(obs), min(self.cfg.batch_size, len(obs))
         if n == 0:
             raise ValueError("no training transitions")
@@ -294,9 +298,9 @@ class BehaviourCloning:
         """Loss (normalised units) and action RMSE in physical units on `data`."""
         self.model.eval()
         obs = torch.as_tensor(data.obs, dtype=torch.float32)
-        tgt = self.normalised_actions(data.actions)
+        tgt = self.normalised_actions(data.actions, data.obs)
         loss = self.loss(obs, tgt).item()
-        pred = self.scaling.to_physical(self.model.act_inference(obs).double().numpy())
+        pred = self.scaling.to_physical(self.model.act_inference(obs).double().numpy(), data.obs)
         err = pred - data.actions
         rmse = np.sqrt(np.mean(err ** 2, axis=0))
         out = {f"{prefix}_loss": loss,
@@ -325,7 +329,7 @@ def policy_action_fn(model: ActorCritic, scaling: ActionScaling
     @torch.no_grad()
     def act(obs: np.ndarray) -> np.ndarray:
         mean = model.act_inference(torch.as_tensor(obs, dtype=torch.float32))
-        return scaling.to_physical(mean.double().numpy())
+        return scaling.to_physical(mean.double().numpy(), obs)
 
     return act
 

@@ -15,8 +15,9 @@ policy sees its observation through the episode's sensor noise and latency. Rewa
 falls are computed on the true state. `randomization_curriculum` can raise the randomisation
 level as the policy copes (the trainer feeds it).
 
-The policy acts in normalised units: `ActionScaling` maps its output to the 12-d physical action
-(torques [Nm], arm targets [rad]); datasets store physical actions. The action space is the box
+The policy acts in normalised units: `ActionScaling` (learning.action_scaling) maps its output to
+the 12-d physical action (torques [Nm], arm targets [rad], by default relative to the arm angles
+of the observation the policy acted on); datasets store physical actions. The action space is the box
 where an action still has an effect, `ActionScaling.bounds()`: torques up to the motor limit
 (35 Nm / torque_scale = 3.5 units by default; the env clips beyond it) and arm targets over the
 joint ranges (MuJoCo clamps position targets to them). Actions outside the box are accepted and
@@ -47,46 +48,11 @@ from sim.layout import ACTION_DIM, ARM_SLICE, CMD_GRIPPER_POS, OBS_DIM, TORQUE_J
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
+from .action_scaling import ActionScaling
 from .config import from_dict
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
 from .task_rewards import RewardTracker
-
-
-@dataclass(frozen=True)
-class ActionScaling:
-    """physical = offset + scale * normalised, per action entry (sim.layout order)."""
-
-    torque_scale: float = 10.0  # [Nm] per unit
-    arm_scale: float = 1.0  # [rad] per unit, around the ready pose
-
-    def offset(self) -> np.ndarray:
-        off = np.zeros(ACTION_DIM)
-        off[ARM_SLICE] = [DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints]
-        return off
-
-    def scale(self) -> np.ndarray:
-        sc = np.empty(ACTION_DIM)
-        sc[TORQUE_SLICE], sc[ARM_SLICE] = self.torque_scale, self.arm_scale
-        return sc
-
-    def to_physical(self, normalised: np.ndarray) -> np.ndarray:
-        return self.offset() + self.scale() * normalised
-
-    def to_normalised(self, physical: np.ndarray) -> np.ndarray:
-        return (physical - self.offset()) / self.scale()
-
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) normalised actions that reach the motor limits [Nm] and the arm joint
-        ranges [rad]; beyond them the physical action is clipped (torques by the env, arm
-        targets by MuJoCo's control range)."""
-        effort = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
-        arm_lo, arm_hi = (np.array(x) for x in DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints))
-        lo, hi = np.empty(ACTION_DIM), np.empty(ACTION_DIM)
-        lo[TORQUE_SLICE], hi[TORQUE_SLICE] = -effort, effort
-        lo[ARM_SLICE], hi[ARM_SLICE] = arm_lo, arm_hi
-        lo, hi = self.to_normalised(lo), self.to_normalised(hi)
-        return np.minimum(lo, hi), np.maximum(lo, hi)  # a negative scale swaps them
 
 
 @dataclass(frozen=True)
@@ -138,6 +104,8 @@ class LocoManipEnv(VectorEnv):
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         self.randomizer = DomainRandomizer(self.world, cfg.randomization, self._rng)
         self.episode_step = np.zeros(self.num_envs, dtype=int)
+        # the observation the policy acts on next (arm targets may be relative to its arm angles)
+        self._seen = self.world.observe().astype(np.float32)
 
     # ---- Gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -152,7 +120,7 @@ class LocoManipEnv(VectorEnv):
 
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.float64)
-        physical = self._scale.to_physical(actions)
+        physical = self._scale.to_physical(actions, self._seen)
         physical[:, TORQUE_SLICE] = np.clip(physical[:, TORQUE_SLICE], -self._torque_limit,
                                             self._torque_limit)
         self.randomizer.before_step(self.episode_step)
@@ -187,13 +155,16 @@ class LocoManipEnv(VectorEnv):
         """A snapshot of the episodes in flight (world, counters, reward memory, randomisation);
         with the generators' states (checkpointed apart) the env continues exactly from it."""
         return {"world": self.world.state_dict(), "episode_step": self.episode_step.copy(),
-                "task": self.task.state_dict(), "randomizer": self.randomizer.state_dict()}
+                "task": self.task.state_dict(), "randomizer": self.randomizer.state_dict(),
+                "seen_obs": self._seen.copy()}
 
     def load_state_dict(self, state: dict) -> None:
         self.world.load_state_dict(state["world"])
         self.episode_step[:] = state["episode_step"]
         self.task.load_state_dict(state["task"])
         self.randomizer.load_state_dict(state["randomizer"])
+        if "seen_obs" in state:
+            self._seen = np.array(state["seen_obs"], dtype=np.float32)
 
     # ---- internals -------------------------------------------------------------------------
     def _reset_envs(self, ids: np.ndarray) -> None:
@@ -214,7 +185,8 @@ class LocoManipEnv(VectorEnv):
     def _observe(self) -> np.ndarray:
         """What the policy sees: the world's observation through the episode's sensor noise and
         latency (sim.randomization)."""
-        return self.randomizer.perceive(self.world.observe())[0].astype(np.float32)
+        self._seen = self.randomizer.perceive(self.world.observe())[0].astype(np.float32)
+        return self._seen
 
 
 ENV_ID = "WheelLeggedLocoManip-v0"

@@ -10,9 +10,11 @@ strings (JSON where structured):
 - `observation_layout`: one entry per field of `sim.layout.OBS_FIELDS` (name, start, stop, unit,
   doc), slices over the input's last axis;
 - `action_names`: the 12 action entries in order (6 wheel-leg torques, then 6 arm targets);
-- `action_scaling`: `learning.env.ActionScaling` as a dict, and its expansion `action_offset` /
-  `action_scale` (12 numbers each): physical = offset + scale * action, torques [Nm] and arm
-  joint targets [rad]; `action_units` says the output is "normalised".
+- `action_scaling`: `learning.action_scaling.ActionScaling` as a dict, and its expansion
+  `action_offset`, `action_scale` (12 numbers each) and `action_offset_obs_index` (12 integers):
+  physical[j] = offset[j] + scale[j] * action[j] + (obs[index[j]] if index[j] >= 0), torques
+  [Nm] and arm joint targets [rad] (by default relative to the observed arm angles);
+  `action_units` says the output is "normalised".
 
 The onnx and onnxruntime packages are the optional extra `onnx` (`pip install -c constraints.txt
 '.[onnx]'`); nothing else in the toolkit imports them.
@@ -27,6 +29,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -34,7 +37,7 @@ from robot_description import DEFAULT_SPEC
 from sim.layout import ACTION_DIM, ACTION_NAMES, OBS_DIM, OBS_FIELDS, OBS_SLICES
 
 from .config import to_dict
-from .env import ActionScaling
+from .action_scaling import ActionScaling
 
 OPSET = 17  # old enough for every onnxruntime of the last years, new enough for the MLP ops
 INPUT_NAME, OUTPUT_NAME = "obs", "action"
@@ -67,8 +70,9 @@ def policy_metadata(scaling: ActionScaling, spec_hash: str | None = None) -> dic
         "observation_layout": json.dumps(observation_layout()),
         "action_names": json.dumps(list(ACTION_NAMES)),
         "action_scaling": json.dumps(to_dict(scaling)),
-        "action_offset": json.dumps(scaling.offset().tolist()),
+        "action_offset": json.dumps(scaling.offset(np.zeros(OBS_DIM)).tolist()),
         "action_scale": json.dumps(scaling.scale().tolist()),
+        "action_offset_obs_index": json.dumps(scaling.offset_obs_index()),
         "action_units": "normalised",
     }
 
@@ -112,7 +116,7 @@ def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     props = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     out: dict[str, Any] = dict(props)
     for key in ("observation_layout", "action_names", "action_scaling", "action_offset",
-                "action_scale"):
+                "action_scale", "action_offset_obs_index"):
         if key in props:
             out[key] = json.loads(props[key])
     for key in ("obs_dim", "action_dim"):

@@ -26,8 +26,7 @@ from robot_description import DEFAULT_SPEC
 from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 
 from .checkpoint import CheckpointMismatchError, DeployedPolicy, read_checkpoint
-from .config import from_dict
-from .env import ActionScaling
+from .action_scaling import ActionScaling
 from .networks import ActorCritic, NetworkConfig
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -86,7 +85,7 @@ class PolicyController:
         self.torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         lo, hi = DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints)
         self.arm_lo, self.arm_hi = np.array(lo), np.array(hi)
-        self.ready = self.scaling.offset()[ARM_SLICE]
+        self.ready = np.array([DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints])
         self.counters = {"nonfinite_actions": 0, "torque_clipped": 0, "steps": 0}
 
     @classmethod
@@ -112,10 +111,10 @@ class PolicyController:
                         if meta.get(k) != v]
             if problems:
                 raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
-            scaling = from_dict(ActionScaling, meta.get("action_scaling"))
+            scaling = ActionScaling.from_saved(meta.get("action_scaling"))
             return cls(module, scaling, str(path))
         model, configs = model_from_checkpoint(path, spec_hash)
-        scaling = from_dict(ActionScaling, configs.get("action"))
+        scaling = ActionScaling.from_saved(configs.get("action"))
         return cls(DeployedPolicy(model), scaling, str(path))
 
     # ---- Controller protocol -------------------------------------------------------------------
@@ -132,7 +131,7 @@ class PolicyController:
         obs_ok = np.isfinite(obs).all(1)
         x = torch.from_numpy(np.where(obs_ok[:, None], obs, 0.0).astype(np.float32))
         out = self.policy(x).double().numpy()
-        action = self.scaling.to_physical(out)
+        action = self.scaling.to_physical(out, np.where(obs_ok[:, None], obs, 0.0))
         ok = obs_ok & np.isfinite(action).all(1)
         if not ok.all():
             bad = ~ok

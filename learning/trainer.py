@@ -49,6 +49,7 @@ import torch
 from robot_description import DEFAULT_SPEC
 from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 
+from .action_scaling import ActionScaling
 from .checkpoint import CheckpointMismatchError, export_policy, load_checkpoint, read_checkpoint, save_checkpoint
 from .config import ConfigError, from_dict, to_dict
 from .curriculum import LevelCurriculum
@@ -240,14 +241,20 @@ class GuardedEnv:
 
 # ---- initialising from a cloned actor ------------------------------------------------------------
 def init_actor_from(model: ActorCritic, path: str | Path,
-                    init_std: float | tuple[float, ...] | None = None) -> dict[str, Any]:
+                    init_std: float | tuple[float, ...] | None = None,
+                    scaling: ActionScaling | None = None) -> dict[str, Any]:
     """Copy the actor (mean network and std) and the observation normaliser from a checkpoint.
 
-    Checks the robot spec and dims; a different actor architecture is a clear error. Returns the
-    checkpoint's configs.
+    Checks the robot spec and dims, and (given `scaling`) that the actor's outputs meant the same
+    physical actions; a different actor architecture is a clear error. Returns the checkpoint's
+    configs.
     """
     blob = read_checkpoint(path)
     problems = []
+    theirs = ActionScaling.from_saved((blob.get("configs") or {}).get("action"))
+    if scaling is not None and theirs != scaling:
+        problems.append(f"action scaling {theirs} (checkpoint) != {scaling} (this run's "
+                        "env.action): set env.action to the checkpoint's")
     if blob["spec_hash"] != DEFAULT_SPEC.hash():
         problems.append(f"robot spec hash {blob['spec_hash']} (checkpoint) != "
                         f"{DEFAULT_SPEC.hash()} (now)")
@@ -344,7 +351,8 @@ class Trainer:
             self.echo(f"resumed {self.run_dir} at iteration {self.alg.iteration} from {path.name}")
         else:
             if cfg.run.init_from:
-                init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std)
+                init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std,
+                                cfg.env.action)
                 # the optimiser's lr state is fresh; Adam moments start at zero either way
             (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
         if self.randomization_curriculum is not None:

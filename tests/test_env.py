@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from robot_description import DEFAULT_SPEC
 from learning.env import ActionScaling, EnvConfig, LocoManipEnv
 from sim.randomization import RandomizationConfig
 from learning.rewards import COST_NAMES
@@ -106,10 +107,50 @@ def test_randomisation_preset_from_a_config_file_value():
 
 
 def test_action_scaling_round_trip():
-    s = ActionScaling()
+    s = ActionScaling(arm_reference="ready")
     x = np.random.default_rng(0).normal(size=(3, 12))
     np.testing.assert_allclose(s.to_normalised(s.to_physical(x)), x)
     assert np.allclose(s.to_physical(np.zeros(12))[6:], [0.0, -2.264, 2.195, 0.0, 1.04, 0.0])
+
+
+def test_relative_arm_targets_start_from_the_observed_arm_angles():
+    from sim.layout import OBS_SLICES
+
+    s = ActionScaling(arm_scale=0.5)
+    rng = np.random.default_rng(0)
+    obs, x = rng.normal(size=(4, 46)), rng.normal(size=(4, 12))
+    phys = s.to_physical(x, obs)
+    np.testing.assert_allclose(phys[:, 6:], obs[:, OBS_SLICES["arm_q"]] + 0.5 * x[:, 6:])
+    np.testing.assert_allclose(phys[:, :6], 10.0 * x[:, :6])  # torques ignore the observation
+    np.testing.assert_allclose(s.to_normalised(phys, obs), x)
+    with pytest.raises(ValueError, match="relative to the measured arm angles"):
+        s.to_physical(x)
+    with pytest.raises(ValueError, match="arm_reference must be one of"):
+        ActionScaling(arm_reference="home")
+
+
+def test_saved_scalings_without_a_reference_mean_the_ready_pose():
+    assert ActionScaling.from_saved({"torque_scale": 10.0, "arm_scale": 1.0}).arm_reference == "ready"
+    assert ActionScaling.from_saved({"arm_reference": "measured"}) == ActionScaling()
+
+
+def test_env_applies_relative_arm_targets_to_the_observation_it_returned():
+    from sim.layout import OBS_SLICES
+
+    e = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1))
+    try:
+        obs, _ = e.reset(seed=0)
+        e.world.start_control_log()
+        action = np.zeros((2, 12), np.float32)
+        action[1, 6] = 0.1  # one world turns its first arm joint 0.1 rad from where it is
+        e.step(action)
+        _, ctrl = e.world.stop_control_log()
+        arm = [e.world.model.actuator(f"{n}_pd").id for n in DEFAULT_SPEC.arm_joints]
+        want = obs[:, OBS_SLICES["arm_q"]].astype(np.float64)
+        want[1, 0] += 0.1
+        np.testing.assert_allclose(ctrl[:, 0, arm], want, atol=1e-6)
+    finally:
+        e.close()
 
 
 def test_unknown_config_key_is_rejected():

@@ -63,10 +63,16 @@ def test_action_space_is_the_box_of_effective_actions():
         np.testing.assert_allclose(space.high[:6], effort / scaling.torque_scale, rtol=1e-6)
         np.testing.assert_allclose(space.low[:6], -effort / scaling.torque_scale, rtol=1e-6)
         lo, hi = DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints)
-        np.testing.assert_allclose(scaling.to_physical(space.low.astype(float))[6:], lo, atol=1e-6)
-        np.testing.assert_allclose(scaling.to_physical(space.high.astype(float))[6:], hi, atol=1e-6)
+        # relative targets: from either end of a joint range the box reaches the other end
+        lo, hi = np.array(lo), np.array(hi)
+        np.testing.assert_allclose(space.high[6:] * scaling.arm_scale, hi - lo, atol=1e-6)
+        np.testing.assert_allclose(space.low[6:] * scaling.arm_scale, lo - hi, atol=1e-6)
+        ready = ActionScaling(arm_reference="ready")
+        r_lo, r_hi = ready.bounds()
+        np.testing.assert_allclose(ready.to_physical(r_lo.astype(float))[6:], lo, atol=1e-6)
+        np.testing.assert_allclose(ready.to_physical(r_hi.astype(float))[6:], hi, atol=1e-6)
         assert e.action_space.shape == (2, 12) and e.action_space.contains(e.action_space.sample())
-        # the zero action (ready pose, no torque) lies inside
+        # the zero action (hold the arm, no torque) lies inside
         assert space.contains(np.zeros(12, np.float32))
     finally:
         e.close()

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from experiments.cli import app
 from learning.checkpoint import DeployedPolicy, save_checkpoint
 from learning.config import to_dict
-from learning.env import ActionScaling
+from learning.action_scaling import ActionScaling
 from learning.networks import ActorCritic, NetworkConfig
 from learning.policy import PolicyController
 from robot_description import DEFAULT_SPEC
@@ -57,17 +57,20 @@ def test_onnx_matches_the_torch_actor_and_carries_its_metadata(trained, tmp_path
     assert meta["spec_hash"] == DEFAULT_SPEC.hash()
     assert meta["obs_dim"] == 46 and meta["action_dim"] == 12
     assert meta["action_scaling"] == to_dict(scaling)
-    np.testing.assert_allclose(meta["action_offset"], scaling.offset())
     np.testing.assert_allclose(meta["action_scale"], scaling.scale())
+    index = np.asarray(meta["action_offset_obs_index"])
+    assert (index[:6] == -1).all() and (index[6:] >= 0).all()  # arm targets from the arm angles
     assert meta["action_names"] == list(ACTION_NAMES) and meta["action_units"] == "normalised"
     layout = meta["observation_layout"]
     assert [f["name"] for f in layout] == [f.name for f in OBS_FIELDS]
     assert layout[0]["start"] == 0 and layout[-1]["stop"] == OBS_DIM
     assert all(a["stop"] == b["start"] for a, b in zip(layout, layout[1:]))
     # the metadata alone turns the graph's output into the controller's physical action
-    physical = np.asarray(meta["action_offset"]) + np.asarray(meta["action_scale"]) * got[:2]
+    from_obs = np.where(index >= 0, obs[:2][:, np.maximum(index, 0)], 0.0)
+    physical = (np.asarray(meta["action_offset"]) + np.asarray(meta["action_scale"]) * got[:2]
+                + from_obs)
     ctrl = PolicyController.load(ck)
-    unclipped = scaling.to_physical(want[:2].astype(np.float64))
+    unclipped = scaling.to_physical(want[:2].astype(np.float64), obs[:2].astype(np.float64))
     np.testing.assert_allclose(physical, unclipped, atol=1e-4)
     assert ctrl.scaling == scaling
 

@@ -10,7 +10,7 @@ from learning.bc import (BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig
                          collect, policy_action_fn, run_dagger, split_by_demo)
 from learning.bc_run import load_dataset
 from learning.dataset import DatasetError, Demo, merge_shards, write_shard
-from learning.env import ActionScaling
+from learning.action_scaling import ActionScaling
 from learning.networks import ActorCritic, NetworkConfig
 from robot_description import DEFAULT_SPEC
 
@@ -25,7 +25,7 @@ def _expert_dataset(path, n_demos=12, T=40, seed=0, spec_hash=None):
     demos = []
     for _ in range(n_demos):
         obs = rng.normal(size=(T, 46))
-        act = scaling.to_physical(np.tanh(obs @ W))
+        act = scaling.to_physical(np.tanh(obs @ W), obs)
         demos.append(Demo(obs=obs, actions=act, rewards=np.zeros(T), costs=np.zeros((T, 3)),
                           commands=np.zeros((T, 8)), dones=np.zeros(T, bool),
                           states=np.zeros((T, 41)), reward_terms={}))

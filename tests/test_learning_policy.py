@@ -10,9 +10,11 @@ import torch
 
 from learning.checkpoint import CheckpointMismatchError, export_policy, save_checkpoint
 from learning.config import to_dict
-from learning.env import ActionScaling
+from learning.action_scaling import ActionScaling
 from learning.networks import ActorCritic, NetworkConfig
 from learning.policy import PolicyController, default_checkpoint, is_torchscript
+from robot_description import DEFAULT_SPEC
+from sim.layout import OBS_SLICES
 from support import Holder  # noqa: E402
 
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
@@ -38,8 +40,10 @@ def test_checkpoint_and_torchscript_agree_in_physical_units(files):
     assert not is_torchscript(ck) and is_torchscript(ts)
     a, b = PolicyController.load(ck), PolicyController.load(ts)
     obs = np.random.default_rng(1).normal(size=(6, 46)).astype(np.float32)
+    obs[:, OBS_SLICES["arm_q"]] = [DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints]
     with torch.no_grad():
-        ref = scaling.to_physical(model.act_inference(torch.from_numpy(obs)).double().numpy())
+        ref = scaling.to_physical(model.act_inference(torch.from_numpy(obs)).double().numpy(),
+                                  obs.astype(np.float64))
     np.testing.assert_allclose(a.act(obs), ref, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(b.act(obs), ref, rtol=1e-5, atol=1e-6)
     assert a.scaling == b.scaling == scaling

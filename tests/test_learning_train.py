@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from learning.action_scaling import ActionScaling
+
 from learning.checkpoint import CheckpointMismatchError, save_checkpoint
-from learning.config import ConfigError
+from learning.config import ConfigError, to_dict
 from learning.env import EnvConfig
 from learning.networks import ActorCritic, NetworkConfig
 from learning.ppo import PPOConfig
@@ -157,7 +159,9 @@ def test_init_from_a_cloned_actor_and_mismatches(tmp_path):
             return {"model": src.state_dict(), "optimizer": None, "iteration": 0,
                     "learning_rate": 0.0}
 
-    ck = save_checkpoint(tmp_path / "bc.pt", Holder(), configs={"network": {"actor_hidden": [32]}})
+    ck = save_checkpoint(tmp_path / "bc.pt", Holder(),
+                         configs={"network": {"actor_hidden": [32]},
+                                  "action": to_dict(ActionScaling())})
     dst = ActorCritic(46, 12, 0, NET)  # plain PPO: no cost heads, still takes the actor
     init_actor_from(dst, ck, init_std=0.05)
     obs = torch.randn(3, 46)
@@ -167,6 +171,9 @@ def test_init_from_a_cloned_actor_and_mismatches(tmp_path):
     other = ActorCritic(46, 12, 3, NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)))
     with pytest.raises(CheckpointMismatchError, match="actor architecture differs"):
         init_actor_from(other, ck)
+    old = save_checkpoint(tmp_path / "old.pt", Holder(), configs={"action": {"arm_scale": 1.0}})
+    with pytest.raises(CheckpointMismatchError, match="arm_reference='ready'.*set env.action"):
+        init_actor_from(dst, old, scaling=ActionScaling())  # absolute targets into a relative run
     bad = save_checkpoint(tmp_path / "other.pt", Holder(), spec_hash="0" * 16)
     with pytest.raises(CheckpointMismatchError, match=f"spec hash 0+ .* != {DEFAULT_SPEC.hash()}"):
         init_actor_from(dst, bad)
