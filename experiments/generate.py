@@ -1,4 +1,5 @@
-"""`wlm generate`: WBC expert rollouts over randomised commands, recorded as an HDF5 dataset.
+"""`wlm generate`: WBC expert rollouts over randomised commands, recorded as an HDF5 dataset in
+robomimic's layout (`learning.dataset`).
 
 Episodes run in batches ("shards") of `envs_per_shard` worlds; worker processes take shards, so
 every core works. Shard k uses seed `seed * 1_000_003 + k`, so a rerun of the same command
@@ -19,8 +20,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from learning.dataset import (Demo, DatasetError, finished_shards, merge_shards, shard_attrs,
-                              write_shard)
+from learning.dataset import (LAYOUT_VERSION, Demo, DatasetError, env_args, finished_shards,
+                              merge_shards, shard_attrs, write_shard)
 from learning.task_rewards import RewardTracker
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
@@ -43,11 +44,14 @@ class GenerateConfig:
     retarget_period_s: float = 2.0  # [s] a fresh gripper target this often (random walk between)
     push_probability: float = 0.01  # per step: a random push widens the states the data covers
     push_velocity: float = 0.3  # [m/s] largest push
+    valid_fraction: float = 0.1  # whole demos in the file's mask/valid (drawn with `seed`)
 
     def __post_init__(self):
         for name in ("episodes", "steps", "envs_per_shard"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.valid_fraction < 1.0:
+            raise ValueError(f"valid_fraction must be in [0, 1), got {self.valid_fraction}")
 
     @property
     def n_shards(self) -> int:
@@ -55,9 +59,14 @@ class GenerateConfig:
 
 
 def _attrs(cfg: GenerateConfig) -> dict:
+    from learning.env import ENV_ID
     from wbc import WbcConfig
 
+    # actions are physical (torques, arm targets), not the env's normalised ones: see action_units
+    kwargs = {"seed": cfg.seed, "vx_range": list(cfg.vx_range), "wz_range": list(cfg.wz_range)}
     return {"spec_hash": DEFAULT_SPEC.hash(), "generate_config": json.dumps(asdict(cfg)),
+            "env_args": env_args(ENV_ID, kwargs),
+            "action_units": "6 joint torques [Nm] then 6 arm joint position targets [rad]",
             "controller": "wbc", "controller_config": json.dumps(WbcConfig().to_dict(), default=str),
             "obs_fields": json.dumps([f.name for f in OBS_FIELDS]),
             "action_names": json.dumps(list(ACTION_NAMES)),
@@ -85,7 +94,8 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
         expert.reset(np.arange(n), world.state())
         cmd_every = max(1, int(round(cfg.command_period_s / world.control_dt)))
         target_every = max(1, int(round(cfg.retarget_period_s / world.control_dt)))
-        rec = {k: [] for k in ("obs", "actions", "rewards", "costs", "commands", "states")}
+        rec = {k: [] for k in ("obs", "next_obs", "actions", "rewards", "costs", "commands",
+                               "states")}
         terms_rec: dict[str, list] = {}
         alive = np.ones(n, dtype=bool)
         length = np.full(n, cfg.steps)
@@ -105,7 +115,8 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
             action = expert.act(obs, state, cmd)
             obs_next = world.step(action)
             reward, terms, costs = tracker.step(world, obs_next)
-            for key, value in (("obs", obs), ("actions", action), ("rewards", reward),
+            for key, value in (("obs", obs), ("next_obs", np.array(obs_next)), ("actions", action),
+                               ("rewards", reward),
                                ("costs", costs), ("commands", cmd.copy()),
                                ("states", np.concatenate([state.qpos, state.qvel], axis=1))):
                 rec[key].append(value)
@@ -149,6 +160,9 @@ def generate(cfg: GenerateConfig, out: Path, workers: int | None = None, echo=pr
         from learning.dataset import read_demos
 
         _, existing = read_demos(out)
+        if existing.get("layout_version") != LAYOUT_VERSION:
+            raise DatasetError(f"{out} is in the old flat layout, which robomimic cannot read; "
+                               "delete it and rerun to regenerate it")
         if existing.get("generate_config") == attrs["generate_config"]:
             echo(f"{out} is already complete for these settings")
             return {"out": str(out), "episodes": cfg.episodes, "new_transitions": 0}
@@ -190,7 +204,7 @@ def generate(cfg: GenerateConfig, out: Path, workers: int | None = None, echo=pr
         raise
     bar.close()
     elapsed = time.perf_counter() - t0
-    merge_shards(out)
+    merge_shards(out, valid_fraction=cfg.valid_fraction, split_seed=cfg.seed)
     summary = {"out": str(out), "episodes": cfg.episodes, "new_transitions": transitions,
                "expert_falls": falls, "seconds": elapsed,
                "transitions_per_s": transitions / elapsed if elapsed > 0 else float("nan"),

@@ -1,11 +1,15 @@
 """Expert-data generation: file contents, resume after an interruption, bad input."""
 
+import json
+
+import h5py
 import numpy as np
 import pytest
 
 from experiments.generate import GenerateConfig, generate
 from learning.dataset import DatasetError, finished_shards, read_demos, write_shard
 from robot_description import DEFAULT_SPEC
+from sim.layout import OBS_FIELDS, OBS_SLICES
 
 CFG = GenerateConfig(episodes=4, steps=12, envs_per_shard=2, seed=5)
 
@@ -15,10 +19,15 @@ def _quiet(*_):
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
+def reference_file(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "expert.h5"
     generate(CFG, out, workers=1, echo=_quiet)
-    return read_demos(out, expected_spec_hash=DEFAULT_SPEC.hash())
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(reference_file):
+    return read_demos(reference_file, expected_spec_hash=DEFAULT_SPEC.hash())
 
 
 def test_every_key_reads_back(reference):
@@ -32,6 +41,54 @@ def test_every_key_reads_back(reference):
         assert np.abs(d.actions[:, :6]).max() <= 35.0
         assert set(d.reward_terms) >= {"lin_vel_tracking", "gripper_pos_tracking"}
     assert "mujoco" in attrs["versions"] and attrs["spec_hash"] == DEFAULT_SPEC.hash()
+
+
+def test_file_has_robomimic_layout(reference_file, reference):
+    demos, _ = reference
+    with h5py.File(reference_file, "r") as f:
+        data = f["data"]
+        assert isinstance(data.attrs["total"], np.integer)
+        assert data.attrs["total"] == sum(len(d) for d in demos)
+        env = json.loads(data.attrs["env_args"])
+        assert env["env_name"] == "WheelLeggedLocoManip-v0" and env["type"] == 2
+        assert env["env_kwargs"]["seed"] == CFG.seed
+        for k, d in enumerate(demos):
+            g = data[f"demo_{k}"]
+            assert g.attrs["num_samples"] == len(d) and g["actions"].shape == (len(d), 12)
+            for field in OBS_FIELDS:
+                assert g[f"obs/{field.name}"].shape == (len(d), field.size)
+                assert g[f"next_obs/{field.name}"].shape == (len(d), field.size)
+            # the step's outcome is the next step's input (pushes change velocities only)
+            for name in ("base_height", "leg_q", "arm_q"):
+                np.testing.assert_allclose(g[f"next_obs/{name}"][:-1], g[f"obs/{name}"][1:],
+                                           atol=1e-6)
+        train = {n.decode() for n in f["mask/train"][()]}
+        valid = {n.decode() for n in f["mask/valid"][()]}
+        assert train | valid == set(data.keys()) and not train & valid and valid
+
+
+def test_robomimic_sequence_dataset_indexes_the_file(reference_file, reference):
+    pytest.importorskip("robomimic.utils.dataset", reason="robomimic is not installed")
+    import robomimic.utils.obs_utils as ObsUtils
+    from robomimic.utils.dataset import SequenceDataset
+
+    keys = [f.name for f in OBS_FIELDS]
+    ObsUtils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": keys}})
+    demos, attrs = reference
+    n_train = sum(len(demos[int(n.split("_")[1])]) for n in attrs["mask/train"])
+    for seq in (1, 10):
+        ds = SequenceDataset(str(reference_file), obs_keys=keys,
+                             dataset_keys=("actions", "rewards", "dones"), seq_length=seq,
+                             filter_by_attribute="train", hdf5_cache_mode=None)
+        assert len(ds) == n_train  # one sequence per step, padded at the ends
+        item = ds[0]
+        assert item["actions"].shape == (seq, 12)
+        assert item["obs"]["base_lin_vel_body"].shape == (seq, 3)
+        assert item["next_obs"]["arm_q"].shape == (seq, 6)
+        first = demos[int(attrs["mask/train"][0].split("_")[1])]
+        np.testing.assert_allclose(item["obs"]["leg_q"][0], first.obs[0, OBS_SLICES["leg_q"]],
+                                   atol=1e-6)
+        ds.close_and_delete_hdf5_handle()
 
 
 def test_interrupted_run_resumes_without_loss_or_duplicates(tmp_path, reference, monkeypatch):
