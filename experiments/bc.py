@@ -15,8 +15,9 @@ def wbc_expert(n_envs: int):
     return BatchedWbc(n_envs)
 
 
-def run(out_dir: Path, config: Path | None = None, data: Path | None = None, **overrides) -> dict:
+def run(out_dir: Path, config: Path | None = None, data: Path | None = None, echo=print,
+        **overrides) -> dict:
     cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
     cfg = cli_overrides(cfg, **overrides)
     return run_behaviour_cloning(cfg, out_dir, expert_factory=wbc_expert, data_path=data,
-                                 progress=True)
+                                 progress=True, echo=echo)

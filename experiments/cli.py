@@ -1,10 +1,18 @@
-"""The `wlm` command line: one entry point for every job of the toolkit."""
+"""The `wlm` command line: one entry point for every job of the toolkit.
+
+Options mean the same everywhere: `-n/--episodes` is the number of episodes (one world each) per
+test case (`generate` has one case: the whole dataset), `-o/--out` the file or folder a command
+writes, `--json` one JSON object on stdout instead of the human-readable figures (progress goes to
+stderr), `--seed` the seed of every random draw (>= 0).
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 import warnings
+from importlib.metadata import PackageNotFoundError, version as package_version
 from enum import Enum
 from pathlib import Path
 
@@ -19,10 +27,50 @@ app.add_typer(bench_app, name="bench")
 app.command("experiment")(experiment)
 
 
+DIST_NAME = "wheel-legged-manipulation"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        try:
+            typer.echo(f"wlm {package_version(DIST_NAME)}")
+        except PackageNotFoundError:  # run from a source tree that was never installed
+            typer.echo("wlm (not installed: no version)")
+        raise typer.Exit()
+
+
 @app.callback()
-def _setup() -> None:
+def _setup(
+    _version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                  help="print the package version and exit"),
+) -> None:
     # one plain line per warning in a terminal tool, not Python's source-line echo
     warnings.formatwarning = lambda message, category, *args, **kwargs: f"warning: {message}\n"
+
+
+def episodes_option(default: int | None, help: str = "episodes (one world each) per case"):
+    return typer.Option(default, "--episodes", "-n", min=1, help=help)
+
+
+def old_repetitions_option():
+    return typer.Option(None, "--repetitions", min=1, hidden=True,
+                        help="deprecated spelling of -n/--episodes")
+
+
+def renamed(old_value, new_value, old: str, new: str):
+    """The value given under a deprecated option name, with a note on stderr; else the new one."""
+    if old_value is None:
+        return new_value
+    typer.echo(f"warning: {old} is deprecated; use {new}", err=True)
+    return old_value
+
+
+def _echo_err(message: str) -> None:
+    typer.echo(message, err=True)
+
+
+def _quiet(_message: str) -> None:
+    pass
 
 
 @bench_app.command("sim")
@@ -81,23 +129,31 @@ def bench_train(
 
 @app.command()
 def demo(
-    repetitions: int = typer.Option(2, "--repetitions", "-n", min=1, help="worlds per case"),
+    episodes: int = episodes_option(2),
+    repetitions: int = old_repetitions_option(),
     steps: int = typer.Option(500, "--steps", min=1, help="control steps at 50 Hz"),
+    seed: int = typer.Option(0, "--seed", min=0, help="seed of the test's commands and targets"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object per controller"),
 ):
     """The paper's simulation test with the WBC, the shipped policy and the hybrid: one table."""
     from experiments.demo import run_demo
 
-    run_demo(("wbc", "policy", "hybrid"), repetitions=repetitions, steps=steps, echo=typer.echo)
+    episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
+    results = run_demo(("wbc", "policy", "hybrid"), repetitions=episodes, steps=steps, seed=seed,
+                       echo=_echo_err if as_json else typer.echo)
+    if as_json:
+        typer.echo(json.dumps(results))
 
 
 @app.command()
 def generate(
     out: Path = typer.Option(Path("data/expert.h5"), "--out", "-o", help="HDF5 file to write"),
-    episodes: int = typer.Option(64, "--episodes", "-n", min=1),
+    episodes: int = episodes_option(64, "episodes (one world each) in the dataset"),
     steps: int = typer.Option(250, "--steps", min=1, help="control steps (50 Hz) per episode"),
     envs_per_shard: int = typer.Option(16, "--envs-per-shard", min=1),
     workers: int = typer.Option(0, "--workers", min=0, help="processes (0: every core)"),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", min=0, help="seed of commands, targets and pushes"),
+    as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ):
     """Roll out the WBC expert over randomised commands and record an HDF5 dataset (resumable)."""
     from experiments.generate import GenerateConfig
@@ -106,12 +162,14 @@ def generate(
 
     cfg = GenerateConfig(episodes=episodes, steps=steps, envs_per_shard=envs_per_shard, seed=seed)
     try:
-        run(cfg, out, workers=workers or None, echo=typer.echo)
+        summary = run(cfg, out, workers=workers or None, echo=_echo_err if as_json else typer.echo)
     except DatasetError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
     except KeyboardInterrupt:
         raise typer.Exit(130)
+    if as_json:
+        typer.echo(json.dumps(summary))
 
 
 RANDOMIZATION_HELP = ("domain-randomisation preset of sim.randomization (none, robust); "
@@ -137,13 +195,15 @@ class ControllerName(str, Enum):
 @app.command("eval")
 def eval_cmd(
     controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
-    repetitions: int = typer.Option(4, "--repetitions", "-n", min=1,
-                                    help="worlds per velocity case (the paper uses 2024)"),
+    episodes: int = episodes_option(4, "episodes (one world each) per velocity case (the paper "
+                                    "uses 2024)"),
+    repetitions: int = old_repetitions_option(),
     steps: int = typer.Option(500, "--steps", min=1, help="control steps at 50 Hz"),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", min=0),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint (policy, hybrid)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
-    csv_out: Path = typer.Option(None, "--csv", help="also write per-episode rows here"),
+    out: Path = typer.Option(None, "--out", "-o", help="also write per-episode rows here (CSV)"),
+    csv_out: Path = typer.Option(None, "--csv", hidden=True, help="deprecated spelling of -o/--out"),
     disturbance: str = typer.Option("nominal", "--disturbance", "-d",
                                     help="robustness case from sim.disturbances"),
 ):
@@ -157,13 +217,14 @@ def eval_cmd(
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
-    summary, episodes = evaluate(controller.value, repetitions, steps, seed, checkpoint,
-                                 progress=not as_json,
-                                 disturbance=DISTURBANCE_CASES[disturbance])
-    if csv_out is not None:
+    episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
+    out = renamed(csv_out, out, "--csv", "-o/--out")
+    summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
+                             progress=not as_json, disturbance=DISTURBANCE_CASES[disturbance])
+    if out is not None:
         from experiments.tables import write_csv
 
-        write_csv(csv_out, episodes)
+        write_csv(out, rows)
     typer.echo(json.dumps(summary) if as_json else format_summary(summary))
 
 
@@ -173,9 +234,11 @@ def teleop(
     host: str = typer.Option("127.0.0.1", "--host", help="address the control page listens on"),
     port: int = typer.Option(8765, "--port", min=0, max=65535, help="page port (0: any free)"),
     script: Path = typer.Option(None, "--script", help="replay timed commands (JSON lines/CSV)"),
-    record: Path = typer.Option(None, "--record", help="write a self-contained HTML replay here"),
+    record: Path = typer.Option(None, "--record", "--out", "-o",
+                                help="write a self-contained HTML replay here"),
     seconds: float = typer.Option(None, "--seconds", min=0.02, help="stop after this sim time"),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint"),
+    seed: int = typer.Option(0, "--seed", min=0, help="seed of the world's initial state"),
 ):
     """Drive the robot from a browser page (keyboard, sliders, gamepad), in real time at 50 Hz."""
     from hybrid.script import ScriptError, load_script
@@ -188,7 +251,7 @@ def teleop(
         except ScriptError as exc:
             raise typer.BadParameter(str(exc), param_hint="--script") from None
     cfg = TeleopConfig(mode=mode.value, host=host, port=port, seconds=seconds,
-                       checkpoint=checkpoint)
+                       checkpoint=checkpoint, seed=seed)
     summary = run_teleop(cfg, events, record, echo=typer.echo)
     typer.echo(json.dumps(summary))
 
@@ -204,9 +267,10 @@ def bc_cmd(
     expert_steps: int = typer.Option(None, "--expert-steps", min=1,
                                      help="steps per world of fresh expert data (no --data)"),
     envs: int = typer.Option(None, "--envs", min=1, help="worlds for expert/DAgger rollouts"),
-    seed: int = typer.Option(None, "--seed"),
+    seed: int = typer.Option(None, "--seed", min=0),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
+    as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ):
     """Behaviour cloning of the actor on expert data (optionally DAgger with the WBC)."""
     from experiments.bc import run
@@ -218,10 +282,13 @@ def bc_cmd(
     try:
         summary = run(runs_dir / name, config, data, epochs=epochs, dagger_rounds=dagger,
                       seed=seed, expert_steps=expert_steps, envs=envs,
-                      randomization=_preset(randomization))
+                      randomization=_preset(randomization), echo=_echo_err if as_json else typer.echo)
     except (ConfigError, DatasetError, KeyError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
+    if as_json:
+        typer.echo(json.dumps(summary, default=str))
+        return
     fin = summary.get("final", {})
     typer.echo(f"held-out action RMSE: torques {fin.get('heldout_torque_rmse_Nm', float('nan')):.3f}"
                f" Nm, arm targets {fin.get('heldout_arm_rmse_rad', float('nan')):.4f} rad; "
@@ -241,13 +308,14 @@ def train_cmd(
     iterations: int = typer.Option(None, "--iterations", min=0),
     init_from: Path = typer.Option(None, "--init-from", help="behaviour-cloning checkpoint"),
     envs: int = typer.Option(None, "--envs", min=1),
-    seed: int = typer.Option(None, "--seed"),
+    seed: int = typer.Option(None, "--seed", min=0),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", min=1),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     resume: bool = typer.Option(False, "--resume", help="continue runs/<name>/ identically"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
-    export_to: Path = typer.Option(None, "--export-to", help="also copy final.pt and policy.ts "
-                                   "here as <path> and <path stem>.ts"),
+    export_to: Path = typer.Option(None, "--out", "-o", "--export-to", help="also copy final.pt "
+                                   "and policy.ts here as <path> and <path stem>.ts"),
+    as_json: bool = typer.Option(False, "--json", help="print the outcome as one JSON object"),
 ):
     """AC-PPO (or PPO) finetune on the RL env: TensorBoard, checkpoints, resume, export."""
     import shutil
@@ -263,7 +331,8 @@ def train_cmd(
         raise typer.BadParameter("--resume continues the saved config; only --iterations may "
                                  "change", param_hint="--resume")
     try:
-        trainer = run(name, runs_dir, resume, echo=typer.echo, config=config,
+        trainer = run(name, runs_dir, resume, echo=_echo_err if as_json else typer.echo,
+                      config=config,
                       algo=algo.value if algo else None, iterations=iterations,
                       seed=seed, init_from=init_from, envs=envs,
                       checkpoint_every=checkpoint_every, randomization=_preset(randomization))
@@ -274,13 +343,20 @@ def train_cmd(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
     out = trainer.run_dir
-    typer.echo(f"done: {trainer.alg.iteration} iterations in {trainer.wall_seconds:.0f} s; "
-               f"{out / 'final.pt'}, {out / 'policy.ts'}")
+    say = _echo_err if as_json else typer.echo
+    say(f"done: {trainer.alg.iteration} iterations in {trainer.wall_seconds:.0f} s; "
+        f"{out / 'final.pt'}, {out / 'policy.ts'}")
     if export_to is not None:
         export_to.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(out / "final.pt", export_to)
         shutil.copyfile(out / "policy.ts", export_to.with_suffix(".ts"))
-        typer.echo(f"exported to {export_to} and {export_to.with_suffix('.ts')}")
+        say(f"exported to {export_to} and {export_to.with_suffix('.ts')}")
+    if as_json:
+        typer.echo(json.dumps({"iterations": trainer.alg.iteration,
+                               "wall_seconds": trainer.wall_seconds,
+                               "checkpoint": str(out / "final.pt"),
+                               "policy": str(out / "policy.ts"),
+                               "exported": str(export_to) if export_to is not None else None}))
 
 
 class ExportFormat(str, Enum):

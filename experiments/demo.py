@@ -20,12 +20,13 @@ DEMO_COLUMNS = (
 
 
 def run_demo(controllers: tuple[str, ...] = ("wbc",), repetitions: int = 2, steps: int = 500,
-             echo=print) -> dict[str, dict]:
+             echo=print, seed: int = 0) -> dict[str, dict]:
     results = {}
     for name in controllers:
         echo(f"running the paper's simulation test with the {name} controller: 3 cases x "
              f"{repetitions} worlds x {steps} steps at 50 Hz")
-        results[name], _ = evaluate(name, repetitions=repetitions, steps=steps, progress=True)
+        results[name], _ = evaluate(name, repetitions=repetitions, steps=steps, seed=seed,
+                                   progress=True)
     width = max(len(label) for _, label, _ in DEMO_COLUMNS)
     echo("")
     echo(f"{'':<{width}}  " + "  ".join(f"{n:>10}" for n in controllers) + "  target")

@@ -9,14 +9,22 @@ import typer
 
 def experiment(
     name: str = typer.Argument(..., help="a config in experiments/configs/, or 'report' / 'list'"),
-    out: Path = typer.Option(None, "--out", help="run folder (default experiments/results/<name>)"),
+    out: Path = typer.Option(None, "--out", "-o",
+                             help="run folder (default experiments/results/<name>)"),
     tiny: bool = typer.Option(False, "--tiny", help="the config's tiny budget (seconds)"),
-    repetitions: int = typer.Option(None, "--repetitions", "-n", min=1),
+    episodes: int = typer.Option(None, "--episodes", "-n", min=1,
+                                 help="episodes (one world each) per case (default: the config's)"),
+    repetitions: int = typer.Option(None, "--repetitions", min=1, hidden=True,
+                                    help="deprecated spelling of -n/--episodes"),
     steps: int = typer.Option(None, "--steps", min=1),
     results: Path = typer.Option(None, "--results", help="report: folder of runs to gather"),
 ):
     """Run (or resume) a named experiment; `report` gathers the runs into one Markdown page."""
     from experiments.experiment import available, run_experiment
+
+    if repetitions is not None:
+        typer.echo("warning: --repetitions is deprecated; use -n/--episodes", err=True)
+        episodes = repetitions
 
     if name == "list":
         for n in available():
@@ -35,4 +43,4 @@ def experiment(
     if name not in available():
         raise typer.BadParameter(f"no experiment {name!r}; available: {', '.join(available())}, "
                                  "report, list", param_hint="NAME")
-    run_experiment(name, out, tiny, repetitions, steps, echo=typer.echo)
+    run_experiment(name, out, tiny, episodes, steps, echo=typer.echo)

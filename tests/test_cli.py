@@ -36,3 +36,47 @@ def test_bad_arguments_fail_with_a_message(tmp_path):
     assert r.exit_code == 2 and "no checkpoint" in r.output
     r = runner.invoke(app, ["bench", "sim", "--envs", "0"])
     assert r.exit_code == 2
+
+
+def test_version_prints_the_package_version():
+    from importlib.metadata import version
+
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"wlm {version('wheel-legged-manipulation')}"
+
+
+def test_options_mean_the_same_in_every_command():
+    """-n/--episodes, -o/--out, --json and --seed wherever a command has them."""
+    import re
+
+    def options(*cmd):
+        r = runner.invoke(app, [*cmd, "--help"], terminal_width=200)
+        assert r.exit_code == 0, r.output
+        return r.output
+
+    for cmd in (["demo"], ["eval"], ["generate"], ["experiment"]):
+        assert re.search(r"--episodes\s+-n", options(*cmd)), cmd
+    for cmd in (["eval"], ["generate"], ["export"], ["experiment"], ["train"], ["teleop"]):
+        assert re.search(r"--out\s+-o|--out\S*\s+-o", options(*cmd)), cmd
+    for cmd in (["demo"], ["eval"], ["generate"], ["bc"], ["train"], ["bench", "sim"],
+                ["bench", "train"]):
+        assert "--json" in options(*cmd), cmd
+    for cmd in (["demo"], ["eval"], ["generate"], ["bc"], ["train"], ["teleop"]):
+        assert "--seed" in options(*cmd), cmd
+
+
+def test_eval_old_spellings_still_work_with_a_note(tmp_path):
+    csv = tmp_path / "rows.csv"
+    r = runner.invoke(app, ["eval", "--repetitions", "1", "--steps", "5", "--json", "--csv", str(csv)])
+    assert r.exit_code == 0, r.output
+    assert "--repetitions is deprecated" in r.output and "--csv is deprecated" in r.output
+    assert json.loads(r.output.strip().splitlines()[-1])["episodes"] == 3 and csv.is_file()
+
+
+def test_generate_json_summary(tmp_path):
+    out = tmp_path / "e.h5"
+    r = runner.invoke(app, ["generate", "-n", "1", "--steps", "3", "--workers", "1", "-o", str(out),
+                            "--json"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.output.strip().splitlines()[-1])
+    assert summary["episodes"] == 1 and summary["out"] == str(out) and out.is_file()
