@@ -3,11 +3,16 @@
 Every config in `learning/` is a dataclass with defaults. `from_dict` rejects unknown keys with a
 message naming the valid ones (a typo such as ``clip_parm`` must not silently fall back to the
 default), turns lists into tuples for tuple-typed fields and recurses into nested dataclasses.
+Scalars must fit their field's type: a float field takes a number or a numeric string (YAML 1.1
+reads ``1e-3`` as a string), never NaN (infinity means "unbounded" and passes); an int field takes
+an integral number; bool and str fields take only their own type.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 import types
 import typing
 from typing import Any, TypeVar
@@ -16,7 +21,56 @@ T = TypeVar("T")
 
 
 class ConfigError(ValueError):
-    """A config dict does not fit its dataclass (unknown key, wrong shape)."""
+    """A config dict does not fit its dataclass (unknown key, wrong shape or type)."""
+
+
+_NOT_SCALAR = object()  # the hint is not one of the plain scalar types
+
+
+def _scalar(hint: Any, value: Any, where: str) -> Any:
+    """`value` as the scalar type `hint` (float, int, bool, str), or _NOT_SCALAR for other hints."""
+    if hint is float:
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if math.isnan(value):
+            raise ConfigError(f"{where}: expected a number, got NaN")
+        return float(value)
+    if hint is int:
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                raise ConfigError(f"{where}: expected an integer, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if not (math.isfinite(value) and float(value).is_integer()):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return int(value)
+    if hint is bool:
+        if isinstance(value, bool) or type(value).__name__ == "bool_":
+            return bool(value)
+        raise ConfigError(f"{where}: expected true or false, got {value!r}")
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    return _NOT_SCALAR
+
+
+def _tuple(hint: Any, value: Any, where: str) -> tuple:
+    args = typing.get_args(hint)
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_coerce(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+    if args and len(args) != len(value):
+        raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
+    if not args:
+        return tuple(value)
+    return tuple(_coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
 
 
 def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
@@ -56,19 +110,31 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
             return hint.preset(value)
         except ValueError as exc:
             raise ConfigError(f"{where}: {exc}") from None
+    scalar = _scalar(hint, value, where)
+    if scalar is not _NOT_SCALAR:
+        return scalar
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]
         if value is None:
             return None
+        errors = []
         for a in args:  # the first alternative that accepts it
             if dataclasses.is_dataclass(a) and isinstance(value, dict):
                 return from_dict(a, value)
             if typing.get_origin(a) is tuple and isinstance(value, (list, tuple)):
-                return tuple(value)
+                return _tuple(a, value, where)
+            if a in (float, int, bool, str):
+                try:
+                    return _scalar(a, value, where)
+                except ConfigError as exc:
+                    errors.append(exc)
+        if errors and all(a in (float, int, bool, str) or typing.get_origin(a) is tuple
+                          for a in args):
+            raise errors[0]
         return value
     if origin is tuple and isinstance(value, (list, tuple)):
-        return tuple(value)
+        return _tuple(hint, value, where)
     if origin is tuple:
         raise ConfigError(f"{where}: expected a list/tuple, got {value!r}")
     return value
