@@ -9,8 +9,8 @@ stderr), `--seed` the seed of every random draw (>= 0).
 from __future__ import annotations
 
 import json
+import math
 import os
-import sys
 import warnings
 from importlib.metadata import PackageNotFoundError, version as package_version
 from enum import Enum
@@ -20,9 +20,11 @@ import typer
 
 from experiments.experiment_cli import experiment
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+# rich_markup_mode=None: usage errors print as one plain "Error: ..." line, not a boxed panel
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Loco-manipulation toolkit for an arm-equipped wheel-legged robot.")
-bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print their figures.")
+bench_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
+                        help="Benchmarks that print their figures.")
 app.add_typer(bench_app, name="bench")
 app.command("experiment")(experiment)
 
@@ -48,12 +50,13 @@ def _setup(
     warnings.formatwarning = lambda message, category, *args, **kwargs: f"warning: {message}\n"
 
 
-def episodes_option(default: int | None, help: str = "episodes (one world each) per case"):
-    return typer.Option(default, "--episodes", "-n", min=1, help=help)
+def episodes_option(default: int | None, help: str = "episodes (one world each) per case",
+                    max: int = 10_000):
+    return typer.Option(default, "--episodes", "-n", min=1, max=max, help=help)
 
 
 def old_repetitions_option():
-    return typer.Option(None, "--repetitions", min=1, hidden=True,
+    return typer.Option(None, "--repetitions", min=1, max=10_000, hidden=True,
                         help="deprecated spelling of -n/--episodes")
 
 
@@ -63,6 +66,77 @@ def renamed(old_value, new_value, old: str, new: str):
         return new_value
     typer.echo(f"warning: {old} is deprecated; use {new}", err=True)
     return old_value
+
+
+def check_writable(path: Path | None, hint: str, folder: bool = False) -> None:
+    """A usage error unless `path` can be created or replaced (checked before any work)."""
+    if path is None:
+        return
+    if not folder and path.is_dir():
+        raise typer.BadParameter(f"{path} is a folder; give a file name", param_hint=hint)
+    if folder and path.exists() and not path.is_dir():
+        raise typer.BadParameter(f"{path} is a file; give a folder", param_hint=hint)
+    parent = path.resolve() if folder and path.is_dir() else path.resolve().parent
+    while not parent.exists():  # the first folder that exists must take the new file or folders
+        parent = parent.parent
+    if not parent.is_dir():
+        raise typer.BadParameter(f"cannot write {path}: {parent} is a file, not a folder",
+                                 param_hint=hint)
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise typer.BadParameter(f"cannot write {path}: no write permission under {parent}",
+                                 param_hint=hint)
+
+
+def finite(value: float | None) -> float | None:
+    """Typer callback: reject NaN and infinities (range checks let NaN through)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value} is not a finite number")
+    return value
+
+
+def load_policy_or_exit(source: Path, hint: str):
+    """The PolicyController of a checkpoint or TorchScript file, else one error line, exit 2."""
+    from learning.checkpoint import CheckpointMismatchError
+    from learning.policy import PolicyController
+
+    if not source.is_file():
+        raise typer.BadParameter(f"no policy file at {source}", param_hint=hint)
+    if source.stat().st_size == 0:
+        typer.echo(f"error: {source}: empty file, not a readable checkpoint or TorchScript policy",
+                   err=True)
+        raise typer.Exit(2)
+    try:
+        return PolicyController.load(source, torch_threads=None)
+    except CheckpointMismatchError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    except Exception as exc:  # a truncated or foreign file: torch, zip or pickle errors
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        typer.echo(f"error: {source}: not a readable checkpoint or TorchScript policy "
+                   f"({type(exc).__name__}: {first})", err=True)
+        raise typer.Exit(2) from exc
+
+
+CONFIG_READ_ERRORS: tuple[type[Exception], ...] = (json.JSONDecodeError, UnicodeDecodeError)
+
+
+def _config_read_errors() -> tuple[type[Exception], ...]:
+    """Errors of a malformed config file (YAML's only when PyYAML is there)."""
+    try:
+        import yaml
+    except ImportError:
+        return CONFIG_READ_ERRORS
+    return (*CONFIG_READ_ERRORS, yaml.YAMLError)
+
+
+def error_line(exc: Exception, config: Path | None = None) -> str:
+    """One line for an error; a malformed config file's parser message names file and line."""
+    mark = getattr(exc, "problem_mark", None)  # PyYAML's MarkedYAMLError
+    if mark is not None:
+        return f"{config}: not valid YAML ({exc.problem}, line {mark.line + 1})"
+    if isinstance(exc, json.JSONDecodeError):
+        return f"{config}: not valid JSON ({exc.msg}, line {exc.lineno})"
+    return " ".join(str(exc).split())
 
 
 def _echo_err(message: str) -> None:
@@ -75,9 +149,11 @@ def _quiet(_message: str) -> None:
 
 @bench_app.command("sim")
 def bench_sim(
-    envs: int = typer.Option(256, "--envs", min=1, help="number of batched worlds"),
-    steps: int = typer.Option(100, "--steps", min=1, help="control steps (50 Hz) per repeat"),
-    threads: int = typer.Option(0, "--threads", min=0, help="physics threads (0: every core)"),
+    envs: int = typer.Option(256, "--envs", min=1, max=65536, help="number of batched worlds"),
+    steps: int = typer.Option(100, "--steps", min=1, max=100_000,
+                              help="control steps (50 Hz) per repeat"),
+    threads: int = typer.Option(0, "--threads", min=0, max=256,
+                                help="physics threads (0: every core)"),
     repeats: int = typer.Option(3, "--repeats", min=1, help="best of this many runs per side"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
@@ -99,7 +175,7 @@ def bench_sim(
 def bench_train(
     config: Path = typer.Option(Path("learning/policies/finetune.yaml"), "--config",
                                 help="training config (YAML/JSON) whose iterations to time"),
-    envs: int = typer.Option(None, "--envs", min=1, help="override the config's worlds"),
+    envs: int = typer.Option(None, "--envs", min=1, max=65536, help="override the config's worlds"),
     repeats: int = typer.Option(5, "--repeats", min=1, help="timed iterations (after 1 warm-up)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
@@ -111,8 +187,8 @@ def bench_train(
         raise typer.BadParameter(f"no config file at {config}", param_hint="--config")
     try:
         result = run(config, repeats=repeats, n_envs=envs)
-    except ConfigError as exc:
-        typer.echo(f"error: {exc}", err=True)
+    except (ConfigError, *_config_read_errors()) as exc:
+        typer.echo(f"error: {error_line(exc, config)}", err=True)
         raise typer.Exit(2) from exc
     if as_json:
         typer.echo(json.dumps(result.as_dict()))
@@ -131,7 +207,7 @@ def bench_train(
 def demo(
     episodes: int = episodes_option(2),
     repetitions: int = old_repetitions_option(),
-    steps: int = typer.Option(500, "--steps", min=1, help="control steps at 50 Hz"),
+    steps: int = typer.Option(500, "--steps", min=1, max=100_000, help="control steps at 50 Hz"),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of the test's commands and targets"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object per controller"),
 ):
@@ -148,10 +224,11 @@ def demo(
 @app.command()
 def generate(
     out: Path = typer.Option(Path("data/expert.h5"), "--out", "-o", help="HDF5 file to write"),
-    episodes: int = episodes_option(64, "episodes (one world each) in the dataset"),
-    steps: int = typer.Option(250, "--steps", min=1, help="control steps (50 Hz) per episode"),
-    envs_per_shard: int = typer.Option(16, "--envs-per-shard", min=1),
-    workers: int = typer.Option(0, "--workers", min=0, help="processes (0: every core)"),
+    episodes: int = episodes_option(64, "episodes (one world each) in the dataset", 10_000_000),
+    steps: int = typer.Option(250, "--steps", min=1, max=100_000,
+                              help="control steps (50 Hz) per episode"),
+    envs_per_shard: int = typer.Option(16, "--envs-per-shard", min=1, max=1024),
+    workers: int = typer.Option(0, "--workers", min=0, max=256, help="processes (0: every core)"),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of commands, targets and pushes"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ):
@@ -160,6 +237,7 @@ def generate(
     from experiments.generate import generate as run
     from learning.dataset import DatasetError
 
+    check_writable(out, "--out")
     cfg = GenerateConfig(episodes=episodes, steps=steps, envs_per_shard=envs_per_shard, seed=seed)
     try:
         summary = run(cfg, out, workers=workers or None, echo=_echo_err if as_json else typer.echo)
@@ -198,7 +276,7 @@ def eval_cmd(
     episodes: int = episodes_option(4, "episodes (one world each) per velocity case (the paper "
                                     "uses 2024)"),
     repetitions: int = old_repetitions_option(),
-    steps: int = typer.Option(500, "--steps", min=1, help="control steps at 50 Hz"),
+    steps: int = typer.Option(500, "--steps", min=1, max=100_000, help="control steps at 50 Hz"),
     seed: int = typer.Option(0, "--seed", min=0),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint (policy, hybrid)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -217,8 +295,11 @@ def eval_cmd(
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
+    if checkpoint is not None and controller is not ControllerName.wbc:
+        load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after the WBC cases
     episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
     out = renamed(csv_out, out, "--csv", "-o/--out")
+    check_writable(out, "--out")
     summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
                              progress=not as_json, disturbance=DISTURBANCE_CASES[disturbance])
     if out is not None:
@@ -236,7 +317,8 @@ def teleop(
     script: Path = typer.Option(None, "--script", help="replay timed commands (JSON lines/CSV)"),
     record: Path = typer.Option(None, "--record", "--out", "-o",
                                 help="write a self-contained HTML replay here"),
-    seconds: float = typer.Option(None, "--seconds", min=0.02, help="stop after this sim time"),
+    seconds: float = typer.Option(None, "--seconds", min=0.02, callback=finite,
+                                  help="stop after this sim time"),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint"),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of the world's initial state"),
 ):
@@ -244,6 +326,7 @@ def teleop(
     from hybrid.script import ScriptError, load_script
     from hybrid.teleop import TeleopConfig, run_teleop
 
+    check_writable(record, "--record")
     events = None
     if script is not None:
         try:
@@ -262,11 +345,13 @@ def bc_cmd(
     data: Path = typer.Option(None, "--data", help="expert HDF5 from `wlm generate` (none: fly "
                               "the whole-body controller now)"),
     config: Path = typer.Option(None, "--config", help="BCRunConfig as .json/.yaml (strict)"),
-    epochs: int = typer.Option(None, "--epochs", min=1),
-    dagger: int = typer.Option(None, "--dagger", min=0, help="DAgger rounds with the WBC expert"),
-    expert_steps: int = typer.Option(None, "--expert-steps", min=1,
+    epochs: int = typer.Option(None, "--epochs", min=1, max=100_000),
+    dagger: int = typer.Option(None, "--dagger", min=0, max=1000,
+                               help="DAgger rounds with the WBC expert"),
+    expert_steps: int = typer.Option(None, "--expert-steps", min=1, max=1_000_000,
                                      help="steps per world of fresh expert data (no --data)"),
-    envs: int = typer.Option(None, "--envs", min=1, help="worlds for expert/DAgger rollouts"),
+    envs: int = typer.Option(None, "--envs", min=1, max=4096,
+                             help="worlds for expert/DAgger rollouts"),
     seed: int = typer.Option(None, "--seed", min=0),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
@@ -279,12 +364,13 @@ def bc_cmd(
 
     if data is not None and not data.is_file():
         raise typer.BadParameter(f"no dataset at {data}", param_hint="--data")
+    check_writable(runs_dir / name, "--runs-dir", folder=True)
     try:
         summary = run(runs_dir / name, config, data, epochs=epochs, dagger_rounds=dagger,
                       seed=seed, expert_steps=expert_steps, envs=envs,
                       randomization=_preset(randomization), echo=_echo_err if as_json else typer.echo)
-    except (ConfigError, DatasetError, KeyError, ValueError) as exc:
-        typer.echo(f"error: {exc}", err=True)
+    except (ConfigError, DatasetError, KeyError, ValueError, *_config_read_errors()) as exc:
+        typer.echo(f"error: {error_line(exc, config)}", err=True)
         raise typer.Exit(2) from exc
     if as_json:
         typer.echo(json.dumps(summary, default=str))
@@ -305,9 +391,9 @@ def train_cmd(
     name: str = typer.Option("acppo", "--name", help="run folder runs/<name>/"),
     config: Path = typer.Option(None, "--config", help="TrainConfig as .json/.yaml (strict)"),
     algo: AlgoName = typer.Option(None, "--algo", help="acppo (constraint critic + P3O) or ppo"),
-    iterations: int = typer.Option(None, "--iterations", min=0),
+    iterations: int = typer.Option(None, "--iterations", min=0, max=10_000_000),
     init_from: Path = typer.Option(None, "--init-from", help="behaviour-cloning checkpoint"),
-    envs: int = typer.Option(None, "--envs", min=1),
+    envs: int = typer.Option(None, "--envs", min=1, max=65536),
     seed: int = typer.Option(None, "--seed", min=0),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", min=1),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
@@ -330,6 +416,8 @@ def train_cmd(
     if resume and (config or algo or init_from or envs or randomization or seed is not None):
         raise typer.BadParameter("--resume continues the saved config; only --iterations may "
                                  "change", param_hint="--resume")
+    check_writable(runs_dir / name, "--runs-dir", folder=True)
+    check_writable(export_to, "--out")
     try:
         trainer = run(name, runs_dir, resume, echo=_echo_err if as_json else typer.echo,
                       config=config,
@@ -339,8 +427,9 @@ def train_cmd(
     except TrainingDiverged as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from exc
-    except (ConfigError, CheckpointMismatchError, FileExistsError, FileNotFoundError) as exc:
-        typer.echo(f"error: {exc}", err=True)
+    except (ConfigError, CheckpointMismatchError, FileExistsError, FileNotFoundError,
+            *_config_read_errors()) as exc:
+        typer.echo(f"error: {error_line(exc, config)}", err=True)
         raise typer.Exit(2) from exc
     out = trainer.run_dir
     say = _echo_err if as_json else typer.echo
@@ -373,32 +462,17 @@ def export_cmd(
 ):
     """Write the deterministic actor (raw obs -> normalised action) for deployment, with the
     action scaling, observation layout and robot spec hash beside the weights."""
-    from learning.checkpoint import CheckpointMismatchError, save_torchscript
+    from learning.checkpoint import save_torchscript
     from learning.config import to_dict
-    from learning.policy import PolicyController, default_checkpoint
+    from learning.policy import default_checkpoint
     from robot_description import DEFAULT_SPEC
     from sim.layout import ACTION_DIM, OBS_DIM
 
     source = checkpoint if checkpoint is not None else default_checkpoint()
     if not source.is_file():
         raise typer.BadParameter(f"no policy file at {source}", param_hint="--checkpoint")
-    if out.is_dir():
-        raise typer.BadParameter(f"{out} is a folder; give a file name", param_hint="--out")
-    parent = out.resolve().parent
-    while not parent.exists():  # the first folder that exists must take the new file or folders
-        parent = parent.parent
-    if not os.access(parent, os.W_OK):
-        raise typer.BadParameter(f"cannot write under {parent}", param_hint="--out")
-    try:
-        ctrl = PolicyController.load(source, torch_threads=None)
-    except CheckpointMismatchError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from exc
-    except Exception as exc:  # a truncated or foreign file: torch, zip or pickle errors
-        typer.echo(f"error: {source}: not a readable checkpoint or TorchScript policy "
-                   f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})",
-                   err=True)
-        raise typer.Exit(2) from exc
+    check_writable(out, "--out")
+    ctrl = load_policy_or_exit(source, "--checkpoint")
     if fmt is ExportFormat.onnx:
         from learning.onnx_export import OnnxUnavailableError, export_onnx
 

@@ -40,6 +40,10 @@ def experiment(
             raise typer.Exit(2) from exc
         typer.echo(f"wrote {path}")
         return
+    if out is not None:
+        from experiments.cli import check_writable
+
+        check_writable(out, "--out", folder=True)
     if name not in available():
         raise typer.BadParameter(f"no experiment {name!r}; available: {', '.join(available())}, "
                                  "report, list", param_hint="NAME")

@@ -55,9 +55,9 @@ def test_options_mean_the_same_in_every_command():
         return r.output
 
     for cmd in (["demo"], ["eval"], ["generate"], ["experiment"]):
-        assert re.search(r"--episodes\s+-n", options(*cmd)), cmd
+        assert re.search(r"-n, --episodes", options(*cmd)), cmd
     for cmd in (["eval"], ["generate"], ["export"], ["experiment"], ["train"], ["teleop"]):
-        assert re.search(r"--out\s+-o|--out\S*\s+-o", options(*cmd)), cmd
+        assert re.search(r"-o, (--\S+, )*--out", options(*cmd)), cmd
     for cmd in (["demo"], ["eval"], ["generate"], ["bc"], ["train"], ["bench", "sim"],
                 ["bench", "train"]):
         assert "--json" in options(*cmd), cmd

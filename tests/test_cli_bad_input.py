@@ -1,0 +1,96 @@
+"""Bad input to `wlm`: each case fails with exit code 2 and one line naming the problem, before
+any work starts."""
+
+import pytest
+from typer.testing import CliRunner
+
+from experiments.cli import app
+from learning.bc_run import BCRunConfig
+from learning.trainer import read_config_file
+
+runner = CliRunner()
+
+
+def _error_line(r) -> str:
+    """The one error line of a failed run (usage errors add typer's usage hint above it)."""
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.strip().splitlines() if ln.lower().startswith("error:")]
+    assert len(lines) == 1, r.output
+    return lines[0]
+
+
+def test_negative_seed():
+    assert "--seed" in _error_line(runner.invoke(app, ["eval", "--seed", "-1"]))
+
+
+def test_generate_output_under_a_file_is_refused_before_the_rollouts(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    out = blocker / "sub" / "expert.h5"
+    line = _error_line(runner.invoke(app, ["generate", "-n", "1", "--steps", "2", "-o", str(out)]))
+    assert "--out" in line and "is a file" in line
+    assert not (tmp_path / "file.parts").exists()
+
+
+def test_eval_output_that_is_a_folder(tmp_path):
+    line = _error_line(runner.invoke(app, ["eval", "-n", "1", "--steps", "2", "-o", str(tmp_path)]))
+    assert "--out" in line and "folder" in line
+
+
+def test_non_finite_number():
+    line = _error_line(runner.invoke(app, ["teleop", "--seconds", "inf"]))
+    assert "--seconds" in line and "finite" in line
+    assert "--seconds" in _error_line(runner.invoke(app, ["teleop", "--seconds", "nan"]))
+
+
+def test_out_of_range_count():
+    assert "--episodes" in _error_line(runner.invoke(app, ["eval", "-n", "100000"]))
+
+
+def test_eval_empty_checkpoint(tmp_path):
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    r = runner.invoke(app, ["eval", "-c", "policy", "--checkpoint", str(empty)])
+    assert "empty file" in _error_line(r) and len(r.output.strip().splitlines()) == 1
+
+
+def test_eval_corrupt_checkpoint(tmp_path):
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"PK\x03\x04 not really a zip archive" * 10)
+    r = runner.invoke(app, ["eval", "-c", "hybrid", "--checkpoint", str(corrupt)])
+    assert "not a readable checkpoint" in _error_line(r) and len(r.output.strip().splitlines()) == 1
+
+
+def test_config_value_of_the_wrong_type(tmp_path):
+    cfg = tmp_path / "bc.yaml"
+    cfg.write_text("bc:\n  learning_rate: fast\n")
+    r = runner.invoke(app, ["bc", "--config", str(cfg), "--runs-dir", str(tmp_path / "runs")])
+    line = _error_line(r)
+    assert "BCConfig.learning_rate" in line and "expected a number" in line
+    assert not (tmp_path / "runs").exists()
+
+
+def test_config_nan(tmp_path):
+    cfg = tmp_path / "bc.yaml"
+    cfg.write_text("bc:\n  learning_rate: .nan\n")
+    r = runner.invoke(app, ["bc", "--config", str(cfg), "--runs-dir", str(tmp_path / "runs")])
+    assert "NaN" in _error_line(r)
+
+
+def test_malformed_config_file(tmp_path):
+    cfg = tmp_path / "bc.yaml"
+    cfg.write_text("bc: [epochs: 3\n")
+    r = runner.invoke(app, ["bc", "--config", str(cfg), "--runs-dir", str(tmp_path / "runs")])
+    assert "not valid YAML" in _error_line(r) and "line 2" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+
+
+def test_yaml_exponent_without_a_dot_reads_as_a_float(tmp_path):
+    cfg = tmp_path / "bc.yaml"
+    cfg.write_text("bc:\n  learning_rate: 1e-3\n  epochs: 4\n")
+    data = read_config_file(cfg)
+    assert data["bc"]["learning_rate"] == "1e-3"  # YAML 1.1 reads it as a string
+    parsed = BCRunConfig.from_dict(data)
+    assert parsed.bc.learning_rate == pytest.approx(1e-3) and isinstance(parsed.bc.learning_rate, float)
+    with pytest.raises(ValueError, match="BCConfig.epochs: expected an integer"):
+        BCRunConfig.from_dict({"bc": {"epochs": 2.5}})
