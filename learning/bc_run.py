@@ -33,7 +33,7 @@ from sim.randomization import RandomizationConfig
 from .bc import BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
 from .checkpoint import export_policy, save_checkpoint
 from .config import from_dict, to_dict
-from .env import ActionScaling
+from .action_scaling import ActionScaling
 from .networks import ActorCritic, NetworkConfig
 from .rewards import COST_NAMES
 from .trainer import _default_network, _jsonable, seed_everything
