@@ -42,6 +42,18 @@ TRACKING_COLUMNS = ["controller", "disturbance", "episodes", "falls_pct", "vx_rm
                     "control_time_p99_ms"]
 CONSTRAINT_COLUMNS = ["controller", "disturbance", *(f"cost_{c}" for c in COST_NAMES),
                       *(f"limit_exceed_{j}_rad" for j in DEFAULT_SPEC.arm_joints)]
+SUPERVISOR_COLUMNS = ["controller", "disturbance", "falls_pct", "policy_share_pct",
+                      "controller_switches_to_fallback", "controller_switches_to_primary"]
+
+
+def supervisor_rows(rows: list[dict]) -> list[dict]:
+    """The hybrid's rows with the share of control steps the policy had [%] and its monitors'
+    trips (columns `controller_trips_<monitor>`)."""
+    out = []
+    for r in rows:
+        if "controller_fallback_fraction" in r:
+            out.append({**r, "policy_share_pct": 100.0 * (1.0 - r["controller_fallback_fraction"])})
+    return out
 
 
 def constraint_costs(trace: Trace) -> dict[str, np.ndarray]:
@@ -120,9 +132,15 @@ def write_summary(folder: RunFolder, rows: list[dict], extra: tuple[str, ...] = 
     """summary.md (a tracking and a constraint table) and summary.csv; `extra` columns join the
     tracking table."""
     tracking = TRACKING_COLUMNS[:4] + list(extra) + TRACKING_COLUMNS[4:]
-    folder.write("summary.md", "Tracking (per-step figures after a 1 s start-up, before any fall)\n\n"
-                 + markdown_table(rows, tracking) + "\n\nConstraints (mean per step; "
-                 "limit exceedance in rad)\n\n" + markdown_table(rows, CONSTRAINT_COLUMNS) + "\n")
+    text = ("Tracking (per-step figures after a 1 s start-up, before any fall)\n\n"
+            + markdown_table(rows, tracking) + "\n\nConstraints (mean per step; "
+            "limit exceedance in rad)\n\n" + markdown_table(rows, CONSTRAINT_COLUMNS) + "\n")
+    hybrid = supervisor_rows(rows)
+    if hybrid:
+        trips = sorted({k for r in hybrid for k in r if k.startswith("controller_trips_")})
+        text += ("\nSupervisor (share of control steps with the policy in charge [%], switches, "
+                 "monitor trips)\n\n" + markdown_table(hybrid, SUPERVISOR_COLUMNS + trips) + "\n")
+    folder.write("summary.md", text)
     columns = list(dict.fromkeys(tracking + CONSTRAINT_COLUMNS))
     write_csv(folder.path / "summary.csv", {c: np.array([r.get(c, "") for r in rows], dtype=object)
                                             for c in columns})

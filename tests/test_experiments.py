@@ -65,3 +65,20 @@ def test_tiny_ablation_writes_curves_and_table(tmp_path):
     assert len(rows) == 4 and all("falls_pct_range" in row for row in rows)
     for row in rows:  # falls are bounded; tracking may be NaN for a variant that never stood
         assert 0 <= float(row["falls_pct"]) <= 100
+
+
+def test_summary_reports_the_hybrids_policy_share(tmp_path):
+    from experiments.comparison import supervisor_rows, write_summary
+    from experiments.run_folder import RunFolder
+
+    rows = [{"controller": "WBC", "disturbance": "nominal", "falls_pct": 0.0},
+            {"controller": "Hybrid", "disturbance": "nominal", "falls_pct": 2.0,
+             "controller_fallback_fraction": 0.25, "controller_switches_to_fallback": 3,
+             "controller_switches_to_primary": 2, "controller_trips_centroid": 5}]
+    hybrid = supervisor_rows(rows)
+    assert [r["controller"] for r in hybrid] == ["Hybrid"]
+    assert hybrid[0]["policy_share_pct"] == pytest.approx(75.0)
+    folder = RunFolder.open(tmp_path / "run", {"kind": "test"})
+    write_summary(folder, rows)
+    text = (tmp_path / "run" / "summary.md").read_text()
+    assert "Supervisor" in text and "controller_trips_centroid" in text and "| 75 |" in text
