@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from learning.command_sampling import sample_velocity_commands
 from learning.dataset import (LAYOUT_VERSION, Demo, DatasetError, env_args, finished_shards,
                               merge_shards, shard_attrs, write_shard)
 from learning.task_rewards import RewardTracker
@@ -101,8 +102,8 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
         length = np.full(n, cfg.steps)
         for t in range(cfg.steps):
             if t % cmd_every == 0:
-                cmd[:, 0] = rng.uniform(*cfg.vx_range, n)
-                cmd[:, 1] = rng.uniform(*cfg.wz_range, n)
+                cmd[:, 0], cmd[:, 1] = sample_velocity_commands(rng, n, cfg.vx_range,
+                                                                cfg.wz_range)
             cmd[:, CMD_GRIPPER_POS] = targets.sample() if (t > 0 and t % target_every == 0) else targets.walk(cmd[:, CMD_GRIPPER_POS])
             world.set_commands(cmd)
             pushed = rng.random(n) < cfg.push_probability

@@ -47,6 +47,7 @@ from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import from_dict
 from .action_scaling import ActionScaling
+from .command_sampling import sample_velocity_commands
 from .networks import ActorCritic
 
 LOSSES = ("mse", "nll")
@@ -94,8 +95,9 @@ class BCConfig:
 class RolloutConfig:
     """Episodes flown for expert data and DAgger: commands and gripper targets.
 
-    Commands per episode: vx ~ U(vx_range) [m/s], wz ~ U(wz_range) [rad/s]; a share
-    `zero_command_fraction` of episodes stands still. Gripper targets follow the evaluation
+    Commands per episode (learning.command_sampling): vx ~ U(vx_range) [m/s], wz ~ U(wz_range)
+    [rad/s]; a share `zero_command_fraction` of episodes stands still, a share `turn_fraction`
+    turns on the spot. Gripper targets follow the evaluation
     protocol (uniform in its test box, random walk, a fresh target every `retarget_period` s).
     Episodes last `episode_steps` control steps or end at a fall (sim.falls), and the world is reset.
 
@@ -118,6 +120,7 @@ class RolloutConfig:
     vx_range: tuple[float, float] = (-1.0, 1.0)
     wz_range: tuple[float, float] = (-0.5, 0.5)
     zero_command_fraction: float = 0.1
+    turn_fraction: float = 0.0
     action_noise: float | tuple[float, ...] = 0.0
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     seed: int = 0
@@ -384,10 +387,9 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     def new_episodes(ids: np.ndarray) -> None:
         nonlocal next_episode
         n = len(ids)
-        commands[ids, 0] = rng.uniform(*config.vx_range, n)
-        commands[ids, 1] = rng.uniform(*config.wz_range, n)
-        still = rng.random(n) < config.zero_command_fraction
-        commands[ids[still], :2] = 0.0
+        commands[ids, 0], commands[ids, 1] = sample_velocity_commands(
+            rng, n, config.vx_range, config.wz_range, config.zero_command_fraction,
+            config.turn_fraction)
         commands[ids, CMD_GRIPPER_POS] = targets.sample(n)
         world.set_commands(commands[ids], ids)
         world.reset(ids)

@@ -49,6 +49,7 @@ from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .action_scaling import ActionScaling
+from .command_sampling import sample_velocity_commands
 from .config import from_dict
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
@@ -63,6 +64,8 @@ class EnvConfig:
     episode_length_s: float = 10.0
     vx_range: tuple[float, float] = (-2.0, 2.0)  # [m/s]
     wz_range: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
+    still_fraction: float = 0.0  # episodes standing still (learning.command_sampling)
+    turn_fraction: float = 0.0  # episodes turning on the spot
     rewards: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     action: ActionScaling = field(default_factory=ActionScaling)
@@ -173,8 +176,9 @@ class LocoManipEnv(VectorEnv):
         self.world.reset(ids)
         n = len(ids)
         cmd = np.tile(self._nominal_cmd, (n, 1))
-        cmd[:, 0] = self._rng.uniform(*self.cfg.vx_range, n)
-        cmd[:, 1] = self._rng.uniform(*self.cfg.wz_range, n)
+        cmd[:, 0], cmd[:, 1] = sample_velocity_commands(
+            self._rng, n, self.cfg.vx_range, self.cfg.wz_range, self.cfg.still_fraction,
+            self.cfg.turn_fraction)
         grip = self.world.signals().gripper_pos_arm[ids]
         cmd[:, CMD_GRIPPER_POS] = np.clip(grip + self.curriculum.sample(self._rng, n), self._box_lo, self._box_hi)
         self.world.set_commands(cmd, ids)
