@@ -16,6 +16,7 @@ expert:
   episode_steps: 250
   vx_range: [-1.0, 1.0]
   wz_range: [-0.5, 0.5]
+  turn_fraction: 0.15
   randomization: robust
   seed: 0
 dagger:
@@ -29,6 +30,7 @@ dagger:
     episode_steps: 250
     vx_range: [-1.0, 1.0]
     wz_range: [-0.5, 0.5]
+    turn_fraction: 0.15
     action_noise: [0.03, 0.03, 0.03, 0.03, 0.03, 0.03, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
     randomization: robust
     seed: 1

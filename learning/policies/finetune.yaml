@@ -25,6 +25,8 @@ env:
   n_envs: 128
   vx_range: [-1.0, 1.0]
   wz_range: [-0.5, 0.5]
+  still_fraction: 0.1
+  turn_fraction: 0.15
   randomization: robust
   rewards:
     lin_vel_k: 50.0
