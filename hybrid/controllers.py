@@ -35,7 +35,7 @@ def load_policy(n_envs: int, checkpoint: Path | None = None):
 
 
 def load_critic(checkpoint: Path | None = None):
-    """The constraint critic of a training checkpoint as `obs [B, 46] -> [B, K]` (numpy), or None
+    """The constraint critic of a training checkpoint as `obs [B, OBS_DIM] -> [B, K]` (numpy), or None
     (TorchScript export, no checkpoint, or a checkpoint without a constraint critic).
 
     Its outputs are discounted cost returns (learning.p3o), not per-step costs: the critic

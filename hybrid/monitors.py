@@ -46,7 +46,7 @@ class MonitorSignals:
 class MonitorInput:
     """What every monitor sees at one control step."""
 
-    obs: np.ndarray  # [B, 46] sim.layout
+    obs: np.ndarray  # [B, OBS_DIM] sim.layout
     state: WorldState
     signals: MonitorSignals
     primary_action: np.ndarray  # [B, 12] the primary controller's proposal this step
@@ -441,7 +441,7 @@ class NoveltyMonitor(Monitor):
 
 
 class CriticCostMonitor(Monitor):
-    """The constraint critic's predicted cost: `predict(obs [B, 46]) -> [B, K]`, K constraints.
+    """The constraint critic's predicted cost: `predict(obs [B, OBS_DIM]) -> [B, K]`, K constraints.
 
     `value` is the largest ratio of predicted cost to its trip threshold (1 = at the threshold).
     """

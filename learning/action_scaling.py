@@ -61,7 +61,7 @@ class ActionScaling:
         return self.arm_reference == "measured"
 
     def offset(self, obs: np.ndarray | None = None) -> np.ndarray:
-        """[12] (ready reference) or [B, 12] with the arm angles of `obs` [B, 46] (measured)."""
+        """[12] (ready reference) or [B, 12] with the arm angles of `obs` [B, OBS_DIM] (measured)."""
         off = np.zeros(ACTION_DIM)
         if not self.relative:
             off[ARM_SLICE] = [DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints]

@@ -150,7 +150,7 @@ class DaggerConfig:
 
 @dataclass
 class Transitions:
-    """Labelled states: obs [N, 46] (sim.layout units), actions [N, 12] physical, demo [N] ids."""
+    """Labelled states: obs [N, OBS_DIM] (sim.layout units), actions [N, 12] physical, demo [N] ids."""
 
     obs: np.ndarray
     actions: np.ndarray
@@ -221,7 +221,7 @@ class BehaviourCloning:
 
     # ---- data -----------------------------------------------------------------------------
     def normalised_actions(self, physical: np.ndarray, obs: np.ndarray) -> torch.Tensor:
-        """Expert actions [N, 12] in the actor's units, relative to the observations [N, 46]
+        """Expert actions [N, 12] in the actor's units, relative to the observations [N, OBS_DIM]
         they were labelled on where the scaling's arm reference is the measured arm."""
         return torch.as_tensor(self.scaling.to_normalised(np.asarray(physical, np.float64),
                                                           np.asarray(obs, np.float64)),
@@ -327,7 +327,7 @@ class BehaviourCloning:
 # ---- rollouts on the batched sim (expert data and DAgger) ---------------------------------------
 def policy_action_fn(model: ActorCritic, scaling: ActionScaling
                      ) -> Callable[[np.ndarray], np.ndarray]:
-    """obs [B, 46] -> the actor's deterministic physical action [B, 12]."""
+    """obs [B, OBS_DIM] -> the actor's deterministic physical action [B, 12]."""
 
     @torch.no_grad()
     def act(obs: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ Layout of a merged file (robomimic's documented layout, plus our own fields)::
         reward_terms/<name>     [T]     float32
     /mask/train, /mask/valid    demo names as bytes: a seeded split of whole demos
 
-Files of the first layout (one flat `obs` [T, 46] per demo, no `next_obs`) still read here; for
+Files of the first layout (one flat `obs` [T, OBS_DIM] per demo, no `next_obs`) still read here; for
 robomimic regenerate them.
 
 While generating, every finished batch of demos is one shard file under `<path>.parts/`, written
@@ -50,7 +50,7 @@ class DatasetError(RuntimeError):
 
 @dataclass
 class Demo:
-    """One episode. obs/next_obs are flat [T, 46] in sim.layout order; without next_obs the next
+    """One episode. obs/next_obs are flat [T, OBS_DIM] in sim.layout order; without next_obs the next
     row of obs stands in (the last row repeats), which suits synthetic data only."""
 
     obs: np.ndarray

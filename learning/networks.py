@@ -1,6 +1,6 @@
 """Actor, reward critic, multi-head constraint critic and the observation normaliser.
 
-Shapes: B = batch (any leading dims flattened by the caller), D = observation size (46 for the
+Shapes: B = batch (any leading dims flattened by the caller), D = observation size (48 for the
 robot), A = action size (12), K = number of constraint costs (3 for the robot).
 
 All three networks read the *normalised* observation; `ActorCritic` owns the one normaliser and

@@ -1,6 +1,6 @@
 """ONNX export of the deterministic actor, with what a deployment needs to use it in its metadata.
 
-The graph maps raw observations `obs` [B, 46] (float32, sim.layout order and SI units) to the
+The graph maps raw observations `obs` [B, OBS_DIM] (float32, sim.layout order and SI units) to the
 normalised action `action` [B, 12]; the observation normaliser is folded in (the module is a
 `learning.checkpoint.DeployedPolicy` or its TorchScript). The model's `metadata_props` hold, as
 strings (JSON where structured):
@@ -79,7 +79,7 @@ def policy_metadata(scaling: ActionScaling, spec_hash: str | None = None) -> dic
 
 def export_onnx(policy: nn.Module, path: str | os.PathLike, scaling: ActionScaling, *,
                 spec_hash: str | None = None, opset: int = OPSET) -> Path:
-    """Write `policy` (raw obs [B, 46] -> normalised action [B, 12]) to `path` as ONNX.
+    """Write `policy` (raw obs [B, OBS_DIM] -> normalised action [B, 12]) to `path` as ONNX.
 
     The batch axis is dynamic. The file is written beside `path` and renamed over it, so a
     failed export leaves no torn file.

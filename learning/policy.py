@@ -74,7 +74,7 @@ def model_from_checkpoint(path: str | os.PathLike, spec_hash: str | None = None
 class PolicyController:
     """Deterministic policy as a batched controller (any batch size).
 
-    policy: a module mapping raw obs [B, 46] (float32) to normalised actions [B, 12].
+    policy: a module mapping raw obs [B, OBS_DIM] (float32) to normalised actions [B, 12].
     """
 
     def __init__(self, policy: torch.nn.Module, scaling: ActionScaling | None = None,
@@ -124,7 +124,7 @@ class PolicyController:
     @torch.no_grad()
     def act(self, obs: np.ndarray, state: Any = None, commands: np.ndarray | None = None
             ) -> np.ndarray:
-        """Physical action [B, 12] for raw observations [B, 46] (sim.layout)."""
+        """Physical action [B, 12] for raw observations [B, OBS_DIM] (sim.layout)."""
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
             raise ValueError(f"observation must be [B, {OBS_DIM}], got {obs.shape}")

@@ -2,7 +2,7 @@
 
 rsl_rl's runners take observations as a `tensordict.TensorDict` of observation groups and pick
 the groups of each network from the config's `obs_groups`. This adapter gives two groups, both
-[N, 46] in sim.layout order:
+[N, OBS_DIM] in sim.layout order:
 
 - "policy": what the policy sees (the observation through the episode's sensor noise and latency
   under domain randomisation; the plain observation without it);

@@ -25,11 +25,16 @@ class SimConfig:
     seed: int = 0
     enforce_speed_limit: bool = True  # no torque that drives a joint further past its speed limit
     reset: ResetConfig = field(default_factory=ResetConfig)
+    # anti-windup clamps of the observed command-error integrals [m], [rad] (the WBC's own)
+    error_integral_limits: tuple[float, float] = (0.25, 0.3)
 
     def __post_init__(self):
         if self.n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {self.n_envs}")
         if self.control_dt <= 0:
             raise ValueError(f"control_dt must be positive, got {self.control_dt}")
+        if min(self.error_integral_limits) <= 0:
+            raise ValueError(f"error_integral_limits must be positive, got "
+                             f"{self.error_integral_limits}")
         if self.n_threads is not None and self.n_threads < 1:
             raise ValueError(f"n_threads must be >= 1 or None, got {self.n_threads}")

@@ -42,6 +42,9 @@ OBS_FIELDS: tuple[Field, ...] = (
     Field("cmd_wz", 1, "rad/s", "commanded yaw rate"),
     Field("cmd_gripper_pos_arm", 3, "m", "gripper target position in the arm frame"),
     Field("cmd_gripper_rotvec_yaw", 3, "rad", "gripper target orientation in the yaw frame"),
+    Field("vx_error_integral", 1, "m", "integral over the episode of forward speed - cmd_vx "
+          "(yaw frame), clipped (sim.observation.CommandErrorIntegral)"),
+    Field("wz_error_integral", 1, "rad", "integral over the episode of yaw rate - cmd_wz, clipped"),
 )
 
 
@@ -55,7 +58,7 @@ def _slices(fields: tuple[Field, ...]) -> dict[str, slice]:
 
 OBS_SLICES: dict[str, slice] = _slices(OBS_FIELDS)
 OBS_DIM: int = sum(f.size for f in OBS_FIELDS)
-assert OBS_DIM == 46, OBS_DIM  # the paper's observation size
+assert OBS_DIM == 48, OBS_DIM  # the paper's 46 entries and the two command-error integrals
 
 # The 12-d action: 6 wheel-leg joint torques [Nm], then 6 arm joint position targets [rad]
 # that a PD inside the physics step (MuJoCo position actuators, torque-limited) tracks.

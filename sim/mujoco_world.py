@@ -22,7 +22,8 @@ from robot_description.state_mapping import StateMapping, quat_wxyz_to_matrix
 from .action import ActionMapper, check_action
 from .config import SimConfig
 from .layout import CMD_DIM, TORQUE_JOINTS
-from .observation import StateIndex, compute_observation, rotvec_of, world_to_arm_frame, yaw_of
+from .observation import (CommandErrorIntegral, StateIndex, compute_observation, rotvec_of,
+                          velocity_in_yaw_frame, world_to_arm_frame, yaw_of)
 from .wheel_slip import wheel_slip
 from .world import BatchedWorld, Signals, WorldState
 
@@ -87,6 +88,7 @@ class MujocoWorld(BatchedWorld):
         self._base_body = m.body("base").id
         self._grasp_in_parent = np.array(spec.link(spec.gripper_frame).origin_xyz)
         self._commands = np.zeros((B, CMD_DIM))
+        self._error_integral = CommandErrorIntegral(B, self.cfg.error_integral_limits)
         self._opening = np.full(B, self.cfg.reset.gripper_opening)
         self._rng = np.random.default_rng(self.cfg.seed)
         self._signals: Signals | None = None
@@ -180,6 +182,7 @@ class MujocoWorld(BatchedWorld):
         self._opening[ids] = r.gripper_opening
         self._write_state(ids, qpos, qvel)
         self._applied_torque[ids] = 0.0
+        self._error_integral.reset(ids)
         return self.observe()
 
     def _standing_height(self, qpos: np.ndarray) -> np.ndarray:
@@ -232,6 +235,8 @@ class MujocoWorld(BatchedWorld):
         self._state[:] = self._state_out[:, -1]
         self._sensordata[:] = self._sens_out[:, -1]
         self._applied_torque[:] = tau
+        vel_yaw, yaw_rate = velocity_in_yaw_frame(self.qpos, self.qvel)
+        self._error_integral.update(vel_yaw[:, 0], yaw_rate, self._commands, self.control_dt)
         return self.observe()
 
     def observe(self) -> np.ndarray:
@@ -239,7 +244,7 @@ class MujocoWorld(BatchedWorld):
             sd = self._sensordata
             self._obs = compute_observation(self.qpos, self.qvel, sd[:, self._sens["gripper_pos"]],
                                             sd[:, self._sens["gripper_quat"]], self._commands,
-                                            self._index, self._mount)
+                                            self._index, self._mount, self._error_integral.value)
         return self._obs.copy()
 
     def state(self) -> WorldState:
@@ -264,16 +269,13 @@ class MujocoWorld(BatchedWorld):
         rot = quat_wxyz_to_matrix(qpos[:, 3:7])
         yaw = yaw_of(rot)
         grip = sd[:, self._sens["gripper_pos"]].copy()
-        qvel = self.qvel
-        c, s = np.cos(yaw), np.sin(yaw)
-        vel_yaw = np.stack([c * qvel[:, 0] + s * qvel[:, 1], -s * qvel[:, 0] + c * qvel[:, 1],
-                            qvel[:, 2]], -1)
+        vel_yaw, yaw_rate = velocity_in_yaw_frame(qpos, self.qvel)
         return Signals(
             base_pos_world=qpos[:, 0:3].copy(),
             base_rot_world=rot,
             base_yaw=yaw,
             base_vel_yaw=vel_yaw,
-            yaw_rate=np.einsum("bj,bj->b", rot[:, 2, :], qvel[:, 3:6]),
+            yaw_rate=yaw_rate,
             gripper_pos_world=grip,
             gripper_pos_arm=world_to_arm_frame(grip, qpos[:, 0:3], yaw, self._mount),
             gripper_rot_world=quat_wxyz_to_matrix(sd[:, self._sens["gripper_quat"]]),
@@ -393,11 +395,16 @@ class MujocoWorld(BatchedWorld):
     # ---- snapshots ------------------------------------------------------------------------------
     _SNAPSHOT = ("_state", "_ctrl", "_sensordata", "_commands", "_opening", "_applied_torque",
                  "_motor_strength", "_friction", "_payload", "_mass_scale", "_own_model")
+    # snapshot entries held by helper objects: name -> (object attribute, its array attribute)
+    _SNAPSHOT_HELD = {"error_integral": ("_error_integral", "value")}
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Everything that the next steps depend on (physics state, controls, commands, the
         per-world model variations), as arrays; the reset generator is checkpointed apart."""
-        return {k.lstrip("_"): getattr(self, k).copy() for k in self._SNAPSHOT}
+        out = {k.lstrip("_"): getattr(self, k).copy() for k in self._SNAPSHOT}
+        for name, (obj, attr) in self._SNAPSHOT_HELD.items():
+            out[name] = getattr(getattr(self, obj), attr).copy()
+        return out
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         for k in self._SNAPSHOT:
@@ -409,6 +416,9 @@ class MujocoWorld(BatchedWorld):
         for k in self._SNAPSHOT:
             if k != "_own_model":  # set below, as the varied worlds get their model copies
                 getattr(self, k)[...] = state[k.lstrip("_")]
+        for name, (obj, attr) in self._SNAPSHOT_HELD.items():
+            if name in state:  # snapshots written before the entry: zero
+                getattr(getattr(self, obj), attr)[...] = state[name]
         if varied.size:
             self.set_friction(self._friction[varied], varied)
             self.set_payload(self._payload[varied], varied)

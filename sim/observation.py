@@ -1,4 +1,4 @@
-"""The 46-d observation (sim.layout), computed vectorised over the batch from raw state arrays.
+"""The observation (sim.layout), computed vectorised over the batch from raw state arrays.
 
 Pure array code with no engine calls, so another backend can reuse it as it is.
 """
@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.state_mapping import quat_wxyz_to_matrix
 
-from .layout import OBS_DIM, OBS_SLICES
+from .layout import CMD_VX, CMD_WZ, OBS_DIM, OBS_SLICES
 
 
 def yaw_of(rot: np.ndarray) -> np.ndarray:
@@ -42,6 +42,17 @@ def arm_frame_to_world(p_arm: np.ndarray, base_pos: np.ndarray, yaw: np.ndarray,
     return base_pos + np.einsum("bij,bj->bi", yaw_matrix(yaw), p_arm + mount_offset)
 
 
+def velocity_in_yaw_frame(qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(base linear velocity in the yaw frame [B, 3] [m/s], world-z yaw rate [B] [rad/s]) from
+    MuJoCo's free-joint qpos/qvel (linear velocity in the world, angular in the body frame)."""
+    rot = quat_wxyz_to_matrix(qpos[:, 3:7])
+    yaw = yaw_of(rot)
+    c, s = np.cos(yaw), np.sin(yaw)
+    vel_yaw = np.stack([c * qvel[:, 0] + s * qvel[:, 1], -s * qvel[:, 0] + c * qvel[:, 1],
+                        qvel[:, 2]], -1)
+    return vel_yaw, np.einsum("bj,bj->b", rot[:, 2, :], qvel[:, 3:6])
+
+
 @dataclass(frozen=True)
 class StateIndex:
     """Where each observed joint sits in MuJoCo's qpos and qvel."""
@@ -64,10 +75,38 @@ class StateIndex:
                    qadr(spec.arm_joints), vadr(spec.arm_joints))
 
 
+class CommandErrorIntegral:
+    """Per world, the integrals of the velocity-command errors since the episode start:
+    [forward speed (yaw frame) - cmd_vx] [m] and [yaw rate - cmd_wz] [rad], each clipped to its
+    limit (anti-windup).
+
+    They are the integral states of a PI speed loop, which the WBC keeps for itself; in the
+    observation they let a policy hold the commanded speed under loads it is not told about (an
+    unknown payload shifts the balance point, and state feedback alone then settles off the
+    command). A robot computes them from its state estimate and the commands it was given.
+    """
+
+    def __init__(self, n: int, limits: tuple[float, float]):
+        self.limits = np.asarray(limits, dtype=float)
+        self.value = np.zeros((n, 2))
+
+    def reset(self, ids: np.ndarray) -> None:
+        self.value[ids] = 0.0
+
+    def update(self, vx_yaw: np.ndarray, yaw_rate: np.ndarray, commands: np.ndarray,
+               dt: float) -> None:
+        """One control period `dt` [s] at the measured vx_yaw [B] [m/s] and yaw_rate [B] [rad/s]
+        under commands [B, 8]."""
+        err = np.stack([vx_yaw - commands[:, CMD_VX], yaw_rate - commands[:, CMD_WZ]], -1)
+        self.value = np.clip(self.value + dt * err, -self.limits, self.limits)
+
+
 def compute_observation(qpos: np.ndarray, qvel: np.ndarray, gripper_pos_world: np.ndarray,
                         gripper_quat_world: np.ndarray, commands: np.ndarray, index: StateIndex,
-                        mount_offset: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """[B, 46] observation; commands [B, 8] as in BatchedWorld.set_commands."""
+                        mount_offset: np.ndarray, error_integral: np.ndarray,
+                        out: np.ndarray | None = None) -> np.ndarray:
+    """[B, OBS_DIM] observation; commands [B, 8] as in BatchedWorld.set_commands,
+    error_integral [B, 2] from CommandErrorIntegral."""
     n = qpos.shape[0]
     obs = np.empty((n, OBS_DIM)) if out is None else out
     rot = quat_wxyz_to_matrix(qpos[:, 3:7])
@@ -87,4 +126,6 @@ def compute_observation(qpos: np.ndarray, qvel: np.ndarray, gripper_pos_world: n
     grip_rot = quat_wxyz_to_matrix(gripper_quat_world)
     obs[:, s["gripper_rotvec_yaw"]] = rotvec_of(np.einsum("bji,bjk->bik", yaw_matrix(yaw), grip_rot))
     obs[:, s["cmd_vx"].start:s["cmd_gripper_rotvec_yaw"].stop] = commands
+    obs[:, s["vx_error_integral"]] = error_integral[:, 0:1]
+    obs[:, s["wz_error_integral"]] = error_integral[:, 1:2]
     return obs

@@ -5,7 +5,7 @@ training (sim.randomization) perturb perception through these two pieces, so an 
 and a trained-on draw mean the same thing.
 
 - `noisy_view`: Gaussian noise drawn in MuJoCo's generalised-velocity and joint-angle space and
-  mapped consistently into the 46-d observation and the Pinocchio state, so a model-based
+  mapped consistently into the observation and the Pinocchio state, so a model-based
   controller (reads the state) and a policy (reads the observation) see the same noisy robot.
 - `LatencyBuffer`: the controller acts on what was measured `delay` whole control steps ago,
   with a delay per world.

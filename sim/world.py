@@ -76,7 +76,7 @@ class BatchedWorld(abc.ABC):
 
     @abc.abstractmethod
     def observe(self) -> np.ndarray:
-        """The [B, 46] observation (sim.layout) of the current state and commands."""
+        """The [B, OBS_DIM] observation (sim.layout) of the current state and commands."""
 
     @abc.abstractmethod
     def state(self) -> WorldState:

@@ -4,10 +4,11 @@ import pytest
 
 from learning.dataset import (DatasetError, Demo, finished_shards, load_tensors, merge_shards,
                               read_demos, shard_attrs, split_demos, write_shard)
+from sim.layout import OBS_DIM
 
 
 def _demo(rng, T):
-    return Demo(obs=rng.normal(size=(T, 46)), actions=rng.normal(size=(T, 12)),
+    return Demo(obs=rng.normal(size=(T, OBS_DIM)), actions=rng.normal(size=(T, 12)),
                 rewards=rng.normal(size=T), costs=rng.random((T, 3)), commands=rng.normal(size=(T, 8)),
                 dones=np.r_[np.zeros(T - 1, bool), True], states=rng.normal(size=(T, 41)),
                 reward_terms={"lin_vel_tracking": rng.random(T)})
@@ -33,7 +34,7 @@ def test_shards_merge_and_read_back_every_key(tmp_path):
         np.testing.assert_allclose(a.reward_terms["lin_vel_tracking"],
                                    b.reward_terms["lin_vel_tracking"], rtol=1e-6)
     t = load_tensors(path, "abc")
-    assert t["obs"].shape == (19, 46) and t["actions"].shape == (19, 12)
+    assert t["obs"].shape == (19, OBS_DIM) and t["actions"].shape == (19, 12)
     assert t["demo_index"].max().item() == 3
 
 
@@ -97,7 +98,7 @@ def test_first_flat_layout_still_reads(tmp_path):
     back, attrs = read_demos(path)
     np.testing.assert_allclose(back[0].obs, demo.obs)
     assert "layout_version" not in attrs
-    assert load_tensors(path)["obs"].shape == (5, 46)
+    assert load_tensors(path)["obs"].shape == (5, OBS_DIM)
 
 
 def test_missing_observation_key_is_named(tmp_path):

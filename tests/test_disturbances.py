@@ -3,7 +3,7 @@ import pytest
 
 from sim import SimConfig, make_world
 from sim.disturbances import DISTURBANCE_CASES, Disturbance, Perception, disturbance
-from sim.layout import OBS_SLICES
+from sim.layout import OBS_DIM, OBS_SLICES
 
 
 @pytest.fixture()
@@ -59,7 +59,7 @@ def test_noise_is_consistent_between_observation_and_state(world):
 
 def test_latency_delays_by_whole_steps(world):
     p = Perception(Disturbance(latency_steps=2))
-    seen = [p(np.full((3, 46), float(k)), world.state(), world, None)[0][0, 0] for k in range(5)]
+    seen = [p(np.full((3, OBS_DIM), float(k)), world.state(), world, None)[0][0, 0] for k in range(5)]
     assert seen == [0.0, 0.0, 0.0, 1.0, 2.0]
 
 

@@ -5,7 +5,7 @@ from robot_description import DEFAULT_SPEC
 from learning.env import ActionScaling, EnvConfig, LocoManipEnv
 from sim.randomization import RandomizationConfig
 from learning.rewards import COST_NAMES
-from sim.layout import OBS_SLICES
+from sim.layout import OBS_DIM, OBS_SLICES
 
 
 @pytest.fixture(scope="module")
@@ -21,8 +21,8 @@ def _hold(env):
 
 def test_vector_env_api_and_logged_terms(env):
     obs, info = env.reset(seed=1)
-    assert obs.shape == (6, 46) and obs.dtype == np.float32
-    assert env.observation_space.shape == (6, 46) and env.action_space.shape == (6, 12)
+    assert obs.shape == (6, OBS_DIM) and obs.dtype == np.float32
+    assert env.observation_space.shape == (6, OBS_DIM) and env.action_space.shape == (6, 12)
     obs, reward, term, trunc, info = env.step(_hold(env))
     assert reward.shape == (6,) and term.dtype == bool and trunc.dtype == bool
     assert info["costs"].shape == (6, len(COST_NAMES))
@@ -118,7 +118,7 @@ def test_relative_arm_targets_start_from_the_observed_arm_angles():
 
     s = ActionScaling(arm_scale=0.5)
     rng = np.random.default_rng(0)
-    obs, x = rng.normal(size=(4, 46)), rng.normal(size=(4, 12))
+    obs, x = rng.normal(size=(4, OBS_DIM)), rng.normal(size=(4, 12))
     phys = s.to_physical(x, obs)
     np.testing.assert_allclose(phys[:, 6:], obs[:, OBS_SLICES["arm_q"]] + 0.5 * x[:, 6:])
     np.testing.assert_allclose(phys[:, :6], 10.0 * x[:, :6])  # torques ignore the observation

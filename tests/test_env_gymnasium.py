@@ -8,7 +8,7 @@ import pytest
 
 from learning.env import ENV_ID, ActionScaling, EnvConfig, LocoManipEnv
 from robot_description import DEFAULT_SPEC
-from sim.layout import TORQUE_JOINTS
+from sim.layout import OBS_DIM, TORQUE_JOINTS
 from sim.randomization import RandomizationConfig
 
 
@@ -90,7 +90,7 @@ def test_make_vec_builds_the_env_from_the_registered_id():
         assert env.unwrapped.max_episode_steps == 25 and env.spec.id == ENV_ID
         obs, _ = env.reset(seed=0)
         obs, rew, *_ = env.step(np.zeros((3, 12), np.float32))
-        assert obs.shape == (3, 46) and rew.shape == (3,)
+        assert obs.shape == (3, OBS_DIM) and rew.shape == (3,)
     finally:
         env.close()
     same = gym.make_vec(f"learning.env:{ENV_ID}", num_envs=2, n_threads=1)

@@ -30,9 +30,9 @@ runner = CliRunner()
 @pytest.fixture()
 def trained(tmp_path):
     torch.manual_seed(0)
-    model = ActorCritic(46, 12, 3, NET)
+    model = ActorCritic(OBS_DIM, 12, 3, NET)
     with torch.no_grad():  # non-trivial normaliser statistics, so folding them in is tested
-        model.normalizer.update(torch.randn(256, 46) * 3 + 2)
+        model.normalizer.update(torch.randn(256, OBS_DIM) * 3 + 2)
     scaling = ActionScaling(torque_scale=7.5, arm_scale=0.5)
     ck = save_checkpoint(tmp_path / "p.pt", Holder(model),
                          configs={"network": to_dict(NET), "action": to_dict(scaling)})
@@ -55,7 +55,7 @@ def test_onnx_matches_the_torch_actor_and_carries_its_metadata(trained, tmp_path
 
     meta = read_metadata(out)
     assert meta["spec_hash"] == DEFAULT_SPEC.hash()
-    assert meta["obs_dim"] == 46 and meta["action_dim"] == 12
+    assert meta["obs_dim"] == OBS_DIM and meta["action_dim"] == 12
     assert meta["action_scaling"] == to_dict(scaling)
     np.testing.assert_allclose(meta["action_scale"], scaling.scale())
     index = np.asarray(meta["action_offset_obs_index"])
@@ -81,7 +81,7 @@ def test_torchscript_export_round_trips_through_the_policy_loader(trained, tmp_p
     r = runner.invoke(app, ["export", "-f", "torchscript", "--checkpoint", str(ck), "-o", str(out)])
     assert r.exit_code == 0, r.output
     a, b = PolicyController.load(ck), PolicyController.load(out)
-    obs = np.random.default_rng(2).normal(size=(5, 46)).astype(np.float32)
+    obs = np.random.default_rng(2).normal(size=(5, OBS_DIM)).astype(np.float32)
     np.testing.assert_allclose(a.act(obs), b.act(obs), atol=1e-6)
     assert b.scaling == scaling
     # and ONNX from that TorchScript file gives the same actions as from the checkpoint

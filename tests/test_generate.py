@@ -9,7 +9,7 @@ import pytest
 from experiments.generate import GenerateConfig, generate
 from learning.dataset import DatasetError, finished_shards, read_demos, write_shard
 from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_FIELDS, OBS_SLICES
+from sim.layout import OBS_DIM, OBS_FIELDS, OBS_SLICES
 
 CFG = GenerateConfig(episodes=4, steps=12, envs_per_shard=2, seed=5)
 
@@ -35,7 +35,7 @@ def test_every_key_reads_back(reference):
     assert len(demos) == 4 and attrs["num_demos"] == 4
     for d in demos:
         T = len(d)
-        assert d.obs.shape == (T, 46) and d.actions.shape == (T, 12) and d.costs.shape == (T, 3)
+        assert d.obs.shape == (T, OBS_DIM) and d.actions.shape == (T, 12) and d.costs.shape == (T, 3)
         assert d.states.shape == (T, 41) and d.commands.shape == (T, 8) and d.dones[-1]
         assert np.isfinite(d.obs).all() and np.isfinite(d.actions).all()
         assert np.abs(d.actions[:, :6]).max() <= 35.0

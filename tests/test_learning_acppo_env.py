@@ -1,5 +1,5 @@
 """AC-PPO through the runner on the real loco-manipulation env: a smoke test of the plumbing
-(46-d obs, 12-d action, 3 costs, time-outs with final_obs, curriculum, checkpoint, export)."""
+(OBS_DIM-d obs, 12-d action, 3 costs, time-outs with final_obs, curriculum, checkpoint, export)."""
 
 import math
 
@@ -14,6 +14,7 @@ from learning.p3o import P3OConfig, make_acppo  # noqa: E402
 from learning.ppo import PPOConfig  # noqa: E402
 from learning.rewards import COST_NAMES  # noqa: E402
 from learning.runner import OnPolicyRunner  # noqa: E402
+from sim.layout import OBS_DIM
 
 
 def test_two_acppo_iterations_on_the_env(tmp_path):
@@ -21,7 +22,7 @@ def test_two_acppo_iterations_on_the_env(tmp_path):
     try:
         torch.manual_seed(0)
         net = NetworkConfig(actor_hidden=(32,), critic_hidden=(32,), init_std=0.3, max_std=0.5)
-        alg = make_acppo(46, 12, env.num_envs, net,
+        alg = make_acppo(OBS_DIM, 12, env.num_envs, net,
                          PPOConfig(num_steps_per_env=8, num_mini_batches=2,
                                    num_learning_epochs=2), P3OConfig())
         runner = OnPolicyRunner(env, alg, curriculum=env.curriculum)

@@ -13,6 +13,7 @@ from learning.dataset import DatasetError, Demo, merge_shards, write_shard
 from learning.action_scaling import ActionScaling
 from learning.networks import ActorCritic, NetworkConfig
 from robot_description import DEFAULT_SPEC
+from sim.layout import OBS_DIM
 
 NET = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(16,), init_std=0.1)
 
@@ -20,11 +21,11 @@ NET = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(16,), init_std=0.1)
 def _expert_dataset(path, n_demos=12, T=40, seed=0, spec_hash=None):
     """Demos whose physical actions are a fixed smooth function of the observation."""
     rng = np.random.default_rng(seed)
-    W = rng.normal(size=(46, 12)) * 0.3
+    W = rng.normal(size=(OBS_DIM, 12)) * 0.3
     scaling = ActionScaling()
     demos = []
     for _ in range(n_demos):
-        obs = rng.normal(size=(T, 46))
+        obs = rng.normal(size=(T, OBS_DIM))
         act = scaling.to_physical(np.tanh(obs @ W), obs)
         demos.append(Demo(obs=obs, actions=act, rewards=np.zeros(T), costs=np.zeros((T, 3)),
                           commands=np.zeros((T, 8)), dones=np.zeros(T, bool),
@@ -39,7 +40,7 @@ def test_short_bc_run_lowers_the_heldout_loss(tmp_path):
     data = load_dataset(_expert_dataset(tmp_path / "expert.h5"))
     assert len(data) == 12 * 40 and data.actions.shape == (480, 12)
     tr, ho = split_by_demo(data.demo, 0.25, seed=0)
-    model = ActorCritic(46, 12, 3, NET)
+    model = ActorCritic(OBS_DIM, 12, 3, NET)
     bc = BehaviourCloning(model, BCConfig(batch_size=64, learning_rate=3e-3))
     bc.fit_normalizer(data.subset(tr).obs, data.subset(tr).actions)
     before = bc.evaluate(data.subset(ho))
@@ -71,8 +72,8 @@ def test_dataset_errors_are_clear(tmp_path):
     with pytest.raises(DatasetError, match="demo_1 lacks \\['actions'\\]"):
         load_dataset(path)
     with pytest.raises(KeyError, match="demo_index"):
-        Transitions.from_tensors({"obs": np.zeros((2, 46)), "actions": np.zeros((2, 12))})
-    with pytest.raises(ValueError, match="expected \\[N, 46\\]"):
+        Transitions.from_tensors({"obs": np.zeros((2, OBS_DIM)), "actions": np.zeros((2, 12))})
+    with pytest.raises(ValueError, match=f"expected \\[N, {OBS_DIM}\\]"):
         Transitions.from_tensors({"obs": np.zeros((2, 45)), "actions": np.zeros((2, 12)),
                                   "demo_index": np.zeros(2)})
 
@@ -98,7 +99,7 @@ def test_dagger_aggregates_relabelled_states():
     from sim import SimConfig, make_world
 
     torch.manual_seed(0)
-    model = ActorCritic(46, 12, 3, NET)
+    model = ActorCritic(OBS_DIM, 12, 3, NET)
     bc = BehaviourCloning(model, BCConfig(batch_size=32))
     expert = RecordingExpert()
     roll = RolloutConfig(n_envs=2, steps=15, episode_steps=10)
@@ -142,7 +143,7 @@ def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states
     nominal = RolloutConfig(n_envs=8, steps=150, episode_steps=150, seed=0)
     varied = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=1)
     probe = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=9)
-    model = ActorCritic(46, 12, 3, NetworkConfig(actor_hidden=(128, 64), critic_hidden=(16,)))
+    model = ActorCritic(OBS_DIM, 12, 3, NetworkConfig(actor_hidden=(128, 64), critic_hidden=(16,)))
     bc = BehaviourCloning(model, BCConfig(batch_size=256, learning_rate=2e-3))
     with make_world(SimConfig(n_envs=8, n_threads=1, seed=0)) as world:
         expert = BatchedWbc(8)

@@ -19,8 +19,9 @@ from learning.networks import ActorCritic, NetworkConfig
 from learning.p3o import P3OConfig, make_acppo
 from learning.ppo import PPOConfig
 from robot_description import DEFAULT_SPEC
+from sim.layout import OBS_DIM
 
-D, A, N = 46, 12, 16
+D, A, N = OBS_DIM, 12, 16
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(32,), init_std=0.5, max_std=0.8)
 
 
@@ -79,7 +80,7 @@ def test_mismatches_are_refused_clearly(tmp_path):
     path = save_checkpoint(tmp_path / "m.pt", alg)
     torch.manual_seed(0)
     wrong = make_acppo(45, A, N, NET, PPOConfig(num_steps_per_env=4), P3OConfig())
-    with pytest.raises(CheckpointMismatchError, match="obs_dim 46 \\(checkpoint\\) != 45"):
+    with pytest.raises(CheckpointMismatchError, match=f"obs_dim {OBS_DIM} \\(checkpoint\\) != 45"):
         load_checkpoint(path, wrong)
     with pytest.raises(CheckpointMismatchError, match="num_cost_heads 3 \\(checkpoint\\) != 0"):
         load_model(path, ActorCritic(D, A, 0, NET))

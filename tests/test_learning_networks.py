@@ -10,8 +10,9 @@ from learning.config import ConfigError
 from learning.networks import ActorCritic, GaussianActor, NetworkConfig, ObsNormalizer
 from learning.p3o import P3OConfig
 from learning.ppo import PPOConfig
+from sim.layout import OBS_DIM
 
-OBS_DIM, ACTION_DIM = 46, 12  # sim/layout.py
+OBS_DIM, ACTION_DIM = OBS_DIM, 12  # sim/layout.py
 
 
 def test_normalizer_running_stats_match_numpy_and_live_in_state_dict():

@@ -14,7 +14,7 @@ from learning.action_scaling import ActionScaling
 from learning.networks import ActorCritic, NetworkConfig
 from learning.policy import PolicyController, default_checkpoint, is_torchscript
 from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_SLICES
+from sim.layout import OBS_DIM, OBS_SLICES
 from support import Holder  # noqa: E402
 
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
@@ -25,9 +25,9 @@ NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
 @pytest.fixture()
 def files(tmp_path):
     torch.manual_seed(0)
-    model = ActorCritic(46, 12, 3, NET)
+    model = ActorCritic(OBS_DIM, 12, 3, NET)
     with torch.no_grad():
-        model.normalizer.update(torch.randn(64, 46) * 2 + 1)
+        model.normalizer.update(torch.randn(64, OBS_DIM) * 2 + 1)
     scaling = ActionScaling(torque_scale=5.0)
     ck = save_checkpoint(tmp_path / "p.pt", Holder(model),
                          configs={"network": to_dict(NET), "action": to_dict(scaling)})
@@ -39,7 +39,7 @@ def test_checkpoint_and_torchscript_agree_in_physical_units(files):
     model, scaling, ck, ts = files
     assert not is_torchscript(ck) and is_torchscript(ts)
     a, b = PolicyController.load(ck), PolicyController.load(ts)
-    obs = np.random.default_rng(1).normal(size=(6, 46)).astype(np.float32)
+    obs = np.random.default_rng(1).normal(size=(6, OBS_DIM)).astype(np.float32)
     obs[:, OBS_SLICES["arm_q"]] = [DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints]
     with torch.no_grad():
         ref = scaling.to_physical(model.act_inference(torch.from_numpy(obs)).double().numpy(),
@@ -52,7 +52,7 @@ def test_checkpoint_and_torchscript_agree_in_physical_units(files):
 def test_nan_and_large_outputs_are_made_safe(files):
     model, _, ck, _ = files
     ctrl = PolicyController.load(ck)
-    obs = np.zeros((3, 46), np.float32)
+    obs = np.zeros((3, OBS_DIM), np.float32)
     obs[:, 20:26] = 0.1
     obs[1, 4] = np.nan  # a broken observation row
     out = ctrl.act(obs)
@@ -60,7 +60,7 @@ def test_nan_and_large_outputs_are_made_safe(files):
     np.testing.assert_array_equal(out[1, :6], 0.0)  # zero torque
     np.testing.assert_allclose(out[1, 6:], 0.1)  # arm held where it is
     ctrl.policy = lambda x: torch.full((len(x), 12), 1e3)  # a wild network
-    out = ctrl.act(np.zeros((2, 46), np.float32))
+    out = ctrl.act(np.zeros((2, OBS_DIM), np.float32))
     assert np.abs(out[:, :6]).max() <= 35.0 + 1e-9
     s = ctrl.stats()
     assert s["nonfinite_actions"] == 1 and s["torque_clipped"] == 2 and s["steps"] == 5
@@ -95,9 +95,9 @@ def test_default_checkpoint_is_shipped_and_loads():
     if not path.is_file():
         pytest.skip("no shipped policy yet")
     ctrl = PolicyController.load(path)
-    out = ctrl.act(np.zeros((1, 46), np.float32))
+    out = ctrl.act(np.zeros((1, OBS_DIM), np.float32))
     assert out.shape == (1, 12) and np.isfinite(out).all()
     ts = PolicyController.load(path.with_suffix(".ts"))
-    obs = np.random.default_rng(0).normal(size=(4, 46)).astype(np.float32) * 0.1
+    obs = np.random.default_rng(0).normal(size=(4, OBS_DIM)).astype(np.float32) * 0.1
     np.testing.assert_allclose(ctrl.act(obs), ts.act(obs), rtol=1e-5, atol=1e-5)
     assert path.stat().st_size < 5e6

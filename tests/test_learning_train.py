@@ -17,6 +17,7 @@ from learning.ppo import PPOConfig
 from learning.trainer import (RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from,
                               read_config_file)
 from robot_description import DEFAULT_SPEC
+from sim.layout import OBS_DIM
 
 NET = NetworkConfig(actor_hidden=(32,), critic_hidden=(32,), init_std=0.3, max_std=0.5)
 
@@ -60,7 +61,7 @@ def test_a_few_iterations_run_log_checkpoint_and_export(tmp_path, algo):
 
 
 def _next_actions(tr):
-    obs = torch.as_tensor(np.random.default_rng(0).normal(size=(5, 46)), dtype=torch.float32)
+    obs = torch.as_tensor(np.random.default_rng(0).normal(size=(5, OBS_DIM)), dtype=torch.float32)
     with torch.no_grad():
         return tr.alg.model.act_inference(obs)
 
@@ -147,7 +148,7 @@ def test_nan_loss_stops(tmp_path):
 
 
 def test_init_from_a_cloned_actor_and_mismatches(tmp_path):
-    src = ActorCritic(46, 12, 3, NET)
+    src = ActorCritic(OBS_DIM, 12, 3, NET)
     with torch.no_grad():
         src.normalizer.mean.fill_(0.5)
         src.actor.log_std.fill_(np.log(0.4))
@@ -162,13 +163,13 @@ def test_init_from_a_cloned_actor_and_mismatches(tmp_path):
     ck = save_checkpoint(tmp_path / "bc.pt", Holder(),
                          configs={"network": {"actor_hidden": [32]},
                                   "action": to_dict(ActionScaling())})
-    dst = ActorCritic(46, 12, 0, NET)  # plain PPO: no cost heads, still takes the actor
+    dst = ActorCritic(OBS_DIM, 12, 0, NET)  # plain PPO: no cost heads, still takes the actor
     init_actor_from(dst, ck, init_std=0.05)
-    obs = torch.randn(3, 46)
+    obs = torch.randn(3, OBS_DIM)
     with torch.no_grad():
         torch.testing.assert_close(dst.act_inference(obs), src.act_inference(obs))
     torch.testing.assert_close(dst.actor.std, torch.full((12,), 0.05))
-    other = ActorCritic(46, 12, 3, NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)))
+    other = ActorCritic(OBS_DIM, 12, 3, NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)))
     with pytest.raises(CheckpointMismatchError, match="actor architecture differs"):
         init_actor_from(other, ck)
     old = save_checkpoint(tmp_path / "old.pt", Holder(), configs={"action": {"arm_scale": 1.0}})

@@ -12,6 +12,7 @@ from tensordict import TensorDict  # noqa: E402
 
 from learning.env import EnvConfig, LocoManipEnv  # noqa: E402
 from learning.rsl_rl_adapter import RslRlVecEnv, runner_config  # noqa: E402
+from sim.layout import OBS_DIM
 
 
 def _env(**kw) -> RslRlVecEnv:
@@ -23,7 +24,7 @@ def test_observation_groups_time_outs_and_final_observations():
     try:
         obs = v.get_observations()
         assert isinstance(obs, TensorDict) and set(obs.keys()) == {"policy", "critic"}
-        assert obs["policy"].shape == (4, 46) and obs["policy"].dtype == torch.float32
+        assert obs["policy"].shape == (4, OBS_DIM) and obs["policy"].dtype == torch.float32
         for step in range(1, 6):
             before = obs
             snapshot = before["policy"].clone()

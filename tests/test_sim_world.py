@@ -71,7 +71,9 @@ def test_observation_slices_match_pinocchio(world, mj_model, pin_model, mapping)
         np.testing.assert_allclose(
             Rotation.from_rotvec(o["gripper_rotvec_yaw"]).as_matrix(), R_yaw.T @ grip.rotation,
             atol=1e-9)
-        np.testing.assert_allclose(obs[k, OBS_SLICES["cmd_vx"].start:], cmds[k], atol=0)
+        np.testing.assert_allclose(
+            obs[k, OBS_SLICES["cmd_vx"].start:OBS_SLICES["cmd_gripper_rotvec_yaw"].stop], cmds[k],
+            atol=0)
         world_vel = pin.getVelocity(pin_model, data, 1, pin.LOCAL_WORLD_ALIGNED)
         sig = world.signals()
         np.testing.assert_allclose(sig.base_vel_yaw[k], R_yaw.T @ world_vel.linear, atol=1e-10)
@@ -226,3 +228,27 @@ def test_a_snapshot_continues_bit_for_bit_in_another_world():
         assert b.model.geom_friction[b._floor_geom, 0] == 1.0  # the shared model untouched
     with make_world(SimConfig(n_envs=2, n_threads=1)) as c, pytest.raises(ValueError, match="batch"):
         c.load_state_dict(a.state_dict())
+
+
+def test_command_error_integrals_accumulate_clip_and_reset():
+    from sim.observation import CommandErrorIntegral
+
+    with make_world(SimConfig(n_envs=2, n_threads=1, seed=0, error_integral_limits=(0.05, 0.3))) as w:
+        cmd = w.nominal_commands()[None].repeat(2, 0)
+        cmd[0, 0] = 0.5  # world 0 is asked to drive but is held still by zero torques below
+        w.set_commands(cmd)
+        w.reset()
+        hold = np.c_[np.zeros((2, 6)), w.qpos[:, w.state_index.arm_q]]
+        obs = w.step(hold)
+        vx_int, wz_int = OBS_SLICES["vx_error_integral"], OBS_SLICES["wz_error_integral"]
+        vel = w.signals().base_vel_yaw[:, 0]
+        np.testing.assert_allclose(obs[:, vx_int][:, 0], w.control_dt * (vel - cmd[:, 0]), atol=1e-12)
+        for _ in range(10):
+            obs = w.step(hold)
+        assert obs[0, vx_int][0] == pytest.approx(-0.05)  # clipped at its limit
+        assert abs(obs[1, vx_int][0]) < 0.05 and np.isfinite(obs[:, wz_int]).all()
+        w.reset(np.array([0]))
+        assert w.observe()[0, vx_int][0] == 0.0 and w.observe()[1, vx_int][0] != 0.0
+    integral = CommandErrorIntegral(1, (1.0, 0.1))
+    integral.update(np.array([1.0]), np.array([1.0]), np.zeros((1, 8)), dt=0.5)
+    np.testing.assert_allclose(integral.value, [[0.5, 0.1]])
