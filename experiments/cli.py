@@ -283,15 +283,17 @@ def eval_cmd(
     out: Path = typer.Option(None, "--out", "-o", help="also write per-episode rows here (CSV)"),
     csv_out: Path = typer.Option(None, "--csv", hidden=True, help="deprecated spelling of -o/--out"),
     disturbance: str = typer.Option("nominal", "--disturbance", "-d",
-                                    help="robustness case from sim.disturbances"),
+                                    help="robustness case from sim.disturbances, or key=value pairs "
+                                    "such as 'push=11,payload=1.2'"),
 ):
     """Run the paper's simulation test for one controller and print its figures."""
     from experiments.evaluate import evaluate, format_summary
-    from sim.disturbances import DISTURBANCE_CASES
+    from sim.disturbances import disturbance as disturbance_case
 
-    if disturbance not in DISTURBANCE_CASES:
-        raise typer.BadParameter(f"unknown case {disturbance!r}; choose from "
-                                 f"{', '.join(DISTURBANCE_CASES)}", param_hint="--disturbance")
+    try:
+        case = disturbance_case(disturbance)
+    except KeyError as exc:
+        raise typer.BadParameter(exc.args[0], param_hint="--disturbance") from None
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
@@ -301,7 +303,7 @@ def eval_cmd(
     out = renamed(csv_out, out, "--csv", "-o/--out")
     check_writable(out, "--out")
     summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
-                             progress=not as_json, disturbance=DISTURBANCE_CASES[disturbance])
+                             progress=not as_json, disturbance=case)
     if out is not None:
         from experiments.tables import write_csv
 

@@ -106,8 +106,44 @@ DISTURBANCE_CASES: dict[str, Disturbance] = {
 }
 
 
+# `key=value` spellings of a custom case, e.g. "push=11,payload=1.2,latency=1"
+_CUSTOM_KEYS: dict[str, tuple[str, type]] = {
+    "push": ("push_impulse", float),  # [N s]
+    "payload": ("payload", float),  # [kg]
+    "friction": ("friction", float),
+    "velocity_noise": ("velocity_noise", float),  # [m/s, rad/s]
+    "joint_noise": ("joint_noise", float),  # [rad]
+    "latency": ("latency_steps", int),  # [control steps]
+}
+
+
+def _custom(spec: str) -> Disturbance:
+    values: dict[str, float | int] = {}
+    for part in spec.split(","):
+        key, sep, raw = part.partition("=")
+        key = key.strip()
+        if not sep or key not in _CUSTOM_KEYS:
+            raise KeyError(f"disturbance {spec!r}: {part!r} is not key=value with a key of "
+                           f"{', '.join(_CUSTOM_KEYS)}")
+        field, kind = _CUSTOM_KEYS[key]
+        try:
+            value = kind(raw)
+        except ValueError:
+            raise KeyError(f"disturbance {spec!r}: {key} wants a {kind.__name__}, got {raw!r}") from None
+        if not np.isfinite(value) or value < 0 or (key == "friction" and value == 0):
+            raise KeyError(f"disturbance {spec!r}: {key} must be a finite number >= 0"
+                           f"{' (and > 0)' if key == 'friction' else ''}, got {raw!r}")
+        values[field] = value
+    return Disturbance(spec, **values)
+
+
 def disturbance(name: str) -> Disturbance:
-    try:
+    """A named case of DISTURBANCE_CASES, or a custom one written as comma-separated key=value
+    pairs (keys: push [N s], payload [kg], friction, velocity_noise [m/s], joint_noise [rad],
+    latency [steps]; e.g. "push=11,payload=1.2")."""
+    if name in DISTURBANCE_CASES:
         return DISTURBANCE_CASES[name]
-    except KeyError:
-        raise KeyError(f"unknown disturbance {name!r}; known: {', '.join(DISTURBANCE_CASES)}") from None
+    if "=" in name:
+        return _custom(name)
+    raise KeyError(f"unknown disturbance {name!r}; known: {', '.join(DISTURBANCE_CASES)}, or "
+                   f"key=value pairs such as 'push=11,payload=1.2'")

@@ -68,3 +68,14 @@ def test_named_cases():
     assert "nominal" in DISTURBANCE_CASES
     with pytest.raises(KeyError, match="known"):
         disturbance("earthquake")
+
+
+def test_custom_cases_from_key_value_pairs():
+    d = disturbance("push=11,payload=1.2,latency=1,friction=0.4")
+    assert (d.push_impulse, d.payload, d.latency_steps, d.friction) == (11.0, 1.2, 1, 0.4)
+    assert d.name == "push=11,payload=1.2,latency=1,friction=0.4" and d.perturbs_perception
+    for bad, match in (("wind=3", "key=value with a key of"), ("push=-1", "finite number >= 0"),
+                       ("latency=1.5", "wants a int"), ("friction=0", "and > 0"),
+                       ("push=nan", "finite")):
+        with pytest.raises(KeyError, match=match):
+            disturbance(bad)
