@@ -6,7 +6,7 @@ Config (TOML, see experiments/configs/):
     repetitions = 2024             # worlds per velocity case (the paper's count)
     steps = 500
     seed = 0
-    disturbances = ["nominal"]     # names from sim.disturbances.DISTURBANCE_CASES
+    disturbances = ["nominal"]     # sim.disturbances cases: names or "push=11,payload=1.2"
     [[controllers]]
     label = "WBC"
     controller = "wbc"             # wbc | policy | hybrid
