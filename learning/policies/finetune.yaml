@@ -1,7 +1,7 @@
 # wlm train --config learning/policies/finetune.yaml --name ship_acppo --init-from runs/ship_bc/bc.pt
 # AC-PPO finetune of the actor cloned under randomisation (bc.yaml), in randomised worlds
 # (sim.randomization preset `robust`, full level: the clone has seen the whole range).
-# 300 iterations of 128 worlds x 48 steps (1.84M env steps; 338 s wall here).
+# 300 iterations of 128 worlds x 48 steps (1.84M env steps; 436 s wall here).
 # What each setting is for (measured; learning/policies/README.md has the figures):
 # - the reward critic fits the cloned actor's returns before the actor moves: value_bias_init,
 #   an unclipped value loss and 20 critic-only iterations (with the clipped loss the values moved
