@@ -12,6 +12,7 @@ import numpy as np
 from robot_description import DEFAULT_SPEC
 from robot_description.loaders import load_mujoco, load_pinocchio
 from robot_description.state_mapping import StateMapping
+from sim.falls import FallCriteria
 
 from .model import RobotModel, rot_z, yaw_of
 
@@ -67,9 +68,11 @@ class MujocoLoop:
         p = self.data.site_xpos[self.grasp_site]
         return R_yaw.T @ (p - self.data.qpos[0:3]) - self.arm_mount
 
-    def fallen(self, min_height: float = 0.12, max_tilt: float = 0.8) -> bool:
+    def fallen(self, criteria: FallCriteria = FallCriteria()) -> bool:
+        """The batched sim's tilt and height criteria (sim.falls) on this one world."""
         R = self.base_rotation()
-        return bool(self.data.qpos[2] < min_height or np.arccos(np.clip(R[2, 2], -1, 1)) > max_tilt)
+        tilt = np.arccos(np.clip(R[2, 2], -1, 1))
+        return bool(self.data.qpos[2] < criteria.min_base_height or tilt > criteria.max_tilt)
 
 
 # ---- the paper's simulation test on one world (wbc's own quick check) --------------------------
