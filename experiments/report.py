@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from learning.atomic_files import atomic_write_text
+
 from .experiment import RESULTS_DIR
-from .run_folder import atomic_write_text, hardware, package_versions
+from .run_folder import hardware, package_versions
 
 
 def _section(folder: Path) -> list[str]:

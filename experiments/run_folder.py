@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from learning.atomic_files import atomic_write_text
+
 
 class RunFolderError(RuntimeError):
     pass
@@ -46,13 +48,6 @@ def hardware() -> dict[str, str]:
         pass
     return {"cpu": cpu, "cores": str(os.cpu_count()), "host": socket.gethostname(),
             "gpu": "none (CPU only)"}
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _jsonable(value):

@@ -18,7 +18,6 @@ import copy
 import json
 import os
 import random
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any, Union
@@ -29,6 +28,7 @@ from torch import nn
 
 from robot_description import DEFAULT_SPEC
 
+from .atomic_files import atomic_write
 from .curriculum import RewardCurriculum
 from .networks import ActorCritic
 from .ppo import PPO
@@ -89,26 +89,8 @@ def _restore_rng(states: dict[str, Any], generators: Generators | None) -> None:
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
-    """torch.save to a temp file beside `path`, fsync, rename over `path`, fsync the folder."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
-    return path
+    """torch.save, atomically (learning.atomic_files)."""
+    return atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def save_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str | None = None,

@@ -50,6 +50,7 @@ from robot_description import DEFAULT_SPEC
 from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 
 from .action_scaling import ActionScaling
+from .atomic_files import atomic_write_text
 from .checkpoint import CheckpointMismatchError, export_policy, load_checkpoint, read_checkpoint, save_checkpoint
 from .config import ConfigError, from_dict, to_dict
 from .curriculum import LevelCurriculum
@@ -336,11 +337,7 @@ class Trainer:
         self.last_checkpoint: Path | None = None
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if resume:
-            path = self.latest_checkpoint()
-            if path is None:
-                raise FileNotFoundError(f"--resume: {self.ckpt_dir} holds no checkpoint")
-            saved = load_checkpoint(path, self.alg, curriculum=self.curriculum,
-                                    generators=self._generators())
+            path, saved = self._load_latest_good()
             if saved["env_state"] is not None:
                 self.env.env.load_state_dict(saved["env_state"]["env"])
                 self.runner.load_state_dict(saved["env_state"]["runner"])
@@ -348,6 +345,7 @@ class Trainer:
                 self.randomization_curriculum.load_state_dict(
                     saved["extra"]["randomization_curriculum"])
             self.last_checkpoint = path
+            self._cut_metrics(self.alg.iteration)
             self.echo(f"resumed {self.run_dir} at iteration {self.alg.iteration} from {path.name}")
         else:
             if cfg.run.init_from:
@@ -355,6 +353,7 @@ class Trainer:
                                 cfg.env.action)
                 # the optimiser's lr state is fresh; Adam moments start at zero either way
             (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+            self._cut_metrics(0)  # lines of a run killed before its first checkpoint
         if self.randomization_curriculum is not None:
             self.env.env.randomizer.level = self.randomization_curriculum.level
         self._writer = None
@@ -373,6 +372,42 @@ class Trainer:
     def latest_checkpoint(self) -> Path | None:
         cks = self.checkpoints()
         return cks[-1] if cks else None
+
+    def _load_latest_good(self) -> tuple[Path, dict[str, Any]]:
+        """Restore the newest checkpoint that reads; one cut short by a kill (save_checkpoint
+        writes atomically, so only a damaged disk or a foreign file gets here) is set aside as
+        `<name>.corrupt` and the one before it is used."""
+        cks = self.checkpoints()
+        if not cks:
+            raise FileNotFoundError(f"--resume: {self.ckpt_dir} holds no checkpoint")
+        for path in reversed(cks):
+            try:
+                return path, load_checkpoint(path, self.alg, curriculum=self.curriculum,
+                                             generators=self._generators())
+            except CheckpointMismatchError:
+                raise
+            except Exception as exc:  # unreadable file: torch/zip/pickle errors of every kind
+                self.echo(f"--resume: {path.name} does not read ({type(exc).__name__}); "
+                          "trying the one before")
+                path.rename(path.with_name(path.name + ".corrupt"))
+        raise FileNotFoundError(f"--resume: no checkpoint in {self.ckpt_dir} reads")
+
+    def _cut_metrics(self, iteration: int) -> None:
+        """Drop metrics.jsonl lines after `iteration` (written after the checkpoint resumed
+        from) and a last line cut short by a kill, so the resumed run appends without
+        duplicates."""
+        path = self.run_dir / "metrics.jsonl"
+        if not path.is_file():
+            return
+        kept = []
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if row.get("iteration", 0) <= iteration:
+                kept.append(line)
+        atomic_write_text(path, "".join(f"{line}\n" for line in kept))
 
     def _env_state(self) -> dict[str, Any]:
         return {"env": self.env.env.state_dict(), "runner": self.runner.state_dict()}

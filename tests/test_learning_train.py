@@ -201,3 +201,57 @@ def test_config_files_are_strict(tmp_path):
     assert cfg.run.iterations == 7 and cfg.env.n_envs == 8 and cfg.network.actor_hidden == (16,)
     with pytest.raises(ConfigError, match="not found"):
         read_config_file(tmp_path / "missing.json")
+
+
+def test_resume_cuts_metrics_back_and_skips_an_unreadable_checkpoint(tmp_path):
+    path = tmp_path / "run"
+    run(tiny(iterations=3, every=1), path)
+    metrics = path / "metrics.jsonl"
+    # a kill after iteration 3's metrics and during a later write: lines past the checkpoint
+    # and a half-written line
+    with open(metrics, "a") as f:
+        f.write(json.dumps({"iteration": 4, "x": 1.0}) + "\n" + '{"iteration": 5, "x"')
+    ckpts = sorted((path / "checkpoints").glob("it_*.pt"))
+    ckpts[-1].write_bytes(b"not a checkpoint")  # the newest one damaged
+    resumed = run(None, path, resume=True, iterations=4)
+    assert resumed.alg.iteration == 4
+    rows = [json.loads(line) for line in metrics.read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert (path / "checkpoints" / (ckpts[-1].name + ".corrupt")).exists()
+
+
+def test_train_survives_kill_9_at_random_moments(tmp_path):
+    """`wlm train` killed with SIGKILL several times and resumed: every iteration's metrics line
+    exactly once, in order, and the run finishes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = tiny(iterations=12, every=1)
+    cfg_file = tmp_path / "tiny.json"
+    cfg_file.write_text(json.dumps(cfg.to_dict()))
+    base = [sys.executable, "-c", "from experiments.cli import main; main()", "train",
+            "--name", "k", "--runs-dir", str(tmp_path)]
+    fresh = ["--config", str(cfg_file)]
+    rng = np.random.default_rng(0)
+    metrics = tmp_path / "k" / "metrics.jsonl"
+    for attempt in range(3):
+        started = (tmp_path / "k" / "checkpoints").is_dir()
+        proc = subprocess.Popen(base + (["--resume"] if started else fresh), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        # wait until training is under way (a metrics line beyond what is there), then a bit
+        start = len(metrics.read_text().splitlines()) if metrics.exists() else 0
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if metrics.exists() and len(metrics.read_text().splitlines()) > start:
+                break
+            time.sleep(0.05)
+        time.sleep(float(rng.uniform(0.0, 0.6)))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    final = subprocess.run(base + ["--resume"], capture_output=True, text=True, timeout=300)
+    assert final.returncode == 0, final.stderr[-2000:]
+    its = [json.loads(line)["iteration"] for line in metrics.read_text().splitlines()]
+    assert its == list(range(1, 13))
