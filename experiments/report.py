@@ -11,6 +11,15 @@ from .experiment import RESULTS_DIR
 from .run_folder import hardware, package_versions
 
 
+def _is_run_folder(path: Path) -> bool:
+    """A `wlm experiment` run folder (a training run's folder, e.g. results/scratch, also holds a
+    config.json, of another kind)."""
+    try:
+        return "config" in json.loads((path / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+
+
 def _section(folder: Path) -> list[str]:
     meta = json.loads((folder / "config.json").read_text())
     cfg = meta["config"]
@@ -32,7 +41,7 @@ def _section(folder: Path) -> list[str]:
 
 
 def build_report(results: Path = RESULTS_DIR, out: Path | None = None) -> Path:
-    folders = sorted(p for p in results.iterdir() if (p / "config.json").exists()) if results.exists() else []
+    folders = sorted(p for p in results.iterdir() if _is_run_folder(p)) if results.exists() else []
     if not folders:
         raise FileNotFoundError(f"no experiment runs under {results}; run `wlm experiment <name>` first")
     hw, versions = hardware(), package_versions()

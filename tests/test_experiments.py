@@ -40,10 +40,13 @@ def test_tiny_experiment_outputs(name, tmp_path):
 
 def test_report_gathers_runs(tmp_path):
     runner.invoke(app, ["experiment", "comparison", "--tiny", "--out", str(tmp_path / "comparison")])
+    (tmp_path / "a_training_run").mkdir()  # results may hold a training run: not a section
+    (tmp_path / "a_training_run" / "config.json").write_text('{"run": {}}')
     r = runner.invoke(app, ["experiment", "report", "--results", str(tmp_path)])
     assert r.exit_code == 0, r.output
     text = (tmp_path / "REPORT.md").read_text()
     assert "Hardware" in text and "| WBC |" in text and "tracking_nominal.png" in text
+    assert "a_training_run" not in text
 
 
 def test_unknown_experiment_and_changed_config(tmp_path):
