@@ -39,7 +39,9 @@ class MessageError(ValueError):
 
 @dataclass(frozen=True)
 class CommandLimits:
-    """Trained command ranges (learning's command sampling and the paper's test box)."""
+    """Command ranges the page may ask for: the paper's (vx up to 2 m/s) and its test box; the
+    session narrows vx and wz to what the controller in charge was trained on or can do
+    (`narrowed`)."""
 
     vx: tuple[float, float] = (-2.0, 2.0)  # [m/s]
     wz: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
@@ -48,6 +50,20 @@ class CommandLimits:
     grip_yaw: tuple[float, float] = (-math.pi / 2, math.pi / 2)  # [rad]
     gripper: tuple[float, float] = (0.0, 1.0)  # opening
     reject_beyond: float = 0.5  # fraction of a range's half-width clamped rather than rejected
+
+    def narrowed(self, vx: tuple[float, float] | None = None,
+                 wz: tuple[float, float] | None = None) -> CommandLimits:
+        """These limits cut down to what a controller can do (None: no narrower bound)."""
+        def cut(mine, theirs):
+            if theirs is None:
+                return mine
+            lo, hi = max(mine[0], theirs[0]), min(mine[1], theirs[1])
+            return (lo, hi) if lo < hi else mine
+        return replace(self, vx=cut(self.vx, vx), wz=cut(self.wz, wz))
+
+    def clamp(self, cmd: TeleopCommand) -> TeleopCommand:
+        """The command with vx and wz inside these limits."""
+        return replace(cmd, vx=float(np.clip(cmd.vx, *self.vx)), wz=float(np.clip(cmd.wz, *self.wz)))
 
     def target_range(self) -> tuple[np.ndarray, np.ndarray]:
         c, h = np.array(self.box_center), 0.5 * np.array(self.box_size)

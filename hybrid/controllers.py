@@ -22,6 +22,14 @@ def make_wbc(n_envs: int):
     return BatchedWbc(n_envs)
 
 
+def wbc_command_ranges() -> dict[str, tuple[float, float]]:
+    """The velocity commands the WBC follows: its speed reference saturates at vx_max [m/s]."""
+    from wbc.config import WbcConfig
+
+    vx_max = WbcConfig().vx_max
+    return {"vx": (-vx_max, vx_max)}
+
+
 def load_policy(n_envs: int, checkpoint: Path | None = None):
     """The learned policy as a Controller, or PolicyUnavailable saying why not."""
     try:

@@ -49,7 +49,7 @@ from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 from sim.mujoco_world import MujocoWorld
 
 from .commands import MODES, CommandLimits, MessageError, TeleopCommand, parse_message
-from .controllers import PolicyUnavailable, load_policy, make_wbc
+from .controllers import PolicyUnavailable, load_policy, make_wbc, wbc_command_ranges
 from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
 from .signals import from_world_signals
@@ -104,6 +104,7 @@ class TeleopSession:
         self._controllers: dict[str, object] = {}
         self.notes: dict[str, str] = {}
         self.policy_real = False
+        self.policy_ranges: dict[str, tuple[float, float]] | None = None  # what it was trained on
         self.steps, self.t = 0, 0.0
         self.last_input = -np.inf
         self.hold_stop = False  # set when the driver left: stop until a new driver commands
@@ -122,6 +123,7 @@ class TeleopSession:
         try:
             policy = load_policy(1, self.cfg.checkpoint)
             self.policy_real = True
+            self.policy_ranges = getattr(policy, "command_ranges", None)
             return policy
         except PolicyUnavailable as exc:
             self.policy_real = False
@@ -162,7 +164,21 @@ class TeleopSession:
             ctrl.reset(np.array([0]), self.world.state())
             self.blender.switch(np.array([0]), self._act(ctrl))
         self.mode = mode
+        self.command = self.limits.clamp(self.command)
         log.info("mode %s", mode)
+
+    @property
+    def limits(self) -> CommandLimits:
+        """The command limits of the current mode: the configured ones cut down to the WBC's
+        speed saturation and to the range the policy was trained on, for whichever of the two
+        may be in charge (the hybrid: both)."""
+        limits = self.cfg.limits
+        uses_policy = self.mode in ("policy", "hybrid") and self.policy_real
+        if self.mode in ("wbc", "hybrid") or not uses_policy:
+            limits = limits.narrowed(**wbc_command_ranges())
+        if uses_policy and self.policy_ranges:
+            limits = limits.narrowed(**self.policy_ranges)
+        return limits
 
     def in_charge(self) -> str:
         """"policy" or "wbc": who computes the action now (a WBC stand-in counts as wbc)."""
@@ -199,7 +215,7 @@ class TeleopSession:
     def handle(self, raw) -> dict | None:
         """Apply one page message; the reply for the page (an error dict) or None."""
         try:
-            msg = parse_message(raw, self.cfg.limits)
+            msg = parse_message(raw, self.limits)
             if msg.type == "mode":
                 self.set_mode(msg.fields["mode"])
             elif msg.type == "reset":
@@ -237,7 +253,7 @@ class TeleopSession:
                 self.reset()
             if ev.mode is not None:
                 self.set_mode(ev.mode)
-            self.command = replace(self.command, **ev.fields)
+            self.command = self.limits.clamp(replace(self.command, **ev.fields))
 
     def _watchdog(self) -> None:
         if self.script is not None and not self.script.done:
@@ -304,6 +320,8 @@ class TeleopSession:
             "in_charge": self.in_charge(), "command": self.command.as_dict(),
             "applied_commands": [float(x) for x in self.applied_commands],
             "base_pos": [float(x) for x in sig.base_pos_world[0]],
+            "measured": {"vx": float(sig.base_vel_yaw[0, 0]), "wz": float(sig.yaw_rate[0])},
+            "limits": self.limits.as_dict(),
             "fallen": self.fallen, "safe_stop": self.stopped_reason, "rejected": self.rejected,
             "monitors": self.monitor_states(), "notes": list(self.notes.values()),
             "script": None if self.script is None else {"done": self.script.done,
@@ -318,7 +336,7 @@ class TeleopSession:
 
     def hello(self, meshcat_url: str | None) -> dict:
         return {"type": "hello", "meshcat_url": meshcat_url, "modes": list(MODES),
-                "limits": self.cfg.limits.as_dict(), "nominal": self.nominal.as_dict(),
+                "limits": self.limits.as_dict(), "nominal": self.nominal.as_dict(),
                 "state": self.snapshot()}
 
 

@@ -71,6 +71,16 @@ def model_from_checkpoint(path: str | os.PathLike, spec_hash: str | None = None
     return model.eval(), configs
 
 
+def trained_command_ranges(configs: dict[str, Any]) -> dict[str, tuple[float, float]] | None:
+    """The velocity-command ranges a checkpoint's policy was trained on: the RL env's (a
+    finetune) or the DAgger rollouts' (a clone); None if the configs do not say."""
+    for section in (configs.get("env"), (configs.get("dagger") or {}).get("rollout")):
+        if section and "vx_range" in section and "wz_range" in section:
+            return {"vx": tuple(map(float, section["vx_range"])),
+                    "wz": tuple(map(float, section["wz_range"]))}
+    return None
+
+
 class PolicyController:
     """Deterministic policy as a batched controller (any batch size).
 
@@ -87,6 +97,8 @@ class PolicyController:
         self.arm_lo, self.arm_hi = np.array(lo), np.array(hi)
         self.ready = np.array([DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints])
         self.counters = {"nonfinite_actions": 0, "torque_clipped": 0, "steps": 0}
+        # {"vx": (lo, hi) [m/s], "wz": (lo, hi) [rad/s]} the policy was trained on, if known
+        self.command_ranges: dict[str, tuple[float, float]] | None = None
 
     @classmethod
     def load(cls, path: str | os.PathLike, spec_hash: str | None = None,
@@ -115,7 +127,9 @@ class PolicyController:
             return cls(module, scaling, str(path))
         model, configs = model_from_checkpoint(path, spec_hash)
         scaling = ActionScaling.from_saved(configs.get("action"))
-        return cls(DeployedPolicy(model), scaling, str(path))
+        ctrl = cls(DeployedPolicy(model), scaling, str(path))
+        ctrl.command_ranges = trained_command_ranges(configs)
+        return ctrl
 
     # ---- Controller protocol -------------------------------------------------------------------
     def reset(self, env_ids: np.ndarray, state: Any = None) -> None:

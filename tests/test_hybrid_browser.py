@@ -111,6 +111,15 @@ def test_teleop_page_end_to_end(browser, teleop_server):
             else None
     st = wait_until(moved, 10, "the robot to drive 0.3 m")
     assert not st["fallen"]
+    assert st["measured"]["vx"] > 0.2 and st["limits"]["vx"][1] <= 1.25  # the WBC's range
+
+    # the page shows the measured velocity next to the command, and the limits in force
+    def measured_shown():
+        text = page.inner_text("#readout")
+        line = next((ln for ln in text.splitlines() if ln.endswith("(measured)")), None)
+        return text if line and float(line.split()[1]) > 0.2 else None
+    text = wait_until(measured_shown, 5, "the measured speed on the page")
+    assert "limits vx [" in text and "wbc in charge" in text
 
     # malformed, unknown-key and out-of-range messages are rejected; the loop keeps running
     page.evaluate("teleop.sendRaw('{not json')")

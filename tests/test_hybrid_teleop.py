@@ -195,3 +195,24 @@ def test_session_replays_a_script():
     assert seen[10] == 0.0 and seen[60] == pytest.approx(0.4) and seen[-1] == pytest.approx(0.8)
     assert s.stopped_reason == ""  # a running script is the input: no safe stop
     assert s.world.state().qpos[0, 0] > 0.2  # it drove forwards
+
+
+def test_limits_follow_the_controller_in_charge():
+    from hybrid.teleop import TeleopConfig, TeleopSession
+    from wbc.config import WbcConfig
+
+    vx_max = WbcConfig().vx_max
+    s = TeleopSession(TeleopConfig(mode="wbc"), clock=lambda: 0.0, echo=lambda _: None)
+    assert s.limits.vx == pytest.approx((-vx_max, vx_max))  # the WBC's speed saturation
+    assert s.handle(json.dumps({"type": "command", "vx": 1.15})) is None
+    assert s.command.vx == pytest.approx(1.15)
+    s.set_mode("policy")  # trained on [-1, 1] m/s: the command is cut back
+    assert s.policy_real and s.limits.vx == (-1.0, 1.0) and s.command.vx == 1.0
+    assert s.handle(json.dumps({"type": "command", "vx": 1.3})) is None  # a little over: clamped
+    assert s.command.vx == 1.0
+    assert s.handle(json.dumps({"type": "command", "vx": 1.8}))["type"] == "error"
+    s.set_mode("hybrid")
+    assert s.limits.vx == (-1.0, 1.0)
+    st = s.snapshot()
+    assert st["limits"]["vx"] == [-1.0, 1.0] and set(st["measured"]) == {"vx", "wz"}
+    assert CommandLimits().narrowed(vx=(-5.0, 0.5)).vx == (-2.0, 0.5)

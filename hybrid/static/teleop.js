@@ -81,6 +81,14 @@ window.addEventListener("keydown", (ev) => {
 });
 
 // ---- sliders, buttons ----------------------------------------------------------------------
+function setLimits(limits) {  // the server narrows vx, wz to the controller in charge
+  teleop.limits = limits;
+  for (const [id, range] of Object.entries(SLIDERS)) {
+    const [lo, hi] = range();
+    $(id).min = lo; $(id).max = hi;
+  }
+}
+
 function setupSliders() {
   for (const [id, range] of Object.entries(SLIDERS)) {
     const [lo, hi] = range();
@@ -134,9 +142,15 @@ function showState(st) {
     `<td>${m.tripped ? "TRIPPED" : m.clear ? "clear" : "watch"}</td></tr>`);
   $("monitors").innerHTML = rows.join("");
   const c = st.command;
+  if (st.limits) setLimits(st.limits);
+  const m = st.measured || { vx: NaN, wz: NaN };
+  const L = teleop.limits;
   $("readout").textContent =
     `t ${st.t.toFixed(2)} s  step ${st.step}\n` +
-    `vx ${c.vx.toFixed(2)} m/s  wz ${c.wz.toFixed(2)} rad/s\n` +
+    `vx ${c.vx.toFixed(2)} m/s  wz ${c.wz.toFixed(2)} rad/s  (command)\n` +
+    `vx ${m.vx.toFixed(2)} m/s  wz ${m.wz.toFixed(2)} rad/s  (measured)\n` +
+    (L ? `limits vx [${L.vx.map((v) => v.toFixed(2)).join(", ")}] m/s  ` +
+         `wz [${L.wz.map((v) => v.toFixed(2)).join(", ")}] rad/s (${st.in_charge} in charge)\n` : "") +
     `target [${c.target.map((v) => v.toFixed(3)).join(", ")}] m  yaw ${c.grip_yaw.toFixed(2)}\n` +
     `gripper ${c.gripper.toFixed(2)}  fallen ${st.fallen}  rejected ${st.rejected}\n` +
     `base [${st.base_pos.map((v) => v.toFixed(2)).join(", ")}] m` +
