@@ -46,7 +46,8 @@ def _default_bc() -> str:
 def train_config(variant: dict, config: dict, seed: int):
     """The finetune config file for runs from the cloned actor, the trainer's defaults (larger
     std and learning rate) from scratch; the same env settings for both."""
-    from learning.trainer import TrainConfig, read_config_file
+    from learning.config import read_config_file
+    from learning.trainer import TrainConfig
 
     from_bc = bool(variant.get("from_bc", True))
     base = TrainConfig.from_dict(read_config_file(config.get("finetune_config",

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from learning.bc_run import BCRunConfig, cli_overrides, run_behaviour_cloning
-from learning.trainer import read_config_file
+from learning.config import read_config_file
 
 
 def wbc_expert(n_envs: int):

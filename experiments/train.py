@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from learning.trainer import TrainConfig, Trainer, finetune_config, read_config_file
+from learning.config import read_config_file
+from learning.trainer import TrainConfig, Trainer, finetune_config
 
 
 def build_config(config: Path | None, algo: str | None = None, iterations: int | None = None,

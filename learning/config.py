@@ -11,10 +11,12 @@ an integral number; bool and str fields take only their own type.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import numbers
 import types
 import typing
+from pathlib import Path
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -138,3 +140,20 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
     if origin is tuple:
         raise ConfigError(f"{where}: expected a list/tuple, got {value!r}")
     return value
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """A config dict from a .json, .yaml or .yml file (the top level must be a mapping)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        data = yaml.safe_load(text)
+    else:
+        data = json.loads(text)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections")
+    return data

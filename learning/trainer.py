@@ -150,23 +150,6 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def read_config_file(path: str | Path) -> dict[str, Any]:
-    """A config dict from a .json, .yaml or .yml file (the top level must be a mapping)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    text = path.read_text()
-    if path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        data = yaml.safe_load(text)
-    else:
-        data = json.loads(text)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: the top level must be a mapping of sections")
-    return data
-
-
 def finetune_config(**run: Any) -> TrainConfig:
     """The settings chosen for finetuning a cloned actor on 2 CPU cores (see module doc).
 

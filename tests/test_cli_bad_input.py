@@ -6,7 +6,7 @@ from typer.testing import CliRunner
 
 from experiments.cli import app
 from learning.bc_run import BCRunConfig
-from learning.trainer import read_config_file
+from learning.config import read_config_file
 
 runner = CliRunner()
 

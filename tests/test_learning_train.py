@@ -10,12 +10,11 @@ import torch
 from learning.action_scaling import ActionScaling
 
 from learning.checkpoint import CheckpointMismatchError, save_checkpoint
-from learning.config import ConfigError, to_dict
+from learning.config import ConfigError, read_config_file, to_dict
 from learning.env import EnvConfig
 from learning.networks import ActorCritic, NetworkConfig
 from learning.ppo import PPOConfig
-from learning.trainer import (RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from,
-                              read_config_file)
+from learning.trainer import RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from
 from robot_description import DEFAULT_SPEC
 from sim.layout import OBS_DIM
 
