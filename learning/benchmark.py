@@ -22,7 +22,8 @@ import numpy as np
 
 from sim.benchmark import replay_seconds
 
-from .trainer import TrainConfig, Trainer, read_config_file
+from .config import read_config_file
+from .trainer import TrainConfig, Trainer
 
 
 @dataclass(frozen=True)
