@@ -137,3 +137,43 @@ def test_bad_settings_and_unwritable_output(tmp_path):
     with pytest.raises(DatasetError, match="cannot write"):
         generate(GenerateConfig(episodes=1, steps=2, envs_per_shard=1), blocker / "sub" / "e.h5",
                  workers=1, echo=_quiet)
+
+
+def test_generate_survives_kill_9_at_random_moments(tmp_path):
+    """`wlm generate` killed with SIGKILL several times while it writes and rerun: the same
+    episodes as an uninterrupted run, none lost or twice."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = GenerateConfig(episodes=12, steps=40, envs_per_shard=2, seed=3)
+    ref = tmp_path / "ref.h5"
+    generate(cfg, ref, workers=1, echo=_quiet)
+    out = tmp_path / "killed" / "expert.h5"
+    cmd = [sys.executable, "-c", "from experiments.cli import main; main()", "generate",
+           "-o", str(out), "-n", str(cfg.episodes), "--steps", str(cfg.steps),
+           "--envs-per-shard", str(cfg.envs_per_shard), "--seed", str(cfg.seed), "--workers", "1"]
+    rng = np.random.default_rng(1)
+    partial = []
+    for _ in range(4):
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        while proc.poll() is None and "shard" not in (proc.stderr.read(64) or ""):
+            pass  # until the progress bar shows: imports done, rollouts under way
+        time.sleep(float(rng.uniform(0.0, 0.8)))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        proc.stderr.close()
+        done = finished_shards(out)
+        partial.append(0 < len(done) < 6)
+    assert any(partial), "no kill landed while shards were being written"
+    final = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert final.returncode == 0, final.stderr[-2000:]
+    want, _ = read_demos(ref)
+    demos, attrs = read_demos(out)
+    assert attrs["num_demos"] == len(want) == cfg.episodes
+    for a, b in zip(want, demos):
+        np.testing.assert_allclose(a.actions, b.actions, atol=1e-6)
+        np.testing.assert_allclose(a.states, b.states, atol=1e-6)
+    assert not [p.name for p in out.parent.iterdir() if p.name.endswith(".tmp")]
