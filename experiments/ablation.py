@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .comparison import run_cell, write_summary
+from .experiment_paths import repository_path
 from .plots import save_curves
 from .run_folder import RunFolder
 
@@ -55,7 +56,8 @@ def train_config(variant: dict, config: dict, seed: int):
     run = {"algo": variant.get("algo", "acppo"), "iterations": int(config.get("iterations", 60)),
            "seed": seed, "checkpoint_every": int(config.get("checkpoint_every", 10))}
     if from_bc:
-        run["init_from"] = config.get("bc_checkpoint") or _default_bc()
+        run["init_from"] = (str(repository_path(config["bc_checkpoint"]))
+                            if config.get("bc_checkpoint") else _default_bc())
         cfg = base.replace(run=run)
     else:
         cfg = TrainConfig(env=base.env).replace(run={**run, "init_from": None})

@@ -33,6 +33,7 @@ from sim.metrics import per_episode, summarize
 from sim.protocol import ProtocolConfig, Trace, run_protocol
 
 from .evaluate import build_controller
+from .experiment_paths import repository_path
 from .run_folder import RunFolder
 from .tables import markdown_table, write_csv
 
@@ -82,7 +83,7 @@ def run_cell(folder: RunFolder, label: str, spec: dict, case: str, cfg: Protocol
     if folder.cell_done(name):
         return folder.cell_summary(name)
     ckpt = spec.get("checkpoint") or None
-    ckpt = Path(ckpt) if ckpt else None
+    ckpt = repository_path(ckpt) if ckpt else None
     dist = disturbance_case(case)
     with make_world(SimConfig(n_envs=cfg.n_envs, seed=cfg.seed)) as world:
         controller = build_controller(spec["controller"], world.n_envs, ckpt)

@@ -9,8 +9,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
+from .experiment_paths import CONFIG_DIR, RESULTS_DIR
 
 
 def available() -> list[str]:
@@ -32,8 +31,13 @@ def load_config(name: str, tiny: bool = False) -> dict:
 
 def run_experiment(name: str, out: Path | None = None, tiny: bool = False,
                    repetitions: int | None = None, steps: int | None = None,
-                   progress: bool = True, echo=print) -> Path:
+                   progress: bool = True, echo=print, seed: int | None = None) -> Path:
+    """Run (or resume) the named experiment into `out`; `seed` replaces the config's seed (an
+    ablation's list of seeds becomes that one seed), which makes it another run (another
+    folder)."""
     config = load_config(name, tiny)
+    if seed is not None:
+        config["seeds" if "seeds" in config else "seed"] = [seed] if "seeds" in config else seed
     out = Path(out) if out is not None else RESULTS_DIR / name
     kind = config.get("kind")
     if kind in ("comparison", "robustness"):

@@ -17,6 +17,8 @@ def experiment(
     repetitions: int = typer.Option(None, "--repetitions", min=1, hidden=True,
                                     help="deprecated spelling of -n/--episodes"),
     steps: int = typer.Option(None, "--steps", min=1),
+    seed: int = typer.Option(None, "--seed", min=0,
+                             help="replaces the config's seed(s): another run, in another --out"),
     results: Path = typer.Option(None, "--results", help="report: folder of runs to gather"),
 ):
     """Run (or resume) a named experiment; `report` gathers the runs into one Markdown page."""
@@ -47,4 +49,9 @@ def experiment(
     if name not in available():
         raise typer.BadParameter(f"no experiment {name!r}; available: {', '.join(available())}, "
                                  "report, list", param_hint="NAME")
-    run_experiment(name, out, tiny, episodes, steps, echo=typer.echo)
+    from experiments.run_folder import RunFolderError
+
+    try:
+        run_experiment(name, out, tiny, episodes, steps, echo=typer.echo, seed=seed)
+    except RunFolderError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--out") from None

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from learning.atomic_files import atomic_write_text
 
-from .experiment import RESULTS_DIR
+from .experiment_paths import RESULTS_DIR
 from .run_folder import hardware, package_versions
 
 

@@ -55,7 +55,7 @@ def test_unknown_experiment_and_changed_config(tmp_path):
     out = tmp_path / "c"
     assert runner.invoke(app, ["experiment", "comparison", "--tiny", "--out", str(out)]).exit_code == 0
     r = runner.invoke(app, ["experiment", "comparison", "--tiny", "--steps", "61", "--out", str(out)])
-    assert r.exit_code != 0 and "another config" in str(r.exception)
+    assert r.exit_code == 2 and "another config" in r.output  # one usage line, no traceback
 
 
 def test_tiny_ablation_writes_curves_and_table(tmp_path):
@@ -85,3 +85,14 @@ def test_summary_reports_the_hybrids_policy_share(tmp_path):
     write_summary(folder, rows)
     text = (tmp_path / "run" / "summary.md").read_text()
     assert "Supervisor" in text and "controller_trips_centroid" in text and "| 75 |" in text
+
+
+def test_seed_override_makes_another_run_and_paths_are_the_repositorys(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # relative checkpoint paths in configs are the repository's
+    r = runner.invoke(app, ["experiment", "comparison", "--tiny", "--seed", "3", "-o",
+                            str(tmp_path / "s3")])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "s3" / "config.json").read_text())["config"]["seed"] == 3
+    r = runner.invoke(app, ["experiment", "comparison", "--tiny", "--seed", "4", "-o",
+                            str(tmp_path / "s3")])
+    assert r.exit_code == 2 and "another config" in r.output

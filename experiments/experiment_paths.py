@@ -1,0 +1,16 @@
+"""Where experiments find their configs, write their results and read the paths they name."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPOSITORY / "experiments" / "configs"
+RESULTS_DIR = REPOSITORY / "experiments" / "results"
+
+
+def repository_path(path: str | Path) -> Path:
+    """A config's relative path (e.g. learning/policies/default.pt) is the repository's, from
+    wherever `wlm experiment` is started."""
+    p = Path(path)
+    return p if p.is_absolute() else REPOSITORY / p
