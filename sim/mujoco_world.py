@@ -21,13 +21,15 @@ from robot_description.state_mapping import StateMapping, quat_wxyz_to_matrix
 
 from .action import ActionMapper, check_action
 from .config import SimConfig
-from .layout import CMD_DIM, TORQUE_JOINTS
+from .layout import CMD_DIM, OBS_SLICES, TORQUE_JOINTS
 from .observation import (CommandErrorIntegral, StateIndex, compute_observation, rotvec_of,
                           velocity_in_yaw_frame, world_to_arm_frame, yaw_of)
 from .wheel_slip import wheel_slip
 from .world import BatchedWorld, Signals, WorldState
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_NO_ROWS = np.zeros(0, dtype=np.int64)
+_OBS_COMMANDS = slice(OBS_SLICES["cmd_vx"].start, OBS_SLICES["cmd_gripper_rotvec_yaw"].stop)
 
 
 class MujocoWorld(BatchedWorld):
@@ -93,6 +95,7 @@ class MujocoWorld(BatchedWorld):
         self._rng = np.random.default_rng(self.cfg.seed)
         self._signals: Signals | None = None
         self._obs: np.ndarray | None = None  # observation cache, cleared when state or commands change
+        self._obs_stale = _NO_ROWS  # rows of the cache to recompute (worlds reset since)
         self._view: WorldState | None = None  # state() cache, cleared when the state changes
         self.physics_seconds = 0.0  # wall time spent inside mujoco.rollout (benchmarks read it)
         self._control_log: list[np.ndarray] | None = None
@@ -195,7 +198,10 @@ class MujocoWorld(BatchedWorld):
         return np.maximum(*drops) - p.hip_xyz[2] + p.wheel_radius
 
     def _write_state(self, ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        self._signals = self._obs = self._view = None
+        # the cached observation keeps the other worlds' rows; these are recomputed on demand
+        self._signals = self._view = None
+        if self._obs is not None:
+            self._obs_stale = np.union1d(self._obs_stale, ids)
         self._state[ids, 0] = 0.0
         self._state[ids, self._qpos_slice] = qpos
         self._state[ids, self._qvel_slice] = qvel
@@ -241,11 +247,18 @@ class MujocoWorld(BatchedWorld):
 
     def observe(self) -> np.ndarray:
         if self._obs is None:
-            sd = self._sensordata
-            self._obs = compute_observation(self.qpos, self.qvel, sd[:, self._sens["gripper_pos"]],
-                                            sd[:, self._sens["gripper_quat"]], self._commands,
-                                            self._index, self._mount, self._error_integral.value)
+            self._obs = self._compute_observation(slice(None))
+            self._obs_stale = _NO_ROWS
+        elif len(self._obs_stale):  # worlds reset or set since the cache was filled
+            self._obs[self._obs_stale] = self._compute_observation(self._obs_stale)
+            self._obs_stale = _NO_ROWS
         return self._obs.copy()
+
+    def _compute_observation(self, rows) -> np.ndarray:
+        sd = self._sensordata[rows]
+        return compute_observation(self.qpos[rows], self.qvel[rows], sd[:, self._sens["gripper_pos"]],
+                                   sd[:, self._sens["gripper_quat"]], self._commands[rows],
+                                   self._index, self._mount, self._error_integral.value[rows])
 
     def state(self) -> WorldState:
         """Both views of the state (cached until it changes; its arrays are read-only)."""
@@ -298,7 +311,8 @@ class MujocoWorld(BatchedWorld):
         if not np.isfinite(commands).all():
             raise ValueError("commands contain NaN or inf")
         self._commands[ids] = commands
-        self._obs = None
+        if self._obs is not None:  # commands enter the observation only through their slice
+            self._obs[ids, _OBS_COMMANDS] = commands
 
     @property
     def commands(self) -> np.ndarray:

@@ -252,3 +252,20 @@ def test_command_error_integrals_accumulate_clip_and_reset():
     integral = CommandErrorIntegral(1, (1.0, 0.1))
     integral.update(np.array([1.0]), np.array([1.0]), np.zeros((1, 8)), dt=0.5)
     np.testing.assert_allclose(integral.value, [[0.5, 0.1]])
+
+
+def test_cached_observation_follows_commands_and_resets():
+    with make_world(SimConfig(n_envs=3, n_threads=1, seed=0)) as w:
+        hold = np.c_[np.zeros((3, 6)), w.qpos[:, w.state_index.arm_q]]
+        w.step(hold)
+        w.observe()  # cache it
+        cmd = w.commands
+        cmd[1, 0], cmd[2, 4] = 0.7, 0.2
+        w.set_commands(cmd[1:], np.array([1, 2]))
+        cached = w.observe()
+        w._obs = None  # a fresh computation to compare with
+        np.testing.assert_array_equal(cached, w.observe())
+        w.reset(np.array([0]))
+        cached = w.observe()
+        w._obs = None
+        np.testing.assert_array_equal(cached, w.observe())
