@@ -326,9 +326,13 @@ def teleop(
 ):
     """Drive the robot from a browser page (keyboard, sliders, gamepad), in real time at 50 Hz."""
     from hybrid.script import ScriptError, load_script
-    from hybrid.teleop import TeleopConfig, run_teleop
+    from hybrid.teleop import PortUnavailable, TeleopConfig, check_port, run_teleop
 
     check_writable(record, "--record")
+    try:
+        check_port(host, port)
+    except PortUnavailable as exc:
+        raise typer.BadParameter(str(exc), param_hint="--port") from None
     events = None
     if script is not None:
         try:
@@ -337,7 +341,10 @@ def teleop(
             raise typer.BadParameter(str(exc), param_hint="--script") from None
     cfg = TeleopConfig(mode=mode.value, host=host, port=port, seconds=seconds,
                        checkpoint=checkpoint, seed=seed)
-    summary = run_teleop(cfg, events, record, echo=typer.echo)
+    try:
+        summary = run_teleop(cfg, events, record, echo=typer.echo)
+    except PortUnavailable as exc:  # taken between the check and the start
+        raise typer.BadParameter(str(exc), param_hint="--port") from None
     typer.echo(json.dumps(summary))
 
 

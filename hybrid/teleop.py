@@ -31,7 +31,9 @@ replay written.
 
 from __future__ import annotations
 
+import errno
 import json
+import socket
 import logging
 import signal
 import time
@@ -58,6 +60,29 @@ from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
 log = logging.getLogger("hybrid.teleop")
 STATIC_DIR = Path(__file__).parent / "static"
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
+
+
+class PortUnavailable(OSError):
+    """The page's port cannot be bound; str(err) says why and what to do."""
+
+
+def port_problem(host: str, port: int, exc: OSError) -> str:
+    why = "is in use" if exc.errno == errno.EADDRINUSE else f"cannot be bound ({exc.strerror})"
+    return (f"port {port} on {host} {why}: stop what listens there, pick another --port, or "
+            "pass --port 0 for any free port")
+
+
+def check_port(host: str, port: int) -> None:
+    """Raise PortUnavailable now, before anything starts, if the page could not listen there."""
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as tornado binds
+        try:
+            sock.bind((host.strip("[]"), port))
+        except OSError as exc:
+            raise PortUnavailable(port_problem(host, port, exc)) from None
 
 
 @dataclass(frozen=True)
@@ -464,7 +489,10 @@ class TeleopServer:
         import tornado.httpserver
         import tornado.netutil
 
-        sockets = tornado.netutil.bind_sockets(port, address=host)
+        try:
+            sockets = tornado.netutil.bind_sockets(port, address=host)
+        except OSError as exc:
+            raise PortUnavailable(port_problem(host, port, exc)) from None
         http = tornado.httpserver.HTTPServer(self.make_app())
         http.add_sockets(sockets)
         self.port = sockets[0].getsockname()[1]

@@ -94,3 +94,15 @@ def test_yaml_exponent_without_a_dot_reads_as_a_float(tmp_path):
     assert parsed.bc.learning_rate == pytest.approx(1e-3) and isinstance(parsed.bc.learning_rate, float)
     with pytest.raises(ValueError, match="BCConfig.epochs: expected an integer"):
         BCRunConfig.from_dict({"bc": {"epochs": 2.5}})
+
+
+def test_teleop_port_in_use_is_refused_before_anything_starts():
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = runner.invoke(app, ["teleop", "--port", str(port), "--seconds", "1"])
+    line = _error_line(r)
+    assert f"port {port} on 127.0.0.1 is in use" in line and "--port 0" in line
