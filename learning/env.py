@@ -3,7 +3,7 @@
 Per step it returns the Table I reward (learning.rewards.RewardSet), and, separately in
 `info["costs"]` [N, 3], the three constraint costs (COST_NAMES). Episodes end on a fall
 (termination, sim.falls) or at the time limit (truncation: bootstrap from `info["final_obs"]`).
-Finished worlds reset in the same step (Gymnasium's same-step autoreset).
+Finished worlds reset in the same step by default (see Autoreset below).
 
 Commands follow the paper: vx ~ U[-2, 2] m/s, wz ~ U[-0.5, 0.5] rad/s, drawn at reset (so
 resampled on termination); the gripper target is the reset gripper position plus a curriculum
@@ -22,6 +22,12 @@ where an action still has an effect, `ActionScaling.bounds()`: torques up to the
 (35 Nm / torque_scale = 3.5 units by default; the env clips beyond it) and arm targets over the
 joint ranges (MuJoCo clamps position targets to them). Actions outside the box are accepted and
 clipped so; the box is what wrappers and samplers (`action_space.sample()`) use.
+
+Autoreset: `EnvConfig.autoreset_mode` "same_step" (the default, the trainer's: the last
+observation of a finished episode comes in `info["final_obs"]`) or "next_step" (Gymnasium's
+default, which wrappers such as `NormalizeObservation` require: the step after an episode's end
+returns the new episode's first observation with reward 0, and its action is not applied to that
+world).
 
 Gymnasium conventions: `reset(seed=s)` reseeds every generator the env draws from (its own, used
 for commands, targets, noise and randomisation, and the world's reset generator), so the same
@@ -56,6 +62,9 @@ from .rewards import COST_NAMES, RewardConfig
 from .task_rewards import RewardTracker
 
 
+AUTORESET_MODES = {"same_step": AutoresetMode.SAME_STEP, "next_step": AutoresetMode.NEXT_STEP}
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     n_envs: int = 64
@@ -72,6 +81,15 @@ class EnvConfig:
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     randomization_curriculum: LevelCurriculumConfig = field(default_factory=LevelCurriculumConfig)
     falls: FallCriteria = field(default_factory=FallCriteria)
+    # "same_step" (the trainer's: a finished world resets in the step that ends it, its last
+    # observation in info["final_obs"]) or "next_step" (Gymnasium's default, which wrappers such
+    # as NormalizeObservation require: the step after the end resets it, action ignored)
+    autoreset_mode: str = "same_step"
+
+    def __post_init__(self) -> None:
+        if self.autoreset_mode not in AUTORESET_MODES:
+            raise ValueError(f"EnvConfig.autoreset_mode must be one of {tuple(AUTORESET_MODES)}, "
+                             f"got {self.autoreset_mode!r}")
 
     @classmethod
     def from_dict(cls, data) -> "EnvConfig":
@@ -83,6 +101,9 @@ class LocoManipEnv(VectorEnv):
 
     def __init__(self, config: EnvConfig | None = None, world=None):
         self.cfg = cfg = config or EnvConfig()
+        self.metadata = {"autoreset_mode": AUTORESET_MODES[cfg.autoreset_mode]}
+        self._next_step = cfg.autoreset_mode == "next_step"
+        self._pending = np.zeros(cfg.n_envs if world is None else world.n_envs, dtype=bool)
         self.world = world or make_world(SimConfig(n_envs=cfg.n_envs, n_threads=cfg.n_threads,
                                                    seed=cfg.seed))
         self.num_envs = self.world.n_envs
@@ -119,6 +140,7 @@ class LocoManipEnv(VectorEnv):
             child = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
             self.world.rng.bit_generator.state = child.bit_generator.state
         self._reset_envs(np.arange(self.num_envs))
+        self._pending[:] = False
         return self._observe(), {}
 
     def step(self, actions):
@@ -138,12 +160,29 @@ class LocoManipEnv(VectorEnv):
                 "curriculum_level": self.curriculum.level}
         if self.randomizer.enabled:
             info["log"] = self.randomizer.log_dict()
+        if self._next_step:
+            return self._next_step_autoreset(reward, terminated, truncated, info)
         done = terminated | truncated
         if done.any():
             # the critic bootstraps from it: sensor noise, no latency (the buffer steps once)
             info["final_obs"] = self.randomizer.noisy(obs_raw).astype(np.float32)
             info["_final_obs"] = done
             self._reset_envs(np.flatnonzero(done))
+        return self._observe(), reward.astype(np.float32), terminated, truncated, info
+
+    def _next_step_autoreset(self, reward, terminated, truncated, info):
+        """Worlds that ended last step start their new episode now: the step just flown is
+        discarded for them (the batch steps together) and they report the reset observation,
+        reward 0, cost 0 and no end; the worlds that end now report their last observation."""
+        pending = self._pending
+        if pending.any():
+            self._reset_envs(np.flatnonzero(pending))
+            reward = np.where(pending, 0.0, reward)
+            info["costs"][pending] = 0.0
+            for key in [k for k in info if k.startswith("reward/")]:
+                info[key] = np.where(pending, 0.0, info[key])
+            terminated, truncated = terminated & ~pending, truncated & ~pending
+        self._pending = terminated | truncated
         return self._observe(), reward.astype(np.float32), terminated, truncated, info
 
     def close(self, **kwargs):
@@ -159,7 +198,7 @@ class LocoManipEnv(VectorEnv):
         with the generators' states (checkpointed apart) the env continues exactly from it."""
         return {"world": self.world.state_dict(), "episode_step": self.episode_step.copy(),
                 "task": self.task.state_dict(), "randomizer": self.randomizer.state_dict(),
-                "seen_obs": self._seen.copy()}
+                "seen_obs": self._seen.copy(), "pending_reset": self._pending.copy()}
 
     def load_state_dict(self, state: dict) -> None:
         self.world.load_state_dict(state["world"])
@@ -168,6 +207,8 @@ class LocoManipEnv(VectorEnv):
         self.randomizer.load_state_dict(state["randomizer"])
         if "seen_obs" in state:
             self._seen = np.array(state["seen_obs"], dtype=np.float32)
+        if "pending_reset" in state:
+            self._pending = np.array(state["pending_reset"], dtype=bool)
 
     # ---- internals -------------------------------------------------------------------------
     def _reset_envs(self, ids: np.ndarray) -> None:

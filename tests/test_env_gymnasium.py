@@ -99,3 +99,41 @@ def test_make_vec_builds_the_env_from_the_registered_id():
 
     with pytest.raises(ConfigError, match="episode_lenght_s"):
         gym.make_vec(ENV_ID, num_envs=2, episode_lenght_s=1.0)
+
+
+def test_next_step_autoreset_matches_same_step_and_suits_the_wrappers():
+    from gymnasium.wrappers.vector import NormalizeObservation
+
+    kw = dict(n_envs=2, n_threads=1, episode_length_s=0.1)  # 5 control steps
+    same = LocoManipEnv(EnvConfig(**kw))
+    nxt = LocoManipEnv(EnvConfig(**kw, autoreset_mode="next_step"))
+    try:
+        assert nxt.metadata["autoreset_mode"] is gym.vector.AutoresetMode.NEXT_STEP
+        a = np.zeros((2, 12), np.float32)
+        same.reset(seed=4)
+        nxt.reset(seed=4)
+        for _ in range(4):
+            np.testing.assert_array_equal(same.step(a)[0], nxt.step(a)[0])
+        o_s, r_s, te_s, tr_s, info_s = same.step(a)  # the episodes end: same-step resets now
+        o_n, r_n, te_n, tr_n, _ = nxt.step(a)  # next-step returns their last observation
+        assert tr_s.all() and tr_n.all()
+        np.testing.assert_array_equal(o_n, info_s["final_obs"])
+        np.testing.assert_array_equal(r_n, r_s)
+        o_n2, r_n2, te_n2, tr_n2, info_n2 = nxt.step(a)  # now the new episodes begin
+        np.testing.assert_array_equal(o_n2, o_s)
+        assert (r_n2 == 0).all() and not te_n2.any() and not tr_n2.any()
+        assert (info_n2["costs"] == 0).all() and (nxt.episode_step == 0).all()
+    finally:
+        same.close()
+        nxt.close()
+    wrapped = NormalizeObservation(gym.make_vec(ENV_ID, num_envs=2, n_threads=1,
+                                                episode_length_s=0.1, autoreset_mode="next_step"))
+    try:
+        wrapped.reset(seed=0)
+        for _ in range(8):
+            obs = wrapped.step(np.zeros((2, 12), np.float32))[0]
+        assert np.isfinite(obs).all()
+    finally:
+        wrapped.close()
+    with pytest.raises(ValueError, match="autoreset_mode must be one of"):
+        EnvConfig(autoreset_mode="sometimes")
