@@ -3,26 +3,24 @@
 from __future__ import annotations
 
 import csv
-import os
+import io
 from pathlib import Path
 
 import numpy as np
 
+from learning.atomic_files import atomic_write_text
+
 
 def write_csv(path: Path | str, columns: dict[str, np.ndarray]) -> Path:
     """Columns of equal length as CSV rows, written atomically."""
-    path = Path(path)
     names = list(columns)
     n = len(next(iter(columns.values())))
-    tmp = path.with_name(path.name + ".tmp")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(names)
-        for i in range(n):
-            w.writerow([_cell(columns[k][i]) for k in names])
-    os.replace(tmp, path)
-    return path
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(names)
+    for i in range(n):
+        w.writerow([_cell(columns[k][i]) for k in names])
+    return atomic_write_text(path, text.getvalue())
 
 
 def _cell(value) -> str:

@@ -130,6 +130,7 @@ class TeleopSession:
         self.notes: dict[str, str] = {}
         self.policy_real = False
         self.policy_ranges: dict[str, tuple[float, float]] | None = None  # what it was trained on
+        self.wbc_ranges = wbc_command_ranges()
         self.steps, self.t = 0, 0.0
         self.last_input = -np.inf
         self.hold_stop = False  # set when the driver left: stop until a new driver commands
@@ -200,7 +201,7 @@ class TeleopSession:
         limits = self.cfg.limits
         uses_policy = self.mode in ("policy", "hybrid") and self.policy_real
         if self.mode in ("wbc", "hybrid") or not uses_policy:
-            limits = limits.narrowed(**wbc_command_ranges())
+            limits = limits.narrowed(**self.wbc_ranges)
         if uses_policy and self.policy_ranges:
             limits = limits.narrowed(**self.policy_ranges)
         return limits

@@ -240,18 +240,14 @@ def export_policy(model: ActorCritic, path: str | os.PathLike,
 def save_torchscript(policy: nn.Module, path: str | os.PathLike, meta: dict[str, Any]) -> Path:
     """TorchScript `policy` (raw obs -> normalised action) to `path` with `meta` as meta.json.
 
-    A module that is already TorchScript is saved as it is. Written beside `path` and renamed
-    over it, so a failed save leaves no torn file.
+    A module that is already TorchScript is saved as it is; written atomically
+    (learning.atomic_files), so a failed save leaves no torn file.
     """
     policy = policy.cpu().eval()
     with warnings.catch_warnings():  # torch.jit is deprecated in favour of torch.export
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = policy if isinstance(policy, torch.jit.ScriptModule) else torch.jit.script(policy)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
+    extra = {"meta.json": json.dumps(meta)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.jit.save(scripted, str(tmp), _extra_files={"meta.json": json.dumps(meta)})
-    os.replace(tmp, path)
-    return path
+        return atomic_write(path, lambda f: torch.jit.save(scripted, f, _extra_files=extra))

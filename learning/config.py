@@ -29,27 +29,27 @@ class ConfigError(ValueError):
 _NOT_SCALAR = object()  # the hint is not one of the plain scalar types
 
 
+def _real(value: Any, where: str, expected: str) -> float:
+    """A real number from a number or a numeric string (YAML reads `1e-3` as a string)."""
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise ConfigError(f"{where}: expected {expected}, got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ConfigError(f"{where}: expected {expected}, got {value!r}")
+    return value
+
+
 def _scalar(hint: Any, value: Any, where: str) -> Any:
     """`value` as the scalar type `hint` (float, int, bool, str), or _NOT_SCALAR for other hints."""
     if hint is float:
-        if isinstance(value, str):
-            try:
-                value = float(value)
-            except ValueError:
-                raise ConfigError(f"{where}: expected a number, got {value!r}") from None
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        value = _real(value, where, "a number")
         if math.isnan(value):
             raise ConfigError(f"{where}: expected a number, got NaN")
         return float(value)
     if hint is int:
-        if isinstance(value, str):
-            try:
-                value = float(value)
-            except ValueError:
-                raise ConfigError(f"{where}: expected an integer, got {value!r}") from None
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        value = _real(value, where, "an integer")
         if not (math.isfinite(value) and float(value).is_integer()):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
         return int(value)

@@ -409,15 +409,12 @@ class MujocoWorld(BatchedWorld):
     # ---- snapshots ------------------------------------------------------------------------------
     _SNAPSHOT = ("_state", "_ctrl", "_sensordata", "_commands", "_opening", "_applied_torque",
                  "_motor_strength", "_friction", "_payload", "_mass_scale", "_own_model")
-    # snapshot entries held by helper objects: name -> (object attribute, its array attribute)
-    _SNAPSHOT_HELD = {"error_integral": ("_error_integral", "value")}
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Everything that the next steps depend on (physics state, controls, commands, the
         per-world model variations), as arrays; the reset generator is checkpointed apart."""
         out = {k.lstrip("_"): getattr(self, k).copy() for k in self._SNAPSHOT}
-        for name, (obj, attr) in self._SNAPSHOT_HELD.items():
-            out[name] = getattr(getattr(self, obj), attr).copy()
+        out["error_integral"] = self._error_integral.value.copy()
         return out
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
@@ -430,9 +427,8 @@ class MujocoWorld(BatchedWorld):
         for k in self._SNAPSHOT:
             if k != "_own_model":  # set below, as the varied worlds get their model copies
                 getattr(self, k)[...] = state[k.lstrip("_")]
-        for name, (obj, attr) in self._SNAPSHOT_HELD.items():
-            if name in state:  # snapshots written before the entry: zero
-                getattr(getattr(self, obj), attr)[...] = state[name]
+        # snapshots written before the observation had the integrals: zero
+        self._error_integral.value[...] = state.get("error_integral", 0.0)
         if varied.size:
             self.set_friction(self._friction[varied], varied)
             self.set_payload(self._payload[varied], varied)
