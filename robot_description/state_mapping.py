@@ -11,6 +11,13 @@
 
 Generalised forces follow the velocity map: with v_pin = T(q) v_mj, tau_mj = T^T tau_pin. All
 functions take batches (leading dimension B) or single vectors.
+
+Scenes: a MuJoCo model may hold more than the robot (a door on its hinge, a handle). The robot is
+the body tree of the model's first free joint; its joints must come first in qpos and qvel (a
+scene is composed robot first), so that the robot's coordinates are the prefixes
+qpos[:nq_mj] and qvel[:nv]. Every other joint is an object joint (`object_joints`): it stays in
+MuJoCo's full state and never enters the mapping. On a robot-only model the prefixes are the
+whole state.
 """
 
 from __future__ import annotations
@@ -47,18 +54,45 @@ class _JointSlot:
     continuous: bool  # pin stores (cos, sin)
 
 
+def robot_joint_ids(mj_model) -> list[int]:
+    """Joint ids of the robot: the body tree of the model's first free joint, free joint first."""
+    import mujoco
+
+    free = [j for j in range(mj_model.njnt) if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    if not free:
+        raise ValueError("the MuJoCo model has no free joint: no floating-base robot in it")
+    root = mj_model.body_rootid[mj_model.jnt_bodyid[free[0]]]
+    return [j for j in range(mj_model.njnt) if mj_model.body_rootid[mj_model.jnt_bodyid[j]] == root]
+
+
 class StateMapping:
-    """Index maps between a MuJoCo model and a Pinocchio model of the same robot."""
+    """Index maps between a MuJoCo model (the robot, maybe in a scene) and a Pinocchio model of
+    the same robot."""
 
     def __init__(self, mj_model, pin_model):
         import mujoco
 
-        self.nq_mj, self.nv = mj_model.nq, mj_model.nv
+        robot = robot_joint_ids(mj_model)
+        size_q = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}
+        size_v = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3}
+        sq = [size_q.get(int(mj_model.jnt_type[j]), 1) for j in robot]
+        sv = [size_v.get(int(mj_model.jnt_type[j]), 1) for j in robot]
+        self.nq_mj, self.nv = sum(sq), sum(sv)  # the robot's qpos size and dofs
+        # blocks are disjoint: all of them inside [0, size) means they tile the prefix
+        end_q = max(int(mj_model.jnt_qposadr[j]) + n for j, n in zip(robot, sq))
+        end_v = max(int(mj_model.jnt_dofadr[j]) + n for j, n in zip(robot, sv))
+        if end_q != self.nq_mj or end_v != self.nv:
+            raise ValueError("the robot's joints must come first in MuJoCo's qpos and qvel: "
+                             "compose a scene with the robot before any object")
+        self.object_joints = tuple(
+            mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, j)
+            for j in range(mj_model.njnt) if j not in set(robot))
         self.nq_pin = pin_model.nq
-        if pin_model.nv != mj_model.nv:
-            raise ValueError(f"models disagree on nv: MuJoCo {mj_model.nv}, Pinocchio {pin_model.nv}")
+        if pin_model.nv != self.nv:
+            raise ValueError(f"models disagree on the robot's nv: MuJoCo {self.nv}, "
+                             f"Pinocchio {pin_model.nv}")
         slots = []
-        for j in range(mj_model.njnt):
+        for j in robot:
             jtype = mj_model.jnt_type[j]
             if jtype == mujoco.mjtJoint.mjJNT_FREE:
                 continue

@@ -3,6 +3,12 @@
 One control step is one rollout call of `decimation` physics steps over the whole batch, the
 action held; the rollout threads release the GIL, so every core steps physics while Python only
 assembles controls before and observations after.
+
+The model may be a scene (the robot and objects on their own joints, `sim.scenes`): the robot's
+coordinates are the prefixes of MuJoCo's qpos and qvel (robot_description.state_mapping), and
+`qpos`, `qvel`, `state()`, `set_state` and the observation see only them. The objects' joints
+live on in the full physics state (stepped, reset to the model's qpos0 at rest, snapshot with
+the rest) and are read by name with `object_qpos`, `object_qvel` and `scene_sensor`.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from .world import BatchedWorld, Signals, WorldState
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _NO_ROWS = np.zeros(0, dtype=np.int64)
+_DOFS = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3}  # else 1
 _OBS_COMMANDS = slice(OBS_SLICES["cmd_vx"].start, OBS_SLICES["cmd_gripper_rotvec_yaw"].stop)
 
 
@@ -58,8 +65,13 @@ class MujocoWorld(BatchedWorld):
 
         m = self.model
         self.nstate = mujoco.mj_stateSize(m, _STATE_SPEC)
-        self._qpos_slice = slice(1, 1 + m.nq)  # FULLPHYSICS: time, qpos, qvel, ...
-        self._qvel_slice = slice(1 + m.nq, 1 + m.nq + m.nv)
+        nq, nv = self.mapping.nq_mj, self.mapping.nv  # the robot's prefix of qpos and qvel
+        self._qpos_slice = slice(1, 1 + nq)  # FULLPHYSICS: time, qpos, qvel, ...
+        self._qvel_slice = slice(1 + m.nq, 1 + m.nq + nv)
+        self._full_qpos_slice = slice(1, 1 + m.nq)
+        self._object_q = slice(1 + nq, 1 + m.nq)  # the scene's object joints (empty: robot only)
+        self._object_v = slice(1 + m.nq + nv, 1 + m.nq + m.nv)
+        self.object_joints = self.mapping.object_joints
         self._torque_v = np.array([m.joint(n).dofadr[0] for n in TORQUE_JOINTS])
         self._act_torque = np.array([m.actuator(f"{n}_motor").id for n in TORQUE_JOINTS])
         self._act_arm = np.array([m.actuator(f"{n}_pd").id for n in spec.arm_joints])
@@ -110,7 +122,7 @@ class MujocoWorld(BatchedWorld):
         return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
 
     def _nominal(self) -> np.ndarray:
-        qpos = np.zeros(self.model.nq)
+        qpos = np.zeros(self.mapping.nq_mj)
         qpos[2] = self.spec.stance_base_height()
         qpos[3] = 1.0
         for name, value in self.spec.nominal.items():
@@ -120,7 +132,8 @@ class MujocoWorld(BatchedWorld):
     def nominal_commands(self) -> np.ndarray:
         """Zero velocity and the ready pose's grasp point and orientation as gripper target."""
         d = self._scratch
-        d.qpos[:] = self._nominal_qpos
+        d.qpos[:] = self.model.qpos0
+        d.qpos[:len(self._nominal_qpos)] = self._nominal_qpos
         d.qvel[:] = 0.0
         mujoco.mj_kinematics(self.model, d)
         site = self.model.site(self.spec.gripper_frame).id
@@ -161,11 +174,46 @@ class MujocoWorld(BatchedWorld):
 
     @property
     def qpos(self) -> np.ndarray:
+        """[B, nq] the robot's MuJoCo qpos (a view)."""
         return self._state[:, self._qpos_slice]
 
     @property
     def qvel(self) -> np.ndarray:
+        """[B, nv] the robot's MuJoCo qvel (a view)."""
         return self._state[:, self._qvel_slice]
+
+    @property
+    def full_qpos(self) -> np.ndarray:
+        """[B, model.nq] MuJoCo's whole qpos, objects included (viewers draw scenes from it)."""
+        return self._state[:, self._full_qpos_slice].copy()
+
+    # ---- scene objects --------------------------------------------------------------------
+    def _object_joint(self, name: str):
+        if name not in self.object_joints:
+            raise KeyError(f"no object joint {name!r} in this scene; its object joints: "
+                           f"{list(self.object_joints) or 'none (robot only)'}")
+        return self.model.joint(name)
+
+    def object_qpos(self, name: str) -> np.ndarray:
+        j = self._object_joint(name)
+        adr, n = 1 + int(j.qposadr[0]), len(j.qpos0)
+        out = self._state[:, adr:adr + n].copy()
+        return out[:, 0] if n == 1 else out
+
+    def object_qvel(self, name: str) -> np.ndarray:
+        j = self._object_joint(name)
+        m = self.model
+        adr = 1 + m.nq + int(j.dofadr[0])
+        n = _DOFS.get(int(j.type[0]), 1)
+        out = self._state[:, adr:adr + n].copy()
+        return out[:, 0] if n == 1 else out
+
+    def scene_sensor(self, name: str) -> np.ndarray:
+        try:
+            s = self._sensor_slice(name)
+        except KeyError:
+            raise KeyError(f"no sensor {name!r} in this model") from None
+        return self._sensordata[:, s].copy()
 
     # ---- BatchedWorld ------------------------------------------------------------------------
     def reset(self, env_ids=None) -> np.ndarray:
@@ -181,7 +229,9 @@ class MujocoWorld(BatchedWorld):
         qpos[:, 4:6] = 0.0
         qpos[:, 0:2] = self._rng.uniform(-r.base_xy_range, r.base_xy_range, (n, 2))
         qpos[:, 2] = self._standing_height(qpos)
-        qvel = r.velocity_noise * self._rng.standard_normal((n, m.nv))
+        qvel = r.velocity_noise * self._rng.standard_normal((n, self.mapping.nv))
+        self._state[ids, self._object_q] = m.qpos0[self.mapping.nq_mj:]  # objects at rest
+        self._state[ids, self._object_v] = 0.0
         self._opening[ids] = r.gripper_opening
         self._write_state(ids, qpos, qvel)
         self._applied_torque[ids] = 0.0
@@ -214,9 +264,10 @@ class MujocoWorld(BatchedWorld):
     def set_state(self, qpos, qvel, env_ids=None) -> None:
         ids = self._ids(env_ids)
         qpos, qvel = np.asarray(qpos, float), np.asarray(qvel, float)
-        if qpos.shape != (len(ids), self.model.nq) or qvel.shape != (len(ids), self.model.nv):
-            raise ValueError(f"set_state wants qpos {(len(ids), self.model.nq)} and qvel "
-                             f"{(len(ids), self.model.nv)}, got {qpos.shape} and {qvel.shape}")
+        nq, nv = self.mapping.nq_mj, self.mapping.nv
+        if qpos.shape != (len(ids), nq) or qvel.shape != (len(ids), nv):
+            raise ValueError(f"set_state wants the robot's qpos {(len(ids), nq)} and qvel "
+                             f"{(len(ids), nv)}, got {qpos.shape} and {qvel.shape}")
         if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
             raise ValueError("set_state got non-finite qpos or qvel")
         qpos = qpos.copy()

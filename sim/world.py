@@ -20,10 +20,11 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class WorldState:
-    """Full state of every world, in both conventions (see robot_description.state_mapping)."""
+    """The robot's full state in every world, in both conventions (see
+    robot_description.state_mapping); a scene's object joints are not in it."""
 
     time: np.ndarray  # [B] simulated time [s]
-    qpos: np.ndarray  # [B, nq_mj] MuJoCo convention
+    qpos: np.ndarray  # [B, nq_mj] MuJoCo convention, the robot's joints only
     qvel: np.ndarray  # [B, nv] MuJoCo convention (free-joint linear velocity in world frame)
     q: np.ndarray  # [B, nq_pin] Pinocchio convention (quaternion xyzw, wheels as cos/sin)
     v: np.ndarray  # [B, nv] Pinocchio convention (base velocities in the base frame)
@@ -50,12 +51,32 @@ class Signals:
 
 
 class BatchedWorld(abc.ABC):
-    """N independent robot worlds stepped together at the control rate."""
+    """N independent robot worlds stepped together at the control rate.
+
+    A world may hold a scene: the robot and objects on their own joints (a door on its hinge).
+    Everything robot-side (`state`, `set_state`, `observe`, `signals`, the controllers) sees the
+    robot alone; task code reads the objects through `object_joints`, `object_qpos`,
+    `object_qvel` and `scene_sensor`, which a robot-only world answers with no objects.
+    """
 
     n_envs: int
     control_dt: float  # [s]
     mapping: "StateMapping"  # MuJoCo <-> Pinocchio state conventions (robot_description)
     state_index: "StateIndex"  # where each joint sits in qpos / qvel (sim.observation)
+    object_joints: tuple[str, ...] = ()  # the scene's joints that are not the robot's
+
+    # ---- scene objects (task code; the robot side never reads them) --------------------------
+    def object_qpos(self, name: str) -> np.ndarray:
+        """[B] position [rad] or [m] of a hinge or slide object joint ([B, 4] ball, [B, 7] free)."""
+        raise KeyError(f"no object joint {name!r}: this world holds the robot only")
+
+    def object_qvel(self, name: str) -> np.ndarray:
+        """[B] velocity [rad/s] or [m/s] of a hinge or slide object joint ([B, 3] ball, [B, 6] free)."""
+        raise KeyError(f"no object joint {name!r}: this world holds the robot only")
+
+    def scene_sensor(self, name: str) -> np.ndarray:
+        """[B, dim] the named sensor of the scene (e.g. a handle's framepos), after the last step."""
+        raise KeyError(f"no sensor {name!r}: this world holds the robot only")
 
     @property
     @abc.abstractmethod
