@@ -1,0 +1,1 @@
+"""Task scenes: the robot from its one spec with objects on their own joints (MjSpec)."""
