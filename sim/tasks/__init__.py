@@ -1,0 +1,1 @@
+"""Task command sources: state machines that play the operator through the command vector."""

@@ -1,0 +1,348 @@
+"""The door task (pull): a phase state machine that plays the operator, and its criteria.
+
+The operator issues what teleop issues (sim.layout's command vector: vx [m/s], wz [rad/s], the
+gripper target in the arm frame [m] and its rotation vector in the yaw frame [rad], plus the
+gripper opening in [0, 1]), so WBC, policy or hybrid execute it alike. It knows the door as a
+person in front of it does: its config (where it stands, its size) and the angles of its hinge
+and handle (read through `BatchedWorld.object_qpos`); the robot's own pose comes from the
+world's signals.
+
+Phases, in order (one small class each, `PHASES`):
+    approach  drive in front of the handle, facing the door, arm in its ready pose, fingers open
+    reach     bring the open gripper in front of the lever, then around it
+    grasp     close the fingers and wait for them to settle on the lever
+    turn      turn the lever down past the latch's clear angle along its arc
+    pull      hold the lever turned and draw it along the door's arc while backing up
+
+Success (`DoorCriteria`): the hinge opens to at least 0.5 rad within 20 s. Failures, first come:
+fell (sim.falls), constraint tripped (an arm link, fingers excepted, pressed on with more than
+40 N: the arm rammed the door), dropped (the grasp point left the lever by more than 4 cm after
+the grasp, before success), timed out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..falls import FallCriteria
+from ..layout import CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
+from ..observation import world_to_arm_frame, yaw_matrix
+from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose
+from ..config import ResetConfig, SimConfig
+from ..protocol import Controller
+from ..world import BatchedWorld
+
+# the gripper's frame in the lever's: approach (z) into the door, fingers closing along the
+# vertical (y), so that the upper finger pushes the lever down
+GRASP_IN_LEVER = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+OUTCOMES = ("success", "fell", "constraint_tripped", "dropped", "timed_out")
+
+
+@dataclass(frozen=True)
+class DoorCriteria:
+    open_angle: float = 0.5  # [rad] success: the hinge opened this far
+    time_limit: float = 20.0  # [s]
+    drop_distance: float = 0.04  # [m] grasp point to lever after the grasp: dropped
+    max_arm_contact_force: float = 40.0  # [N] on any arm link (fingers excepted)
+    falls: FallCriteria = field(default_factory=FallCriteria)
+
+
+@dataclass(frozen=True)
+class DoorTaskConfig:
+    """The operator's gains and thresholds."""
+
+    standoff: float = 0.30  # [m] arm-frame x of the grasp point when the robot stops
+    approach_speed: float = 0.3  # [m/s] at most
+    approach_gain: float = 1.2  # [1/s] vx per metre to go
+    heading_gain: float = 1.5  # [1/s] wz per radian of heading error
+    lateral_gain: float = 1.0  # [rad/m] heading offset per metre of lateral error, while far
+    yaw_rate_max: float = 0.4  # [rad/s]
+    arrive_tolerance: float = 0.03  # [m] along the door normal
+    arrive_speed: float = 0.05  # [m/s] settled
+    pregrasp_distance: float = 0.09  # [m] in front of the lever along the approach axis
+    grasp_depth: float = 0.0  # [m] past the lever's axis along the approach axis
+    target_speed: float = 0.25  # [m/s] slew of the gripper target
+    reach_tolerance: float = 0.015  # [m] gripper to target before the next step
+    reach_timeout: float = 3.0  # [s] each reach step moves on after this even if not there
+    grasp_time: float = 0.6  # [s] fingers closing
+    turn_angle: float = 0.65  # [rad] the lever is turned this far (latch clears near 0.29)
+    turn_rate: float = 0.6  # [rad/s]
+    turn_margin: float = 0.05  # [rad] past the clear angle before pulling
+    turn_timeout: float = 3.0  # [s]
+    pull_lead: float = 0.12  # [rad] of door angle the target runs ahead of the door
+    pull_rate: float = 0.2  # [rad/s] most the commanded door angle advances
+    backup_gain: float = 1.5  # [1/s] vx per metre the grasp point is closer than standoff
+    backup_speed: float = 0.25  # [m/s] at most
+
+
+@dataclass
+class Reading:
+    """What the operator sees at one step (one world)."""
+
+    t: float  # [s] since the episode start
+    base_pos: np.ndarray  # [3] world
+    base_yaw: float  # [rad]
+    forward_speed: float  # [m/s] yaw frame x
+    gripper_pos_arm: np.ndarray  # [3] arm frame
+    hinge: float  # [rad]
+    handle: float  # [rad]
+
+
+@dataclass
+class Command:
+    vector: np.ndarray  # [CMD_DIM]
+    gripper: float  # opening in [0, 1]
+
+
+class Phase:
+    """One phase: `step` returns the command and the name of the next phase (None: stay)."""
+
+    name = ""
+
+    def __init__(self, op: "DoorOperator"):
+        self.op, self.start = op, None
+
+    def begin(self, r: Reading) -> None:
+        self.start = r.t
+
+    def elapsed(self, r: Reading) -> float:
+        return r.t - self.start
+
+    def step(self, r: Reading) -> tuple[Command, str | None]:
+        raise NotImplementedError
+
+
+class Approach(Phase):
+    name = "approach"
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        p, _ = lever_pose(op.door, 0.0, 0.0)
+        normal = rot2(op.door.yaw) @ np.array([1.0, 0.0])  # into the door
+        stop = p[:2] - normal * (c.standoff + op.mount[0])  # base origin there
+        e = stop - r.base_pos[:2]
+        ahead = float(e @ normal)
+        lateral = float(np.cross(normal, e))
+        heading = op.door.yaw + (np.clip(c.lateral_gain * lateral, -0.3, 0.3)
+                                 if ahead > 0.15 else 0.0)
+        vx = float(np.clip(c.approach_gain * ahead, -c.approach_speed, c.approach_speed))
+        wz = float(np.clip(c.heading_gain * wrap(heading - r.base_yaw), -c.yaw_rate_max,
+                           c.yaw_rate_max))
+        done = (abs(ahead) < c.arrive_tolerance and abs(r.forward_speed) < c.arrive_speed
+                and abs(wrap(op.door.yaw - r.base_yaw)) < 0.05)
+        return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
+
+
+class Reach(Phase):
+    name = "reach"
+
+    def begin(self, r):
+        super().begin(r)
+        self.stage, self.stage_start = 0, r.t
+        self.target = r.gripper_pos_arm.copy()
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        p, R = lever_pose(op.door, r.hinge, r.handle)
+        approach = (R @ GRASP_IN_LEVER)[:, 2]
+        depth = -c.pregrasp_distance if self.stage == 0 else c.grasp_depth
+        goal = op.to_arm(p + depth * approach, r)
+        self.target = slew(self.target, goal, c.target_speed * op.dt)
+        err = float(np.linalg.norm(r.gripper_pos_arm - goal))
+        cmd = op.command(0.0, op.hold_heading(r), self.target, op.rotvec(R, r), 1.0)
+        if err < c.reach_tolerance or r.t - self.stage_start > c.reach_timeout:
+            if self.stage == 1:
+                return cmd, "grasp"
+            self.stage, self.stage_start = 1, r.t
+        return cmd, None
+
+
+class Grasp(Phase):
+    name = "grasp"
+
+    def step(self, r):
+        op = self.op
+        p, R = lever_pose(op.door, r.hinge, r.handle)
+        cmd = op.command(0.0, op.hold_heading(r), op.to_arm(p, r) + self._depth(R),
+                         op.rotvec(R, r), 0.0)
+        return cmd, "turn" if self.elapsed(r) > op.cfg.grasp_time else None
+
+    def _depth(self, R):
+        return np.zeros(3)
+
+
+class Turn(Phase):
+    name = "turn"
+
+    def begin(self, r):
+        super().begin(r)
+        self.angle = r.handle
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        self.angle = min(c.turn_angle, self.angle + c.turn_rate * op.dt)
+        p, R = lever_pose(op.door, r.hinge, self.angle)
+        cmd = op.command(0.0, op.hold_heading(r), op.to_arm(p, r), op.rotvec(R, r), 0.0)
+        free = r.handle > op.door.latch_clear_angle + c.turn_margin
+        return cmd, "pull" if free or self.elapsed(r) > c.turn_timeout else None
+
+
+class Pull(Phase):
+    name = "pull"
+
+    def begin(self, r):
+        super().begin(r)
+        self.door_cmd = r.hinge
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        self.door_cmd = min(self.door_cmd + c.pull_rate * op.dt, r.hinge + c.pull_lead)
+        p, R = lever_pose(op.door, self.door_cmd, c.turn_angle)
+        target = op.to_arm(p, r)
+        vx = float(np.clip(c.backup_gain * (r.gripper_pos_arm[0] - c.standoff),
+                           -c.backup_speed, c.backup_speed))
+        # turn towards the lever as it swings aside, so that it stays in front of the arm
+        bearing = math.atan2(r.gripper_pos_arm[1], max(r.gripper_pos_arm[0], 0.05))
+        wz = float(np.clip(c.heading_gain * bearing, -c.yaw_rate_max, c.yaw_rate_max))
+        return op.command(vx, wz, target, op.rotvec(R, r), 0.0), None
+
+
+PHASES: tuple[type[Phase], ...] = (Approach, Reach, Grasp, Turn, Pull)
+
+
+def wrap(angle: float) -> float:
+    return float((angle + math.pi) % (2 * math.pi) - math.pi)
+
+
+def rot2(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def slew(current: np.ndarray, goal: np.ndarray, step: float) -> np.ndarray:
+    d = goal - current
+    n = float(np.linalg.norm(d))
+    return goal.copy() if n <= step else current + d * (step / n)
+
+
+class DoorOperator:
+    """The phase machine for one world: `__call__(reading) -> Command`."""
+
+    def __init__(self, door: DoorConfig, nominal_commands: np.ndarray, mount: np.ndarray,
+                 dt: float, cfg: DoorTaskConfig | None = None):
+        self.door, self.cfg, self.dt = door, cfg or DoorTaskConfig(), dt
+        self.mount = np.asarray(mount, float)
+        self.ready_target = np.asarray(nominal_commands[CMD_GRIPPER_POS], float)
+        self.ready_rotvec = np.asarray(nominal_commands[CMD_GRIPPER_ROTVEC], float)
+        self.phases = {p.name: p(self) for p in PHASES}
+        self.phase: Phase | None = None
+
+    @property
+    def phase_name(self) -> str:
+        return self.phase.name if self.phase else ""
+
+    def command(self, vx, wz, target, rotvec, gripper) -> Command:
+        v = np.zeros(CMD_DIM)
+        v[CMD_VX], v[CMD_WZ] = vx, wz
+        v[CMD_GRIPPER_POS], v[CMD_GRIPPER_ROTVEC] = target, rotvec
+        return Command(v, float(gripper))
+
+    def to_arm(self, p_world: np.ndarray, r: Reading) -> np.ndarray:
+        return world_to_arm_frame(p_world[None], r.base_pos[None], np.array([r.base_yaw]),
+                                  self.mount)[0]
+
+    def rotvec(self, R_lever: np.ndarray, r: Reading) -> np.ndarray:
+        """The grasp orientation on the lever, as the yaw-frame rotation vector."""
+        R_yaw = yaw_matrix(np.array([r.base_yaw]))[0]
+        return Rotation.from_matrix(R_yaw.T @ R_lever @ GRASP_IN_LEVER).as_rotvec()
+
+    def hold_heading(self, r: Reading) -> float:
+        c = self.cfg
+        return float(np.clip(c.heading_gain * wrap(self.door.yaw - r.base_yaw), -c.yaw_rate_max,
+                             c.yaw_rate_max))
+
+    def __call__(self, r: Reading) -> Command:
+        if self.phase is None:
+            self.phase = self.phases[PHASES[0].name]
+            self.phase.begin(r)
+        cmd, nxt = self.phase.step(r)
+        if nxt is not None:
+            self.phase = self.phases[nxt]
+            self.phase.begin(r)
+        return cmd
+
+
+def read(world: BatchedWorld, t: float, i: int = 0) -> Reading:
+    """The operator's reading of world i."""
+    sig = world.signals()
+    return Reading(t=t, base_pos=sig.base_pos_world[i].copy(), base_yaw=float(sig.base_yaw[i]),
+                   forward_speed=float(sig.base_vel_yaw[i, 0]),
+                   gripper_pos_arm=sig.gripper_pos_arm[i].copy(),
+                   hinge=float(world.object_qpos(HINGE_JOINT)[i]),
+                   handle=float(world.object_qpos(HANDLE_JOINT)[i]))
+
+
+def outcome(world: BatchedWorld, criteria: DoorCriteria, t: float, grasped: bool,
+            i: int = 0) -> str | None:
+    """The episode's end at this step, or None while it goes on."""
+    sig = world.signals()
+    if world.object_qpos(HINGE_JOINT)[i] >= criteria.open_angle:
+        return "success"
+    if criteria.falls.fallen(sig)[i]:
+        return "fell"
+    if np.linalg.norm(sig.arm_contact_force[i], axis=-1).max() > criteria.max_arm_contact_force:
+        return "constraint_tripped"
+    if grasped:
+        lever = world.scene_sensor(HANDLE_POS_SENSOR)[i]
+        if np.linalg.norm(sig.gripper_pos_world[i] - lever) > criteria.drop_distance:
+            return "dropped"
+    if t >= criteria.time_limit:
+        return "timed_out"
+    return None
+
+
+@dataclass
+class EpisodeResult:
+    outcome: str  # one of OUTCOMES
+    time: float  # [s] sim time at the end
+    max_hinge: float  # [rad] widest the door opened
+    phases: dict[str, float]  # phase name -> sim time [s] it began
+
+
+def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
+                cfg: DoorTaskConfig | None = None, criteria: DoorCriteria | None = None,
+                on_step=None) -> EpisodeResult:
+    """One door episode in a fresh one-world scene; `on_step(world, operator)` after each step
+    (a recorder). The robot starts at the origin facing +x (yaw within +-0.05 rad)."""
+    from ..mujoco_world import MujocoWorld
+    from ..scenes.door import door_model
+
+    criteria = criteria or DoorCriteria()
+    sim = SimConfig(n_envs=1, n_threads=1, seed=seed, reset=ResetConfig(yaw_range=0.05))
+    with MujocoWorld(sim, model=door_model(door)) as world:
+        world.reset()
+        op = DoorOperator(door, world.nominal_commands(), world.spec.params.arm_mount_xyz,
+                          world.control_dt, cfg)
+        controller.reset(np.arange(1), world.state())
+        phases: dict[str, float] = {}
+        t, grasped, max_hinge, end = 0.0, False, 0.0, None
+        while end is None:
+            r = read(world, t)
+            cmd = op(r)
+            phases.setdefault(op.phase_name, t)
+            grasped = grasped or op.phase_name in ("turn", "pull")
+            world.set_commands(cmd.vector[None])
+            world.set_gripper(np.array([cmd.gripper]))
+            action = controller.act(world.observe(), world.state(), cmd.vector[None])
+            world.step(action)
+            t += world.control_dt
+            max_hinge = max(max_hinge, float(world.object_qpos(HINGE_JOINT)[0]))
+            if on_step is not None:
+                on_step(world, op)
+            end = outcome(world, criteria, t, grasped)
+        return EpisodeResult(end, t, max_hinge, phases)
