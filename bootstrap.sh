@@ -14,3 +14,8 @@ fi
 # the optional extras are installed too, so that the tests of the ONNX export and of the rsl_rl
 # adapter run with the real packages
 .venv/bin/python -m pip install -q -c constraints.txt -e ".[test,onnx,rsl_rl]"
+# robomimic, to test that it reads our expert HDF5: its dataset code needs only h5py, numpy,
+# torch, tqdm and termcolor, while its declared dependencies would pull torchvision (and with it
+# a CUDA torch), so it goes in without them
+.venv/bin/python -m pip install -q -c constraints.txt termcolor
+.venv/bin/python -m pip install -q -c constraints.txt --no-deps robomimic
