@@ -65,7 +65,9 @@ class DoorConfig:
     grasp_offset: float = 0.085  # grasp point along the lever from the spindle
     handle_mass: float = 0.2
     handle_stiffness: float = 0.8  # [N m/rad] return spring
-    handle_preload: float = 0.1  # [rad] the spring's rest lies this far beyond the rest stop
+    # [rad] the spring's rest lies this far beyond the rest stop: 0.2 N m hold the lever against
+    # its own weight (0.12 N m)
+    handle_preload: float = 0.25
     handle_damping: float = 0.03
     handle_range: float = 1.0  # the lever's travel from rest
     latch_clearance: float = 0.01  # strike top above the tongue's top at rest

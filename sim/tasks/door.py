@@ -37,8 +37,10 @@ from ..protocol import Controller
 from ..world import BatchedWorld
 
 # the gripper's frame in the lever's: approach (z) into the door, fingers closing along the
-# vertical (y), so that the upper finger pushes the lever down
+# vertical (y), so that the upper finger pushes the lever down; the parallel gripper grasps
+# alike turned half a turn about its approach axis (GRASP_FLIPPED)
 GRASP_IN_LEVER = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+GRASP_FLIPPED = GRASP_IN_LEVER @ np.diag([-1.0, -1.0, 1.0])
 
 OUTCOMES = ("success", "fell", "constraint_tripped", "dropped", "timed_out")
 
@@ -56,7 +58,7 @@ class DoorCriteria:
 class DoorTaskConfig:
     """The operator's gains and thresholds."""
 
-    standoff: float = 0.30  # [m] arm-frame x of the grasp point when the robot stops
+    standoff: float = 0.32  # [m] arm-frame x of the grasp point when the robot stops
     approach_speed: float = 0.3  # [m/s] at most
     approach_gain: float = 1.2  # [1/s] vx per metre to go
     heading_gain: float = 1.5  # [1/s] wz per radian of heading error
@@ -64,10 +66,12 @@ class DoorTaskConfig:
     yaw_rate_max: float = 0.4  # [rad/s]
     arrive_tolerance: float = 0.03  # [m] along the door normal
     arrive_speed: float = 0.05  # [m/s] settled
-    pregrasp_distance: float = 0.09  # [m] in front of the lever along the approach axis
+    pregrasp_distance: float = 0.10  # [m] in front of the lever along the approach axis
     grasp_depth: float = 0.0  # [m] past the lever's axis along the approach axis
     target_speed: float = 0.25  # [m/s] slew of the gripper target
     reach_tolerance: float = 0.015  # [m] gripper to target before the next step
+    reach_turn_tolerance: float = 0.15  # [rad] gripper to target orientation, likewise
+    turn_speed: float = 1.0  # [rad/s] slew of the gripper target's orientation
     reach_timeout: float = 3.0  # [s] each reach step moves on after this even if not there
     grasp_time: float = 0.6  # [s] fingers closing
     turn_angle: float = 0.65  # [rad] the lever is turned this far (latch clears near 0.29)
@@ -89,6 +93,7 @@ class Reading:
     base_yaw: float  # [rad]
     forward_speed: float  # [m/s] yaw frame x
     gripper_pos_arm: np.ndarray  # [3] arm frame
+    gripper_rot: np.ndarray  # [3, 3] grasp frame to world
     hinge: float  # [rad]
     handle: float  # [rad]
 
@@ -122,43 +127,54 @@ class Approach(Phase):
 
     def step(self, r):
         op, c = self.op, self.op.cfg
-        p, _ = lever_pose(op.door, 0.0, 0.0)
-        normal = rot2(op.door.yaw) @ np.array([1.0, 0.0])  # into the door
-        stop = p[:2] - normal * (c.standoff + op.mount[0])  # base origin there
-        e = stop - r.base_pos[:2]
-        ahead = float(e @ normal)
-        lateral = float(np.cross(normal, e))
-        heading = op.door.yaw + (np.clip(c.lateral_gain * lateral, -0.3, 0.3)
-                                 if ahead > 0.15 else 0.0)
-        vx = float(np.clip(c.approach_gain * ahead, -c.approach_speed, c.approach_speed))
-        wz = float(np.clip(c.heading_gain * wrap(heading - r.base_yaw), -c.yaw_rate_max,
-                           c.yaw_rate_max))
+        ahead, vx, wz = op.to_stop(r)
         done = (abs(ahead) < c.arrive_tolerance and abs(r.forward_speed) < c.arrive_speed
                 and abs(wrap(op.door.yaw - r.base_yaw)) < 0.05)
         return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
 
 
 class Reach(Phase):
+    """Three waypoints, so that the fingers never sweep through the lever: back and aside to
+    the pre-grasp point at the ready pose's height, up to it, then in along the approach axis
+    around the lever. The gripper turns into the grasp orientation on the way, at a bounded
+    rate (a local IK that is asked for a large turn at once can wind the wrist onto a limit),
+    into whichever of the two finger-symmetric grasps is nearer its own orientation."""
+
     name = "reach"
 
     def begin(self, r):
         super().begin(r)
         self.stage, self.stage_start = 0, r.t
+        self.start_z = float(r.gripper_pos_arm[2])
         self.target = r.gripper_pos_arm.copy()
+        self.rotation = Rotation.from_matrix(r.gripper_rot)  # commanded, world frame
+        _, R = lever_pose(self.op.door, r.hinge, r.handle)
+        self.op.grasp_in_lever = min(
+            (GRASP_IN_LEVER, GRASP_FLIPPED),
+            key=lambda g: Rotation.from_matrix((R @ g).T @ r.gripper_rot).magnitude())
 
     def step(self, r):
         op, c = self.op, self.op.cfg
         p, R = lever_pose(op.door, r.hinge, r.handle)
-        approach = (R @ GRASP_IN_LEVER)[:, 2]
-        depth = -c.pregrasp_distance if self.stage == 0 else c.grasp_depth
-        goal = op.to_arm(p + depth * approach, r)
+        R_grasp = R @ op.grasp_in_lever
+        depth = -c.pregrasp_distance if self.stage < 2 else c.grasp_depth
+        goal = op.to_arm(p + depth * R_grasp[:, 2], r)
+        if self.stage == 0:
+            goal[2] = self.start_z
         self.target = slew(self.target, goal, c.target_speed * op.dt)
+        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R_grasp),
+                                     c.turn_speed * op.dt)
         err = float(np.linalg.norm(r.gripper_pos_arm - goal))
-        cmd = op.command(0.0, op.hold_heading(r), self.target, op.rotvec(R, r), 1.0)
-        if err < c.reach_tolerance or r.t - self.stage_start > c.reach_timeout:
-            if self.stage == 1:
+        turn = Rotation.from_matrix(R_grasp.T @ r.gripper_rot).magnitude()
+        _, vx, wz = op.to_stop(r)
+        cmd = op.command(vx, wz, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
+        # the last step needs only the position: the orientation was settled before, and the
+        # lever's contact can hold it a little off
+        there = err < c.reach_tolerance and (turn < c.reach_turn_tolerance or self.stage == 2)
+        if there or r.t - self.stage_start > c.reach_timeout:
+            if self.stage == 2:
                 return cmd, "grasp"
-            self.stage, self.stage_start = 1, r.t
+            self.stage, self.stage_start = self.stage + 1, r.t
         return cmd, None
 
 
@@ -168,12 +184,9 @@ class Grasp(Phase):
     def step(self, r):
         op = self.op
         p, R = lever_pose(op.door, r.hinge, r.handle)
-        cmd = op.command(0.0, op.hold_heading(r), op.to_arm(p, r) + self._depth(R),
-                         op.rotvec(R, r), 0.0)
+        _, vx, wz = op.to_stop(r)
+        cmd = op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ op.grasp_in_lever, r), 0.0)
         return cmd, "turn" if self.elapsed(r) > op.cfg.grasp_time else None
-
-    def _depth(self, R):
-        return np.zeros(3)
 
 
 class Turn(Phase):
@@ -187,7 +200,8 @@ class Turn(Phase):
         op, c = self.op, self.op.cfg
         self.angle = min(c.turn_angle, self.angle + c.turn_rate * op.dt)
         p, R = lever_pose(op.door, r.hinge, self.angle)
-        cmd = op.command(0.0, op.hold_heading(r), op.to_arm(p, r), op.rotvec(R, r), 0.0)
+        _, vx, wz = op.to_stop(r)
+        cmd = op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ op.grasp_in_lever, r), 0.0)
         free = r.handle > op.door.latch_clear_angle + c.turn_margin
         return cmd, "pull" if free or self.elapsed(r) > c.turn_timeout else None
 
@@ -209,7 +223,7 @@ class Pull(Phase):
         # turn towards the lever as it swings aside, so that it stays in front of the arm
         bearing = math.atan2(r.gripper_pos_arm[1], max(r.gripper_pos_arm[0], 0.05))
         wz = float(np.clip(c.heading_gain * bearing, -c.yaw_rate_max, c.yaw_rate_max))
-        return op.command(vx, wz, target, op.rotvec(R, r), 0.0), None
+        return op.command(vx, wz, target, op.rotvec(R @ op.grasp_in_lever, r), 0.0), None
 
 
 PHASES: tuple[type[Phase], ...] = (Approach, Reach, Grasp, Turn, Pull)
@@ -222,6 +236,13 @@ def wrap(angle: float) -> float:
 def rot2(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s], [s, c]])
+
+
+def turn_towards(current: Rotation, goal: Rotation, step: float) -> Rotation:
+    """`current` turned towards `goal` by at most `step` [rad]."""
+    delta = (goal * current.inv()).as_rotvec()
+    n = float(np.linalg.norm(delta))
+    return goal if n <= step else Rotation.from_rotvec(delta * (step / n)) * current
 
 
 def slew(current: np.ndarray, goal: np.ndarray, step: float) -> np.ndarray:
@@ -239,6 +260,7 @@ class DoorOperator:
         self.mount = np.asarray(mount, float)
         self.ready_target = np.asarray(nominal_commands[CMD_GRIPPER_POS], float)
         self.ready_rotvec = np.asarray(nominal_commands[CMD_GRIPPER_ROTVEC], float)
+        self.grasp_in_lever = GRASP_IN_LEVER  # chosen when the reach begins
         self.phases = {p.name: p(self) for p in PHASES}
         self.phase: Phase | None = None
 
@@ -256,15 +278,28 @@ class DoorOperator:
         return world_to_arm_frame(p_world[None], r.base_pos[None], np.array([r.base_yaw]),
                                   self.mount)[0]
 
-    def rotvec(self, R_lever: np.ndarray, r: Reading) -> np.ndarray:
-        """The grasp orientation on the lever, as the yaw-frame rotation vector."""
+    def rotvec(self, R_gripper: np.ndarray, r: Reading) -> np.ndarray:
+        """A gripper orientation (world) as the command's yaw-frame rotation vector."""
         R_yaw = yaw_matrix(np.array([r.base_yaw]))[0]
-        return Rotation.from_matrix(R_yaw.T @ R_lever @ GRASP_IN_LEVER).as_rotvec()
+        return Rotation.from_matrix(R_yaw.T @ R_gripper).as_rotvec()
 
-    def hold_heading(self, r: Reading) -> float:
+    def to_stop(self, r: Reading) -> tuple[float, float, float]:
+        """(distance [m] still to go along the door's normal, vx, wz) towards the spot in front
+        of the lever: heading for it while far, facing the door near it. Held after arrival
+        too: the WBC's speed loop integrates its reference, so a robot that lagged on the way
+        in would otherwise creep on towards the door."""
         c = self.cfg
-        return float(np.clip(c.heading_gain * wrap(self.door.yaw - r.base_yaw), -c.yaw_rate_max,
-                             c.yaw_rate_max))
+        p, _ = lever_pose(self.door, 0.0, 0.0)
+        normal = rot2(self.door.yaw) @ np.array([1.0, 0.0])  # into the door
+        e = p[:2] - normal * (c.standoff + self.mount[0]) - r.base_pos[:2]
+        ahead = float(e @ normal)
+        lateral = float(normal[0] * e[1] - normal[1] * e[0])  # left of the normal
+        heading = self.door.yaw + (float(np.clip(c.lateral_gain * lateral, -0.3, 0.3))
+                                   if ahead > 0.15 else 0.0)
+        vx = float(np.clip(c.approach_gain * ahead, -c.approach_speed, c.approach_speed))
+        wz = float(np.clip(c.heading_gain * wrap(heading - r.base_yaw), -c.yaw_rate_max,
+                           c.yaw_rate_max))
+        return ahead, vx, wz
 
     def __call__(self, r: Reading) -> Command:
         if self.phase is None:
@@ -283,6 +318,7 @@ def read(world: BatchedWorld, t: float, i: int = 0) -> Reading:
     return Reading(t=t, base_pos=sig.base_pos_world[i].copy(), base_yaw=float(sig.base_yaw[i]),
                    forward_speed=float(sig.base_vel_yaw[i, 0]),
                    gripper_pos_arm=sig.gripper_pos_arm[i].copy(),
+                   gripper_rot=sig.gripper_rot_world[i].copy(),
                    hinge=float(world.object_qpos(HINGE_JOINT)[i]),
                    handle=float(world.object_qpos(HANDLE_JOINT)[i]))
 
