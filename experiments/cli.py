@@ -311,6 +311,36 @@ def eval_cmd(
     typer.echo(json.dumps(summary) if as_json else format_summary(summary))
 
 
+class TaskName(str, Enum):
+    door = "door"
+
+
+@app.command("task")
+def task_cmd(
+    task: TaskName = typer.Argument(..., help="the task scene (door: pull the door open)"),
+    controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
+    episodes: int = episodes_option(20, "episodes (one seeded door and world each)"),
+    seed: int = typer.Option(0, "--seed", min=0),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint (policy, hybrid)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+    record: Path = typer.Option(None, "--record", "--out", "-o",
+                                help="write an offline HTML replay of the first episode here"),
+):
+    """Run seeded episodes of a task for one controller: success rate, time, failures by cause.
+
+    Door: success is the hinge opened >= 0.5 rad within 20 s (sim.tasks.door)."""
+    from experiments.task import format_task_summary, run_task
+
+    if checkpoint is not None and not checkpoint.is_file():
+        raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
+    if checkpoint is not None and controller is not ControllerName.wbc:
+        load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after an episode
+    check_writable(record, "--record")
+    summary = run_task(task.value, controller.value, episodes, seed, checkpoint, record,
+                       progress=None if as_json else _echo_err)
+    typer.echo(json.dumps(summary) if as_json else format_task_summary(summary))
+
+
 @app.command()
 def teleop(
     mode: ControllerName = typer.Option(ControllerName.hybrid, "--mode", help="controller"),

@@ -9,6 +9,8 @@ the picture is exactly the simulated one. Scene tree (meshcat paths under /meshc
     robot/<link>/<geom>           the geom's fixed pose in the link frame
     robot/<link>/<geom>/shape     the meshcat object (cylinders turned from meshcat's y to z)
     robot/base/in_charge_<name>   the base box in the colour of the controller in charge
+    scene/<body>/<geom>           a scene object's geoms (sim.scenes; bodies outside the robot),
+                                  posed from the qpos of the whole scene
     target                        gripper target (arm frame command -> world)
     arrows/vx, arrows/wz          command arrows: 0.5 m per m/s, 0.5 m per rad/s
     arrows/contact_<link>         arm link contact forces: 0.01 m per N (hidden under 0.5 N)
@@ -27,6 +29,7 @@ import mujoco
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
+from robot_description.spec import Geom
 from robot_description.loaders import load_mujoco
 from sim.layout import CMD_GRIPPER_POS
 from sim.observation import arm_frame_to_world
@@ -123,7 +126,11 @@ class RobotViewer:
         self.cfg = config or ViewerConfig()
         self.model = model if model is not None else load_mujoco()
         self.links = [link for link in spec.links if link.geoms]
-        self.poses = BodyPoses(self.model, [link.name for link in self.links])
+        robot = {link.name for link in spec.links}
+        # a scene's objects: bodies with geoms that are not the robot's (the world's floor aside)
+        self.objects = [self.model.body(b).name for b in range(1, self.model.nbody)
+                        if self.model.body(b).name not in robot and self.model.body_geomnum[b]]
+        self.poses = BodyPoses(self.model, [link.name for link in self.links] + self.objects)
         self.mount = np.array(spec.params.arm_mount_xyz)
         self.animation = None
         self.frame = 0
@@ -155,9 +162,30 @@ class RobotViewer:
         self._arrow_object("arrows/wz", 0x9040E0, g)
         for name in self.spec.arm_links:
             self._arrow_object(f"arrows/contact_{name}", 0xFF2020, g)
+        self._build_objects(g)
         self.show_in_charge("wbc")
         self.vis["/Cameras/default/rotated/<object>"].set_property(
             "position", list(self.cfg.camera_position))
+
+    def _build_objects(self, g) -> None:
+        """The scene objects' geoms from the MuJoCo model (box, capsule, cylinder)."""
+        m = self.model
+        self.vis["scene"].delete()
+        kinds = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
+                 int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder"}
+        for name in self.objects:
+            b = m.body(name).id
+            for k in range(m.body_geomadr[b], m.body_geomadr[b] + m.body_geomnum[b]):
+                kind = kinds.get(int(m.geom_type[k]))
+                if kind is None:
+                    continue
+                size = tuple(m.geom_size[k][:3 if kind == "box" else 2])
+                R = np.zeros(9)
+                mujoco.mju_quat2Mat(R, m.geom_quat[k])
+                geom = Geom(m.geom(k).name or f"geom{k}", kind, size, tuple(m.geom_pos[k]))
+                rgba = m.geom_rgba[k]
+                self._add_geom(f"scene/{name}/{geom.name}", geom, R.reshape(3, 3),
+                               {"color": _rgba_to_hex(rgba), "opacity": float(rgba[3])}, g)
 
     def _add_geom(self, path: str, geom, R: np.ndarray, colour: dict, g) -> None:
         mat = g.MeshPhongMaterial(color=colour["color"], opacity=colour["opacity"],
@@ -231,12 +259,14 @@ class RobotViewer:
                arm_contact_force: np.ndarray | None = None) -> None:
         """Draw one frame of the chosen world.
 
-        qpos [nq]: MuJoCo qpos of the world; commands [8]: vx, wz, gripper target (arm frame),
+        qpos [nq]: MuJoCo qpos of the world (of the whole scene, objects included, when the
+        model is a scene); commands [8]: vx, wz, gripper target (arm frame),
         rotvec; in_charge: "policy" or "wbc"; arm_contact_force [n_arm_links, 3] N, world frame.
         """
         poses = self.poses(qpos)
+        objects = set(self.objects)
         for name, T in poses.items():
-            self._pose(f"robot/{name}", T[:3, :3], T[:3, 3])
+            self._pose(f"{'scene' if name in objects else 'robot'}/{name}", T[:3, :3], T[:3, 3])
         self.show_in_charge(in_charge)
         base_p, base_R = poses["base"][:3, 3], poses["base"][:3, :3]
         yaw = float(np.arctan2(base_R[1, 0], base_R[0, 0]))
