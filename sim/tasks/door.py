@@ -36,11 +36,23 @@ from ..config import ResetConfig, SimConfig
 from ..protocol import Controller
 from ..world import BatchedWorld
 
-# the gripper's frame in the lever's: approach (z) into the door, fingers closing along the
-# vertical (y), so that the upper finger pushes the lever down; the parallel gripper grasps
-# alike turned half a turn about its approach axis (GRASP_FLIPPED)
-GRASP_IN_LEVER = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-GRASP_FLIPPED = GRASP_IN_LEVER @ np.diag([-1.0, -1.0, 1.0])
+
+def _grasp_frames(pitch: float) -> tuple[np.ndarray, np.ndarray]:
+    """The gripper's frame in the lever's (columns x, y, z of the grasp frame): the approach (z)
+    into the door, pitched `pitch` [rad] down, and the fingers closing across the lever (y up,
+    leaning with the approach), so that the upper finger pushes the lever down; and the frame
+    on the way there, fingers still closing along the lever as in the ready pose."""
+    c, s = math.cos(pitch), math.sin(pitch)
+    approach = np.array([c, 0.0, -s])
+    grasp = np.column_stack([[0.0, 1.0, 0.0], [s, 0.0, c], approach])
+    along = np.column_stack([[-s, 0.0, -c], [0.0, 1.0, 0.0], approach])
+    return grasp, along
+
+
+# Pitched down 0.5 rad: with the approach level the wrist straightens (j5 near 0), where the
+# forearm roll (j4) and the wrist roll (j6) line up and a local IK winds them against each other
+# onto their limits. The reach pitches first (j5), then rolls the fingers a quarter turn (j6).
+GRASP_IN_LEVER, GRASP_PITCHED = _grasp_frames(0.5)
 
 OUTCOMES = ("success", "fell", "constraint_tripped", "dropped", "timed_out")
 
@@ -58,7 +70,9 @@ class DoorCriteria:
 class DoorTaskConfig:
     """The operator's gains and thresholds."""
 
-    standoff: float = 0.32  # [m] arm-frame x of the grasp point when the robot stops
+    # [m] arm-frame x of the grasp point when the robot stops: the wrist sits 0.15 m behind it,
+    # and much closer in the elbow folds onto its limit
+    standoff: float = 0.38
     approach_speed: float = 0.3  # [m/s] at most
     approach_gain: float = 1.2  # [1/s] vx per metre to go
     heading_gain: float = 1.5  # [1/s] wz per radian of heading error
@@ -135,10 +149,9 @@ class Approach(Phase):
 
 class Reach(Phase):
     """Three waypoints, so that the fingers never sweep through the lever: back and aside to
-    the pre-grasp point at the ready pose's height, up to it, then in along the approach axis
-    around the lever. The gripper turns into the grasp orientation on the way, at a bounded
-    rate (a local IK that is asked for a large turn at once can wind the wrist onto a limit),
-    into whichever of the two finger-symmetric grasps is nearer its own orientation."""
+    the pre-grasp point at the ready pose's height while the wrist pitches the approach axis
+    level, up to the pre-grasp point while it rolls the fingers vertical, then in along the
+    approach axis around the lever. Orientations are slewed at a bounded rate."""
 
     name = "reach"
 
@@ -148,24 +161,20 @@ class Reach(Phase):
         self.start_z = float(r.gripper_pos_arm[2])
         self.target = r.gripper_pos_arm.copy()
         self.rotation = Rotation.from_matrix(r.gripper_rot)  # commanded, world frame
-        _, R = lever_pose(self.op.door, r.hinge, r.handle)
-        self.op.grasp_in_lever = min(
-            (GRASP_IN_LEVER, GRASP_FLIPPED),
-            key=lambda g: Rotation.from_matrix((R @ g).T @ r.gripper_rot).magnitude())
 
     def step(self, r):
         op, c = self.op, self.op.cfg
         p, R = lever_pose(op.door, r.hinge, r.handle)
-        R_grasp = R @ op.grasp_in_lever
+        R_goal = R @ (GRASP_PITCHED if self.stage == 0 else GRASP_IN_LEVER)
         depth = -c.pregrasp_distance if self.stage < 2 else c.grasp_depth
-        goal = op.to_arm(p + depth * R_grasp[:, 2], r)
+        goal = op.to_arm(p + depth * R_goal[:, 2], r)
         if self.stage == 0:
             goal[2] = self.start_z
         self.target = slew(self.target, goal, c.target_speed * op.dt)
-        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R_grasp),
+        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R_goal),
                                      c.turn_speed * op.dt)
         err = float(np.linalg.norm(r.gripper_pos_arm - goal))
-        turn = Rotation.from_matrix(R_grasp.T @ r.gripper_rot).magnitude()
+        turn = Rotation.from_matrix(R_goal.T @ r.gripper_rot).magnitude()
         _, vx, wz = op.to_stop(r)
         cmd = op.command(vx, wz, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
         # the last step needs only the position: the orientation was settled before, and the
@@ -185,7 +194,7 @@ class Grasp(Phase):
         op = self.op
         p, R = lever_pose(op.door, r.hinge, r.handle)
         _, vx, wz = op.to_stop(r)
-        cmd = op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ op.grasp_in_lever, r), 0.0)
+        cmd = op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ GRASP_IN_LEVER, r), 0.0)
         return cmd, "turn" if self.elapsed(r) > op.cfg.grasp_time else None
 
 
@@ -201,7 +210,7 @@ class Turn(Phase):
         self.angle = min(c.turn_angle, self.angle + c.turn_rate * op.dt)
         p, R = lever_pose(op.door, r.hinge, self.angle)
         _, vx, wz = op.to_stop(r)
-        cmd = op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ op.grasp_in_lever, r), 0.0)
+        cmd = op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ GRASP_IN_LEVER, r), 0.0)
         free = r.handle > op.door.latch_clear_angle + c.turn_margin
         return cmd, "pull" if free or self.elapsed(r) > c.turn_timeout else None
 
@@ -212,18 +221,24 @@ class Pull(Phase):
     def begin(self, r):
         super().begin(r)
         self.door_cmd = r.hinge
+        self.lever = lever_pose(self.op.door, r.hinge, self.op.cfg.turn_angle)[0]
 
     def step(self, r):
         op, c = self.op, self.op.cfg
         self.door_cmd = min(self.door_cmd + c.pull_rate * op.dt, r.hinge + c.pull_lead)
         p, R = lever_pose(op.door, self.door_cmd, c.turn_angle)
         target = op.to_arm(p, r)
-        vx = float(np.clip(c.backup_gain * (r.gripper_pos_arm[0] - c.standoff),
+        # back up as fast as the lever comes (its commanded velocity along the heading), and
+        # close what is left of the gap to the standoff
+        heading = np.array([math.cos(r.base_yaw), math.sin(r.base_yaw), 0.0])
+        feed = float((p - self.lever) @ heading) / op.dt
+        self.lever = p
+        vx = float(np.clip(feed + c.backup_gain * (r.gripper_pos_arm[0] - c.standoff),
                            -c.backup_speed, c.backup_speed))
         # turn towards the lever as it swings aside, so that it stays in front of the arm
         bearing = math.atan2(r.gripper_pos_arm[1], max(r.gripper_pos_arm[0], 0.05))
         wz = float(np.clip(c.heading_gain * bearing, -c.yaw_rate_max, c.yaw_rate_max))
-        return op.command(vx, wz, target, op.rotvec(R @ op.grasp_in_lever, r), 0.0), None
+        return op.command(vx, wz, target, op.rotvec(R @ GRASP_IN_LEVER, r), 0.0), None
 
 
 PHASES: tuple[type[Phase], ...] = (Approach, Reach, Grasp, Turn, Pull)
@@ -260,7 +275,6 @@ class DoorOperator:
         self.mount = np.asarray(mount, float)
         self.ready_target = np.asarray(nominal_commands[CMD_GRIPPER_POS], float)
         self.ready_rotvec = np.asarray(nominal_commands[CMD_GRIPPER_ROTVEC], float)
-        self.grasp_in_lever = GRASP_IN_LEVER  # chosen when the reach begins
         self.phases = {p.name: p(self) for p in PHASES}
         self.phase: Phase | None = None
 
