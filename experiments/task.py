@@ -49,7 +49,7 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
         if recorder is not None:
             recorder.save()
         rows.append({"episode": k, "outcome": res.outcome, "time": round(res.time, 3),
-                     "max_hinge": round(res.max_hinge, 4),
+                     "max_hinge": round(res.max_hinge, 4), "last_phase": list(res.phases)[-1],
                      "door": {key: round(v, 4) for key, v in asdict(door).items()
                               if isinstance(v, float) and getattr(randomization, key, None)}})
         if progress is not None:
