@@ -313,11 +313,13 @@ def eval_cmd(
 
 class TaskName(str, Enum):
     door = "door"
+    door_push = "door_push"
 
 
 @app.command("task")
 def task_cmd(
-    task: TaskName = typer.Argument(..., help="the task scene (door: pull the door open)"),
+    task: TaskName = typer.Argument(..., help="the task scene (door: pull the door open; "
+                                    "door_push: push it open and drive through)"),
     controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
     episodes: int = episodes_option(20, "episodes (one seeded door and world each)"),
     seed: int = typer.Option(0, "--seed", min=0),
@@ -328,7 +330,8 @@ def task_cmd(
 ):
     """Run seeded episodes of a task for one controller: success rate, time, failures by cause.
 
-    Door: success is the hinge opened >= 0.5 rad within 20 s (sim.tasks.door)."""
+    Door: success is the hinge opened >= 0.5 rad within 20 s; door_push: and the robot's base
+    past the frame line (sim.tasks.door)."""
     from experiments.task import format_task_summary, run_task
 
     if checkpoint is not None and not checkpoint.is_file():

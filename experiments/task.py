@@ -13,10 +13,12 @@ from typing import Callable
 
 import numpy as np
 
-from sim.scenes.door import DoorRandomization
+from sim.scenes.door import DoorConfig, DoorRandomization
 from sim.tasks.door import OUTCOMES, DoorCriteria, EpisodeResult, run_episode
 
-TASKS = ("door",)
+# each task's door before the per-seed draws; the push door is a common 0.8 m one, so that the
+# 0.38 m wide robot passes it at about 0.7 rad
+TASKS: dict[str, DoorConfig] = {"door": DoorConfig(), "door_push": DoorConfig(push=True, width=0.8)}
 
 
 def episode_seeds(seed: int, episodes: int) -> list[tuple[np.random.Generator, int]]:
@@ -37,12 +39,13 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
 
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; one of {', '.join(TASKS)}")
+    base = TASKS[task]
     criteria = DoorCriteria()
     ctrl = build_controller(controller, 1, checkpoint)
     randomization = DoorRandomization()
     rows: list[dict] = []
     for k, (door_rng, world_seed) in enumerate(episode_seeds(seed, episodes)):
-        door = randomization.sample(door_rng)
+        door = randomization.sample(door_rng, base)
         recorder = _Recorder(record, controller) if record is not None and k == 0 else None
         res: EpisodeResult = run_episode(ctrl, door, world_seed, criteria=criteria,
                                          on_step=recorder)
@@ -58,7 +61,8 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
     times = [r["time"] for r in rows if r["outcome"] == "success"]
     return {
         "task": task, "controller": controller, "episodes": episodes, "seed": seed,
-        "criteria": {"open_angle_rad": criteria.open_angle, "time_limit_s": criteria.time_limit},
+        "criteria": {"open_angle_rad": criteria.open_angle, "time_limit_s": criteria.time_limit,
+                     "base_past_frame_line": base.push},
         "success_rate": len(times) / episodes,
         "time_to_success_mean_s": float(np.mean(times)) if times else None,
         "time_to_success_median_s": float(np.median(times)) if times else None,

@@ -26,8 +26,9 @@ def door():
 
 def _push_door(model, handle_torque: float, force: float = 15.0,
                seconds: float = 1.0) -> tuple[float, float]:
-    """Hinge and handle angles [rad] after pulling the panel towards the robot with `force` [N] while the
-    lever is turned by `handle_torque` [N m]; the robot stands aside, out of reach."""
+    """Hinge and handle angles [rad] after pulling the panel towards the robot with `force` [N]
+    (negative: pushing it away) while the lever is turned by `handle_torque` [N m]; the robot
+    stands aside, out of reach."""
     d = mujoco.MjData(model)
     d.qpos[0], d.qpos[2] = -3.0, 0.3
     panel, dof = model.body("door").id, model.joint(HANDLE_JOINT).dofadr[0]
@@ -86,6 +87,13 @@ def test_latch_holds_the_door_until_the_lever_turns(door):
         assert handle < clear and hinge < 0.01, (torque, handle, hinge)
     hinge, handle = _push_door(door, 0.8)  # turned past the clear angle: the door swings open
     assert handle > clear and hinge > 0.5
+
+
+def test_push_door_latch_and_stop():
+    push = door_model(DoorConfig(push=True, width=0.8))
+    assert _push_door(push, 0.0, force=-15.0)[0] < 0.01  # latched: pushing does nothing
+    assert _push_door(push, 0.8, force=-15.0)[0] > 0.5  # unlatched: it swings away
+    assert _push_door(push, 0.8, force=15.0)[0] < 0.01  # its stop: it never opens towards us
 
 
 def test_door_parameters_follow_the_config():
@@ -161,6 +169,21 @@ def test_one_door_episode_end_to_end():
     assert res.max_hinge >= DoorCriteria().open_angle and res.time < DoorCriteria().time_limit
     assert list(res.phases) == ["approach", "reach", "grasp", "turn", "pull"]
     assert len(steps) == round(res.time / 0.02)
+
+
+def test_one_push_episode_ends_past_the_frame_line():
+    from sim.tasks.door import past_frame_line
+    from wbc.batched import BatchedWbc
+
+    door = DoorConfig(push=True, width=0.8)
+    end = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = run_episode(BatchedWbc(1), door, seed=1,
+                          on_step=lambda w, op: end.update(base=w.signals().base_pos_world[0]))
+    assert res.outcome == "success", res
+    assert list(res.phases)[-3:] == ["push", "release", "pass"]
+    assert past_frame_line(door, end["base"]) and res.max_hinge >= 0.5
 
 
 def test_wlm_task_door_json():

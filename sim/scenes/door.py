@@ -71,6 +71,7 @@ class DoorConfig:
     handle_damping: float = 0.03
     handle_range: float = 1.0  # the lever's travel from rest
     latch_clearance: float = 0.01  # strike top above the tongue's top at rest
+    wall_length: float = 0.6  # of the wall on either side of the doorway (0: no wall)
     friction: float = 1.2  # sliding friction of the lever (MuJoCo takes the larger of a pair)
 
     def __post_init__(self):
@@ -84,8 +85,8 @@ class DoorConfig:
         bad = [n for n in positive if getattr(self, n) <= 0]
         if bad:
             raise ValueError(f"DoorConfig fields must be positive: {bad}")
-        if self.hinge_damping < 0 or self.handle_damping < 0:
-            raise ValueError("damping must be >= 0")
+        if self.hinge_damping < 0 or self.handle_damping < 0 or self.wall_length < 0:
+            raise ValueError("damping and wall_length must be >= 0")
         if not 0 < self.grasp_offset < self.lever_length:
             raise ValueError("grasp_offset must lie on the lever (0, lever_length)")
         if self.handle_edge_offset >= self.width - self.lever_length:
@@ -101,6 +102,12 @@ class DoorConfig:
         strike (conservative: the tongue's own tilt only helps)."""
         lift = self.latch_clearance + 2 * _TONGUE_HALF[1]
         return math.asin(min(1.0, lift / self.handle_edge_offset))
+
+    @property
+    def doorway(self) -> tuple[float, float]:
+        """(lowest, highest) door-frame y [m] of the gap in the wall: from the wall past the
+        strike to the wall clear of the panel's swing at the hinge."""
+        return (-(self.width + _STRIKE_GAP + _TONGUE_REACH + 0.005), self.thickness + 0.005)
 
     @property
     def opening_sign(self) -> float:
@@ -181,10 +188,8 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
     _geom(door, "door_panel", mujoco.mjtGeom.mjGEOM_BOX, panel_half, panel_pos,
           (0.70, 0.55, 0.35, 1.0))
 
-    # the lever: its frame at the spindle's end on the robot side (pull) or far side (push)
+    # the lever, on the robot's side of the door in both variants
     spindle = cfg.spindle_local()
-    if cfg.push:  # the handle the robot grasps is on its side, which is the door's far face...
-        raise NotImplementedError("the push variant is not built yet")
     handle = door.add_body(name="door_lever", pos=list(spindle))
     handle.mass = cfg.handle_mass
     handle.ipos = [0.0, 0.5 * cfg.lever_length, 0.0]
@@ -211,10 +216,11 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
           (_TONGUE_HALF[0], 0.5 * reach, _TONGUE_HALF[1]), (tongue_x, -0.5 * reach, 0.0), metal,
           friction=_LATCH_FRICTION)
 
-    # the strike, fixed to the frame beyond the free edge, on the opening side of the tongue
+    # the strike, fixed to the frame beyond the free edge, on the opening side of the tongue:
+    # towards the robot (pull) or away from it (push)
     strike_depth = 0.016
-    face = 0.5 * T - _TONGUE_HALF[0] - 0.001  # the strike's face towards the tongue (door x)
-    strike_x = face - 0.5 * strike_depth
+    face = 0.5 * T - cfg.opening_sign * (_TONGUE_HALF[0] + 0.001)  # towards the tongue (door x)
+    strike_x = face - cfg.opening_sign * 0.5 * strike_depth
     z_top = cfg.handle_height + _TONGUE_HALF[1] + cfg.latch_clearance
     z_bottom = cfg.handle_height - 0.04
     strike_local = np.array([strike_x, -W - _STRIKE_GAP - 0.5 * _TONGUE_REACH,
@@ -228,11 +234,16 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
     _geom(frame, "door_strike", mujoco.mjtGeom.mjGEOM_BOX,
           (0.5 * strike_depth, 0.5 * _TONGUE_REACH - 0.001, 0.5 * (z_top - z_bottom)),
           (0.0, 0.0, 0.0), (0.4, 0.4, 0.45, 1.0), friction=_LATCH_FRICTION)
-    post = (0.02, 0.02, 0.5 * (H + 0.01))  # the jamb, drawn only (no collisions)
-    jamb = _geom(frame, "door_jamb", mujoco.mjtGeom.mjGEOM_BOX, post,
-                 (0.0, -0.5 * _TONGUE_REACH - post[1], post[2] - strike_local[2]),
-                 (0.5, 0.5, 0.55, 0.4))
-    jamb.contype = jamb.conaffinity = 0
+    # the wall the door sits in, either side of the doorway (door frame, x in [0, thickness]):
+    # past the strike on the free edge's side, clear of the panel's swing on the hinge side
+    if cfg.wall_length > 0:
+        wall = s.worldbody.add_body(name="door_wall", pos=list(origin),
+                                    quat=[math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)])
+        half = (0.5 * T, 0.5 * cfg.wall_length, 0.5 * (H + 0.1))
+        low, high = cfg.doorway
+        for name, y in (("door_wall_strike", low - half[1]), ("door_wall_hinge", high + half[1])):
+            _geom(wall, name, mujoco.mjtGeom.mjGEOM_BOX, half, (0.5 * T, y, half[2]),
+                  (0.85, 0.85, 0.8, 0.5))
 
     for name, kind in ((HANDLE_POS_SENSOR, mujoco.mjtSensor.mjSENS_FRAMEPOS),
                        (HANDLE_QUAT_SENSOR, mujoco.mjtSensor.mjSENS_FRAMEQUAT)):

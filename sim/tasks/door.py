@@ -1,4 +1,4 @@
-"""The door task (pull): a phase state machine that plays the operator, and its criteria.
+"""The door tasks (pull and push): a phase state machine that plays the operator, and criteria.
 
 The operator issues what teleop issues (sim.layout's command vector: vx [m/s], wz [rad/s], the
 gripper target in the arm frame [m] and its rotation vector in the yaw frame [rad], plus the
@@ -12,12 +12,16 @@ Phases, in order (one small class each, `PHASES`):
     reach     bring the open gripper in front of the lever, then around it
     grasp     close the fingers and wait for them to settle on the lever
     turn      turn the lever down past the latch's clear angle along its arc
-    pull      hold the lever turned and draw it along the door's arc while backing up
+    pull      (pull) hold the lever turned and draw it along the door's arc while backing up
+    push      (push) hold the lever turned and push it along the door's arc while driving on
+    release   (push) open the fingers and back the hand off the lever
+    pass      (push) drive through the doorway, the hand ahead pushing the panel further open
 
-Success (`DoorCriteria`): the hinge opens to at least 0.5 rad within 20 s. Failures, first come:
+Success (`DoorCriteria`): the hinge opens to at least 0.5 rad within 20 s; for push the robot's
+base (its origin) must also be past the frame line (the wall's far face). Failures, first come:
 fell (sim.falls), constraint tripped (an arm link, fingers excepted, pressed on with more than
-40 N: the arm rammed the door), dropped (the grasp point left the lever by more than 4 cm after
-the grasp, before success), timed out.
+40 N: the arm rammed the door or the wall), dropped (the grasp point left the lever by more than
+4 cm while the operator meant to hold it), timed out.
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ from scipy.spatial.transform import Rotation
 from ..falls import FallCriteria
 from ..layout import CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 from ..observation import world_to_arm_frame, yaw_matrix
-from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose
+from ..scenes.door import (HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose,
+                           rot_z)
 from ..config import ResetConfig, SimConfig
 from ..protocol import Controller
 from ..world import BatchedWorld
@@ -55,6 +60,7 @@ def _grasp_frames(pitch: float) -> tuple[np.ndarray, np.ndarray]:
 GRASP_IN_LEVER, GRASP_PITCHED = _grasp_frames(0.5)
 
 OUTCOMES = ("success", "fell", "constraint_tripped", "dropped", "timed_out")
+HOLDING = ("turn", "pull", "push")  # the phases in which the fingers must keep the lever
 
 
 @dataclass(frozen=True)
@@ -76,7 +82,7 @@ class DoorTaskConfig:
     approach_speed: float = 0.3  # [m/s] at most
     approach_gain: float = 1.2  # [1/s] vx per metre to go
     heading_gain: float = 1.5  # [1/s] wz per radian of heading error
-    lateral_gain: float = 1.0  # [rad/m] heading offset per metre of lateral error, while far
+    lateral_gain: float = 3.0  # [rad/m] heading offset per metre of lateral error, while far
     yaw_rate_max: float = 0.4  # [rad/s]
     arrive_tolerance: float = 0.03  # [m] along the door normal
     arrive_speed: float = 0.05  # [m/s] settled
@@ -96,6 +102,12 @@ class DoorTaskConfig:
     pull_rate: float = 0.2  # [rad/s] most the commanded door angle advances
     backup_gain: float = 1.5  # [1/s] vx per metre the grasp point is closer than standoff
     backup_speed: float = 0.25  # [m/s] at most
+    release_angle: float = 0.35  # [rad] (push) the lever is let go once the door is this open
+    release_time: float = 0.6  # [s] fingers opening, hand backing off
+    release_distance: float = 0.08  # [m] the hand backs off the lever along the approach
+    pass_clearance: float = 0.08  # [m] (push) the robot's side to the free edge's wall
+    pass_speed: float = 0.2  # [m/s]
+    pass_hand: tuple[float, float, float] = (0.36, 0.10, 0.05)  # [m] arm frame, pushing ahead
 
 
 @dataclass
@@ -212,7 +224,7 @@ class Turn(Phase):
         _, vx, wz = op.to_stop(r)
         cmd = op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ GRASP_IN_LEVER, r), 0.0)
         free = r.handle > op.door.latch_clear_angle + c.turn_margin
-        return cmd, "pull" if free or self.elapsed(r) > c.turn_timeout else None
+        return cmd, op.after_turn if free or self.elapsed(r) > c.turn_timeout else None
 
 
 class Pull(Phase):
@@ -241,7 +253,62 @@ class Pull(Phase):
         return op.command(vx, wz, target, op.rotvec(R @ GRASP_IN_LEVER, r), 0.0), None
 
 
+class Push(Phase):
+    name = "push"
+
+    def begin(self, r):
+        super().begin(r)
+        self.door_cmd = r.hinge
+        self.lever = lever_pose(self.op.door, r.hinge, self.op.cfg.turn_angle)[0]
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        self.door_cmd = min(self.door_cmd + c.pull_rate * op.dt, r.hinge + c.pull_lead)
+        p, R = lever_pose(op.door, self.door_cmd, c.turn_angle)
+        heading = np.array([math.cos(r.base_yaw), math.sin(r.base_yaw), 0.0])
+        feed = float((p - self.lever) @ heading) / op.dt  # follow the lever as it swings away
+        self.lever = p
+        vx = float(np.clip(feed + c.backup_gain * (r.gripper_pos_arm[0] - c.standoff),
+                           -c.backup_speed, c.backup_speed))
+        cmd = op.command(vx, op.along_passage(r), op.to_arm(p, r),
+                         op.rotvec(R @ GRASP_IN_LEVER, r), 0.0)
+        return cmd, "release" if r.hinge >= c.release_angle else None
+
+
+class Release(Phase):
+    name = "release"
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        p, R = lever_pose(op.door, r.hinge, r.handle)
+        R_grasp = R @ GRASP_IN_LEVER
+        back = op.to_arm(p - c.release_distance * R_grasp[:, 2], r)
+        cmd = op.command(0.0, op.along_passage(r), back, op.rotvec(R_grasp, r), 1.0)
+        return cmd, "pass" if self.elapsed(r) > c.release_time else None
+
+
+class Pass(Phase):
+    name = "pass"
+
+    def begin(self, r):
+        super().begin(r)
+        self.target = r.gripper_pos_arm.copy()
+        self.rotation = Rotation.from_matrix(r.gripper_rot)
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        self.target = slew(self.target, np.array(c.pass_hand), c.target_speed * op.dt)
+        # the hand level ahead, as on the lever: the fingertips meet the panel first
+        _, R = lever_pose(op.door, 0.0, 0.0)
+        R_hand = rot_z(r.base_yaw - op.door.yaw) @ R @ GRASP_IN_LEVER
+        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R_hand),
+                                     c.turn_speed * op.dt)
+        return op.command(c.pass_speed, op.along_passage(r), self.target,
+                          op.rotvec(self.rotation.as_matrix(), r), 0.0), None
+
+
 PHASES: tuple[type[Phase], ...] = (Approach, Reach, Grasp, Turn, Pull)
+PUSH_PHASES: tuple[type[Phase], ...] = (Push, Release, Pass)  # after Turn, for a push door
 
 
 def wrap(angle: float) -> float:
@@ -270,12 +337,20 @@ class DoorOperator:
     """The phase machine for one world: `__call__(reading) -> Command`."""
 
     def __init__(self, door: DoorConfig, nominal_commands: np.ndarray, mount: np.ndarray,
-                 dt: float, cfg: DoorTaskConfig | None = None):
+                 dt: float, cfg: DoorTaskConfig | None = None, half_width: float = 0.19):
+        """half_width [m]: the robot's, wheels included (the push drives it through)."""
         self.door, self.cfg, self.dt = door, cfg or DoorTaskConfig(), dt
         self.mount = np.asarray(mount, float)
         self.ready_target = np.asarray(nominal_commands[CMD_GRIPPER_POS], float)
         self.ready_rotvec = np.asarray(nominal_commands[CMD_GRIPPER_ROTVEC], float)
-        self.phases = {p.name: p(self) for p in PHASES}
+        # push: stand in line with the doorway's passage (its free-edge side, clear of the
+        # wall by pass_clearance), not with the lever
+        self.passage_y = door.doorway[0] + half_width + self.cfg.pass_clearance  # door frame
+        lever_y = -door.width + door.handle_edge_offset + door.grasp_offset
+        side = rot2(door.yaw) @ np.array([0.0, 1.0])
+        self.stop_shift = side * (self.passage_y - lever_y) if door.push else np.zeros(2)
+        self.after_turn = "push" if door.push else "pull"
+        self.phases = {p.name: p(self) for p in (*PHASES, *PUSH_PHASES)}
         self.phase: Phase | None = None
 
     @property
@@ -297,6 +372,18 @@ class DoorOperator:
         R_yaw = yaw_matrix(np.array([r.base_yaw]))[0]
         return Rotation.from_matrix(R_yaw.T @ R_gripper).as_rotvec()
 
+    def door_frame(self, p_world: np.ndarray) -> np.ndarray:
+        """A world point [2 or 3] in the door frame (xy) [m]."""
+        return rot2(self.door.yaw).T @ (np.asarray(p_world)[:2] - self.door.door_origin()[:2])
+
+    def along_passage(self, r: Reading) -> float:
+        """wz [rad/s] that faces the doorway and steers onto its passage line."""
+        c = self.cfg
+        lateral = self.passage_y - float(self.door_frame(r.base_pos)[1])  # left of the robot
+        heading = self.door.yaw + float(np.clip(c.lateral_gain * lateral, -0.3, 0.3))
+        return float(np.clip(c.heading_gain * wrap(heading - r.base_yaw), -c.yaw_rate_max,
+                             c.yaw_rate_max))
+
     def to_stop(self, r: Reading) -> tuple[float, float, float]:
         """(distance [m] still to go along the door's normal, vx, wz) towards the spot in front
         of the lever: heading for it while far, facing the door near it. Held after arrival
@@ -305,7 +392,8 @@ class DoorOperator:
         c = self.cfg
         p, _ = lever_pose(self.door, 0.0, 0.0)
         normal = rot2(self.door.yaw) @ np.array([1.0, 0.0])  # into the door
-        e = p[:2] - normal * (c.standoff + self.mount[0]) - r.base_pos[:2]
+        e = (p[:2] - normal * (c.standoff + self.mount[0]) + self.stop_shift
+             - r.base_pos[:2])
         ahead = float(e @ normal)
         lateral = float(normal[0] * e[1] - normal[1] * e[0])  # left of the normal
         heading = self.door.yaw + (float(np.clip(c.lateral_gain * lateral, -0.3, 0.3))
@@ -337,17 +425,25 @@ def read(world: BatchedWorld, t: float, i: int = 0) -> Reading:
                    handle=float(world.object_qpos(HANDLE_JOINT)[i]))
 
 
-def outcome(world: BatchedWorld, criteria: DoorCriteria, t: float, grasped: bool,
-            i: int = 0) -> str | None:
+def past_frame_line(door: DoorConfig, base_pos: np.ndarray) -> bool:
+    """The base origin is beyond the wall's far face (push: through the doorway)."""
+    c, s = math.cos(door.yaw), math.sin(door.yaw)
+    d = np.asarray(base_pos)[:2] - door.door_origin()[:2]
+    return float(c * d[0] + s * d[1]) >= door.thickness
+
+
+def outcome(world: BatchedWorld, criteria: DoorCriteria, t: float, holding: bool,
+            door: DoorConfig, i: int = 0) -> str | None:
     """The episode's end at this step, or None while it goes on."""
     sig = world.signals()
-    if world.object_qpos(HINGE_JOINT)[i] >= criteria.open_angle:
+    if world.object_qpos(HINGE_JOINT)[i] >= criteria.open_angle and (
+            not door.push or past_frame_line(door, sig.base_pos_world[i])):
         return "success"
     if criteria.falls.fallen(sig)[i]:
         return "fell"
     if np.linalg.norm(sig.arm_contact_force[i], axis=-1).max() > criteria.max_arm_contact_force:
         return "constraint_tripped"
-    if grasped:
+    if holding:
         lever = world.scene_sensor(HANDLE_POS_SENSOR)[i]
         if np.linalg.norm(sig.gripper_pos_world[i] - lever) > criteria.drop_distance:
             return "dropped"
@@ -376,16 +472,16 @@ def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
     sim = SimConfig(n_envs=1, n_threads=1, seed=seed, reset=ResetConfig(yaw_range=0.05))
     with MujocoWorld(sim, model=door_model(door)) as world:
         world.reset()
-        op = DoorOperator(door, world.nominal_commands(), world.spec.params.arm_mount_xyz,
-                          world.control_dt, cfg)
+        p = world.spec.params
+        op = DoorOperator(door, world.nominal_commands(), p.arm_mount_xyz, world.control_dt, cfg,
+                          half_width=p.hip_xyz[1] + p.wheel_offset_y + 0.5 * p.wheel_width)
         controller.reset(np.arange(1), world.state())
         phases: dict[str, float] = {}
-        t, grasped, max_hinge, end = 0.0, False, 0.0, None
+        t, max_hinge, end = 0.0, 0.0, None
         while end is None:
             r = read(world, t)
             cmd = op(r)
             phases.setdefault(op.phase_name, t)
-            grasped = grasped or op.phase_name in ("turn", "pull")
             world.set_commands(cmd.vector[None])
             world.set_gripper(np.array([cmd.gripper]))
             action = controller.act(world.observe(), world.state(), cmd.vector[None])
@@ -394,5 +490,5 @@ def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
             max_hinge = max(max_hinge, float(world.object_qpos(HINGE_JOINT)[0]))
             if on_step is not None:
                 on_step(world, op)
-            end = outcome(world, criteria, t, grasped)
+            end = outcome(world, criteria, t, op.phase_name in HOLDING, door)
         return EpisodeResult(end, t, max_hinge, phases)
