@@ -45,7 +45,8 @@ from sim.layout import ACTION_NAMES, ARM_SLICE, CMD_GRIPPER_POS, OBS_DIM, TORQUE
 from sim.protocol import ProtocolConfig, TargetGenerator
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
-from .config import from_dict
+from .config import (from_dict, require_fraction, require_interval, require_non_negative,
+                     require_positive)
 from .action_scaling import ActionScaling
 from .command_sampling import sample_velocity_commands
 from .networks import ActorCritic
@@ -85,6 +86,9 @@ class BCConfig:
                              f"{self.weighting!r}")
         if not 0.0 <= self.holdout_fraction < 1.0:
             raise ValueError("BCConfig.holdout_fraction must lie in [0, 1)")
+        require_positive(self, "epochs", "batch_size", "learning_rate", "min_learning_rate",
+                         "max_grad_norm", "final_std")
+        require_non_negative(self, "weight_decay")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> BCConfig:
@@ -125,6 +129,12 @@ class RolloutConfig:
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        require_positive(self, "n_envs", "steps", "episode_steps")
+        require_fraction(self, "zero_command_fraction", "turn_fraction")
+        require_non_negative(self, "action_noise")
+        require_interval(self, "vx_range", "wz_range")
+
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> RolloutConfig:
         return from_dict(cls, data)
@@ -139,6 +149,10 @@ class DaggerConfig:
     beta_decay: float = 0.5
     epochs: int = 10  # training epochs over the aggregate after each round
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
+
+    def __post_init__(self) -> None:
+        require_non_negative(self, "rounds", "epochs")
+        require_fraction(self, "beta0", "beta_decay")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> DaggerConfig:

@@ -5,7 +5,9 @@ message naming the valid ones (a typo such as ``clip_parm`` must not silently fa
 default), turns lists into tuples for tuple-typed fields and recurses into nested dataclasses.
 Scalars must fit their field's type: a float field takes a number or a numeric string (YAML 1.1
 reads ``1e-3`` as a string), never NaN (infinity means "unbounded" and passes); an int field takes
-an integral number; bool and str fields take only their own type.
+an integral number; bool and str fields take only their own type. Ranges are the dataclasses'
+own: their `__post_init__` checks them with the `require_*` helpers here, and `from_dict` turns
+any such ValueError into a one-line `ConfigError` naming the class.
 """
 
 from __future__ import annotations
@@ -94,7 +96,50 @@ def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
     kwargs = {}
     for name, value in data.items():
         kwargs[name] = _coerce(hints.get(name), value, f"{cls.__name__}.{name}")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except ValueError as exc:  # a range check of the dataclass: one line naming the class
+        text = str(exc)
+        raise ConfigError(text if text.startswith(cls.__name__) else f"{cls.__name__}: {text}") from None
+
+
+def _values(cfg: Any, name: str) -> tuple:
+    value = getattr(cfg, name)
+    return tuple(value) if isinstance(value, (tuple, list)) else (value,)
+
+
+def _require(cfg: Any, names: tuple[str, ...], ok, what: str) -> None:
+    for name in names:
+        values = [v for v in _values(cfg, name) if v is not None]
+        if not all(ok(v) for v in values):
+            raise ConfigError(f"{type(cfg).__name__}.{name} must be {what}, got "
+                              f"{getattr(cfg, name)!r}")
+
+
+def require_positive(cfg: Any, *names: str) -> None:
+    """Range check for a dataclass's `__post_init__`: every named field (or each of its values)
+    is > 0; None passes (it means "off" or "unbounded" wherever a field allows it)."""
+    _require(cfg, names, lambda v: v > 0, "> 0")
+
+
+def require_non_negative(cfg: Any, *names: str) -> None:
+    _require(cfg, names, lambda v: v >= 0, ">= 0")
+
+
+def require_fraction(cfg: Any, *names: str) -> None:
+    """Every named field lies in [0, 1]."""
+    _require(cfg, names, lambda v: 0 <= v <= 1, "in [0, 1]")
+
+
+def require_interval(cfg: Any, *names: str) -> None:
+    """Every named field is a (low, high) pair with low <= high."""
+    for name in names:
+        value = getattr(cfg, name)
+        if value is not None and not (len(value) == 2 and value[0] <= value[1]):
+            raise ConfigError(f"{type(cfg).__name__}.{name} must be (low, high) with low <= high, "
+                              f"got {value!r}")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

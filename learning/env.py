@@ -56,7 +56,7 @@ from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .action_scaling import ActionScaling
 from .command_sampling import sample_velocity_commands
-from .config import from_dict
+from .config import from_dict, require_fraction, require_interval, require_positive
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
 from .task_rewards import RewardTracker
@@ -90,6 +90,12 @@ class EnvConfig:
         if self.autoreset_mode not in AUTORESET_MODES:
             raise ValueError(f"EnvConfig.autoreset_mode must be one of {tuple(AUTORESET_MODES)}, "
                              f"got {self.autoreset_mode!r}")
+        require_positive(self, "n_envs", "n_threads", "episode_length_s")
+        require_fraction(self, "still_fraction", "turn_fraction")
+        require_interval(self, "vx_range", "wz_range")
+        if self.still_fraction + self.turn_fraction > 1.0:
+            raise ValueError("EnvConfig.still_fraction + turn_fraction must be <= 1, got "
+                             f"{self.still_fraction} + {self.turn_fraction}")
 
     @classmethod
     def from_dict(cls, data) -> "EnvConfig":

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
-from .config import from_dict
+from .config import from_dict, require_positive
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -44,6 +44,13 @@ class NetworkConfig:
     normalize_obs: bool = True
     obs_clip: float | None = 5.0
     normalizer_eps: float = 1e-8
+
+    def __post_init__(self) -> None:
+        if self.activation not in _ACTIVATIONS:
+            raise ValueError(f"NetworkConfig.activation must be one of {tuple(_ACTIVATIONS)}, got "
+                             f"{self.activation!r}")
+        require_positive(self, "actor_hidden", "critic_hidden", "init_std", "max_std", "min_std",
+                         "obs_clip", "normalizer_eps")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> NetworkConfig:

@@ -23,7 +23,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from .config import from_dict
+from .config import from_dict, require_interval, require_non_negative, require_positive
 from .networks import ActorCritic
 from .storage import MiniBatch, RolloutStorage
 
@@ -90,6 +90,17 @@ class PPOConfig:
             raise ValueError(f"schedule must be 'fixed' or 'adaptive', got {self.schedule!r}")
         if not 0.0 <= self.gamma < 1.0 or not 0.0 <= self.lam <= 1.0:
             raise ValueError("need 0 <= gamma < 1 and 0 <= lam <= 1")
+        require_positive(self, "num_steps_per_env", "num_learning_epochs", "num_mini_batches",
+                         "clip_param", "learning_rate", "desired_kl", "min_learning_rate",
+                         "max_learning_rate", "max_grad_norm", "critic_learning_rate")
+        require_non_negative(self, "value_loss_coef", "cost_value_loss_coef", "entropy_coef",
+                             "freeze_actor_iterations", "anchor_decay_iterations")
+        require_interval(self, "learning_rate_bounds")
+
+    @property
+    def learning_rate_bounds(self) -> tuple[float, float]:
+        """(min, max) the adaptive schedule keeps the learning rate in."""
+        return (self.min_learning_rate, self.max_learning_rate)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> PPOConfig:

@@ -52,7 +52,7 @@ from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text
 from .checkpoint import CheckpointMismatchError, export_policy, load_checkpoint, read_checkpoint, save_checkpoint
-from .config import ConfigError, from_dict, to_dict
+from .config import ConfigError, from_dict, require_non_negative, require_positive, to_dict
 from .curriculum import LevelCurriculum
 from .env import EnvConfig, LocoManipEnv
 from .networks import ActorCritic, NetworkConfig
@@ -102,6 +102,9 @@ class RunConfig:
         if self.iterations < 0 or self.checkpoint_every < 1 or self.keep_checkpoints < 1:
             raise ConfigError("need run.iterations >= 0, checkpoint_every >= 1, "
                               "keep_checkpoints >= 1")
+        require_non_negative(self, "seed")
+        require_positive(self, "init_std", "torch_threads")
+        require_non_negative(self, "update_threads")
 
 
 def _default_network() -> NetworkConfig:

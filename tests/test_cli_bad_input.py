@@ -85,6 +85,29 @@ def test_malformed_config_file(tmp_path):
     assert len(r.output.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("command, body, names", [
+    ("train", "ppo:\n  learning_rate: -1\n", "PPOConfig.learning_rate must be > 0"),
+    ("train", "ppo:\n  num_mini_batches: 0\n", "PPOConfig.num_mini_batches must be > 0"),
+    ("train", "ppo:\n  min_learning_rate: 0.1\n  max_learning_rate: 0.01\n",
+     "PPOConfig.learning_rate_bounds must be (low, high)"),
+    ("train", "env:\n  vx_range: [1.0, -1.0]\n", "EnvConfig.vx_range must be (low, high)"),
+    ("train", "env:\n  still_fraction: 0.6\n  turn_fraction: 0.6\n",
+     "EnvConfig.still_fraction + turn_fraction must be <= 1"),
+    ("train", "network:\n  actor_hidden: [64, 0]\n", "NetworkConfig.actor_hidden must be > 0"),
+    ("train", "network:\n  activation: relux\n", "NetworkConfig.activation must be one of"),
+    ("train", "run:\n  init_std: -0.1\n", "RunConfig.init_std must be > 0"),
+    ("bc", "bc:\n  epochs: 0\n", "BCConfig.epochs must be > 0"),
+    ("bc", "dagger:\n  beta0: 3\n", "DaggerConfig.beta0 must be in [0, 1]"),
+    ("bc", "expert:\n  n_envs: -2\n", "RolloutConfig.n_envs must be > 0"),
+])
+def test_config_value_out_of_range(tmp_path, command, body, names):
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(body)
+    r = runner.invoke(app, [command, "--config", str(cfg), "--runs-dir", str(tmp_path / "runs")])
+    assert names in _error_line(r)
+    assert not (tmp_path / "runs").exists()
+
+
 def test_yaml_exponent_without_a_dot_reads_as_a_float(tmp_path):
     cfg = tmp_path / "bc.yaml"
     cfg.write_text("bc:\n  learning_rate: 1e-3\n  epochs: 4\n")
