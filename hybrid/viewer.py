@@ -171,8 +171,9 @@ class RobotViewer:
         """The scene objects' geoms from the MuJoCo model (box, capsule, cylinder)."""
         m = self.model
         self.vis["scene"].delete()
-        kinds = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
-                 int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder"}
+        t = mujoco.mjtGeom
+        kinds = {int(t.mjGEOM_BOX): "box", int(t.mjGEOM_CAPSULE): "capsule",
+                 int(t.mjGEOM_CYLINDER): "cylinder"}
         for name in self.objects:
             b = m.body(name).id
             for k in range(m.body_geomadr[b], m.body_geomadr[b] + m.body_geomnum[b]):

@@ -71,11 +71,13 @@ class BatchedWorld(abc.ABC):
         raise KeyError(f"no object joint {name!r}: this world holds the robot only")
 
     def object_qvel(self, name: str) -> np.ndarray:
-        """[B] velocity [rad/s] or [m/s] of a hinge or slide object joint ([B, 3] ball, [B, 6] free)."""
+        """[B] velocity [rad/s] or [m/s] of a hinge or slide object joint ([B, 3] ball,
+        [B, 6] free)."""
         raise KeyError(f"no object joint {name!r}: this world holds the robot only")
 
     def scene_sensor(self, name: str) -> np.ndarray:
-        """[B, dim] the named sensor of the scene (e.g. a handle's framepos), after the last step."""
+        """[B, dim] the named sensor of the scene (e.g. a handle's framepos) after the last
+        step."""
         raise KeyError(f"no sensor {name!r}: this world holds the robot only")
 
     @property

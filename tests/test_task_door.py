@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import warnings
 
 import mujoco
@@ -197,3 +198,20 @@ def test_wlm_task_door_json():
     assert out["episodes"] == 1 and set(out["failures"]) == {
         "fell", "constraint_tripped", "dropped", "timed_out"}
     assert out["success_rate"] in (0.0, 1.0) and len(out["rows"]) == 1
+
+
+def test_wlm_task_options_and_bad_input():
+    from typer.testing import CliRunner
+
+    from experiments.cli import app
+
+    runner = CliRunner()
+    r = runner.invoke(app, ["task", "--help"], terminal_width=200)
+    assert r.exit_code == 0
+    for option in ("-n, --episodes", "--seed", "--json", "-c, --controller"):
+        assert option in r.output, option
+    assert re.search(r"-o, (--\S+, )*--out", r.output)
+    r = runner.invoke(app, ["task", "window"])
+    assert r.exit_code == 2 and "window" in r.output
+    r = runner.invoke(app, ["task", "door", "--seed", "-1"])
+    assert r.exit_code == 2

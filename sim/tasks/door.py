@@ -7,7 +7,8 @@ person in front of it does: its config (where it stands, its size) and the angle
 and handle (read through `BatchedWorld.object_qpos`); the robot's own pose comes from the
 world's signals.
 
-Phases, in order (one small class each, `PHASES`):
+Phases, in order (one small class each, `PHASES`, then `PUSH_PHASES` after the turn of a push
+door):
     approach  drive in front of the handle, facing the door, arm in its ready pose, fingers open
     reach     bring the open gripper in front of the lever, then around it
     grasp     close the fingers and wait for them to settle on the lever
@@ -32,13 +33,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..config import ResetConfig, SimConfig
 from ..falls import FallCriteria
 from ..layout import CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 from ..observation import world_to_arm_frame, yaw_matrix
+from ..protocol import Controller
 from ..scenes.door import (HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose,
                            rot_z)
-from ..config import ResetConfig, SimConfig
-from ..protocol import Controller
 from ..world import BatchedWorld
 
 
