@@ -116,6 +116,11 @@ class RolloutConfig:
     The expert labels from the world's true state, a privileged teacher (labels from the
     learner's own noisy, delayed view were measured worse: the WBC itself falls with a 40 ms
     latency).
+
+    expert_follows_arm: after a step the learner drove, the expert restarts its arm IK from the
+    measured arm (an expert with `follow_arm`, e.g. wbc.batched.BatchedWbc), so that its arm label
+    is a step from the state the learner sees rather than from the expert's own previous target,
+    which the learner's actions have left behind and the observation does not show.
     """
 
     n_envs: int = 32
@@ -127,6 +132,7 @@ class RolloutConfig:
     turn_fraction: float = 0.0
     action_noise: float | tuple[float, ...] = 0.0
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    expert_follows_arm: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -428,6 +434,7 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         seen = randomizer.perceive(obs)[0]
         label = expert.act(obs, world.state(), commands.copy())
         action = label
+        use_policy = np.zeros(B, dtype=bool)
         if policy is not None and beta < 1.0:
             use_policy = rng.random(B) >= beta
             if use_policy.any():
@@ -440,6 +447,8 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         act_out.append(np.asarray(label, dtype=np.float32))
         demo_out.append(episode.copy())
         world.step(np.asarray(action, dtype=np.float64))
+        if config.expert_follows_arm and use_policy.any():
+            expert.follow_arm(np.flatnonzero(use_policy), world.state())
         ep_step += 1
         stats.steps += B
         fell = falls.fallen(world.signals())

@@ -173,3 +173,38 @@ def test_randomised_rollouts_store_what_the_learner_sees():
                                rtol=1e-5, atol=1e-5)
     # the expert labels from the clean state; the data holds the noisy, delayed observation
     assert np.abs(data.obs - labelled_obs).max() > 1e-3
+
+
+def test_an_expert_that_follows_the_arm_labels_steps_from_the_measured_arm():
+    """A learner that drives the arm away: the following WBC's arm labels stay one IK step (and
+    its gravity feed-forward) from the measured arm, the plain WBC's walk off with its own target."""
+    from sim import SimConfig, make_world
+    from sim.layout import ARM_SLICE, OBS_SLICES
+    from wbc.batched import BatchedWbc
+
+    from wbc.config import WbcConfig
+
+    # one IK step at the joint speed limits, plus the feed-forward against the PD's sag
+    step_max = (np.array([DEFAULT_SPEC.joint(n).velocity for n in DEFAULT_SPEC.arm_joints]) * 0.02
+                + WbcConfig().arm_feedforward_max)
+
+    class Labeller(BatchedWbc):  # remembers its last label: the learner keeps the WBC's torques
+        def act(self, obs, state, commands):
+            self.last = super().act(obs, state, commands)
+            return self.last
+
+    def learner(obs):  # the expert's torques, and an arm that creeps away from its target
+        action = expert.last.copy()
+        action[:, ARM_SLICE] = obs[:, OBS_SLICES["arm_q"]] + 0.01
+        return action
+
+    gaps = {}
+    for follows in (False, True):
+        roll = RolloutConfig(n_envs=2, steps=40, episode_steps=40, seed=0,
+                             expert_follows_arm=follows)
+        expert = Labeller(2)
+        with make_world(SimConfig(n_envs=2, n_threads=1, seed=0)) as world:
+            data, _ = collect(world, expert, roll, learner, beta=0.0)
+        gaps[follows] = np.abs(data.actions[:, ARM_SLICE] - data.obs[:, OBS_SLICES["arm_q"]])
+    assert (gaps[True] <= step_max + 1e-5).all()
+    assert gaps[False].max() > 2 * step_max.max()

@@ -27,6 +27,12 @@ class BatchedWbc:
         for i in np.atleast_1d(env_ids):
             self.controllers[i].reset(state.q[i])
 
+    def follow_arm(self, env_ids: np.ndarray, state) -> None:
+        """The given worlds' arms were driven by another controller: each IK restarts from the
+        measured arm (`WholeBodyController.follow_arm`)."""
+        for i in np.atleast_1d(env_ids):
+            self.controllers[i].follow_arm(state.q[i])
+
     def act(self, obs: np.ndarray, state, commands: np.ndarray) -> np.ndarray:
         """commands [B, 8]: vx, wz, gripper target (arm frame), target rotvec (yaw frame)."""
         out = np.empty((len(self.controllers), 12))

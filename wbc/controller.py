@@ -98,6 +98,14 @@ class WholeBodyController:
         self.wbqp.solver.reset()
         self._last_arm_action = self.ik.q_target.copy()
 
+    def follow_arm(self, q: np.ndarray) -> None:
+        """Take the measured arm configuration of `q` as the IK's reference (its next step starts
+        there), keeping every other internal state: for labelling states that another controller
+        drove, where the IK's own previous target is a state the observation does not show."""
+        if np.all(np.isfinite(q)) and len(q) == self.rm.nq:
+            self.ik.q_target = np.clip(np.asarray(q)[self.rm.arm_q], self.rm.arm_q_lo,
+                                       self.rm.arm_q_hi)
+
     def reset_counters(self) -> None:
         self.counters = FaultCounters()
 
