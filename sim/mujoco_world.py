@@ -169,8 +169,10 @@ class MujocoWorld(BatchedWorld):
 
     @property
     def total_mass(self) -> float:
-        """Nominal robot mass [kg] (before payloads or mass randomisation)."""
-        return float(self.model.body_mass.sum())
+        """Nominal robot mass [kg] (before payloads or mass randomisation; a scene's objects
+        not counted)."""
+        m = self.model
+        return float(m.body_mass[m.body_rootid == m.body_rootid[self._base_body]].sum())
 
     @property
     def qpos(self) -> np.ndarray:

@@ -64,6 +64,7 @@ def test_robot_side_of_a_scene_world_is_the_robot_alone(door):
         np.testing.assert_array_equal(plain.observe(), scene.observe())
         assert scene.state().qpos.shape == plain.state().qpos.shape
         assert scene.object_joints == (HINGE_JOINT, HANDLE_JOINT)
+        assert scene.total_mass == pytest.approx(plain.total_mass, abs=1e-12)
         np.testing.assert_array_equal(scene.object_qpos(HINGE_JOINT), [0.0, 0.0])
         hold = np.c_[np.zeros((2, 6)), plain.qpos[:, plain.state_index.arm_q]]
         for _ in range(5):  # the door is 1 m away: the robot moves as in the empty world
