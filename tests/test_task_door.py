@@ -216,3 +216,26 @@ def test_wlm_task_options_and_bad_input():
     assert r.exit_code == 2 and "window" in r.output
     r = runner.invoke(app, ["task", "door", "--seed", "-1"])
     assert r.exit_code == 2
+
+
+def test_viewer_draws_the_scene_objects(door):
+    from hybrid.viewer import RobotViewer
+
+    class Recorder:  # stands in for meshcat's Visualizer: records the paths it is given
+        paths: set = set()
+
+        def __init__(self, path=""):
+            self.path = path
+
+        def __getitem__(self, key):
+            Recorder.paths.add(f"{self.path}/{key}")
+            return Recorder(f"{self.path}/{key}")
+
+        def __getattr__(self, name):
+            return lambda *args, **kwargs: None
+
+    viewer = RobotViewer(Recorder(), door)
+    assert viewer.objects == ["door", "door_lever", "door_frame", "door_wall"]
+    assert {"/scene/door/door_panel", "/scene/door_lever/door_lever_bar"} <= Recorder.paths
+    with MujocoWorld(SimConfig(n_envs=1, n_threads=1), model=door) as world:
+        viewer.update(world.full_qpos[0], world.commands[0], "wbc")
