@@ -168,7 +168,7 @@ def test_one_door_episode_end_to_end():
         res = run_episode(BatchedWbc(1), DoorConfig(), seed=0,
                           on_step=lambda w, op: steps.append(op.phase_name))
     assert res.outcome == "success", res
-    assert res.max_hinge >= DoorCriteria().open_angle and res.time < DoorCriteria().time_limit
+    assert res.peak >= DoorCriteria().open_angle and res.time < DoorCriteria().time_limit
     assert list(res.phases) == ["approach", "reach", "grasp", "turn", "pull"]
     assert len(steps) == round(res.time / 0.02)
 
@@ -185,7 +185,7 @@ def test_one_push_episode_ends_past_the_frame_line():
                           on_step=lambda w, op: end.update(base=w.signals().base_pos_world[0]))
     assert res.outcome == "success", res
     assert list(res.phases)[-3:] == ["push", "release", "pass"]
-    assert past_frame_line(door, end["base"]) and res.max_hinge >= 0.5
+    assert past_frame_line(door, end["base"]) and res.peak >= 0.5
 
 
 def test_wlm_task_door_json():

@@ -20,20 +20,22 @@ switched: the fingers must grasp the lever (contact and friction) to turn it and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.mjcf import MjcfOptions, to_mjcf
+from robot_description.mjcf import MjcfOptions
+
+from .compose import (add_geom, add_site_sensors, box_inertia, check_finite, check_positive,
+                      draw_uniform, robot_spec, rot_x, rot_z)
 
 HINGE_JOINT = "door_hinge"
 HANDLE_JOINT = "door_handle"
 HANDLE_SITE = "door_handle_grasp"  # on the lever where the fingers close
 HANDLE_POS_SENSOR = "door_handle_pos"  # framepos of HANDLE_SITE (world) [m]
 HANDLE_QUAT_SENSOR = "door_handle_quat"  # framequat of HANDLE_SITE (world, w x y z)
-SCENE_CONTACT_BITS = (1, 1)  # contype, conaffinity: every robot geom and the floor touch it
 
 _TONGUE_HALF = (0.006, 0.005)  # [m] half thickness of the latch tongue: door normal, vertical
 _TONGUE_REACH = 0.02  # [m] how far the tongue reaches past the free edge
@@ -75,16 +77,11 @@ class DoorConfig:
     friction: float = 1.2  # sliding friction of the lever (MuJoCo takes the larger of a pair)
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"DoorConfig.{f.name} must be finite, got {v}")
-        positive = ("width", "height", "thickness", "mass", "handle_mass", "handle_stiffness",
-                    "lever_length", "lever_radius", "handle_standoff", "handle_edge_offset",
-                    "open_range", "handle_range", "friction")
-        bad = [n for n in positive if getattr(self, n) <= 0]
-        if bad:
-            raise ValueError(f"DoorConfig fields must be positive: {bad}")
+        check_finite(self)
+        check_positive(self, ("width", "height", "thickness", "mass", "handle_mass",
+                              "handle_stiffness", "lever_length", "lever_radius",
+                              "handle_standoff", "handle_edge_offset", "open_range",
+                              "handle_range", "friction"))
         if self.hinge_damping < 0 or self.handle_damping < 0 or self.wall_length < 0:
             raise ValueError("damping and wall_length must be >= 0")
         if not 0 < self.grasp_offset < self.lever_length:
@@ -139,39 +136,14 @@ class DoorRandomization:
     handle_height: tuple[float, float] = (0.55, 0.65)  # [m]
 
     def sample(self, rng: np.random.Generator, base: DoorConfig | None = None) -> DoorConfig:
-        base = base or DoorConfig()
-        draws = {}
-        for f in fields(self):
-            lo, hi = getattr(self, f.name)
-            if lo > hi:
-                raise ValueError(f"DoorRandomization.{f.name}: lower bound {lo} > upper {hi}")
-            draws[f.name] = float(rng.uniform(lo, hi))
-        return replace(base, **draws)
-
-
-def _box_inertia(mass: float, half) -> list[float]:
-    a, b, c = (2 * h for h in half)
-    return [mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12]
-
-
-def _geom(body, name: str, kind, size, pos, rgba, friction: float | None = None, quat=None,
-          condim: int = 3):
-    g = body.add_geom(name=name, type=kind, size=list(size) + [0.0] * (3 - len(size)),
-                      pos=list(pos), rgba=list(rgba))
-    g.contype, g.conaffinity = SCENE_CONTACT_BITS
-    if friction is not None:
-        g.friction = [friction, 0.01, 0.001]
-    g.condim = condim
-    if quat is not None:
-        g.quat = list(quat)
-    return g
+        return draw_uniform(self, rng, base or DoorConfig())
 
 
 def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
               opts: MjcfOptions | None = None) -> mujoco.MjSpec:
     """The robot (from its spec, first in qpos) and the door, as an editable MjSpec."""
     cfg = cfg or DoorConfig()
-    s = mujoco.MjSpec.from_string(to_mjcf(spec, opts, name="door_scene"))
+    s = robot_spec("door_scene", spec, opts)
     W, T, H = cfg.width, cfg.thickness, cfg.height
     half_yaw = 0.5 * cfg.yaw
     door = s.worldbody.add_body(name="door", pos=list(cfg.door_origin()),
@@ -179,13 +151,13 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
     panel_half = (0.5 * T, 0.5 * W, 0.5 * H)
     panel_pos = (0.5 * T, -0.5 * W, 0.01 + 0.5 * H)  # 1 cm above the floor
     door.mass, door.ipos = cfg.mass, list(panel_pos)
-    door.inertia = _box_inertia(cfg.mass, panel_half)
+    door.inertia = box_inertia(cfg.mass, panel_half)
     door.explicitinertial = True
     door.add_joint(name=HINGE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE,
                    axis=[0.0, 0.0, -cfg.opening_sign], range=[0.0, cfg.open_range],
                    limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=cfg.hinge_damping,
                    armature=0.01)
-    _geom(door, "door_panel", mujoco.mjtGeom.mjGEOM_BOX, panel_half, panel_pos,
+    add_geom(door, "door_panel", mujoco.mjtGeom.mjGEOM_BOX, panel_half, panel_pos,
           (0.70, 0.55, 0.35, 1.0))
 
     # the lever, on the robot's side of the door in both variants
@@ -193,7 +165,7 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
     handle = door.add_body(name="door_lever", pos=list(spindle))
     handle.mass = cfg.handle_mass
     handle.ipos = [0.0, 0.5 * cfg.lever_length, 0.0]
-    handle.inertia = _box_inertia(cfg.handle_mass, (cfg.lever_radius, 0.5 * cfg.lever_length,
+    handle.inertia = box_inertia(cfg.handle_mass, (cfg.lever_radius, 0.5 * cfg.lever_length,
                                                     cfg.lever_radius))
     handle.explicitinertial = True
     handle.add_joint(name=HANDLE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[-1.0, 0.0, 0.0],
@@ -201,10 +173,10 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
                      stiffness=cfg.handle_stiffness, springref=-cfg.handle_preload,
                      damping=cfg.handle_damping, armature=0.001)
     metal = (0.75, 0.75, 0.78, 1.0)
-    _geom(handle, "door_spindle", mujoco.mjtGeom.mjGEOM_CYLINDER,
+    add_geom(handle, "door_spindle", mujoco.mjtGeom.mjGEOM_CYLINDER,
           (0.01, 0.5 * cfg.handle_standoff), (0.5 * cfg.handle_standoff, 0.0, 0.0), metal,
           quat=[math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0])  # axis along x
-    _geom(handle, "door_lever_bar", mujoco.mjtGeom.mjGEOM_CAPSULE,
+    add_geom(handle, "door_lever_bar", mujoco.mjtGeom.mjGEOM_CAPSULE,
           (cfg.lever_radius, 0.5 * cfg.lever_length), (0.0, 0.5 * cfg.lever_length, 0.0), metal,
           friction=cfg.friction, condim=4,  # torsional friction too: the bar twists between
           quat=[math.cos(math.pi / 4), -math.sin(math.pi / 4), 0.0, 0.0])  # axis along y
@@ -212,7 +184,7 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
     # the tongue: inside the door's thickness, from the spindle past the free edge
     reach = cfg.handle_edge_offset + _TONGUE_REACH
     tongue_x = cfg.handle_standoff + 0.5 * T
-    _geom(handle, "door_latch_tongue", mujoco.mjtGeom.mjGEOM_BOX,
+    add_geom(handle, "door_latch_tongue", mujoco.mjtGeom.mjGEOM_BOX,
           (_TONGUE_HALF[0], 0.5 * reach, _TONGUE_HALF[1]), (tongue_x, -0.5 * reach, 0.0), metal,
           friction=_LATCH_FRICTION)
 
@@ -231,7 +203,7 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
                                       sn * strike_local[0] + c * strike_local[1], strike_local[2]])
     frame = s.worldbody.add_body(name="door_frame", pos=list(strike_world),
                                  quat=[math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)])
-    _geom(frame, "door_strike", mujoco.mjtGeom.mjGEOM_BOX,
+    add_geom(frame, "door_strike", mujoco.mjtGeom.mjGEOM_BOX,
           (0.5 * strike_depth, 0.5 * _TONGUE_REACH - 0.001, 0.5 * (z_top - z_bottom)),
           (0.0, 0.0, 0.0), (0.4, 0.4, 0.45, 1.0), friction=_LATCH_FRICTION)
     # the wall the door sits in, either side of the doorway (door frame, x in [0, thickness]):
@@ -242,12 +214,10 @@ def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
         half = (0.5 * T, 0.5 * cfg.wall_length, 0.5 * (H + 0.1))
         low, high = cfg.doorway
         for name, y in (("door_wall_strike", low - half[1]), ("door_wall_hinge", high + half[1])):
-            _geom(wall, name, mujoco.mjtGeom.mjGEOM_BOX, half, (0.5 * T, y, half[2]),
+            add_geom(wall, name, mujoco.mjtGeom.mjGEOM_BOX, half, (0.5 * T, y, half[2]),
                   (0.85, 0.85, 0.8, 0.5))
 
-    for name, kind in ((HANDLE_POS_SENSOR, mujoco.mjtSensor.mjSENS_FRAMEPOS),
-                       (HANDLE_QUAT_SENSOR, mujoco.mjtSensor.mjSENS_FRAMEQUAT)):
-        s.add_sensor(name=name, type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=HANDLE_SITE)
+    add_site_sensors(s, HANDLE_SITE, HANDLE_POS_SENSOR, HANDLE_QUAT_SENSOR)
     return s
 
 
@@ -255,16 +225,6 @@ def door_model(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,
                opts: MjcfOptions | None = None) -> mujoco.MjModel:
     """The compiled door scene (robot first: its coordinates are the prefix of qpos/qvel)."""
     return door_spec(cfg, spec, opts).compile()
-
-
-def rot_z(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rot_x(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def lever_pose(cfg: DoorConfig, hinge: float, handle: float,

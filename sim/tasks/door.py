@@ -28,19 +28,19 @@ fell (sim.falls), constraint tripped (an arm link, fingers excepted, pressed on 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..config import ResetConfig, SimConfig
-from ..falls import FallCriteria
-from ..layout import CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
-from ..observation import world_to_arm_frame, yaw_matrix
 from ..protocol import Controller
-from ..scenes.door import (HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose,
-                           rot_z)
+from ..scenes.compose import rot_z
+from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose
 from ..world import BatchedWorld
+from . import episode
+from .episode import EpisodeResult, TaskCriteria, failure
+from .operator import (ApproachConfig, Phase, PhaseOperator, Reading, robot_reading, rot2, slew,
+                       turn_towards, wrap)
 
 
 def _grasp_frames(pitch: float) -> tuple[np.ndarray, np.ndarray]:
@@ -60,41 +60,20 @@ def _grasp_frames(pitch: float) -> tuple[np.ndarray, np.ndarray]:
 # onto their limits. The reach pitches first (j5), then rolls the fingers a quarter turn (j6).
 GRASP_IN_LEVER, GRASP_PITCHED = _grasp_frames(0.5)
 
-OUTCOMES = ("success", "fell", "constraint_tripped", "dropped", "timed_out")
 HOLDING = ("turn", "pull", "push")  # the phases in which the fingers must keep the lever
 
 
 @dataclass(frozen=True)
-class DoorCriteria:
-    open_angle: float = 0.5  # [rad] success: the hinge opened this far
-    time_limit: float = 20.0  # [s]
-    drop_distance: float = 0.04  # [m] grasp point to lever after the grasp: dropped
-    max_arm_contact_force: float = 40.0  # [N] on any arm link (fingers excepted)
-    falls: FallCriteria = field(default_factory=FallCriteria)
+class DoorCriteria(TaskCriteria):
+    open_angle: float = 0.5  # [rad] success: the hinge opened this far (within time_limit)
 
 
 @dataclass(frozen=True)
-class DoorTaskConfig:
-    """The operator's gains and thresholds."""
+class DoorTaskConfig(ApproachConfig):
+    """The operator's gains and thresholds (the approach's in ApproachConfig)."""
 
-    # [m] arm-frame x of the grasp point when the robot stops: the wrist sits 0.15 m behind it,
-    # and much closer in the elbow folds onto its limit
-    standoff: float = 0.38
-    approach_speed: float = 0.3  # [m/s] at most
-    approach_gain: float = 1.2  # [1/s] vx per metre to go
-    heading_gain: float = 1.5  # [1/s] wz per radian of heading error
-    lateral_gain: float = 3.0  # [rad/m] heading offset per metre of lateral error, while far
-    yaw_rate_max: float = 0.4  # [rad/s]
-    arrive_tolerance: float = 0.03  # [m] along the door normal
-    arrive_speed: float = 0.05  # [m/s] settled
     pregrasp_distance: float = 0.10  # [m] in front of the lever along the approach axis
     grasp_depth: float = 0.0  # [m] past the lever's axis along the approach axis
-    target_speed: float = 0.25  # [m/s] slew of the gripper target
-    reach_tolerance: float = 0.015  # [m] gripper to target before the next step
-    reach_turn_tolerance: float = 0.15  # [rad] gripper to target orientation, likewise
-    turn_speed: float = 1.0  # [rad/s] slew of the gripper target's orientation
-    reach_timeout: float = 3.0  # [s] each reach step moves on after this even if not there
-    grasp_time: float = 0.6  # [s] fingers closing
     turn_angle: float = 0.65  # [rad] the lever is turned this far (latch clears near 0.29)
     turn_rate: float = 0.6  # [rad/s]
     turn_margin: float = 0.05  # [rad] past the clear angle before pulling
@@ -112,41 +91,9 @@ class DoorTaskConfig:
 
 
 @dataclass
-class Reading:
-    """What the operator sees at one step (one world)."""
-
-    t: float  # [s] since the episode start
-    base_pos: np.ndarray  # [3] world
-    base_yaw: float  # [rad]
-    forward_speed: float  # [m/s] yaw frame x
-    gripper_pos_arm: np.ndarray  # [3] arm frame
-    gripper_rot: np.ndarray  # [3, 3] grasp frame to world
+class DoorReading(Reading):
     hinge: float  # [rad]
     handle: float  # [rad]
-
-
-@dataclass
-class Command:
-    vector: np.ndarray  # [CMD_DIM]
-    gripper: float  # opening in [0, 1]
-
-
-class Phase:
-    """One phase: `step` returns the command and the name of the next phase (None: stay)."""
-
-    name = ""
-
-    def __init__(self, op: "DoorOperator"):
-        self.op, self.start = op, None
-
-    def begin(self, r: Reading) -> None:
-        self.start = r.t
-
-    def elapsed(self, r: Reading) -> float:
-        return r.t - self.start
-
-    def step(self, r: Reading) -> tuple[Command, str | None]:
-        raise NotImplementedError
 
 
 class Approach(Phase):
@@ -155,8 +102,7 @@ class Approach(Phase):
     def step(self, r):
         op, c = self.op, self.op.cfg
         ahead, vx, wz = op.to_stop(r)
-        done = (abs(ahead) < c.arrive_tolerance and abs(r.forward_speed) < c.arrive_speed
-                and abs(wrap(op.door.yaw - r.base_yaw)) < 0.05)
+        done = op.arrived(r, ahead, op.door.yaw)
         return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
 
 
@@ -312,38 +258,15 @@ PHASES: tuple[type[Phase], ...] = (Approach, Reach, Grasp, Turn, Pull)
 PUSH_PHASES: tuple[type[Phase], ...] = (Push, Release, Pass)  # after Turn, for a push door
 
 
-def wrap(angle: float) -> float:
-    return float((angle + math.pi) % (2 * math.pi) - math.pi)
-
-
-def rot2(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s], [s, c]])
-
-
-def turn_towards(current: Rotation, goal: Rotation, step: float) -> Rotation:
-    """`current` turned towards `goal` by at most `step` [rad]."""
-    delta = (goal * current.inv()).as_rotvec()
-    n = float(np.linalg.norm(delta))
-    return goal if n <= step else Rotation.from_rotvec(delta * (step / n)) * current
-
-
-def slew(current: np.ndarray, goal: np.ndarray, step: float) -> np.ndarray:
-    d = goal - current
-    n = float(np.linalg.norm(d))
-    return goal.copy() if n <= step else current + d * (step / n)
-
-
-class DoorOperator:
-    """The phase machine for one world: `__call__(reading) -> Command`."""
+class DoorOperator(PhaseOperator):
+    """The door's phase machine for one world: `__call__(reading) -> Command`."""
 
     def __init__(self, door: DoorConfig, nominal_commands: np.ndarray, mount: np.ndarray,
                  dt: float, cfg: DoorTaskConfig | None = None, half_width: float = 0.19):
         """half_width [m]: the robot's, wheels included (the push drives it through)."""
-        self.door, self.cfg, self.dt = door, cfg or DoorTaskConfig(), dt
-        self.mount = np.asarray(mount, float)
-        self.ready_target = np.asarray(nominal_commands[CMD_GRIPPER_POS], float)
-        self.ready_rotvec = np.asarray(nominal_commands[CMD_GRIPPER_ROTVEC], float)
+        super().__init__((*PHASES, *PUSH_PHASES), nominal_commands, mount, dt,
+                         cfg or DoorTaskConfig())
+        self.door = door
         # push: stand in line with the doorway's passage (its free-edge side, clear of the
         # wall by pass_clearance), not with the lever
         self.passage_y = door.doorway[0] + half_width + self.cfg.pass_clearance  # door frame
@@ -351,27 +274,6 @@ class DoorOperator:
         side = rot2(door.yaw) @ np.array([0.0, 1.0])
         self.stop_shift = side * (self.passage_y - lever_y) if door.push else np.zeros(2)
         self.after_turn = "push" if door.push else "pull"
-        self.phases = {p.name: p(self) for p in (*PHASES, *PUSH_PHASES)}
-        self.phase: Phase | None = None
-
-    @property
-    def phase_name(self) -> str:
-        return self.phase.name if self.phase else ""
-
-    def command(self, vx, wz, target, rotvec, gripper) -> Command:
-        v = np.zeros(CMD_DIM)
-        v[CMD_VX], v[CMD_WZ] = vx, wz
-        v[CMD_GRIPPER_POS], v[CMD_GRIPPER_ROTVEC] = target, rotvec
-        return Command(v, float(gripper))
-
-    def to_arm(self, p_world: np.ndarray, r: Reading) -> np.ndarray:
-        return world_to_arm_frame(p_world[None], r.base_pos[None], np.array([r.base_yaw]),
-                                  self.mount)[0]
-
-    def rotvec(self, R_gripper: np.ndarray, r: Reading) -> np.ndarray:
-        """A gripper orientation (world) as the command's yaw-frame rotation vector."""
-        R_yaw = yaw_matrix(np.array([r.base_yaw]))[0]
-        return Rotation.from_matrix(R_yaw.T @ R_gripper).as_rotvec()
 
     def door_frame(self, p_world: np.ndarray) -> np.ndarray:
         """A world point [2 or 3] in the door frame (xy) [m]."""
@@ -387,41 +289,14 @@ class DoorOperator:
 
     def to_stop(self, r: Reading) -> tuple[float, float, float]:
         """(distance [m] still to go along the door's normal, vx, wz) towards the spot in front
-        of the lever: heading for it while far, facing the door near it. Held after arrival
-        too: the WBC's speed loop integrates its reference, so a robot that lagged on the way
-        in would otherwise creep on towards the door."""
-        c = self.cfg
+        of the lever (push: in line with the passage)."""
         p, _ = lever_pose(self.door, 0.0, 0.0)
-        normal = rot2(self.door.yaw) @ np.array([1.0, 0.0])  # into the door
-        e = (p[:2] - normal * (c.standoff + self.mount[0]) + self.stop_shift
-             - r.base_pos[:2])
-        ahead = float(e @ normal)
-        lateral = float(normal[0] * e[1] - normal[1] * e[0])  # left of the normal
-        heading = self.door.yaw + (float(np.clip(c.lateral_gain * lateral, -0.3, 0.3))
-                                   if ahead > 0.15 else 0.0)
-        vx = float(np.clip(c.approach_gain * ahead, -c.approach_speed, c.approach_speed))
-        wz = float(np.clip(c.heading_gain * wrap(heading - r.base_yaw), -c.yaw_rate_max,
-                           c.yaw_rate_max))
-        return ahead, vx, wz
-
-    def __call__(self, r: Reading) -> Command:
-        if self.phase is None:
-            self.phase = self.phases[PHASES[0].name]
-            self.phase.begin(r)
-        cmd, nxt = self.phase.step(r)
-        if nxt is not None:
-            self.phase = self.phases[nxt]
-            self.phase.begin(r)
-        return cmd
+        return self.drive_to(r, p, self.door.yaw, self.stop_shift)
 
 
-def read(world: BatchedWorld, t: float, i: int = 0) -> Reading:
+def read(world: BatchedWorld, t: float, i: int = 0) -> DoorReading:
     """The operator's reading of world i."""
-    sig = world.signals()
-    return Reading(t=t, base_pos=sig.base_pos_world[i].copy(), base_yaw=float(sig.base_yaw[i]),
-                   forward_speed=float(sig.base_vel_yaw[i, 0]),
-                   gripper_pos_arm=sig.gripper_pos_arm[i].copy(),
-                   gripper_rot=sig.gripper_rot_world[i].copy(),
+    return DoorReading(**robot_reading(world, t, i),
                    hinge=float(world.object_qpos(HINGE_JOINT)[i]),
                    handle=float(world.object_qpos(HANDLE_JOINT)[i]))
 
@@ -436,60 +311,27 @@ def past_frame_line(door: DoorConfig, base_pos: np.ndarray) -> bool:
 def outcome(world: BatchedWorld, criteria: DoorCriteria, t: float, holding: bool,
             door: DoorConfig, i: int = 0) -> str | None:
     """The episode's end at this step, or None while it goes on."""
-    sig = world.signals()
     if world.object_qpos(HINGE_JOINT)[i] >= criteria.open_angle and (
-            not door.push or past_frame_line(door, sig.base_pos_world[i])):
+            not door.push or past_frame_line(door, world.signals().base_pos_world[i])):
         return "success"
-    if criteria.falls.fallen(sig)[i]:
-        return "fell"
-    if np.linalg.norm(sig.arm_contact_force[i], axis=-1).max() > criteria.max_arm_contact_force:
-        return "constraint_tripped"
-    if holding:
-        lever = world.scene_sensor(HANDLE_POS_SENSOR)[i]
-        if np.linalg.norm(sig.gripper_pos_world[i] - lever) > criteria.drop_distance:
-            return "dropped"
-    if t >= criteria.time_limit:
-        return "timed_out"
-    return None
-
-
-@dataclass
-class EpisodeResult:
-    outcome: str  # one of OUTCOMES
-    time: float  # [s] sim time at the end
-    max_hinge: float  # [rad] widest the door opened
-    phases: dict[str, float]  # phase name -> sim time [s] it began
+    held = world.scene_sensor(HANDLE_POS_SENSOR)[i] if holding else None
+    return failure(world, criteria, t, held, i)
 
 
 def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
                 cfg: DoorTaskConfig | None = None, criteria: DoorCriteria | None = None,
                 on_step=None) -> EpisodeResult:
-    """One door episode in a fresh one-world scene; `on_step(world, operator)` after each step
-    (a recorder). The robot starts at the origin facing +x (yaw within +-0.05 rad)."""
-    from ..mujoco_world import MujocoWorld
+    """One door episode in a fresh one-world scene (sim.tasks.episode.run_episode); its peak is
+    the widest the door opened [rad]."""
     from ..scenes.door import door_model
 
     criteria = criteria or DoorCriteria()
-    sim = SimConfig(n_envs=1, n_threads=1, seed=seed, reset=ResetConfig(yaw_range=0.05))
-    with MujocoWorld(sim, model=door_model(door)) as world:
-        world.reset()
-        p = world.spec.params
-        op = DoorOperator(door, world.nominal_commands(), p.arm_mount_xyz, world.control_dt, cfg,
-                          half_width=p.hip_xyz[1] + p.wheel_offset_y + 0.5 * p.wheel_width)
-        controller.reset(np.arange(1), world.state())
-        phases: dict[str, float] = {}
-        t, max_hinge, end = 0.0, 0.0, None
-        while end is None:
-            r = read(world, t)
-            cmd = op(r)
-            phases.setdefault(op.phase_name, t)
-            world.set_commands(cmd.vector[None])
-            world.set_gripper(np.array([cmd.gripper]))
-            action = controller.act(world.observe(), world.state(), cmd.vector[None])
-            world.step(action)
-            t += world.control_dt
-            max_hinge = max(max_hinge, float(world.object_qpos(HINGE_JOINT)[0]))
-            if on_step is not None:
-                on_step(world, op)
-            end = outcome(world, criteria, t, op.phase_name in HOLDING, door)
-        return EpisodeResult(end, t, max_hinge, phases)
+
+    def make_operator(world):
+        return DoorOperator(door, world.nominal_commands(), world.spec.params.arm_mount_xyz,
+                            world.control_dt, cfg, half_width=episode.half_width(world))
+
+    return episode.run_episode(
+        controller, door_model(door), make_operator, read,
+        lambda world, t, op: outcome(world, criteria, t, op.phase_name in HOLDING, door),
+        lambda world: world.object_qpos(HINGE_JOINT)[0], seed, on_step)
