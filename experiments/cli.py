@@ -314,14 +314,16 @@ def eval_cmd(
 class TaskName(str, Enum):
     door = "door"
     door_push = "door_push"
+    fan = "fan"
 
 
 @app.command("task")
 def task_cmd(
     task: TaskName = typer.Argument(..., help="the task scene (door: pull the door open; "
-                                    "door_push: push it open and drive through)"),
+                                    "door_push: push it open and drive through; fan: turn "
+                                    "the fan's knob to its next detent)"),
     controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
-    episodes: int = episodes_option(20, "episodes (one seeded door and world each)"),
+    episodes: int = episodes_option(20, "episodes (one seeded scene and world each)"),
     seed: int = typer.Option(0, "--seed", min=0),
     checkpoint: Path = typer.Option(None, "--checkpoint",
                                     help="policy checkpoint (policy, hybrid)"),
@@ -332,7 +334,8 @@ def task_cmd(
     """Run seeded episodes of a task for one controller: success rate, time, failures by cause.
 
     Door: success is the hinge opened >= 0.5 rad within 20 s; door_push: and the robot's base
-    past the frame line (sim.tasks.door)."""
+    past the frame line (sim.tasks.door). Fan: the knob turned past its next detent (within
+    0.1 rad of it) within 10 s (sim.tasks.fan)."""
     from experiments.task import format_task_summary, run_task
 
     if checkpoint is not None and not checkpoint.is_file():

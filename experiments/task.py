@@ -1,28 +1,65 @@
 """`wlm task`: seeded episodes of a task scene for one controller, success rate and failures.
 
-Episode k of a run with seed S draws its door (sim.scenes.door.DoorRandomization) and the robot's
-initial state from the k-th child of `SeedSequence(S)`, so runs with more episodes extend runs
-with fewer, episode for episode.
+Episode k of a run with seed S draws its scene (the task's randomisation, e.g.
+sim.scenes.door.DoorRandomization) and the robot's initial state from the k-th child of
+`SeedSequence(S)`, so runs with more episodes extend runs with fewer, episode for episode.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
 from sim.scenes.door import DoorConfig, DoorRandomization
-from sim.tasks.door import OUTCOMES, DoorCriteria, EpisodeResult, run_episode
+from sim.scenes.fan import FanConfig, FanRandomization
+from sim.tasks import door as door_task
+from sim.tasks import fan as fan_task
+from sim.tasks.episode import OUTCOMES, EpisodeResult, TaskCriteria
 
-# each task's door before the per-seed draws; the push door is a common 0.8 m one, so that the
-# 0.38 m wide robot passes it at about 0.7 rad
-TASKS: dict[str, DoorConfig] = {"door": DoorConfig(), "door_push": DoorConfig(push=True, width=0.8)}
+
+@dataclass(frozen=True)
+class Task:
+    """What `wlm task` needs of one task: its scene before the per-seed draws, the draws, the
+    criteria, the episode runner, and how its criteria and progress read in the summary."""
+
+    base: Any  # the scene's config dataclass
+    randomization: Any  # its per-seed draws: .sample(rng, base) -> config
+    criteria: TaskCriteria
+    run: Callable[..., EpisodeResult]  # (controller, config, seed, criteria=, on_step=)
+    criteria_summary: Callable[[Any], dict]  # of the base config
+    peak_name: str  # the row's name of EpisodeResult.peak
+    progress: str  # progress line's note, formatted with the peak
+
+
+def _door_criteria(base: DoorConfig) -> dict:
+    c = door_task.DoorCriteria()
+    return {"open_angle_rad": c.open_angle, "time_limit_s": c.time_limit,
+            "base_past_frame_line": base.push}
+
+
+def _fan_criteria(base: FanConfig) -> dict:
+    c = fan_task.FanCriteria()
+    return {"knob_angle_rad": round(c.success_angle(base), 4),
+            "detent_pitch_rad": round(base.detent_pitch, 4), "time_limit_s": c.time_limit}
+
+
+_DOOR = dict(randomization=DoorRandomization(), criteria=door_task.DoorCriteria(),
+             run=door_task.run_episode, criteria_summary=_door_criteria, peak_name="max_hinge",
+             progress="door opened {:.2f} rad")
+# the push door is a common 0.8 m one, so that the 0.38 m wide robot passes it at about 0.7 rad
+TASKS: dict[str, Task] = {
+    "door": Task(DoorConfig(), **_DOOR),
+    "door_push": Task(DoorConfig(push=True, width=0.8), **_DOOR),
+    "fan": Task(FanConfig(), FanRandomization(), fan_task.FanCriteria(), fan_task.run_episode,
+                _fan_criteria, "max_knob", "knob turned {:.2f} rad"),
+}
 
 
 def episode_seeds(seed: int, episodes: int) -> list[tuple[np.random.Generator, int]]:
-    """(door generator, world seed) of each episode."""
+    """(scene generator, world seed) of each episode."""
     out = []
     for child in np.random.SeedSequence(seed).spawn(episodes):
         door_ss, world_ss = child.spawn(2)
@@ -39,30 +76,26 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
 
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; one of {', '.join(TASKS)}")
-    base = TASKS[task]
-    criteria = DoorCriteria()
+    spec = TASKS[task]
     ctrl = build_controller(controller, 1, checkpoint)
-    randomization = DoorRandomization()
     rows: list[dict] = []
-    for k, (door_rng, world_seed) in enumerate(episode_seeds(seed, episodes)):
-        door = randomization.sample(door_rng, base)
+    for k, (scene_rng, world_seed) in enumerate(episode_seeds(seed, episodes)):
+        scene = spec.randomization.sample(scene_rng, spec.base)
         recorder = _Recorder(record, controller) if record is not None and k == 0 else None
-        res: EpisodeResult = run_episode(ctrl, door, world_seed, criteria=criteria,
-                                         on_step=recorder)
+        res = spec.run(ctrl, scene, world_seed, criteria=spec.criteria, on_step=recorder)
         if recorder is not None:
             recorder.save()
         rows.append({"episode": k, "outcome": res.outcome, "time": round(res.time, 3),
-                     "max_hinge": round(res.max_hinge, 4), "last_phase": list(res.phases)[-1],
-                     "door": {key: round(v, 4) for key, v in asdict(door).items()
-                              if isinstance(v, float) and getattr(randomization, key, None)}})
+                     spec.peak_name: round(res.peak, 4), "last_phase": list(res.phases)[-1],
+                     "scene": {key: round(v, 4) for key, v in asdict(scene).items()
+                               if isinstance(v, float) and getattr(spec.randomization, key, None)}})
         if progress is not None:
             progress(f"episode {k}: {res.outcome} at {res.time:.2f} s "
-                     f"(door opened {res.max_hinge:.2f} rad)")
+                     f"({spec.progress.format(res.peak)})")
     times = [r["time"] for r in rows if r["outcome"] == "success"]
     return {
         "task": task, "controller": controller, "episodes": episodes, "seed": seed,
-        "criteria": {"open_angle_rad": criteria.open_angle, "time_limit_s": criteria.time_limit,
-                     "base_past_frame_line": base.push},
+        "criteria": spec.criteria_summary(spec.base),
         "success_rate": len(times) / episodes,
         "time_to_success_mean_s": float(np.mean(times)) if times else None,
         "time_to_success_median_s": float(np.median(times)) if times else None,
