@@ -16,9 +16,13 @@ from importlib.metadata import PackageNotFoundError, version as package_version
 from enum import Enum
 from pathlib import Path
 
-import typer
+# the gripper camera renders offscreen: a headless GL context unless the caller chose one (read
+# when mujoco is first imported, so before anything imports it)
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-from experiments.experiment_cli import experiment
+import typer  # noqa: E402
+
+from experiments.experiment_cli import experiment  # noqa: E402
 
 # rich_markup_mode=None: usage errors print as one plain "Error: ..." line, not a boxed panel
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -315,13 +319,15 @@ class TaskName(str, Enum):
     door = "door"
     door_push = "door_push"
     fan = "fan"
+    baton = "baton"
 
 
 @app.command("task")
 def task_cmd(
     task: TaskName = typer.Argument(..., help="the task scene (door: pull the door open; "
                                     "door_push: push it open and drive through; fan: turn "
-                                    "the fan's knob to its next detent)"),
+                                    "the fan's knob to its next detent; baton: chase the "
+                                    "moving baton by the gripper camera and hold it)"),
     controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
     episodes: int = episodes_option(20, "episodes (one seeded scene and world each)"),
     seed: int = typer.Option(0, "--seed", min=0),

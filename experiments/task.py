@@ -14,7 +14,9 @@ from typing import Any, Callable
 import numpy as np
 
 from sim.scenes.door import DoorConfig, DoorRandomization
+from sim.scenes.baton import BatonConfig, BatonRandomization
 from sim.scenes.fan import FanConfig, FanRandomization
+from sim.tasks import baton as baton_task
 from sim.tasks import door as door_task
 from sim.tasks import fan as fan_task
 from sim.tasks.episode import OUTCOMES, EpisodeResult, TaskCriteria
@@ -32,6 +34,7 @@ class Task:
     criteria_summary: Callable[[Any], dict]  # of the base config
     peak_name: str  # the row's name of EpisodeResult.peak
     progress: str  # progress line's note, formatted with the peak
+    camera: bool = False  # its runner takes `figures=` (sim.tasks.baton.CameraFigures)
 
 
 def _door_criteria(base: DoorConfig) -> dict:
@@ -46,6 +49,12 @@ def _fan_criteria(base: FanConfig) -> dict:
             "detent_pitch_rad": round(base.detent_pitch, 4), "time_limit_s": c.time_limit}
 
 
+def _baton_criteria(base: BatonConfig) -> dict:
+    c = baton_task.BatonCriteria()
+    return {"hold_s": c.hold_time, "grasp_distance_m": c.grasp_distance,
+            "moving_speed_m_s": c.moving_speed, "time_limit_s": c.time_limit}
+
+
 _DOOR = dict(randomization=DoorRandomization(), criteria=door_task.DoorCriteria(),
              run=door_task.run_episode, criteria_summary=_door_criteria, peak_name="max_hinge",
              progress="door opened {:.2f} rad")
@@ -55,6 +64,9 @@ TASKS: dict[str, Task] = {
     "door_push": Task(DoorConfig(push=True, width=0.8), **_DOOR),
     "fan": Task(FanConfig(), FanRandomization(), fan_task.FanCriteria(), fan_task.run_episode,
                 _fan_criteria, "max_knob", "knob turned {:.2f} rad"),
+    "baton": Task(BatonConfig(), BatonRandomization(), baton_task.BatonCriteria(),
+                  baton_task.run_episode, _baton_criteria, "longest_hold",
+                  "held {:.2f} s at longest", camera=True),
 }
 
 
@@ -79,10 +91,13 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
     spec = TASKS[task]
     ctrl = build_controller(controller, 1, checkpoint)
     rows: list[dict] = []
+    figures: list = []
     for k, (scene_rng, world_seed) in enumerate(episode_seeds(seed, episodes)):
         scene = spec.randomization.sample(scene_rng, spec.base)
         recorder = _Recorder(record, controller) if record is not None and k == 0 else None
-        res = spec.run(ctrl, scene, world_seed, criteria=spec.criteria, on_step=recorder)
+        extra = {"figures": figures} if spec.camera else {}
+        res = spec.run(ctrl, scene, world_seed, criteria=spec.criteria, on_step=recorder,
+                       **extra)
         if recorder is not None:
             recorder.save()
         rows.append({"episode": k, "outcome": res.outcome, "time": round(res.time, 3),
@@ -100,8 +115,36 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
         "time_to_success_mean_s": float(np.mean(times)) if times else None,
         "time_to_success_median_s": float(np.median(times)) if times else None,
         "failures": {cause: sum(r["outcome"] == cause for r in rows) for cause in OUTCOMES[1:]},
+        **({"camera": camera_summary(figures)} if spec.camera else {}),
         **({"record": str(record)} if record is not None else {}),
         "rows": rows,
+    }
+
+
+def camera_summary(figures: list) -> dict:
+    """The camera loop's figures over a run's episodes (sim.tasks.baton.CameraFigures)."""
+    from sim.camera import CameraConfig
+    from sim.tasks.baton import BatonTaskConfig
+
+    def cm(errors: list[float]) -> dict:
+        if not errors:
+            return {"n": 0}
+        e = 100 * np.asarray(errors)
+        return {"n": int(e.size), "median_cm": round(float(np.median(e)), 2),
+                "p90_cm": round(float(np.percentile(e, 90)), 2),
+                "max_cm": round(float(e.max()), 2)}
+
+    frames = sum(f.frames for f in figures)
+    return {
+        "rate_hz": CameraConfig().rate, "latency_s": BatonTaskConfig().latency,
+        "image_px": [CameraConfig().width, CameraConfig().height], "frames": frames,
+        "detected": round(sum(f.detections for f in figures) / max(frames, 1), 4),
+        "render_fps_wall": round(float(np.mean([f.render_fps for f in figures])), 1)
+        if figures else None,
+        "detect_ms_wall": round(float(np.mean([f.detect_ms for f in figures])), 2)
+        if figures else None,
+        "error_whole_3d": cm([e for f in figures for e in f.whole_errors]),
+        "error_cut_horizontal": cm([e for f in figures for e in f.cut_errors]),
     }
 
 
@@ -113,6 +156,16 @@ def format_task_summary(summary: dict) -> str:
              f"time to success   " + (f"{t:.2f} s mean, {summary['time_to_success_median_s']:.2f}"
                                       " s median" if t is not None else "-"),
              "failures          " + ", ".join(f"{k} {v}" for k, v in summary["failures"].items())]
+    if "camera" in summary:
+        c = summary["camera"]
+        whole, cut = c["error_whole_3d"], c["error_cut_horizontal"]
+        lines.append(f"camera            {c['rate_hz']:g} Hz (sim), {c['latency_s'] * 1e3:g} ms "
+                     f"latency; rendered {c['render_fps_wall']} frames/s, detection "
+                     f"{c['detect_ms_wall']} ms (wall)")
+        lines.append("detector error    " + (
+            f"whole baton {whole['median_cm']} cm median, {whole['p90_cm']} cm p90 (3-D)"
+            if whole["n"] else "whole baton -") + ("; cut off " + (
+                f"{cut['median_cm']} cm median (horizontal)" if cut["n"] else "-")))
     if "record" in summary:
         lines.append(f"replay            {summary['record']}")
     return "\n".join(lines)

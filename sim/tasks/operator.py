@@ -177,3 +177,13 @@ class PhaseOperator:
             self.phase = self.phases[nxt]
             self.phase.begin(r)
         return cmd
+
+
+def pitched_grasp(yaw: float, pitch: float) -> np.ndarray:
+    """[3, 3] the grasp frame (world) approaching along heading `yaw` [rad], pitched `pitch`
+    [rad] down, the fingers closing horizontally (y to the left of the approach): x = (-sin p,
+    0, -cos p), z = (cos p, 0, -sin p) before the turn by yaw."""
+    c, s = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    return R_yaw @ np.array([[-s, 0.0, c], [0.0, 1.0, 0.0], [-c, 0.0, -s]])
