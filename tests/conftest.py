@@ -1,5 +1,11 @@
-import numpy as np
-import pytest
+import os
+
+# the gripper camera's tests render offscreen: a headless GL context unless one was chosen (read
+# when mujoco is first imported, which collection does)
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 
 @pytest.fixture(scope="session")
