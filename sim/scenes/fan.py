@@ -74,7 +74,7 @@ class FanConfig:
     detent_force: float = 5.0  # [N] the plunger's spring on the ball seated in a gap
     plunger_stiffness: float = 500.0  # [N/m]
     plunger_mass: float = 0.05
-    plunger_armature: float = 0.2  # [kg] its spring's and slide's inertia: keeps contacts stiff
+    plunger_armature: float = 0.2  # [kg] its spring's and slide's inertia, reflected
     friction: float = 1.2  # the fin's sliding friction
     cam_friction: float = 0.1  # greased teeth and ball
 
