@@ -99,8 +99,9 @@ def comparison_plots(folder: RunFolder, cells: list[tuple[str, str]]) -> list[Pa
 
 
 def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel: str,
-                  title: str) -> plt.Figure:
-    """Mean and min-max band over seeds of each variant's curve (x: training iterations)."""
+                  title: str, xlabel: str = "training iteration") -> plt.Figure:
+    """Mean and min-max band over seeds of each variant's curve (x: training iterations unless
+    `xlabel` says otherwise)."""
     fig, ax = plt.subplots(figsize=(6, 4))
     for label, runs in curves.items():
         n = min(len(x) for x, _ in runs)
@@ -110,7 +111,7 @@ def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel
         ys = np.stack([y[:n] for _, y in runs])
         ax.plot(x, ys.mean(0), label=f"{label} ({len(runs)} seeds)")
         ax.fill_between(x, ys.min(0), ys.max(0), alpha=0.2)
-    ax.set_xlabel("training iteration")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=8)
@@ -118,5 +119,6 @@ def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel
     return fig
 
 
-def save_curves(curves, ylabel: str, title: str, path: Path) -> Path:
-    return _save(curves_figure(curves, ylabel, title), path)
+def save_curves(curves, ylabel: str, title: str, path: Path,
+                xlabel: str = "training iteration") -> Path:
+    return _save(curves_figure(curves, ylabel, title, xlabel), path)

@@ -1,0 +1,78 @@
+"""The paper's test on a training run's checkpoints: how a policy's figures grew with training time.
+
+    python -m experiments.checkpoint_sweep runs/scratch [runs/other ...] -o OUT [-n 16] [--every 250]
+
+For each run folder, every `--every`-th iteration's checkpoint (and the last) is scored with
+`wlm eval`'s protocol; OUT/checkpoints_eval.json holds the rows (iteration, env steps, minutes
+since the run's start by the checkpoint's file time, falls, vx/wz RMSE, gripper median) and
+OUT/progress_<figure>.png plots them against the minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from learning.atomic_files import atomic_write_text
+
+from .evaluate import evaluate
+from .plots import save_curves
+
+FIGURES = {"vx_rmse": "vx RMSE [m/s]", "wz_rmse": "yaw-rate RMSE [rad/s]",
+           "gripper_err_median_m": "gripper error, median [m]", "falls_pct": "falls [%]"}
+
+
+def checkpoints(run: Path, every: int) -> list[tuple[int, Path]]:
+    """(iteration, path) of the run's checkpoints at multiples of `every`, and its last."""
+    found = sorted((int(m.group(1)), p) for p in (run / "checkpoints").glob("it_*.pt")
+                   if (m := re.fullmatch(r"it_(\d+)\.pt", p.name)))
+    if not found:
+        raise FileNotFoundError(f"{run}: no checkpoints/it_*.pt")
+    return [(i, p) for i, p in found if i % every == 0 or (i, p) == found[-1]]
+
+
+def sweep(run: Path, episodes: int, every: int, seed: int) -> list[dict]:
+    config = json.loads((run / "config.json").read_text())
+    steps_per_iteration = config["env"]["n_envs"] * config["ppo"]["num_steps_per_env"]
+    start = (run / "config.json").stat().st_mtime
+    rows = []
+    for it, path in checkpoints(run, every):
+        summary, _ = evaluate("policy", repetitions=episodes, seed=seed, checkpoint=path,
+                              progress=False, n_threads=1)
+        rows.append({"iteration": it, "env_steps": it * steps_per_iteration,
+                     "minutes": round((path.stat().st_mtime - start) / 60, 1),
+                     **{k: summary[k] for k in FIGURES}})
+        print(run.name, rows[-1], flush=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("-o", "--out", type=Path, required=True)
+    ap.add_argument("-n", "--episodes", type=int, default=16, help="episodes per velocity case")
+    ap.add_argument("--every", type=int, default=250)
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args(argv)
+    results = {run.name: sweep(run, args.episodes, args.every, args.seed) for run in args.runs}
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out / "checkpoints_eval.json", json.dumps(results, indent=1))
+    plot(results, args.out)
+
+
+def plot(results: dict[str, list[dict]], out: Path) -> list[Path]:
+    paths = []
+    for key, label in FIGURES.items():
+        curves = {name: [(np.array([r["minutes"] for r in rows]), np.array([r[key] for r in rows]))]
+                  for name, rows in results.items()}
+        paths.append(save_curves(curves, label, f"{label} over training", out / f"progress_{key}.png",
+                                 xlabel="minutes of training"))
+    return paths
+
+
+if __name__ == "__main__":
+    main()
