@@ -121,6 +121,10 @@ class RolloutConfig:
     measured arm (an expert with `follow_arm`, e.g. wbc.batched.BatchedWbc), so that its arm label
     is a step from the state the learner sees rather than from the expert's own previous target,
     which the learner's actions have left behind and the observation does not show.
+
+    target_box_scale: gripper targets come from the test box scaled by this about its centre
+    (sim.protocol.ProtocolConfig.with_box_scaled); above 1 the test box's faces and corners,
+    rare in uniform draws, lie inside the data.
     """
 
     n_envs: int = 32
@@ -133,10 +137,11 @@ class RolloutConfig:
     action_noise: float | tuple[float, ...] = 0.0
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     expert_follows_arm: bool = False
+    target_box_scale: float = 1.0
     seed: int = 0
 
     def __post_init__(self) -> None:
-        require_positive(self, "n_envs", "steps", "episode_steps")
+        require_positive(self, "n_envs", "steps", "episode_steps", "target_box_scale")
         require_fraction(self, "zero_command_fraction", "turn_fraction")
         require_non_negative(self, "action_noise")
         require_interval(self, "vx_range", "wz_range")
@@ -394,7 +399,7 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     noise = noise * (scaling or ActionScaling()).scale()  # physical units
     rng = np.random.default_rng([config.seed, round_index])
     randomizer = DomainRandomizer(world, config.randomization, rng)
-    box = ProtocolConfig()
+    box = ProtocolConfig().with_box_scaled(config.target_box_scale)
     targets = TargetGenerator(box, B, rng)
     retarget_every = max(1, int(round(box.retarget_period / world.control_dt)))
     nominal = world.nominal_commands()

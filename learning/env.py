@@ -75,6 +75,8 @@ class EnvConfig:
     wz_range: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
     still_fraction: float = 0.0  # episodes standing still (learning.command_sampling)
     turn_fraction: float = 0.0  # episodes turning on the spot
+    # gripper targets are clipped to the test box scaled by this about its centre
+    target_box_scale: float = 1.0
     rewards: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     action: ActionScaling = field(default_factory=ActionScaling)
@@ -90,7 +92,7 @@ class EnvConfig:
         if self.autoreset_mode not in AUTORESET_MODES:
             raise ValueError(f"EnvConfig.autoreset_mode must be one of {tuple(AUTORESET_MODES)}, "
                              f"got {self.autoreset_mode!r}")
-        require_positive(self, "n_envs", "n_threads", "episode_length_s")
+        require_positive(self, "n_envs", "n_threads", "episode_length_s", "target_box_scale")
         require_fraction(self, "still_fraction", "turn_fraction")
         require_interval(self, "vx_range", "wz_range")
         if self.still_fraction + self.turn_fraction > 1.0:
@@ -126,7 +128,7 @@ class LocoManipEnv(VectorEnv):
         self.curriculum = RewardCurriculum(cfg.curriculum)
         self.cost_names = COST_NAMES
         self._rng = np.random.default_rng(cfg.seed + 1)
-        box = ProtocolConfig()
+        box = ProtocolConfig().with_box_scaled(cfg.target_box_scale)
         self._box_lo = np.array(box.box_center) - 0.5 * np.array(box.box_size)
         self._box_hi = np.array(box.box_center) + 0.5 * np.array(box.box_size)
         self._nominal_cmd = self.world.nominal_commands()

@@ -10,7 +10,7 @@ repeats 2024 times). World k runs case k % n_cases.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -37,6 +37,13 @@ class ProtocolConfig:
     @property
     def n_envs(self) -> int:
         return len(self.cases) * self.repetitions
+
+    def with_box_scaled(self, scale: float) -> "ProtocolConfig":
+        """The same protocol with the test box scaled by `scale` about its centre (training on a
+        box larger than the test's puts the test's faces and corners inside the training data)."""
+        if not scale > 0:
+            raise ValueError(f"box scale must be > 0, got {scale}")
+        return replace(self, box_size=tuple(scale * s for s in self.box_size))
 
 
 class Controller(Protocol):
