@@ -1,6 +1,9 @@
 # wlm bc --config learning/policies/bc.yaml --name ship_bc
 # Cloning and DAgger in randomised worlds (sim.randomization preset `robust`): the WBC labels
-# from the true state, the learner acts on the perceived (noisy, delayed) observation.
+# from the true state, the learner acts on the perceived (noisy, delayed) observation. Gripper
+# targets come from the test box scaled by 1.3 about its centre (target_box_scale): with the
+# test box itself, its far low left corner was rare in the data and the clone's arm ran away
+# there (8 % falls in that corner, none with the wider box).
 bc:
   epochs: 30
   batch_size: 512
@@ -18,6 +21,7 @@ expert:
   wz_range: [-0.5, 0.5]
   turn_fraction: 0.15
   randomization: robust
+  target_box_scale: 1.3
   seed: 0
 dagger:
   rounds: 10
@@ -33,6 +37,7 @@ dagger:
     turn_fraction: 0.15
     action_noise: [0.03, 0.03, 0.03, 0.03, 0.03, 0.03, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
     randomization: robust
+    target_box_scale: 1.3
     seed: 1
 network:
   actor_hidden: [256, 128, 64]

@@ -1,7 +1,7 @@
 # wlm train --config learning/policies/finetune.yaml --name ship_acppo --init-from runs/ship_bc/bc.pt
 # AC-PPO finetune of the actor cloned under randomisation (bc.yaml), in randomised worlds
 # (sim.randomization preset `robust`, full level: the clone has seen the whole range).
-# 300 iterations of 128 worlds x 48 steps (1.84M env steps; 436 s wall here).
+# 300 iterations of 128 worlds x 48 steps (1.84M env steps; 408 s wall here).
 # What each setting is for (measured; learning/policies/README.md has the figures):
 # - the reward critic fits the cloned actor's returns before the actor moves: value_bias_init,
 #   an unclipped value loss and 20 critic-only iterations (with the clipped loss the values moved
@@ -13,6 +13,9 @@
 #   it started;
 # - P3O violation in return units with thresholds just above the clone's own cost levels, so
 #   the penalty acts on real violations only;
+# - gripper targets from the test box scaled by 1.3 (as in bc.yaml), one MuJoCo and one torch
+#   thread (with every core for the update, torch's threads stall whenever another process
+#   shares the cores);
 # - sharper tracking kernels than Table I (k = 7.5 / 1.25 / 5 give exp(-k e^2) > 0.98 at the
 #   clone's errors: no gradient left to improve tracking).
 run:
@@ -20,13 +23,16 @@ run:
   iterations: 300
   seed: 0
   checkpoint_every: 10
+  update_threads: 1
   init_std: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]
 env:
   n_envs: 128
+  n_threads: 1
   vx_range: [-1.0, 1.0]
   wz_range: [-0.5, 0.5]
   still_fraction: 0.1
   turn_fraction: 0.15
+  target_box_scale: 1.3
   randomization: robust
   rewards:
     lin_vel_k: 50.0
