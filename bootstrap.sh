@@ -3,6 +3,16 @@
 # Idempotent: a second run only checks that everything is installed.
 set -euo pipefail
 cd "$(dirname "$0")"
+# the gripper camera (wlm task baton) renders offscreen through EGL (MUJOCO_GL=egl) with Mesa's
+# software renderer: no GPU or display needed, only Debian's Mesa EGL packages
+if ! ldconfig -p | grep -q libEGL_mesa; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    apt-get update -qq && apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
+  else
+    echo "bootstrap: Mesa's EGL is missing; install libegl1 libegl-mesa0 libgl1-mesa-dri" \
+         "(or libosmesa6 and set MUJOCO_GL=osmesa) for the gripper camera" >&2
+  fi
+fi
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null || PY=python3
 if [ ! -x .venv/bin/python ]; then
