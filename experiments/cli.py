@@ -180,6 +180,8 @@ def bench_train(
     config: Path = typer.Option(Path("learning/policies/finetune.yaml"), "--config",
                                 help="training config (YAML/JSON) whose iterations to time"),
     envs: int = typer.Option(None, "--envs", min=1, max=65536, help="override the config's worlds"),
+    threads: int = typer.Option(0, "--threads", min=0, max=256,
+                                help="physics and update threads (0: every core)"),
     repeats: int = typer.Option(5, "--repeats", min=1, help="timed iterations (after 1 warm-up)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
@@ -190,7 +192,7 @@ def bench_train(
     if not config.is_file():
         raise typer.BadParameter(f"no config file at {config}", param_hint="--config")
     try:
-        result = run(config, repeats=repeats, n_envs=envs)
+        result = run(config, repeats=repeats, n_envs=envs, n_threads=threads or None)
     except (ConfigError, *_config_read_errors()) as exc:
         typer.echo(f"error: {error_line(exc, config)}", err=True)
         raise typer.Exit(2) from exc

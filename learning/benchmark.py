@@ -14,6 +14,7 @@ they were instead, which costs about the same physics.
 
 from __future__ import annotations
 
+import os
 import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -46,11 +47,16 @@ class TrainBenchmark:
 
 
 def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | None = None,
-        init_from: str | Path | None = None) -> TrainBenchmark:
-    """Benchmark the training config at `config` (a `wlm train` YAML/JSON)."""
+        init_from: str | Path | None = None, n_threads: int | None = None) -> TrainBenchmark:
+    """Benchmark the training config at `config` (a `wlm train` YAML/JSON) with `n_threads`
+    physics threads and the update on as many (None: every core, whatever the config says: a
+    recipe pinned to one thread to share the machine would otherwise time one core)."""
     cfg = TrainConfig.from_dict(read_config_file(config))
-    run_changes = {"init_from": str(init_from) if init_from else None, "iterations": 10**9}
-    cfg = cfg.replace(run=run_changes, env={"n_envs": n_envs} if n_envs else None)
+    threads = n_threads or os.cpu_count() or 1
+    run_changes = {"init_from": str(init_from) if init_from else None, "iterations": 10**9,
+                   "update_threads": threads}
+    env_changes = {"n_threads": threads, **({"n_envs": n_envs} if n_envs else {})}
+    cfg = cfg.replace(run=run_changes, env=env_changes)
     if cfg.ppo.freeze_actor_iterations:  # an update of the whole learner, as in steady state
         cfg = replace(cfg, ppo=replace(cfg.ppo, freeze_actor_iterations=0))
     with tempfile.TemporaryDirectory() as tmp:
