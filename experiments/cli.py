@@ -368,6 +368,9 @@ def teleop(
                                   help="stop after this sim time"),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint"),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of the world's initial state"),
+    scene: str = typer.Option(None, "--scene", metavar="<door|door_push|fan|baton>",
+                              help="drive in a task's scene, as `wlm task` episode 0 of --seed "
+                                   "draws it (default: flat ground)"),
 ):
     """Drive the robot from a browser page (keyboard, sliders, gamepad), in real time at 50 Hz."""
     from hybrid.script import ScriptError, load_script
@@ -384,10 +387,18 @@ def teleop(
             events = load_script(script)
         except ScriptError as exc:
             raise typer.BadParameter(str(exc), param_hint="--script") from None
+    model = None
+    if scene is not None:
+        from experiments.task import TASKS
+
+        if scene not in TASKS:
+            raise typer.BadParameter(f"unknown scene {scene!r}; one of {', '.join(TASKS)}",
+                                     param_hint="--scene")
+        model = TASKS[scene].scene_model(seed)
     cfg = TeleopConfig(mode=mode.value, host=host, port=port, seconds=seconds,
                        checkpoint=checkpoint, seed=seed)
     try:
-        summary = run_teleop(cfg, events, record, echo=typer.echo)
+        summary = run_teleop(cfg, events, record, echo=typer.echo, model=model)
     except PortUnavailable as exc:  # taken between the check and the start
         raise typer.BadParameter(str(exc), param_hint="--port") from None
     typer.echo(json.dumps(summary))

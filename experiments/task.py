@@ -13,9 +13,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sim.scenes.door import DoorConfig, DoorRandomization
-from sim.scenes.baton import BatonConfig, BatonRandomization
-from sim.scenes.fan import FanConfig, FanRandomization
+from sim.scenes.door import DoorConfig, DoorRandomization, door_model
+from sim.scenes.baton import BatonConfig, BatonRandomization, baton_model
+from sim.scenes.fan import FanConfig, FanRandomization, fan_model
 from sim.tasks import baton as baton_task
 from sim.tasks import door as door_task
 from sim.tasks import fan as fan_task
@@ -35,6 +35,12 @@ class Task:
     peak_name: str  # the row's name of EpisodeResult.peak
     progress: str  # progress line's note, formatted with the peak
     camera: bool = False  # its runner takes `figures=` (sim.tasks.baton.CameraFigures)
+    model: Callable[[Any], Any] | None = None  # config -> the scene's MuJoCo model (for teleop)
+
+    def scene_model(self, seed: int = 0):
+        """The MuJoCo model of this task's scene as episode 0 of `seed` draws it."""
+        scene_rng, _ = episode_seeds(seed, 1)[0]
+        return self.model(self.randomization.sample(scene_rng, self.base))
 
 
 def _door_criteria(base: DoorConfig) -> dict:
@@ -57,16 +63,16 @@ def _baton_criteria(base: BatonConfig) -> dict:
 
 _DOOR = dict(randomization=DoorRandomization(), criteria=door_task.DoorCriteria(),
              run=door_task.run_episode, criteria_summary=_door_criteria, peak_name="max_hinge",
-             progress="door opened {:.2f} rad")
+             progress="door opened {:.2f} rad", model=door_model)
 # the push door is a common 0.8 m one, so that the 0.38 m wide robot passes it at about 0.7 rad
 TASKS: dict[str, Task] = {
     "door": Task(DoorConfig(), **_DOOR),
     "door_push": Task(DoorConfig(push=True, width=0.8), **_DOOR),
     "fan": Task(FanConfig(), FanRandomization(), fan_task.FanCriteria(), fan_task.run_episode,
-                _fan_criteria, "max_knob", "knob turned {:.2f} rad"),
+                _fan_criteria, "max_knob", "knob turned {:.2f} rad", model=fan_model),
     "baton": Task(BatonConfig(), BatonRandomization(), baton_task.BatonCriteria(),
                   baton_task.run_episode, _baton_criteria, "longest_hold",
-                  "held {:.2f} s at longest", camera=True),
+                  "held {:.2f} s at longest", camera=True, model=baton_model),
 }
 
 

@@ -109,11 +109,14 @@ class TeleopSession:
 
     def __init__(self, cfg: TeleopConfig | None = None, script: list[ScriptEvent] | None = None,
                  viewer_factory: Callable[[MujocoWorld], object] | None = None,
-                 clock: Callable[[], float] = time.monotonic, echo: Callable[[str], None] = print):
+                 clock: Callable[[], float] = time.monotonic, echo: Callable[[str], None] = print,
+                 model=None):
+        """model: a MuJoCo model of the robot in a scene (sim.scenes, the robot composed first);
+        None: the robot alone on flat ground."""
         self.cfg = cfg or TeleopConfig()
         self.clock, self.echo = clock, echo
         self.world = MujocoWorld(SimConfig(n_envs=1, n_threads=1, seed=self.cfg.seed,
-                                           reset=ResetConfig(yaw_range=0.0)))
+                                           reset=ResetConfig(yaw_range=0.0)), model=model)
         self.dt = self.world.control_dt
         nominal = self.world.nominal_commands()
         self.nominal_rotvec = nominal[CMD_GRIPPER_ROTVEC].copy()
@@ -326,7 +329,7 @@ class TeleopSession:
                                action)
             self._monitor_results = [m.check(inp) for m in self.monitors]
         if self.viewer is not None:
-            self.viewer.update(self.world.state().qpos[0], self.applied_commands,
+            self.viewer.update(self.world.full_qpos[0], self.applied_commands,
                                self.in_charge_colour_key(), sig.arm_contact_force[0])
         self.steps += 1
         self.t += self.dt
@@ -552,8 +555,10 @@ class TeleopServer:
 
 
 def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
-               record: Path | None = None, echo: Callable[[str], None] = print) -> dict:
-    """Run the meshcat server, the session and the page server until done; returns a summary."""
+               record: Path | None = None, echo: Callable[[str], None] = print,
+               model=None) -> dict:
+    """Run the meshcat server, the session and the page server until done; returns a summary.
+    model: the scene to drive in (see `TeleopSession`)."""
     from .meshcat_server import LOOPBACK, start_meshcat
     from .viewer import RobotViewer
 
@@ -572,7 +577,7 @@ def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
                 viewer.start_recording()
             return viewer
 
-        session = TeleopSession(cfg, script, make_viewer, echo=echo)
+        session = TeleopSession(cfg, script, make_viewer, echo=echo, model=model)
         server = TeleopServer(session, meshcat.web_url, host=cfg.host)
         port = server.listen(cfg.host, cfg.port)
         previous = server.stop_on_signals()

@@ -216,3 +216,37 @@ def test_limits_follow_the_controller_in_charge():
     st = s.snapshot()
     assert st["limits"]["vx"] == [-1.0, 1.0] and set(st["measured"]) == {"vx", "wz"}
     assert CommandLimits().narrowed(vx=(-5.0, 0.5)).vx == (-2.0, 0.5)
+
+
+def test_session_in_a_task_scene_drives_among_its_objects():
+    """`wlm teleop --scene door`: the session's world is the task's scene, and the viewer gets
+    the whole scene's configuration (the door's joints too), not only the robot's."""
+    from experiments.task import TASKS
+    from hybrid.teleop import TeleopConfig, TeleopSession
+
+    class Viewer:
+        qpos = None
+
+        def update(self, qpos, *rest):
+            self.qpos = qpos
+
+    viewer = Viewer()
+    model = TASKS["door"].scene_model(seed=0)
+    s = TeleopSession(TeleopConfig(mode="wbc"), viewer_factory=lambda world: viewer,
+                      echo=lambda text: None, model=model, clock=lambda: 0.0)
+    assert {"door_hinge", "door_handle"} <= set(s.world.object_joints)
+    s.handle('{"type": "command", "vx": 0.4}')
+    for _ in range(50):
+        s.handle('{"type": "heartbeat"}')
+        s.step()
+    assert len(viewer.qpos) == model.nq > s.world.state().qpos.shape[1]
+    assert s.world.state().qpos[0, 0] > 0.1 and not s.fallen
+
+
+def test_teleop_unknown_scene_is_a_usage_error():
+    from typer.testing import CliRunner
+
+    from experiments.cli import app
+
+    r = CliRunner().invoke(app, ["teleop", "--scene", "kitchen", "--port", "0"])
+    assert r.exit_code == 2 and "unknown scene 'kitchen'" in r.output
