@@ -29,7 +29,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..camera import CameraConfig, GripperCamera
 from ..protocol import Controller
@@ -39,8 +38,8 @@ from ..world import BatchedWorld
 from . import episode
 from .baton_detector import DetectorConfig, detect
 from .episode import EpisodeResult, TaskCriteria, failure
-from .operator import (ApproachConfig, Phase, PhaseOperator, Reading, pitched_grasp,
-                       robot_reading, slew, turn_towards, wrap)
+from .operator import (ApproachConfig, HandPhase, Phase, PhaseOperator, Reading, pitched_grasp,
+                       robot_reading, wrap)
 
 HOLDING = ("hold",)
 CLOSED = ("grasp", "hold")  # the fingers close on the baton or hold it
@@ -159,19 +158,12 @@ class BatonReading(Reading):
     detections: list = field(default_factory=list)
 
 
-class Chase(Phase):
+class Chase(HandPhase):
     name = "chase"
-
-    def begin(self, r):
-        super().begin(r)
-        self.target = r.gripper_pos_arm.copy()
-        self.rotation = Rotation.from_matrix(r.gripper_rot)
 
     def step(self, r):
         op, c = self.op, self.op.cfg
-        self.target = slew(self.target, np.array(c.look_target), c.target_speed * op.dt)
-        look = Rotation.from_matrix(pitched_grasp(r.base_yaw, c.look_pitch))
-        self.rotation = turn_towards(self.rotation, look, c.turn_speed * op.dt)
+        self.slew_hand(np.array(c.look_target), pitched_grasp(r.base_yaw, c.look_pitch))
         ahead, lateral, vx, wz = op.keep_pace(r)
         cmd = op.command(vx, wz, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
         ready = (op.tracking(r) and abs(ahead) < c.reach_window
@@ -179,7 +171,7 @@ class Chase(Phase):
         return cmd, "reach" if ready else None
 
 
-class Reach(Phase):
+class Reach(HandPhase):
     """Before the baton along the approach (fingers open either side of it), then in."""
 
     name = "reach"
@@ -187,16 +179,13 @@ class Reach(Phase):
     def begin(self, r):
         super().begin(r)
         self.stage, self.stage_start = 0, r.t
-        self.target = r.gripper_pos_arm.copy()
-        self.rotation = Rotation.from_matrix(r.gripper_rot)
 
     def step(self, r):
         op, c = self.op, self.op.cfg
         R = op.grasp_frame(r)
         depth = -c.pregrasp_distance if self.stage == 0 else c.grasp_depth
         goal = op.to_arm(op.baton_at(r.t + c.lead) + depth * R[:, 2], r)
-        self.target = slew(self.target, goal, (c.target_speed + op.pace()) * op.dt)
-        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R), c.turn_speed * op.dt)
+        self.slew_hand(goal, R, speed=c.target_speed + op.pace())
         _, _, vx, wz = op.keep_pace(r)
         cmd = op.command(vx, wz, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
         err = float(np.linalg.norm(r.gripper_pos_arm - goal))

@@ -31,7 +31,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..protocol import Controller
 from ..scenes.compose import rot_z
@@ -39,8 +38,8 @@ from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConf
 from ..world import BatchedWorld
 from . import episode
 from .episode import EpisodeResult, TaskCriteria, failure
-from .operator import (ApproachConfig, Phase, PhaseOperator, Reading, robot_reading, rot2, slew,
-                       turn_towards, wrap)
+from .operator import (ApproachConfig, HandPhase, Phase, PhaseOperator, Reading, WaypointReach,
+                       robot_reading, rot2, wrap)
 
 
 def _grasp_frames(pitch: float) -> tuple[np.ndarray, np.ndarray]:
@@ -106,44 +105,18 @@ class Approach(Phase):
         return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
 
 
-class Reach(Phase):
-    """Three waypoints, so that the fingers never sweep through the lever: back and aside to
-    the pre-grasp point at the ready pose's height while the wrist pitches the approach axis
-    level, up to the pre-grasp point while it rolls the fingers vertical, then in along the
-    approach axis around the lever. Orientations are slewed at a bounded rate."""
+class Reach(WaypointReach):
+    """Round the lever: back and aside to the pre-grasp point at the ready pose's height while
+    the wrist pitches the approach axis level, up to the pre-grasp point while it rolls the
+    fingers vertical, then in along the approach axis around the lever."""
 
-    name = "reach"
+    @property
+    def final_depth(self) -> float:
+        return self.op.cfg.grasp_depth
 
-    def begin(self, r):
-        super().begin(r)
-        self.stage, self.stage_start = 0, r.t
-        self.start_z = float(r.gripper_pos_arm[2])
-        self.target = r.gripper_pos_arm.copy()
-        self.rotation = Rotation.from_matrix(r.gripper_rot)  # commanded, world frame
-
-    def step(self, r):
-        op, c = self.op, self.op.cfg
-        p, R = lever_pose(op.door, r.hinge, r.handle)
-        R_goal = R @ (GRASP_PITCHED if self.stage == 0 else GRASP_IN_LEVER)
-        depth = -c.pregrasp_distance if self.stage < 2 else c.grasp_depth
-        goal = op.to_arm(p + depth * R_goal[:, 2], r)
-        if self.stage == 0:
-            goal[2] = self.start_z
-        self.target = slew(self.target, goal, c.target_speed * op.dt)
-        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R_goal),
-                                     c.turn_speed * op.dt)
-        err = float(np.linalg.norm(r.gripper_pos_arm - goal))
-        turn = Rotation.from_matrix(R_goal.T @ r.gripper_rot).magnitude()
-        _, vx, wz = op.to_stop(r)
-        cmd = op.command(vx, wz, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
-        # the last step needs only the position: the orientation was settled before, and the
-        # lever's contact can hold it a little off
-        there = err < c.reach_tolerance and (turn < c.reach_turn_tolerance or self.stage == 2)
-        if there or r.t - self.stage_start > c.reach_timeout:
-            if self.stage == 2:
-                return cmd, "grasp"
-            self.stage, self.stage_start = self.stage + 1, r.t
-        return cmd, None
+    def grasp(self, r):
+        p, R = lever_pose(self.op.door, r.hinge, r.handle)
+        return p, R @ (GRASP_PITCHED if self.stage == 0 else GRASP_IN_LEVER)
 
 
 class Grasp(Phase):
@@ -174,49 +147,48 @@ class Turn(Phase):
         return cmd, op.after_turn if free or self.elapsed(r) > c.turn_timeout else None
 
 
-class Pull(Phase):
-    name = "pull"
+class FollowLever(Phase):
+    """Pull and push: the hand holds the turned lever and draws it along the door's arc at the
+    config's rate, and the base follows the lever along its heading."""
 
     def begin(self, r):
         super().begin(r)
         self.door_cmd = r.hinge
         self.lever = lever_pose(self.op.door, r.hinge, self.op.cfg.turn_angle)[0]
 
-    def step(self, r):
+    def follow(self, r) -> tuple[np.ndarray, np.ndarray, float]:
+        """(lever point [m] world, lever frame, vx [m/s]) of this step: the base moves as fast as
+        the lever comes or goes along its heading, and closes what is left of the gap to the
+        standoff."""
         op, c = self.op, self.op.cfg
         self.door_cmd = min(self.door_cmd + c.pull_rate * op.dt, r.hinge + c.pull_lead)
         p, R = lever_pose(op.door, self.door_cmd, c.turn_angle)
-        target = op.to_arm(p, r)
-        # back up as fast as the lever comes (its commanded velocity along the heading), and
-        # close what is left of the gap to the standoff
         heading = np.array([math.cos(r.base_yaw), math.sin(r.base_yaw), 0.0])
         feed = float((p - self.lever) @ heading) / op.dt
         self.lever = p
         vx = float(np.clip(feed + c.backup_gain * (r.gripper_pos_arm[0] - c.standoff),
                            -c.backup_speed, c.backup_speed))
-        # turn towards the lever as it swings aside, so that it stays in front of the arm
-        bearing = math.atan2(r.gripper_pos_arm[1], max(r.gripper_pos_arm[0], 0.05))
-        wz = float(np.clip(c.heading_gain * bearing, -c.yaw_rate_max, c.yaw_rate_max))
-        return op.command(vx, wz, target, op.rotvec(R @ GRASP_IN_LEVER, r), 0.0), None
+        return p, R, vx
 
 
-class Push(Phase):
-    name = "push"
-
-    def begin(self, r):
-        super().begin(r)
-        self.door_cmd = r.hinge
-        self.lever = lever_pose(self.op.door, r.hinge, self.op.cfg.turn_angle)[0]
+class Pull(FollowLever):
+    name = "pull"
 
     def step(self, r):
         op, c = self.op, self.op.cfg
-        self.door_cmd = min(self.door_cmd + c.pull_rate * op.dt, r.hinge + c.pull_lead)
-        p, R = lever_pose(op.door, self.door_cmd, c.turn_angle)
-        heading = np.array([math.cos(r.base_yaw), math.sin(r.base_yaw), 0.0])
-        feed = float((p - self.lever) @ heading) / op.dt  # follow the lever as it swings away
-        self.lever = p
-        vx = float(np.clip(feed + c.backup_gain * (r.gripper_pos_arm[0] - c.standoff),
-                           -c.backup_speed, c.backup_speed))
+        p, R, vx = self.follow(r)
+        # turn towards the lever as it swings aside, so that it stays in front of the arm
+        bearing = math.atan2(r.gripper_pos_arm[1], max(r.gripper_pos_arm[0], 0.05))
+        wz = float(np.clip(c.heading_gain * bearing, -c.yaw_rate_max, c.yaw_rate_max))
+        return op.command(vx, wz, op.to_arm(p, r), op.rotvec(R @ GRASP_IN_LEVER, r), 0.0), None
+
+
+class Push(FollowLever):
+    name = "push"
+
+    def step(self, r):
+        op, c = self.op, self.op.cfg
+        p, R, vx = self.follow(r)
         cmd = op.command(vx, op.along_passage(r), op.to_arm(p, r),
                          op.rotvec(R @ GRASP_IN_LEVER, r), 0.0)
         return cmd, "release" if r.hinge >= c.release_angle else None
@@ -234,22 +206,14 @@ class Release(Phase):
         return cmd, "pass" if self.elapsed(r) > c.release_time else None
 
 
-class Pass(Phase):
+class Pass(HandPhase):
     name = "pass"
-
-    def begin(self, r):
-        super().begin(r)
-        self.target = r.gripper_pos_arm.copy()
-        self.rotation = Rotation.from_matrix(r.gripper_rot)
 
     def step(self, r):
         op, c = self.op, self.op.cfg
-        self.target = slew(self.target, np.array(c.pass_hand), c.target_speed * op.dt)
         # the hand level ahead, as on the lever: the fingertips meet the panel first
         _, R = lever_pose(op.door, 0.0, 0.0)
-        R_hand = rot_z(r.base_yaw - op.door.yaw) @ R @ GRASP_IN_LEVER
-        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R_hand),
-                                     c.turn_speed * op.dt)
+        self.slew_hand(np.array(c.pass_hand), rot_z(r.base_yaw - op.door.yaw) @ R @ GRASP_IN_LEVER)
         return op.command(c.pass_speed, op.along_passage(r), self.target,
                           op.rotvec(self.rotation.as_matrix(), r), 0.0), None
 

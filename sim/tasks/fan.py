@@ -23,15 +23,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..protocol import Controller
 from ..scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig, knob_pose
 from ..world import BatchedWorld
 from . import episode
 from .episode import EpisodeResult, TaskCriteria, failure
-from .operator import (ApproachConfig, Phase, PhaseOperator, Reading, robot_reading, slew,
-                       turn_towards)
+from .operator import (ApproachConfig, Phase, PhaseOperator, Reading, WaypointReach, robot_reading)
 
 HOLDING = ("twist",)  # the phases in which the fingers must keep the fin
 
@@ -70,40 +68,13 @@ class Approach(Phase):
         return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
 
 
-class Reach(Phase):
-    """Three waypoints, so that the fingers never sweep through the fin: to the pre-grasp point
-    on the knob's axis at the ready pose's height while the wrist turns the gripper into the
-    knob's frame (fingers closing across the fin), to the pre-grasp point, then in along the
-    axis. Orientations are slewed at a bounded rate."""
+class Reach(WaypointReach):
+    """To the pre-grasp point on the knob's axis at the ready pose's height while the wrist
+    turns the gripper into the knob's frame (fingers closing across the fin), to the pre-grasp
+    point, then in along the axis onto the fin."""
 
-    name = "reach"
-
-    def begin(self, r):
-        super().begin(r)
-        self.stage, self.stage_start = 0, r.t
-        self.start_z = float(r.gripper_pos_arm[2])
-        self.target = r.gripper_pos_arm.copy()
-        self.rotation = Rotation.from_matrix(r.gripper_rot)  # commanded, world frame
-
-    def step(self, r):
-        op, c = self.op, self.op.cfg
-        p, R = knob_pose(op.fan, r.knob)
-        depth = -c.pregrasp_distance if self.stage < 2 else 0.0
-        goal = op.to_arm(p + depth * R[:, 2], r)
-        if self.stage == 0:
-            goal[2] = self.start_z
-        self.target = slew(self.target, goal, c.target_speed * op.dt)
-        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R), c.turn_speed * op.dt)
-        err = float(np.linalg.norm(r.gripper_pos_arm - goal))
-        turn = Rotation.from_matrix(R.T @ r.gripper_rot).magnitude()
-        _, vx, wz = op.to_stop(r)
-        cmd = op.command(vx, wz, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
-        there = err < c.reach_tolerance and (turn < c.reach_turn_tolerance or self.stage == 2)
-        if there or r.t - self.stage_start > c.reach_timeout:
-            if self.stage == 2:
-                return cmd, "grasp"
-            self.stage, self.stage_start = self.stage + 1, r.t
-        return cmd, None
+    def grasp(self, r):
+        return knob_pose(self.op.fan, r.knob)
 
 
 class Grasp(Phase):

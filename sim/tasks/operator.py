@@ -88,6 +88,66 @@ class Phase:
         raise NotImplementedError
 
 
+class HandPhase(Phase):
+    """A phase that moves the commanded hand (target in the arm frame, orientation in the world
+    frame) from where the gripper is at its start, at the bounded slew rates of the config."""
+
+    def begin(self, r: Reading) -> None:
+        super().begin(r)
+        self.target = r.gripper_pos_arm.copy()
+        self.rotation = Rotation.from_matrix(r.gripper_rot)  # commanded, world frame
+
+    def slew_hand(self, goal_arm: np.ndarray, R_goal: np.ndarray, speed: float | None = None
+                  ) -> None:
+        """One step towards `goal_arm` [m] (at `speed` [m/s], default the config's) and the
+        world-frame gripper rotation `R_goal`."""
+        op, c = self.op, self.op.cfg
+        self.target = slew(self.target, goal_arm, (c.target_speed if speed is None else speed)
+                           * op.dt)
+        self.rotation = turn_towards(self.rotation, Rotation.from_matrix(R_goal),
+                                     c.turn_speed * op.dt)
+
+
+class WaypointReach(HandPhase):
+    """Three waypoints to a grasp, so that the fingers never sweep through the object: the
+    pre-grasp point (`pregrasp_distance` back along the grasp frame's approach axis, z) at the
+    starting height, the pre-grasp point, then in along the approach axis to `final_depth` past
+    the grasp point. A task gives `grasp(r) -> (grasp point [m] world, grasp frame R world)`,
+    which may depend on `self.stage`."""
+
+    name = "reach"
+    final_depth = 0.0  # [m] past the grasp point along the approach axis
+
+    def begin(self, r: Reading) -> None:
+        super().begin(r)
+        self.stage, self.stage_start = 0, r.t
+        self.start_z = float(r.gripper_pos_arm[2])
+
+    def grasp(self, r: Reading) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def step(self, r: Reading) -> tuple[Command, str | None]:
+        op, c = self.op, self.op.cfg
+        p, R_goal = self.grasp(r)
+        depth = -c.pregrasp_distance if self.stage < 2 else self.final_depth
+        goal = op.to_arm(p + depth * R_goal[:, 2], r)
+        if self.stage == 0:
+            goal[2] = self.start_z
+        self.slew_hand(goal, R_goal)
+        err = float(np.linalg.norm(r.gripper_pos_arm - goal))
+        turn = Rotation.from_matrix(R_goal.T @ r.gripper_rot).magnitude()
+        _, vx, wz = op.to_stop(r)
+        cmd = op.command(vx, wz, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
+        # the last step needs only the position: the orientation was settled before, and the
+        # object's contact can hold it a little off
+        there = err < c.reach_tolerance and (turn < c.reach_turn_tolerance or self.stage == 2)
+        if there or r.t - self.stage_start > c.reach_timeout:
+            if self.stage == 2:
+                return cmd, "grasp"
+            self.stage, self.stage_start = self.stage + 1, r.t
+        return cmd, None
+
+
 def wrap(angle: float) -> float:
     return float((angle + math.pi) % (2 * math.pi) - math.pi)
 
