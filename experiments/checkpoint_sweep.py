@@ -1,8 +1,10 @@
 """The paper's test on a training run's checkpoints: how a policy's figures grew with training time.
 
-    python -m experiments.checkpoint_sweep runs/scratch [runs/other ...] -o OUT [-n 16] [--every 250]
+    python -m experiments.checkpoint_sweep runs/scratch [runs/other ...] -o OUT [-n 16]
+        [--every 250] [--start 250]
 
-For each run folder, every `--every`-th iteration's checkpoint (and the last) is scored with
+For each run folder, the checkpoints at iterations start, start + every, ... (and the last) are
+scored with
 `wlm eval`'s protocol; OUT/checkpoints_eval.json holds the rows (iteration, env steps, minutes
 since the run's start by the checkpoint's file time, falls, vx/wz RMSE, gripper median) and
 OUT/progress_<figure>.png plots them against the minutes.
@@ -26,21 +28,24 @@ FIGURES = {"vx_rmse": "vx RMSE [m/s]", "wz_rmse": "yaw-rate RMSE [rad/s]",
            "gripper_err_median_m": "gripper error, median [m]", "falls_pct": "falls [%]"}
 
 
-def checkpoints(run: Path, every: int) -> list[tuple[int, Path]]:
-    """(iteration, path) of the run's checkpoints at multiples of `every`, and its last."""
+def checkpoints(run: Path, every: int, start: int | None = None) -> list[tuple[int, Path]]:
+    """(iteration, path) of the run's checkpoints at `start` + k `every` (start: `every`), and
+    its last."""
+    start = every if start is None else start
     found = sorted((int(m.group(1)), p) for p in (run / "checkpoints").glob("it_*.pt")
                    if (m := re.fullmatch(r"it_(\d+)\.pt", p.name)))
     if not found:
         raise FileNotFoundError(f"{run}: no checkpoints/it_*.pt")
-    return [(i, p) for i, p in found if i % every == 0 or (i, p) == found[-1]]
+    return [(i, p) for i, p in found
+            if (i >= start and (i - start) % every == 0) or (i, p) == found[-1]]
 
 
-def sweep(run: Path, episodes: int, every: int, seed: int) -> list[dict]:
+def sweep(run: Path, episodes: int, every: int, seed: int, start: int | None = None) -> list[dict]:
     config = json.loads((run / "config.json").read_text())
     steps_per_iteration = config["env"]["n_envs"] * config["ppo"]["num_steps_per_env"]
     start = (run / "config.json").stat().st_mtime
     rows = []
-    for it, path in checkpoints(run, every):
+    for it, path in checkpoints(run, every, start):
         summary, _ = evaluate("policy", repetitions=episodes, seed=seed, checkpoint=path,
                               progress=False, n_threads=1)
         rows.append({"iteration": it, "env_steps": it * steps_per_iteration,
@@ -56,9 +61,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-o", "--out", type=Path, required=True)
     ap.add_argument("-n", "--episodes", type=int, default=16, help="episodes per velocity case")
     ap.add_argument("--every", type=int, default=250)
+    ap.add_argument("--start", type=int, default=None, help="first iteration (default: --every)")
     ap.add_argument("--seed", type=int, default=3)
     args = ap.parse_args(argv)
-    results = {run.name: sweep(run, args.episodes, args.every, args.seed) for run in args.runs}
+    results = {run.name: sweep(run, args.episodes, args.every, args.seed, args.start)
+               for run in args.runs}
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out / "checkpoints_eval.json", json.dumps(results, indent=1))
     plot(results, args.out)

@@ -11,6 +11,7 @@ def test_every_kth_checkpoint_and_the_last(tmp_path):
         (tmp_path / "checkpoints" / f"it_{it:06d}.pt").write_bytes(b"")
     (tmp_path / "checkpoints" / "it_000100.pt.corrupt").write_bytes(b"")
     assert [i for i, _ in checkpoints(tmp_path, 100)] == [100, 200, 230]
+    assert [i for i, _ in checkpoints(tmp_path, 100, start=50)] == [50, 150, 230]
     with pytest.raises(FileNotFoundError, match="no checkpoints"):
         checkpoints(tmp_path / "elsewhere", 100)
 
