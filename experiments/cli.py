@@ -54,6 +54,42 @@ def _setup(
     warnings.formatwarning = lambda message, category, *args, **kwargs: f"warning: {message}\n"
 
 
+def ray_option():
+    return typer.Option(None, "--ray", metavar="[ADDRESS]",
+                        help="run the shards on Ray: no address starts one on this machine's "
+                        "cores (--workers of them); ADDRESS joins a cluster (e.g. "
+                        "127.0.0.1:6379 after `ray start --head`); needs the cluster extra")
+
+
+def workers_option():
+    return typer.Option(0, "--workers", min=0, max=4096,
+                        help="processes (or Ray CPUs) that run shards side by side (0: every core)")
+
+
+def backend_or_exit(workers: int, ray: str | None):
+    """The experiments.shards.Backend the options name; a clear error if Ray is missing."""
+    from experiments.shards import RAY_HINT, Backend
+
+    if ray is not None:
+        try:
+            import ray as _  # noqa: F401
+        except ImportError:
+            raise typer.BadParameter(f"Ray is not installed: {RAY_HINT}", param_hint="--ray")
+    return Backend(workers=workers or None, ray=ray)
+
+
+def optional_ray_address(args: list[str]) -> list[str]:
+    """`--ray` given without an address (last, or followed by another option) means a local Ray."""
+    from experiments.shards import LOCAL_RAY
+
+    out = []
+    for i, arg in enumerate(args):
+        out.append(arg)
+        if arg == "--ray" and (i + 1 == len(args) or args[i + 1].startswith("-")):
+            out.append(LOCAL_RAY)
+    return out
+
+
 def episodes_option(default: int | None, help: str = "episodes (one world each) per case",
                     max: int = 10_000):
     return typer.Option(default, "--episodes", "-n", min=1, max=max, help=help)
@@ -234,9 +270,10 @@ def generate(
     steps: int = typer.Option(250, "--steps", min=1, max=100_000,
                               help="control steps (50 Hz) per episode"),
     envs_per_shard: int = typer.Option(16, "--envs-per-shard", min=1, max=1024),
-    workers: int = typer.Option(0, "--workers", min=0, max=256, help="processes (0: every core)"),
+    workers: int = workers_option(),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of commands, targets and pushes"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
+    ray: str = ray_option(),
 ):
     """Roll out the WBC expert over randomised commands and record an HDF5 dataset (resumable)."""
     from experiments.generate import GenerateConfig
@@ -246,7 +283,8 @@ def generate(
     check_writable(out, "--out")
     cfg = GenerateConfig(episodes=episodes, steps=steps, envs_per_shard=envs_per_shard, seed=seed)
     try:
-        summary = run(cfg, out, workers=workers or None, echo=_echo_err if as_json else typer.echo)
+        summary = run(cfg, out, echo=_echo_err if as_json else typer.echo,
+                      backend=backend_or_exit(workers, ray))
     except DatasetError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
@@ -291,9 +329,18 @@ def eval_cmd(
     disturbance: str = typer.Option("nominal", "--disturbance", "-d",
                                     help="robustness case from sim.disturbances, or key=value pairs "
                                     "such as 'push=11,payload=1.2'"),
+    episodes_per_shard: int = typer.Option(128, "--episodes-per-shard", min=1, max=10_000,
+                                           help="episodes per case in one shard (a run of at "
+                                           "most this many is one shard, run here)"),
+    workers: int = workers_option(),
+    ray: str = ray_option(),
 ):
-    """Run the paper's simulation test for one controller and print its figures."""
-    from experiments.evaluate import evaluate, format_summary
+    """Run the paper's simulation test for one controller and print its figures.
+
+    Runs of more than --episodes-per-shard episodes split into seeded shards that run side by
+    side (--workers, --ray); with -o, finished shards are kept in <out>.parts/ and a rerun
+    resumes there."""
+    from experiments.evaluate import ShardingConfig, evaluate, format_summary
     from sim.disturbances import disturbance as disturbance_case
 
     try:
@@ -308,12 +355,19 @@ def eval_cmd(
     episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
     out = renamed(csv_out, out, "--csv", "-o/--out")
     check_writable(out, "--out")
+    sharding = ShardingConfig(episodes_per_shard, backend_or_exit(workers, ray))
+    parts = out.with_name(out.name + ".parts") if out is not None else None
     summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
-                             progress=not as_json, disturbance=case)
+                             progress=not as_json, disturbance=case, sharding=sharding,
+                             parts=parts)
     if out is not None:
+        import shutil
+
         from experiments.tables import write_csv
 
         write_csv(out, rows)
+        if parts.exists():
+            shutil.rmtree(parts)
     typer.echo(json.dumps(summary) if as_json else format_summary(summary))
 
 
@@ -554,4 +608,6 @@ def export_cmd(
 
 
 def main() -> None:  # pragma: no cover - console entry
-    app()
+    import sys
+
+    app(args=optional_ray_address(sys.argv[1:]))

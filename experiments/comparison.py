@@ -18,7 +18,9 @@ and a trace sample (one world per velocity case) for the plots.
 
 from __future__ import annotations
 
-from dataclasses import replace
+import shutil
+import time
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,15 +28,15 @@ from tqdm import tqdm
 
 from learning.rewards import COST_NAMES, arm_centroid_distance_cost, arm_contact_force_cost, arm_joint_limit_cost
 from robot_description import DEFAULT_SPEC
-from sim import SimConfig, make_world
 from sim.disturbances import disturbance as disturbance_case
 from sim.layout import OBS_SLICES
-from sim.metrics import per_episode, summarize
-from sim.protocol import ProtocolConfig, Trace, run_protocol
+from sim.metrics import Scores, figures
+from sim.protocol import ProtocolConfig, Trace
 
-from .evaluate import build_controller
+from .evaluate import ShardingConfig, checkpoint_id, protocol_shards, run_scored
 from .experiment_paths import repository_path
 from .run_folder import RunFolder
+from .shards import Backend, ShardStore, run_shards
 from .tables import markdown_table, write_csv
 
 TRACKING_COLUMNS = ["controller", "disturbance", "episodes", "falls_pct", "vx_rmse", "wz_rmse",
@@ -77,37 +79,66 @@ def _trace_sample(trace: Trace) -> dict[str, np.ndarray]:
             "target": trace.obs[:, idx][..., s["cmd_gripper_pos_arm"]]}
 
 
+def _cell_costs(trace: Trace) -> dict[str, np.ndarray]:
+    return {f"cost_{k}": v for k, v in constraint_costs(trace).items()}
+
+
+def _cell_shard(controller: str, checkpoint: Path | None, cfg: ProtocolConfig, case: str,
+                with_sample: bool, n_threads: int | None) -> tuple:
+    """One shard of a cell: its scores (constraint costs per step included) and, for the first
+    shard, the trace sample of the plots."""
+    t0 = time.perf_counter()
+    scores, trace = run_scored(controller, checkpoint, cfg, disturbance_case(case),
+                               n_threads=n_threads, extra=_cell_costs)
+    return scores, (_trace_sample(trace) if with_sample else None), time.perf_counter() - t0
+
+
 def run_cell(folder: RunFolder, label: str, spec: dict, case: str, cfg: ProtocolConfig,
-             progress: bool) -> dict:
+             progress: bool, sharding: ShardingConfig = ShardingConfig()) -> dict:
     name = f"{label}__{case}"
     if folder.cell_done(name):
         return folder.cell_summary(name)
     ckpt = spec.get("checkpoint") or None
     ckpt = repository_path(ckpt) if ckpt else None
-    dist = disturbance_case(case)
-    with make_world(SimConfig(n_envs=cfg.n_envs, seed=cfg.seed)) as world:
-        controller = build_controller(spec["controller"], world.n_envs, ckpt)
-        trace = run_protocol(world, controller, cfg, progress=progress, disturbance=dist)
-    summary = {"controller": label, "disturbance": case, **summarize(trace)}
-    episodes = per_episode(trace)
-    costs = constraint_costs(trace)
-    alive = ~trace.fallen
-    for cname, values in costs.items():
-        summary[f"cost_{cname}"] = float(values[alive].mean()) if alive.any() else float("nan")
+    shards = protocol_shards(cfg, sharding.episodes_per_shard)
+    # a lone shard in this process uses every core for its physics; shards side by side one each
+    inline = len(shards) == 1 and sharding.backend.ray is None
+    jobs = [(k, (spec["controller"], ckpt, c, case, k == 0, None if inline else 1))
+            for k, c in enumerate(shards)]
+    parts = folder.cell_path(name, ".parts")
+    store = ShardStore(parts, {"controller": spec["controller"],
+                               "checkpoint": checkpoint_id(spec["controller"], ckpt),
+                               "case": case, "protocol": asdict(cfg),
+                               "episodes_per_shard": sharding.episodes_per_shard})
+    t0 = time.perf_counter()
+    results = run_shards(_cell_shard, jobs, store, sharding.backend, progress, desc=name)
+    scores = Scores.join([r[0] for r in results])
+    summary = {"controller": label, "disturbance": case, **figures(scores),
+               "shards": len(shards), "shard_seconds_total": sum(r[2] for r in results),
+               "wall_seconds_this_run": time.perf_counter() - t0,
+               "backend": sharding.backend.name}
+    episodes = dict(scores.episodes)
+    alive = ~scores.fallen
+    for cname in COST_NAMES:
+        values = scores.extra[f"cost_{cname}"]
+        summary[f"cost_{cname}"] = scores.extra_mean(f"cost_{cname}")
         episodes[f"cost_{cname}"] = np.where(alive, values, 0).sum(0) / np.maximum(alive.sum(0), 1)
     write_csv(folder.cell_path(name, ".csv"), episodes)
     tmp = folder.cell_path(name, ".tmp.npz")
-    np.savez_compressed(tmp, **_trace_sample(trace))
+    np.savez_compressed(tmp, **results[0][1])
     tmp.replace(folder.cell_path(name, ".npz"))
     folder.finish_cell(name, summary)
+    shutil.rmtree(parts, ignore_errors=True)
     return summary
 
 
 def run(config: dict, out: Path, repetitions: int | None = None, steps: int | None = None,
-        progress: bool = True, echo=print) -> Path:
+        progress: bool = True, echo=print, backend: Backend = Backend()) -> Path:
     cfg = ProtocolConfig(repetitions=int(repetitions or config.get("repetitions", 2024)),
                          steps=int(steps or config.get("steps", 500)),
                          seed=int(config.get("seed", 0)))
+    sharding = ShardingConfig(int(config.get("episodes_per_shard",
+                                             ShardingConfig.episodes_per_shard)), backend)
     effective = {**config, "repetitions": cfg.repetitions, "steps": cfg.steps}
     folder = RunFolder.open(out, effective)
     cases = list(config.get("disturbances", ["nominal"]))
@@ -119,7 +150,8 @@ def run(config: dict, out: Path, repetitions: int | None = None, steps: int | No
     cells = [(c, case) for c in controllers for case in cases]
     rows = []
     for spec, case in tqdm(cells, desc="cells", unit="cell", disable=not progress):
-        rows.append(run_cell(folder, spec["label"], spec, case, replace(cfg), progress=False))
+        rows.append(run_cell(folder, spec["label"], spec, case, replace(cfg), progress=progress,
+                             sharding=sharding))
     write_summary(folder, rows)
     from .plots import comparison_plots
 

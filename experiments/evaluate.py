@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+import hashlib
+import tempfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from sim import SimConfig, make_world
 from sim.disturbances import NOMINAL, Disturbance
-from sim.metrics import MetricsConfig, per_episode, summarize
-from sim.protocol import ProtocolConfig, run_protocol
+from sim.metrics import MetricsConfig, Scores, figures, score
+from sim.protocol import ProtocolConfig, Trace, run_protocol
+
+from .shards import Backend, ShardStore, run_shards, shard_seed, split
 
 CONTROLLERS = ("wbc", "policy", "hybrid")
 
@@ -30,19 +35,79 @@ def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
     raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
 
 
-def evaluate(controller: str = "wbc", repetitions: int = 4, steps: int = 500, seed: int = 0,
-             checkpoint: Path | None = None, progress: bool = True, n_threads: int | None = None,
-             protocol: ProtocolConfig | None = None,
-             disturbance: Disturbance = NOMINAL) -> tuple[dict, dict]:
-    """(summary figures, per-episode columns) of the protocol run for the named controller."""
-    cfg = replace(protocol or ProtocolConfig(), repetitions=repetitions, steps=steps, seed=seed)
-    with make_world(SimConfig(n_envs=cfg.n_envs, seed=seed, n_threads=n_threads)) as world:
+@dataclass(frozen=True)
+class ShardingConfig:
+    """How a protocol run splits into shards: `episodes_per_shard` worlds per velocity case each
+    (shard k seeded by experiments.shards.shard_seed), run on `backend`. A run of up to
+    `episodes_per_shard` repetitions is one shard, i.e. exactly the unsharded run."""
+
+    episodes_per_shard: int = 128
+    backend: Backend = Backend()
+
+
+def checkpoint_id(controller: str, checkpoint: Path | None) -> str | None:
+    """What a shard's result depends on besides its config: the policy file's content."""
+    if controller == "wbc":
+        return None
+    if checkpoint is None:
+        from learning.policy import default_checkpoint
+
+        checkpoint = default_checkpoint()
+    data = Path(checkpoint).read_bytes()
+    return f"{Path(checkpoint).name}:{hashlib.sha256(data).hexdigest()[:16]}"
+
+
+def protocol_shards(cfg: ProtocolConfig, episodes_per_shard: int) -> list[ProtocolConfig]:
+    """The protocol run `cfg` as shards of at most `episodes_per_shard` repetitions."""
+    return [replace(cfg, repetitions=n, seed=shard_seed(cfg.seed, k))
+            for k, n in enumerate(split(cfg.repetitions, episodes_per_shard))]
+
+
+def run_scored(controller: str, checkpoint: Path | None, cfg: ProtocolConfig,
+               disturbance: Disturbance = NOMINAL, n_threads: int | None = None,
+               progress: bool = False, metrics: MetricsConfig = MetricsConfig(),
+               extra: Callable[[Trace], dict] | None = None) -> tuple[Scores, Trace]:
+    """One protocol run of the named controller: its scores (with `extra(trace)`'s per-step
+    terms) and its trace."""
+    with make_world(SimConfig(n_envs=cfg.n_envs, seed=cfg.seed, n_threads=n_threads)) as world:
         ctrl = build_controller(controller, world.n_envs, checkpoint)
         trace = run_protocol(world, ctrl, cfg, progress=progress, disturbance=disturbance)
+    scores = score(trace, cfg=metrics)
+    if extra is not None:
+        scores.extra.update(extra(trace))
+    return scores, trace
+
+
+def _shard_scores(controller, checkpoint, cfg, disturbance, n_threads, metrics):
+    return run_scored(controller, checkpoint, cfg, disturbance, n_threads, metrics=metrics)[0]
+
+
+def evaluate(controller: str = "wbc", repetitions: int = 4, steps: int = 500, seed: int = 0,
+             checkpoint: Path | None = None, progress: bool = True, n_threads: int | None = None,
+             protocol: ProtocolConfig | None = None, disturbance: Disturbance = NOMINAL,
+             sharding: ShardingConfig = ShardingConfig(),
+             parts: Path | None = None) -> tuple[dict, dict]:
+    """(summary figures, per-episode columns) of the protocol run for the named controller.
+    Runs of several shards keep each finished shard under `parts` (a rerun resumes there; none:
+    a temporary folder)."""
+    cfg = replace(protocol or ProtocolConfig(), repetitions=repetitions, steps=steps, seed=seed)
     metrics = MetricsConfig()
-    summary = {"controller": controller, "disturbance": disturbance.name,
-               **summarize(trace, cfg=metrics)}
-    return summary, per_episode(trace, cfg=metrics)
+    shards = protocol_shards(cfg, sharding.episodes_per_shard)
+    if len(shards) == 1 and sharding.backend.ray is None:
+        scores = run_scored(controller, checkpoint, cfg, disturbance, n_threads, progress,
+                            metrics)[0]
+    else:
+        job = {"controller": controller, "checkpoint": checkpoint_id(controller, checkpoint),
+               "protocol": asdict(cfg),
+               "disturbance": asdict(disturbance), "episodes_per_shard": sharding.episodes_per_shard}
+        jobs = [(k, (controller, checkpoint, c, disturbance, 1, metrics))
+                for k, c in enumerate(shards)]
+        with tempfile.TemporaryDirectory(prefix="wlm-eval-") as tmp:
+            store = ShardStore(parts or Path(tmp), job)
+            scores = Scores.join(run_shards(_shard_scores, jobs, store, sharding.backend,
+                                            progress, desc=f"{controller} shards"))
+    summary = {"controller": controller, "disturbance": disturbance.name, **figures(scores)}
+    return summary, scores.episodes
 
 
 def format_summary(summary: dict) -> str:

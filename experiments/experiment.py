@@ -31,10 +31,14 @@ def load_config(name: str, tiny: bool = False) -> dict:
 
 def run_experiment(name: str, out: Path | None = None, tiny: bool = False,
                    repetitions: int | None = None, steps: int | None = None,
-                   progress: bool = True, echo=print, seed: int | None = None) -> Path:
+                   progress: bool = True, echo=print, seed: int | None = None,
+                   backend=None) -> Path:
     """Run (or resume) the named experiment into `out`; `seed` replaces the config's seed (an
     ablation's list of seeds becomes that one seed), which makes it another run (another
-    folder)."""
+    folder). `backend` (experiments.shards.Backend) says where the shards of its cells run."""
+    from .shards import Backend
+
+    backend = backend or Backend()
     config = load_config(name, tiny)
     if seed is not None:
         config["seeds" if "seeds" in config else "seed"] = [seed] if "seeds" in config else seed
@@ -43,7 +47,7 @@ def run_experiment(name: str, out: Path | None = None, tiny: bool = False,
     if kind in ("comparison", "robustness"):
         from .comparison import run
 
-        return run(config, out, repetitions, steps, progress=progress, echo=echo)
+        return run(config, out, repetitions, steps, progress=progress, echo=echo, backend=backend)
     if kind == "ablation":
         from .ablation import run
 

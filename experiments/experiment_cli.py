@@ -20,6 +20,11 @@ def experiment(
     seed: int = typer.Option(None, "--seed", min=0,
                              help="replaces the config's seed(s): another run, in another --out"),
     results: Path = typer.Option(None, "--results", help="report: folder of runs to gather"),
+    workers: int = typer.Option(0, "--workers", min=0, max=4096,
+                                help="processes (or Ray CPUs) that run shards side by side (0: "
+                                "every core)"),
+    ray: str = typer.Option(None, "--ray", metavar="[ADDRESS]",
+                            help="run the cells' shards on Ray (no address: a local one)"),
 ):
     """Run (or resume) a named experiment; `report` gathers the runs into one Markdown page."""
     from experiments.experiment import available, run_experiment
@@ -51,7 +56,11 @@ def experiment(
                                  "report, list", param_hint="NAME")
     from experiments.run_folder import RunFolderError
 
+    from experiments.cli import backend_or_exit
+
+    backend = backend_or_exit(workers, ray)
     try:
-        run_experiment(name, out, tiny, episodes, steps, echo=typer.echo, seed=seed)
+        run_experiment(name, out, tiny, episodes, steps, echo=typer.echo, seed=seed,
+                       backend=backend)
     except RunFolderError as exc:
         raise typer.BadParameter(str(exc), param_hint="--out") from None

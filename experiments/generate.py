@@ -1,8 +1,8 @@
 """`wlm generate`: WBC expert rollouts over randomised commands, recorded as an HDF5 dataset in
 robomimic's layout (`learning.dataset`).
 
-Episodes run in batches ("shards") of `envs_per_shard` worlds; worker processes take shards, so
-every core works. Shard k uses seed `seed * 1_000_003 + k`, so a rerun of the same command
+Episodes run in batches ("shards") of `envs_per_shard` worlds; local processes or a Ray cluster
+take shards (experiments.shards), so every core works. Shard k uses seed `seed * 1_000_003 + k`, so a rerun of the same command
 rebuilds exactly the shards that are missing (an interrupted run resumes with nothing lost or
 duplicated) and the merged file does not depend on the number of workers.
 """
@@ -10,9 +10,6 @@ duplicated) and the merged file does not depend on the number of workers.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
-import os
-import signal
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,6 +28,7 @@ from sim.layout import ACTION_NAMES, CMD_GRIPPER_POS, OBS_FIELDS
 from sim.protocol import ProtocolConfig, TargetGenerator
 
 from .run_folder import package_versions
+from .shards import Backend
 
 
 @dataclass(frozen=True)
@@ -140,21 +138,10 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
     return demos
 
 
-def _worker(args) -> tuple[int, int, int]:
-    cfg, out, shard, attrs = args
-    demos = rollout_shard(cfg, shard)
-    write_shard(out, shard, shard * cfg.envs_per_shard, demos, attrs)
-    return shard, sum(len(d) for d in demos), sum(bool(d.dones[-1] and len(d) < cfg.steps)
-                                                  for d in demos)
-
-
-def _init_worker():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
-def generate(cfg: GenerateConfig, out: Path, workers: int | None = None, echo=print) -> dict:
-    """Run (or resume) the generation and merge the shards into `out`."""
+def generate(cfg: GenerateConfig, out: Path, workers: int | None = None, echo=print,
+             backend: Backend | None = None) -> dict:
+    """Run (or resume) the generation and merge the shards into `out`. Shards run on `backend`
+    (default: `workers` local processes); each is written as it arrives."""
     out = Path(out)
     attrs = _attrs(cfg)
     if out.exists() and not finished_shards(out):
@@ -180,24 +167,15 @@ def generate(cfg: GenerateConfig, out: Path, workers: int | None = None, echo=pr
     todo = [k for k in range(cfg.n_shards) if k not in done]
     if done:
         echo(f"resuming: {len(done)} of {cfg.n_shards} shards already done")
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    backend = backend or Backend(workers=workers)
     t0, transitions, falls = time.perf_counter(), 0, 0
-    jobs = [(cfg, out, k, attrs) for k in todo]
     bar = tqdm(total=len(todo), desc="shards", unit="shard")
     try:
-        if workers == 1:
-            results = map(_worker, jobs)
-            for _, steps, fell in results:
-                transitions += steps
-                falls += fell
-                bar.update(1)
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker) as pool:
-                for _, steps, fell in pool.imap_unordered(_worker, jobs):
-                    transitions += steps
-                    falls += fell
-                    bar.update(1)
+        for shard, demos in backend.map(rollout_shard, [(k, (cfg, k)) for k in todo]):
+            write_shard(out, shard, shard * cfg.envs_per_shard, demos, attrs)
+            transitions += sum(len(d) for d in demos)
+            falls += sum(bool(d.dones[-1] and len(d) < cfg.steps) for d in demos)
+            bar.update(1)
     except KeyboardInterrupt:
         bar.close()
         echo(f"interrupted: {len(finished_shards(out))} of {cfg.n_shards} shards are safe on disk; "
@@ -209,8 +187,8 @@ def generate(cfg: GenerateConfig, out: Path, workers: int | None = None, echo=pr
     summary = {"out": str(out), "episodes": cfg.episodes, "new_transitions": transitions,
                "expert_falls": falls, "seconds": elapsed,
                "transitions_per_s": transitions / elapsed if elapsed > 0 else float("nan"),
-               "workers": workers}
+               "backend": backend.name}
     echo(f"wrote {out}: {transitions} new transitions in {elapsed:.1f} s "
-         f"({summary['transitions_per_s']:.0f} transitions/s on {workers} workers), "
+         f"({summary['transitions_per_s']:.0f} transitions/s on {backend.name}), "
          f"expert falls: {falls}")
     return summary

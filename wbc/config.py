@@ -73,7 +73,10 @@ class WbcConfig:
     qp_max_iter: int = 30  # warm-started solves take 1-5; proxsuite often reports an
     # infeasible QP as max_iter, so this bound is also what an infeasible step costs (~2 ms)
     qp_eps_abs: float = 1e-6
-    qp_time_limit: float = 0.005  # [s] a solve slower than this counts as a timeout
+    # [s] a solve slower than this counts as a timeout and falls back; for a loop that runs in
+    # real time. None: no wall-clock check, which keeps simulated runs independent of the
+    # machine's load (a busy core once turned 75 of 192k solves into fallbacks)
+    qp_time_limit: float | None = None
 
     # ---- arm: differential IK QP, position targets --------------------------------------------
     ik_iterations: int = 1  # IK steps per control step

@@ -27,7 +27,7 @@ class QpResult:
 
 class DenseQP:
     def __init__(self, n: int, n_eq: int, n_in: int, max_iter: int, eps_abs: float,
-                 time_limit: float):
+                 time_limit: float | None):
         self.n, self.n_eq, self.n_in = n, n_eq, n_in
         self.max_iter, self.eps_abs, self.time_limit = max_iter, eps_abs, time_limit
         self._qp = None
@@ -81,7 +81,7 @@ class DenseQP:
             status = str(st)
         if status == "solved" and not np.all(np.isfinite(z)):
             status = "nonfinite"
-        if status == "solved" and dt > self.time_limit:
+        if status == "solved" and self.time_limit is not None and dt > self.time_limit:
             status = "timeout"
         ok = status == "solved"
         if not ok:

@@ -1,0 +1,200 @@
+"""Seeded shards of embarrassingly parallel work, run in local processes or on a Ray cluster.
+
+A job (expert generation, an evaluation, one cell of an experiment, a task's episodes) is split
+into shards, each a pure function of its config and its shard index. The driver writes each
+shard's result atomically as it arrives (`ShardStore`), so an interrupted run resumes with the
+missing shards only, and the merged result does not depend on where, or in which order, the
+shards ran: the local path and a Ray cluster give the same figures for the same seeds.
+
+Results travel back to the driver (not written by the workers), so a cluster needs no shared
+filesystem; the workers need the project installed (`./bootstrap.sh` on each node) and, on a
+remote cluster, get this checkout's code through Ray's working_dir.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import pickle
+import signal
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.atomic_files import atomic_write_bytes, atomic_write_text
+
+LOCAL_RAY = "local"  # `--ray` with no address: a Ray started on this machine's cores
+RAY_HINT = "install the cluster extra: pip install -e '.[cluster]' (or ./bootstrap.sh)"
+# what a remote cluster's workers do not need of this checkout
+RAY_EXCLUDES = [".git", ".venv", "runs", "data", "experiments/results", "**/__pycache__"]
+
+
+def shard_seed(seed: int, shard: int) -> int:
+    """The seed of shard k of a run seeded `seed`: shard 0 keeps the run's seed (a one-shard run
+    is the unsharded run); the others draw independent streams, none equal to another run's."""
+    if shard == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, shard]).generate_state(1, np.uint32)[0])
+
+
+def split(total: int, per_shard: int) -> list[int]:
+    """Sizes of the shards of `total` items, `per_shard` each (the last one smaller)."""
+    if total < 1 or per_shard < 1:
+        raise ValueError(f"need total >= 1 and per_shard >= 1, got {total} and {per_shard}")
+    return [min(per_shard, total - start) for start in range(0, total, per_shard)]
+
+
+def digest(config: dict) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class ShardStoreError(RuntimeError):
+    pass
+
+
+class ShardStore:
+    """A folder of finished shards of one job: `<k>.pkl` each, written atomically, and the job's
+    config; a folder holding another config's shards is refused rather than mixed."""
+
+    def __init__(self, folder: Path, config: dict):
+        self.folder = Path(folder)
+        self.config = json.loads(json.dumps(config, sort_keys=True, default=str))
+        self.folder.mkdir(parents=True, exist_ok=True)
+        meta = self.folder / "job.json"
+        if meta.exists():
+            previous = json.loads(meta.read_text())
+            if previous != self.config:
+                changed = sorted(k for k in set(previous) | set(self.config)
+                                 if previous.get(k) != self.config.get(k))
+                raise ShardStoreError(f"{self.folder} holds shards of another job ({', '.join(changed)} "
+                                      "differ); rerun with the same settings to resume, or delete it")
+        else:
+            atomic_write_text(meta, json.dumps(self.config, sort_keys=True))
+
+    def path(self, shard: int) -> Path:
+        return self.folder / f"{shard:05d}.pkl"
+
+    def done(self) -> set[int]:
+        return {int(p.stem) for p in self.folder.glob("[0-9]*.pkl")}
+
+    def write(self, shard: int, result: Any) -> None:
+        atomic_write_bytes(self.path(shard), pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def read(self, shard: int) -> Any:
+        with open(self.path(shard), "rb") as fh:
+            return pickle.load(fh)
+
+
+@dataclass(frozen=True)
+class Backend:
+    """Where shards run: `workers` local processes (None: every core; 1: in this process), or a
+    Ray cluster at `ray` ("local": one started here with `workers` CPUs; else an address such as
+    "127.0.0.1:6379" or "ray://head:10001")."""
+
+    workers: int | None = None
+    ray: str | None = None
+
+    @property
+    def name(self) -> str:
+        return f"ray ({self.ray})" if self.ray else f"{self.n_local()} local process(es)"
+
+    def n_local(self) -> int:
+        return max(1, self.workers or os.cpu_count() or 1)
+
+    def map(self, fn: Callable, jobs: list[tuple[int, tuple]]) -> Iterator[tuple[int, Any]]:
+        """Yields (shard, fn(*args)) for jobs [(shard, args)] as they finish."""
+        if not jobs:
+            return iter(())
+        if self.ray:
+            return _ray_map(fn, jobs, self)
+        if min(self.n_local(), len(jobs)) == 1:
+            return ((k, fn(*args)) for k, args in jobs)
+        return _pool_map(fn, jobs, min(self.n_local(), len(jobs)))
+
+
+def _call(fn, shard, args):
+    return shard, fn(*args)
+
+
+def _star_call(item):
+    return _call(*item)
+
+
+def _init_worker():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver handles Ctrl-C
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _pool_map(fn, jobs, workers):
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker) as pool:
+        yield from pool.imap_unordered(_star_call, [(fn, k, args) for k, args in jobs])
+
+
+def _repository_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+def ray_init(backend: Backend):
+    """Connect to (or start) the backend's Ray; returns the ray module."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError(f"--ray needs Ray: {RAY_HINT}") from exc
+    if ray.is_initialized():
+        return ray
+    env = {"env_vars": {"OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}}
+    kwargs: dict = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    if backend.ray == LOCAL_RAY:
+        ray.init(num_cpus=backend.n_local(), runtime_env=env, **kwargs)
+    else:
+        env["working_dir"] = str(_repository_root())
+        env["excludes"] = RAY_EXCLUDES
+        try:
+            ray.init(address=backend.ray, runtime_env=env, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise RuntimeError(f"cannot reach the Ray cluster at {backend.ray!r}: {exc}; start one "
+                               "with `ray start --head` or pass --ray with no address for a "
+                               "local one") from exc
+    return ray
+
+
+def _ray_map(fn, jobs, backend):
+    ray = ray_init(backend)
+    remote = ray.remote(num_cpus=1, max_retries=2)(_call)
+    pending = {remote.remote(fn, k, args): k for k, args in jobs}
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                pending.pop(ref)
+                yield ray.get(ref)
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if backend.ray == LOCAL_RAY:
+            ray.shutdown()
+
+
+def run_shards(fn: Callable, jobs: list[tuple[int, tuple]], store: ShardStore, backend: Backend,
+               progress: bool = True, desc: str = "shards") -> list[Any]:
+    """Every job's result in shard order: the finished ones read from `store`, the others run on
+    `backend` and stored as they arrive (an interrupted run keeps every finished shard)."""
+    from tqdm import tqdm
+
+    done = store.done()
+    todo = [(k, args) for k, args in jobs if k not in done]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=desc, unit="shard",
+               disable=not progress)
+    try:
+        for k, result in backend.map(fn, todo):
+            store.write(k, result)
+            bar.update(1)
+    finally:
+        bar.close()
+    return [store.read(k) for k, _ in jobs]
