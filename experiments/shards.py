@@ -151,6 +151,9 @@ def ray_init(backend: Backend):
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}}
     kwargs: dict = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     if backend.ray == LOCAL_RAY:
+        # the workers import the driver's checkout, whichever is installed
+        path = [str(_repository_root()), *filter(None, [os.environ.get("PYTHONPATH")])]
+        env["env_vars"]["PYTHONPATH"] = os.pathsep.join(path)
         ray.init(num_cpus=backend.n_local(), runtime_env=env, **kwargs)
     else:
         env["working_dir"] = str(_repository_root())
