@@ -392,21 +392,26 @@ def task_cmd(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
     record: Path = typer.Option(None, "--record", "--out", "-o",
                                 help="write an offline HTML replay of the first episode here"),
+    episodes_per_shard: int = typer.Option(10, "--episodes-per-shard", min=1, max=100_000,
+                                           help="episodes in one shard (shards run side by side)"),
+    workers: int = workers_option(),
+    ray: str = ray_option(),
 ):
     """Run seeded episodes of a task for one controller: success rate, time, failures by cause.
 
     Door: success is the hinge opened >= 0.5 rad within 20 s; door_push: and the robot's base
     past the frame line (sim.tasks.door). Fan: the knob turned past its next detent (within
     0.1 rad of it) within 10 s (sim.tasks.fan)."""
-    from experiments.task import format_task_summary, run_task
+    from experiments.task import TaskSharding, format_task_summary, run_task
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
     if checkpoint is not None and controller is not ControllerName.wbc:
         load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after an episode
     check_writable(record, "--record")
+    sharding = TaskSharding(episodes_per_shard, backend_or_exit(workers, ray))
     summary = run_task(task.value, controller.value, episodes, seed, checkpoint, record,
-                       progress=None if as_json else _echo_err)
+                       progress=None if as_json else _echo_err, sharding=sharding)
     typer.echo(json.dumps(summary) if as_json else format_task_summary(summary))
 
 

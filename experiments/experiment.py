@@ -48,6 +48,11 @@ def run_experiment(name: str, out: Path | None = None, tiny: bool = False,
         from .comparison import run
 
         return run(config, out, repetitions, steps, progress=progress, echo=echo, backend=backend)
+    if kind == "tasks":
+        from .task_table import run
+
+        return run(config, out, progress=progress, echo=echo, backend=backend,
+                   episodes=repetitions)
     if kind == "ablation":
         from .ablation import run
 

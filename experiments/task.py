@@ -7,6 +7,7 @@ sim.scenes.door.DoorRandomization) and the robot's initial state from the k-th c
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -20,6 +21,8 @@ from sim.tasks import baton as baton_task
 from sim.tasks import door as door_task
 from sim.tasks import fan as fan_task
 from sim.tasks.episode import OUTCOMES, EpisodeResult, TaskCriteria
+
+from .shards import Backend, ShardStore, run_shards, split
 
 
 @dataclass(frozen=True)
@@ -85,22 +88,28 @@ def episode_seeds(seed: int, episodes: int) -> list[tuple[np.random.Generator, i
     return out
 
 
-def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int = 0,
-             checkpoint: Path | None = None, record: Path | None = None,
-             progress: Callable[[str], None] | None = None) -> dict:
-    """Summary of `episodes` seeded episodes: success rate, time to success, failures by cause,
-    and one row per episode."""
-    from experiments.evaluate import build_controller
-
+def _check_task(task: str) -> Task:
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; one of {', '.join(TASKS)}")
-    spec = TASKS[task]
+    return TASKS[task]
+
+
+def task_episodes(task: str, controller: str, checkpoint: Path | None, seed: int, first: int,
+                  count: int, record: Path | None = None,
+                  progress: Callable[[str], None] | None = None) -> tuple[list[dict], list]:
+    """(rows, camera figures) of episodes first .. first + count - 1 of the run seeded `seed`
+    (each episode's draws are its own, so any split of a run into such ranges gives the same
+    episodes); `record` replays episode `first`."""
+    from experiments.evaluate import build_controller
+
+    spec = _check_task(task)
     ctrl = build_controller(controller, 1, checkpoint)
     rows: list[dict] = []
     figures: list = []
-    for k, (scene_rng, world_seed) in enumerate(episode_seeds(seed, episodes)):
+    seeds = episode_seeds(seed, first + count)[first:]
+    for k, (scene_rng, world_seed) in enumerate(seeds, start=first):
         scene = spec.randomization.sample(scene_rng, spec.base)
-        recorder = _Recorder(record, controller) if record is not None and k == 0 else None
+        recorder = _Recorder(record, controller) if record is not None and k == first else None
         extra = {"figures": figures} if spec.camera else {}
         res = spec.run(ctrl, scene, world_seed, criteria=spec.criteria, on_step=recorder,
                        **extra)
@@ -113,6 +122,55 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
         if progress is not None:
             progress(f"episode {k}: {res.outcome} at {res.time:.2f} s "
                      f"({spec.progress.format(res.peak)})")
+    return rows, figures
+
+
+@dataclass(frozen=True)
+class TaskSharding:
+    """A task run as shards of `episodes_per_shard` episodes on `backend` (default: in this
+    process, one episode after the other)."""
+
+    episodes_per_shard: int = 10
+    backend: Backend = Backend(workers=1)
+
+
+def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int = 0,
+             checkpoint: Path | None = None, record: Path | None = None,
+             progress: Callable[[str], None] | None = None,
+             sharding: TaskSharding = TaskSharding(), parts: Path | None = None) -> dict:
+    """Summary of `episodes` seeded episodes: success rate, time to success, failures by cause,
+    and one row per episode. Sharded runs keep finished shards under `parts` (a rerun resumes
+    there; none: a temporary folder); the recorded episode runs in this process."""
+    from experiments.evaluate import checkpoint_id
+
+    spec = _check_task(task)
+    sizes = split(episodes, sharding.episodes_per_shard)
+    starts = np.cumsum([0, *sizes[:-1]])
+    inline = sharding.backend.ray is None and min(sharding.backend.n_local(), len(sizes)) == 1
+    if inline:
+        rows, figures = task_episodes(task, controller, checkpoint, seed, 0, episodes, record,
+                                      progress)
+    else:
+        job = {"task": task, "controller": controller, "seed": seed,
+               "checkpoint": checkpoint_id(controller, checkpoint),
+               "episodes_per_shard": sharding.episodes_per_shard}
+        jobs = [(k, (task, controller, checkpoint, seed, int(a), n))
+                for k, (a, n) in enumerate(zip(starts, sizes))]
+        with tempfile.TemporaryDirectory(prefix="wlm-task-") as tmp:
+            store = ShardStore(parts or Path(tmp), job)
+            if record is not None and 0 not in store.done():
+                store.write(0, task_episodes(*jobs[0][1], record=record, progress=progress))
+            results = run_shards(task_episodes, jobs, store, sharding.backend,
+                                 progress=progress is not None, desc=f"{task} shards")
+        rows = [r for part, _ in results for r in part]
+        figures = [f for _, part in results for f in part]
+    return task_summary(task, controller, seed, rows, figures, record)
+
+
+def task_summary(task: str, controller: str, seed: int, rows: list[dict], figures: list,
+                 record: Path | None = None) -> dict:
+    spec = _check_task(task)
+    episodes = len(rows)
     times = [r["time"] for r in rows if r["outcome"] == "success"]
     return {
         "task": task, "controller": controller, "episodes": episodes, "seed": seed,
