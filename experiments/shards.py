@@ -154,7 +154,8 @@ def ray_init(backend: Backend):
         # the workers import the driver's checkout, whichever is installed
         path = [str(_repository_root()), *filter(None, [os.environ.get("PYTHONPATH")])]
         env["env_vars"]["PYTHONPATH"] = os.pathsep.join(path)
-        ray.init(num_cpus=backend.n_local(), runtime_env=env, **kwargs)
+        # address "local": a new Ray of our own, even where another one runs on this machine
+        ray.init(address="local", num_cpus=backend.n_local(), runtime_env=env, **kwargs)
     else:
         env["working_dir"] = str(_repository_root())
         env["excludes"] = RAY_EXCLUDES

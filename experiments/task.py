@@ -146,7 +146,9 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
     spec = _check_task(task)
     sizes = split(episodes, sharding.episodes_per_shard)
     starts = np.cumsum([0, *sizes[:-1]])
-    inline = sharding.backend.ray is None and min(sharding.backend.n_local(), len(sizes)) == 1
+    # a run with a parts folder always goes by shards, so that an interruption keeps them
+    inline = (parts is None and sharding.backend.ray is None
+              and min(sharding.backend.n_local(), len(sizes)) == 1)
     if inline:
         rows, figures = task_episodes(task, controller, checkpoint, seed, 0, episodes, record,
                                       progress)
