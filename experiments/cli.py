@@ -310,6 +310,14 @@ def _preset(name: str | None) -> str | None:
 
 class ControllerName(str, Enum):
     wbc = "wbc"
+    wbc_offset = "wbc_offset"
+    wbc_mpc = "wbc_mpc"
+    policy = "policy"
+    hybrid = "hybrid"
+
+
+class TeleopMode(str, Enum):
+    wbc = "wbc"
     policy = "policy"
     hybrid = "hybrid"
 
@@ -350,7 +358,7 @@ def eval_cmd(
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
-    if checkpoint is not None and controller is not ControllerName.wbc:
+    if checkpoint is not None and not controller.value.startswith("wbc"):
         load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after the WBC cases
     episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
     out = renamed(csv_out, out, "--csv", "-o/--out")
@@ -406,7 +414,7 @@ def task_cmd(
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
-    if checkpoint is not None and controller is not ControllerName.wbc:
+    if checkpoint is not None and not controller.value.startswith("wbc"):
         load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after an episode
     check_writable(record, "--record")
     sharding = TaskSharding(episodes_per_shard, backend_or_exit(workers, ray))
@@ -417,7 +425,7 @@ def task_cmd(
 
 @app.command()
 def teleop(
-    mode: ControllerName = typer.Option(ControllerName.hybrid, "--mode", help="controller"),
+    mode: TeleopMode = typer.Option(TeleopMode.hybrid, "--mode", help="controller"),
     host: str = typer.Option("127.0.0.1", "--host", help="address the control page listens on"),
     port: int = typer.Option(8765, "--port", min=0, max=65535, help="page port (0: any free)"),
     script: Path = typer.Option(None, "--script", help="replay timed commands (JSON lines/CSV)"),

@@ -15,15 +15,18 @@ from sim.protocol import ProtocolConfig, Trace, run_protocol
 
 from .shards import Backend, ShardStore, run_shards, shard_seed, split
 
-CONTROLLERS = ("wbc", "policy", "hybrid")
+# wbc_<preset>: the WBC with a wbc.config.PRESETS variant of its balance layer
+CONTROLLERS = ("wbc", "wbc_offset", "wbc_mpc", "policy", "hybrid")
 
 
 def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
     """A sim.protocol.Controller of the named kind for a batch of n_envs worlds."""
-    if name == "wbc":
+    if name in ("wbc", "wbc_offset", "wbc_mpc"):
         from wbc.batched import BatchedWbc
+        from wbc.config import WbcConfig
 
-        return BatchedWbc(n_envs)
+        preset = name.partition("_")[2] or "default"
+        return BatchedWbc(n_envs, WbcConfig.preset(preset))
     if name == "policy":
         from learning.policy import PolicyController, default_checkpoint
 
@@ -47,7 +50,7 @@ class ShardingConfig:
 
 def checkpoint_id(controller: str, checkpoint: Path | None) -> str | None:
     """What a shard's result depends on besides its config: the policy file's content."""
-    if controller == "wbc":
+    if controller.startswith("wbc"):
         return None
     if checkpoint is None:
         from learning.policy import default_checkpoint

@@ -252,7 +252,7 @@ class _Recorder:
             self.meshcat = start_meshcat()
             self.viewer = RobotViewer(self.meshcat.vis, world.model)
             self.viewer.start_recording()
-        who = "wbc" if self.in_charge == "wbc" else "policy"
+        who = "wbc" if self.in_charge.startswith("wbc") else "policy"
         self.viewer.update(world.full_qpos[0], world.commands[0], who,
                            world.signals().arm_contact_force[0])
 

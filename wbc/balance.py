@@ -56,17 +56,24 @@ def params_from_kinematics(kin: Kinematics, wheel_mass: float, wheel_inertia: fl
 
 def pendulum_continuous(p: PendulumParams, g: float) -> tuple[np.ndarray, np.ndarray]:
     """Continuous (A, B) of state (x, theta, xdot, thetadot), input total wheel torque."""
+    A, BE = pendulum_continuous_with_offset(p, g)
+    return A, BE[:, :1]
+
+
+def pendulum_continuous_with_offset(p: PendulumParams, g: float) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous (A, [B E]): inputs the total wheel torque and a pitch torque d [Nm] on the
+    body (an untold payload or CoM shift: M g l theta + d is the body's gravity torque)."""
     r, M, l, Ja = p.wheel_radius, p.body_mass, p.com_height, p.wheel_armature
     Mm = np.array([[p.wheel_mass + (p.wheel_inertia + Ja) / r**2 + M, M * l - Ja / r],
                    [M * l - Ja / r, M * l * l + p.pitch_inertia + Ja]])
     Minv = np.linalg.inv(Mm)
     G = Minv @ np.array([[0.0, 0.0], [0.0, M * g * l]])  # acceleration per (x, theta)
-    Bu = Minv @ np.array([1.0 / r, -1.0])
     A = np.zeros((4, 4))
     A[0:2, 2:4] = np.eye(2)
     A[2:4, 0:2] = G
-    B = np.zeros((4, 1))
-    B[2:4, 0] = Bu
+    B = np.zeros((4, 2))
+    B[2:4, 0] = Minv @ np.array([1.0 / r, -1.0])
+    B[2:4, 1] = Minv @ np.array([0.0, 1.0])
     return A, B
 
 
@@ -131,6 +138,53 @@ def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.nda
     return np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
 
 
+class PitchOffsetEstimator:
+    """A constant pitch torque d [Nm] on the body, from the one-step prediction error of the
+    pendulum's lean, speed and lean rate: each step takes `cfg.offset_gain` of the least-squares
+    correction (a first-order filter of ~control_dt / offset_gain). Balancing to the upright
+    that d calls for (lean = -d / (M g l)) removes the steady speed error that an untold payload
+    or a CoM shift gives a balance loop built on the nominal model.
+
+    It learns only from steps the linear model explains: none with a wheel slipping or at its
+    torque bound, or with the lean rate or speed error beyond `cfg.offset_gate_*` (a push and
+    its recovery are no offset; learning from them made the robot fall after 15 N s pushes in
+    54 % of the episodes instead of 25 %)."""
+
+    def __init__(self, cfg: WbcConfig):
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self.offset = 0.0  # [Nm]
+        self._prev: tuple[np.ndarray, float] | None = None
+
+    def trusted(self, lean_rate: float, speed_error: float) -> bool:
+        c = self.cfg
+        return abs(lean_rate) <= c.offset_gate_lean_rate and abs(speed_error) <= c.offset_gate_speed
+
+    def update(self, Ad: np.ndarray, Bd: np.ndarray, Ed: np.ndarray, state: np.ndarray,
+               trusted: bool = True) -> float:
+        """state [4] (x, lean, speed, lean rate) measured now; returns the offset [Nm]."""
+        if self._prev is not None and self.cfg.offset_gain > 0 and trusted:
+            prev, u = self._prev
+            e = (state - (Ad @ prev + Bd * u + Ed * self.offset))[1:]  # x is not measured
+            E = Ed[1:]
+            lim = self.cfg.offset_max
+            step = self.cfg.offset_gain * float(E @ e / (E @ E))
+            self.offset = float(np.clip(self.offset + step, -lim, lim))
+        self._state = np.asarray(state, float)
+        return self.offset
+
+    def applied(self, total_torque: float, trusted: bool = True) -> None:
+        """The total wheel torque [Nm] applied after this step's update; an untrusted step (a
+        wheel slipping or at its bound) teaches nothing about the next."""
+        self._prev = (self._state, float(total_torque)) if trusted else None
+
+    def lean_equilibrium(self, p: PendulumParams, g: float) -> float:
+        """[rad] the lean at which the body's gravity torque cancels the offset."""
+        return -self.offset / (p.body_mass * g * p.com_height)
+
+
 @dataclass
 class BalanceOutput:
     wheel_torque: np.ndarray  # [2] left, right [Nm], within the traction limit
@@ -158,10 +212,12 @@ class BalanceController:
         self.relinearisations = 0
         self._since_update = 0
         self.traction = TractionLimit(cfg)
+        self.estimator = PitchOffsetEstimator(cfg)
         self.reset()
 
     def reset(self) -> None:
         self.traction.reset()
+        self.estimator.reset()
         self.last_wheel_torque = np.zeros(2)
         self.pos_err = 0.0
         self.yaw_int = 0.0
@@ -170,8 +226,9 @@ class BalanceController:
 
     def relinearise(self, params: PendulumParams) -> None:
         cfg = self.cfg
-        A, B = pendulum_continuous(params, cfg.gravity)
-        self.Ad, self.Bd = discretise(A, B, cfg.control_dt)
+        A, BE = pendulum_continuous_with_offset(params, cfg.gravity)
+        Ad, BEd = discretise(A, BE, cfg.control_dt)
+        self.Ad, self.Bd, self.Ed = Ad, BEd[:, :1], BEd[:, 1]
         self.K = dlqr(self.Ad, self.Bd, np.diag(cfg.lqr_q), np.array([[cfg.lqr_r]]))
         Ay, By = yaw_continuous(params)
         Ayd, Byd = discretise(Ay, By, cfg.control_dt)
@@ -195,27 +252,44 @@ class BalanceController:
     def closed_loop_eigenvalues(self) -> np.ndarray:
         return np.linalg.eigvals(self.Ad - self.Bd @ self.K)
 
-    def compute(self, kin: Kinematics, vx_cmd: float, wz_cmd: float) -> BalanceOutput:
+    def sagittal_state(self, kin: Kinematics, vx_cmd: float) -> np.ndarray:
+        """Advance the speed reference and the offset estimate; the LQR state (integrated speed
+        error [m], lean from the offset's upright [rad], speed error [m/s], lean rate [rad/s])."""
         cfg, dt = self.cfg, self.cfg.control_dt
-        self.maybe_relinearise(kin)
         vx_cmd = float(np.clip(vx_cmd, -cfg.vx_max, cfg.vx_max))
         dv = np.clip(vx_cmd - self.vx_ref, -cfg.vx_accel_max * dt, cfg.vx_accel_max * dt)
         self.vx_ref += dv
-        dw = np.clip(wz_cmd - self.wz_ref, -cfg.wz_accel_max * dt, cfg.wz_accel_max * dt)
-        self.wz_ref += dw
         ev = kin.forward_speed - self.vx_ref
         self.pos_err = float(np.clip(self.pos_err + ev * dt, -cfg.position_error_max,
                                      cfg.position_error_max))
-        x = np.array([self.pos_err, kin.lean, ev, kin.lean_rate])
-        tau = float(-(self.K @ x)[0])
+        # the estimator sees speed, not speed error: a moving reference is no disturbance
+        physical = np.array([0.0, kin.lean, kin.forward_speed, kin.lean_rate])
+        self.estimator.update(self.Ad, self.Bd.ravel(), self.Ed, physical,
+                              self.estimator.trusted(kin.lean_rate, ev))
+        lean_eq = self.estimator.lean_equilibrium(self.params, cfg.gravity)
+        return np.array([self.pos_err, kin.lean - lean_eq, ev, kin.lean_rate])
+
+    def sagittal_torque(self, x: np.ndarray, bound: np.ndarray) -> float:
+        """[Nm] total wheel torque for state x; `bound` [2] the wheels' traction bounds."""
+        return float(-(self.K @ x)[0])
+
+    def compute(self, kin: Kinematics, vx_cmd: float, wz_cmd: float) -> BalanceOutput:
+        cfg, dt = self.cfg, self.cfg.control_dt
+        self.maybe_relinearise(kin)
+        x = self.sagittal_state(kin, vx_cmd)
+        dw = np.clip(wz_cmd - self.wz_ref, -cfg.wz_accel_max * dt, cfg.wz_accel_max * dt)
+        self.wz_ref += dw
+        lim = self.traction.update(kin.rim_speed - kin.hub_speed, self.last_wheel_torque)
+        tau = self.sagittal_torque(x, lim)
         ew = kin.yaw_rate - self.wz_ref
         self.yaw_int = float(np.clip(self.yaw_int + ew * dt, -cfg.yaw_integral_max,
                                      cfg.yaw_integral_max))
         d = float(-(self.K_yaw @ np.array([self.yaw_int, ew]))[0])
-        lim = self.traction.update(kin.rim_speed - kin.hub_speed, self.last_wheel_torque)
         half = np.clip(0.5 * tau, -lim, lim)  # [2] balance first, then yaw in what is left
         room = float(np.min(lim - np.abs(half)))
         d = float(np.clip(d, -room, room))
         wheel = half + np.array([-d, d])
         self.last_wheel_torque = wheel
+        free = not self.traction.slipping.any() and bool(np.all(np.abs(half) < lim - 1e-9))
+        self.estimator.applied(float(wheel.sum()), free)
         return BalanceOutput(wheel, tau, d, x)

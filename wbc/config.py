@@ -42,6 +42,21 @@ class WbcConfig:
     yaw_lqr_r: float = 0.1
     yaw_integral_max: float = 0.3  # [rad]
     wz_accel_max: float = 3.0  # [rad/s^2] slew limit of the yaw-rate reference
+    # ---- sagittal balance as a constrained MPC (wbc.balance_mpc); "lqr": the LQR alone -------
+    balance: str = "lqr"
+    mpc_horizon: int = 20  # [control steps] (0.4 s)
+    mpc_wheel_speed_max: float = 0.9 * _P.leg_velocity  # [rad/s] wheel relative to the body
+    mpc_lean_max: float = 0.35  # [rad] soft bound on the predicted lean
+    mpc_slack_weight: float = 1e5  # quadratic penalty on the soft bounds' slack
+    mpc_slack_linear: float = 1e3  # linear penalty (exact for small violations)
+    mpc_max_iter: int = 100  # cold starts (wbc.qp.DenseQP) take 5-30
+    mpc_time_limit: float | None = None  # [s] a slower solve counts as failed (real-time loops)
+    # pitch-torque offset (wbc.balance.PitchOffsetEstimator), for the LQR and the MPC alike:
+    # fraction of the one-step least-squares correction taken per step (0: off)
+    offset_gain: float = 0.0  # 0.03 measured best (wlm experiment balance); off: see docs/design.md
+    offset_max: float = 6.0  # [Nm] bound on the estimated pitch torque
+    offset_gate_lean_rate: float = 0.3  # [rad/s] it learns only below this lean rate ...
+    offset_gate_speed: float = 0.35  # [m/s] ... and this speed error
     wheel_torque_limit: float = 5.0  # [Nm] per wheel: traction at friction ~1 (docs/design.md)
     # traction control (wbc.traction): a wheel slips when its rim and hub speeds part by this much
     slip_threshold: float = 0.15  # [m/s]
@@ -113,5 +128,26 @@ class WbcConfig:
     safe_wheel_kd: float = 0.3  # [Nm s/rad] fallback wheel damping
     leg_torque_limit: float = _P.leg_effort  # [Nm]
 
+    def __post_init__(self):
+        if self.balance not in ("mpc", "lqr"):
+            raise ValueError(f"WbcConfig.balance must be 'mpc' or 'lqr', got {self.balance!r}")
+        if self.mpc_horizon < 1:
+            raise ValueError(f"WbcConfig.mpc_horizon must be >= 1, got {self.mpc_horizon}")
+
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def preset(cls, name: str) -> "WbcConfig":
+        """A named variant (PRESETS): the default, or the balance layer's alternatives."""
+        if name not in PRESETS:
+            raise ValueError(f"no WBC preset {name!r}; choose one of {', '.join(PRESETS)}")
+        return cls(**PRESETS[name])
+
+
+# the balance layer's variants, compared side by side by `wlm experiment balance`
+PRESETS: dict[str, dict] = {
+    "default": {},
+    "offset": {"offset_gain": 0.03},  # the LQR with the pitch-offset estimate
+    "mpc": {"balance": "mpc", "offset_gain": 0.03},  # the casadi MPC with it
+}

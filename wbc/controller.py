@@ -26,6 +26,7 @@ import pinocchio as pin
 
 from .arm_ik import ArmIK
 from .balance import BalanceController
+from .balance_mpc import BalanceMPC
 from .config import WbcConfig
 from .fallback import (FaultCounters, damped_wheel_torque, safe_leg_torque, sanitise_action)
 from .model import Kinematics, RobotModel
@@ -67,8 +68,9 @@ class WholeBodyController:
         self.q_nominal = q0
         self.leg_nominal = q0[rm.leg_q].copy()
         self.arm_ready = q0[rm.arm_q].copy()
-        self.balance = BalanceController(cfg, rm.wheel_mass, rm.wheel_spin_inertia,
-                                         rm.wheel_armature, rm.wheel_radius)
+        balance = {"lqr": BalanceController, "mpc": BalanceMPC}[cfg.balance]
+        self.balance = balance(cfg, rm.wheel_mass, rm.wheel_spin_inertia, rm.wheel_armature,
+                               rm.wheel_radius)
         self.wbqp = WholeBodyQP(cfg, rm)
         self.ik = ArmIK(cfg, rm, self.arm_ready)
         self.workspace = WorkspaceClamp(cfg)

@@ -27,7 +27,11 @@ class QpResult:
 
 class DenseQP:
     def __init__(self, n: int, n_eq: int, n_in: int, max_iter: int, eps_abs: float,
-                 time_limit: float | None):
+                 time_limit: float | None, warm_start: bool = True):
+        # warm_start: start from the previous primal and dual solution. proxsuite's stopping
+        # test reads residuals only, so where bounds move between solves a warm start can be
+        # declared optimal at once with the old (now wrong) active set: cold there.
+        self.warm_start = warm_start
         self.n, self.n_eq, self.n_in = n, n_eq, n_in
         self.max_iter, self.eps_abs, self.time_limit = max_iter, eps_abs, time_limit
         self._qp = None
@@ -40,7 +44,8 @@ class DenseQP:
         qp.settings.eps_abs = self.eps_abs
         qp.settings.eps_rel = 0.0
         qp.settings.verbose = False
-        qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        qp.settings.initial_guess = (proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+                                     if self.warm_start else proxqp.InitialGuess.NO_INITIAL_GUESS)
         self._qp = qp
         self._initialised = False
 
