@@ -36,9 +36,10 @@ class ArmIK:
         # case), and box + clearance rows; the IK QP is poorly conditioned, and idle extra rows
         # made its warm-started iterates (and so the targets, by up to 7e-4 rad) depend on
         # 1e-14 differences of the state
-        self.solver = DenseQP(n, 0, n, cfg.qp_max_iter, cfg.qp_eps_abs, cfg.qp_time_limit)
+        self.solver = DenseQP(n, 0, n, cfg.qp_max_iter, cfg.qp_eps_abs, cfg.qp_time_limit,
+                              cfg.qp_warm_start)
         self.solver_clear = DenseQP(n, 0, n + k, cfg.qp_max_iter, cfg.qp_eps_abs,
-                                    cfg.qp_time_limit)
+                                    cfg.qp_time_limit, cfg.qp_warm_start)
         self._I = np.eye(n)
         self._C = np.vstack([self._I, np.zeros((k, n))])
         self.position_error = np.zeros(3)

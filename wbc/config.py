@@ -92,6 +92,7 @@ class WbcConfig:
     # real time. None: no wall-clock check, which keeps simulated runs independent of the
     # machine's load (a busy core once turned 75 of 192k solves into fallbacks)
     qp_time_limit: float | None = None
+    qp_warm_start: bool = True  # start each solve from the last (see wbc.qp.DenseQP)
 
     # ---- arm: differential IK QP, position targets --------------------------------------------
     ik_iterations: int = 1  # IK steps per control step

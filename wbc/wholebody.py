@@ -63,7 +63,7 @@ class WholeBodyQP:
         n_eq = 6 + len(rm.wheel_v) + RollingContact.n_rows
         n_in = len(rm.leg_v) + len(rm.arm_v) + len(rm.leg_v) + 6
         self.solver = DenseQP(self.nz, n_eq, n_in, cfg.qp_max_iter, cfg.qp_eps_abs,
-                              cfg.qp_time_limit)
+                              cfg.qp_time_limit, cfg.qp_warm_start)
 
     # ---- model terms -------------------------------------------------------------------------
     def terms(self, q: np.ndarray, v: np.ndarray, kin: Kinematics) -> DynamicsTerms:
