@@ -7,6 +7,7 @@ from pathlib import Path
 
 from learning.atomic_files import atomic_write_text
 
+from .experiment import load_config
 from .experiment_paths import RESULTS_DIR
 from .run_folder import hardware, package_versions
 
@@ -24,11 +25,20 @@ def _section(folder: Path) -> list[str]:
     meta = json.loads((folder / "config.json").read_text())
     cfg = meta["config"]
     lines = [f"## {cfg.get('name', folder.name)} ({cfg.get('kind')})", ""]
-    budget = {k: cfg[k] for k in ("repetitions", "steps", "seed", "seeds", "iterations",
-                                  "n_envs", "bc_epochs") if k in cfg}
+    budget = {k: cfg[k] for k in ("repetitions", "episodes", "steps", "seed", "seeds",
+                                  "iterations", "n_envs", "bc_epochs") if k in cfg}
     lines.append("Settings: " + ", ".join(f"{k} = {v}" for k, v in budget.items()))
     lines.append("")
-    lines.append(f"Reproduce: `wlm experiment {cfg.get('name', folder.name)}`"
+    name = cfg.get("name", folder.name)
+    command = f"wlm experiment {name}"
+    try:  # a run with another count than its config's names it, and its folder
+        default = load_config(name)
+        for key in ("repetitions", "episodes"):
+            if key in cfg and cfg[key] != default.get(key):
+                command += f" -n {cfg[key]} -o experiments/results/{folder.name}"
+    except KeyError:
+        pass
+    lines.append(f"Reproduce: `{command}`"
                  + (f" (config `experiments/configs/{cfg['name']}.toml`)" if "name" in cfg else ""))
     lines.append("")
     if (folder / "summary.md").exists():
