@@ -211,6 +211,33 @@ def bench_sim(
                f"{result.physics_steps_per_control} physics steps per control step)")
 
 
+@bench_app.command("wbc")
+def bench_wbc(
+    steps: int = typer.Option(300, "--steps", min=10, max=100_000, help="control steps per preset"),
+    preset: list[str] = typer.Option(None, "--preset",
+                                     help="WBC preset(s) of wbc.config.PRESETS (default: all)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+):
+    """Per-stage time of a WBC control step (Pinocchio, balance, QP, proxsuite, IK), per preset."""
+    from wbc.benchmark import run
+    from wbc.config import PRESETS
+
+    chosen = tuple(preset) if preset else tuple(PRESETS)
+    unknown = [p for p in chosen if p not in PRESETS]
+    if unknown:
+        raise typer.BadParameter(f"no preset {unknown[0]!r}; choose from {', '.join(PRESETS)}",
+                                 param_hint="--preset")
+    result = run(chosen, steps=steps)
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    for name, r in result.items():
+        stages = ", ".join(f"{k} {v:.3f}" for k, v in r["stages_median_ms"].items())
+        typer.echo(f"{name:8s} total {r['total_median_ms']:.3f} ms median ({stages}; proxsuite "
+                   f"whole-body solve {r['proxsuite_wholebody_solve_median_ms']:.3f}; other "
+                   f"{r['other_mean_ms']:.3f} mean)")
+
+
 @bench_app.command("train")
 def bench_train(
     config: Path = typer.Option(Path("learning/policies/finetune.yaml"), "--config",
@@ -312,6 +339,7 @@ class ControllerName(str, Enum):
     wbc = "wbc"
     wbc_offset = "wbc_offset"
     wbc_mpc = "wbc_mpc"
+    wbc_placo = "wbc_placo"
     policy = "policy"
     hybrid = "hybrid"
 

@@ -16,12 +16,12 @@ from sim.protocol import ProtocolConfig, Trace, run_protocol
 from .shards import Backend, ShardStore, run_shards, shard_seed, split
 
 # wbc_<preset>: the WBC with a wbc.config.PRESETS variant of its balance layer
-CONTROLLERS = ("wbc", "wbc_offset", "wbc_mpc", "policy", "hybrid")
+CONTROLLERS = ("wbc", "wbc_offset", "wbc_mpc", "wbc_placo", "policy", "hybrid")
 
 
 def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
     """A sim.protocol.Controller of the named kind for a batch of n_envs worlds."""
-    if name in ("wbc", "wbc_offset", "wbc_mpc"):
+    if name in ("wbc", "wbc_offset", "wbc_mpc", "wbc_placo"):
         from wbc.batched import BatchedWbc
         from wbc.config import WbcConfig
 

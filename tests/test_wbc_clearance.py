@@ -79,29 +79,66 @@ def _arm_chassis_contacts(q_arm, base_pitch: float = 0.0) -> float:
     return worst
 
 
-@pytest.mark.parametrize("pitch", [0.0, 0.15])
-def test_ik_reaching_low_and_close_keeps_the_palm_off_the_chassis(pitch):
+def _reach_low_and_close(cfg, pitch):
     """From a folded arm (as a policy may leave it at a hand-over) to a target low and close in
-    front, base level or pitched towards the gripper: without the rows the IK's targets put the
-    palm into the chassis (MuJoCo's collision check), with them never, at the same final error."""
+    front: (deepest arm-chassis penetration along the way [m], final position error [m])."""
     target = np.array([0.15, 0.0, -0.02])  # arm frame, in the protocol's test box
     folded = np.array([0.1, -2.16, 2.79, -0.13, 0.54, 0.17])
+    ctl = WholeBodyController(cfg)
+    q = ctl.rm.neutral_stance()
+    q[3:7] = 0.0, np.sin(pitch / 2), 0.0, np.cos(pitch / 2)  # pinocchio: x y z w
+    kin = ctl.rm.update(q, np.zeros(ctl.rm.nv))
+    ctl.ik.reset(folded)
+    worst = 0.0
+    for _ in range(150):
+        q[ctl.rm.arm_q] = ctl.ik.q_target
+        ctl.ik.step(q, kin, target, ctl.default_gripper_rotation)
+        worst = max(worst, _arm_chassis_contacts(ctl.ik.q_target, pitch))
+    return worst, np.linalg.norm(ctl.ik.position_error)
 
-    def reach(cfg):
-        ctl = WholeBodyController(cfg)
-        q = ctl.rm.neutral_stance()
-        q[3:7] = 0.0, np.sin(pitch / 2), 0.0, np.cos(pitch / 2)  # pinocchio: x y z w
-        kin = ctl.rm.update(q, np.zeros(ctl.rm.nv))
-        ctl.ik.reset(folded)
-        worst = 0.0
-        for _ in range(150):
-            q[ctl.rm.arm_q] = ctl.ik.q_target
-            ctl.ik.step(q, kin, target, ctl.default_gripper_rotation)
-            worst = max(worst, _arm_chassis_contacts(ctl.ik.q_target, pitch))
-        return worst, np.linalg.norm(ctl.ik.position_error)
 
+@pytest.mark.parametrize("pitch", [0.0, 0.15])
+def test_ik_reaching_low_and_close_keeps_the_palm_off_the_chassis(pitch):
+    """Base level or pitched towards the gripper: without the rows the IK's targets put the
+    palm into the chassis (MuJoCo's collision check), with them never, at the same final error."""
+    reach = lambda cfg: _reach_low_and_close(cfg, pitch)  # noqa: E731
     unguarded, err_u = reach(WbcConfig(chassis_activation=-1e9))
     assert unguarded > 0.002
     guarded, err_g = reach(WbcConfig())
     assert guarded == 0.0
     assert err_g <= err_u + 0.002
+
+
+@pytest.mark.parametrize("pitch", [0.0, 0.15])
+def test_placo_ik_keeps_the_palm_off_the_chassis_as_well(pitch):
+    """placo's self-collision constraint (the URDF's arm link boxes against the base box) does
+    what the QP's clearance rows do; it stops within 1 cm of this target close to the chassis
+    (the QP, on spheres round the arm, 2.4 mm level and 8.4 mm pitched)."""
+    worst, err = _reach_low_and_close(WbcConfig(ik_solver="placo"), pitch)
+    assert worst == 0.0
+    assert err < 0.01
+
+
+def test_placo_ik_reaches_reachable_targets():
+    """Targets made by forward kinematics of random arm configurations near the ready pose are
+    reached to within a millimetre, as by the QP IK, and the joint limits hold."""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(3)
+    for solver in ("placo", "qp"):
+        ctl = WholeBodyController(WbcConfig(ik_solver=solver))
+        rm = ctl.rm
+        for _ in range(4):
+            q = rm.neutral_stance()
+            goal = np.clip(q[rm.arm_q] + rng.uniform(-0.3, 0.3, 6), rm.arm_q_lo, rm.arm_q_hi)
+            qg = q.copy()
+            qg[rm.arm_q] = goal
+            kin = rm.update(qg, np.zeros(rm.nv))
+            pin.updateFramePlacements(rm.model, rm.data)
+            p_goal, R_goal = rm.gripper_in_arm_frame(kin)
+            kin = rm.update(q, np.zeros(rm.nv))
+            ctl.ik.reset(q[rm.arm_q])
+            for _ in range(200):
+                assert ctl.ik.step(q, kin, p_goal, R_goal)
+                assert np.all(ctl.ik.q_target >= rm.arm_q_lo) and np.all(ctl.ik.q_target <= rm.arm_q_hi)
+            assert np.linalg.norm(ctl.ik.position_error) < 1e-3, solver

@@ -95,6 +95,7 @@ class WbcConfig:
     qp_warm_start: bool = True  # start each solve from the last (see wbc.qp.DenseQP)
 
     # ---- arm: differential IK QP, position targets --------------------------------------------
+    ik_solver: str = "qp"  # "qp": wbc.arm_ik (proxsuite); "placo": wbc.arm_ik_placo
     ik_iterations: int = 1  # IK steps per control step
     ik_gain: float = 0.8  # fraction of the task error removed per IK step
     ik_position_weight: float = 1.0
@@ -132,6 +133,8 @@ class WbcConfig:
     def __post_init__(self):
         if self.balance not in ("mpc", "lqr"):
             raise ValueError(f"WbcConfig.balance must be 'mpc' or 'lqr', got {self.balance!r}")
+        if self.ik_solver not in ("qp", "placo"):
+            raise ValueError(f"WbcConfig.ik_solver must be 'qp' or 'placo', got {self.ik_solver!r}")
         if self.mpc_horizon < 1:
             raise ValueError(f"WbcConfig.mpc_horizon must be >= 1, got {self.mpc_horizon}")
 
@@ -151,4 +154,5 @@ PRESETS: dict[str, dict] = {
     "default": {},
     "offset": {"offset_gain": 0.03},  # the LQR with the pitch-offset estimate
     "mpc": {"balance": "mpc", "offset_gain": 0.03},  # the casadi MPC with it
+    "placo": {"ik_solver": "placo"},  # the arm IK as placo tasks
 }

@@ -25,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from .arm_ik import ArmIK
+from .arm_ik_placo import PlacoArmIK
 from .balance import BalanceController
 from .balance_mpc import BalanceMPC
 from .config import WbcConfig
@@ -72,7 +73,7 @@ class WholeBodyController:
         self.balance = balance(cfg, rm.wheel_mass, rm.wheel_spin_inertia, rm.wheel_armature,
                                rm.wheel_radius)
         self.wbqp = WholeBodyQP(cfg, rm)
-        self.ik = ArmIK(cfg, rm, self.arm_ready)
+        self.ik = (PlacoArmIK if cfg.ik_solver == "placo" else ArmIK)(cfg, rm, self.arm_ready)
         self.workspace = WorkspaceClamp(cfg)
         self.counters = FaultCounters()
         self.info = StepInfo()
