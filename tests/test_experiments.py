@@ -16,7 +16,7 @@ PHYSICAL_BOUNDS = {"falls_pct": (0, 100), "vx_rmse": (0, 5), "wz_rmse": (0, 5),
                    "gripper_err_median_m": (0, 2), "energy_per_step": (0, 1e6)}
 
 
-@pytest.mark.parametrize("name", [n for n in available() if n != "ablation"])
+@pytest.mark.parametrize("name", [n for n in available() if n not in ("ablation", "tasks")])
 def test_tiny_experiment_outputs(name, tmp_path):
     out = tmp_path / name
     r = runner.invoke(app, ["experiment", name, "--tiny", "--out", str(out)])
@@ -96,3 +96,21 @@ def test_seed_override_makes_another_run_and_paths_are_the_repositorys(tmp_path,
     r = runner.invoke(app, ["experiment", "comparison", "--tiny", "--seed", "4", "-o",
                             str(tmp_path / "s3")])
     assert r.exit_code == 2 and "another config" in r.output
+
+
+def test_tiny_tasks_experiment_writes_table_filmstrip_and_resumes(tmp_path):
+    out = tmp_path / "tasks"
+    r = runner.invoke(app, ["experiment", "tasks", "--tiny", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    with open(out / "summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["controller"] for r in rows} == {"WBC", "AC-PPO (shipped)", "Hybrid"}
+    for row in rows:
+        assert 0 <= float(row["success_pct"]) <= 100 and int(row["episodes"]) == 2
+        outcomes = sum(int(row[k]) for k in ("fell", "constraint_tripped", "dropped", "timed_out"))
+        assert outcomes + round(float(row["success_pct"]) / 50) == 2  # every episode counted once
+    assert (out / "filmstrip_fan.png").stat().st_size > 10_000
+    assert "success_pct" in (out / "summary.md").read_text()
+    stamp = {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
+    assert runner.invoke(app, ["experiment", "tasks", "--tiny", "--out", str(out)]).exit_code == 0
+    assert stamp == {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
