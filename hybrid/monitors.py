@@ -25,6 +25,7 @@ import pinocchio as pin
 
 from learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
 from robot_description import DEFAULT_SPEC, RobotSpec
+from sim.config import CONTROL_DT
 from sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 from sim.world import WorldState
 from wbc import WbcConfig
@@ -109,7 +110,7 @@ class TrackingConfig:
     # the reference follows the vx command at this acceleration, so that a command step is not
     # itself an error (a balancing robot must lean before it can speed up)
     reference_accel: float = 1.0  # [m/s^2]
-    control_dt: float = 0.02  # [s]
+    control_dt: float = CONTROL_DT  # [s]
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ class NoveltyConfig:
     trip_z: float = 15.0  # smoothed max |obs - mean| / std over the dynamic fields, trip above
     release_z: float = 6.0
     time_constant: float = 0.1  # [s]
-    control_dt: float = 0.02  # [s]
+    control_dt: float = CONTROL_DT  # [s]
     fields: tuple[str, ...] = ("base_lin_vel_body", "base_ang_vel_body", "projected_gravity_body",
                                "leg_q", "leg_qd", "wheel_qd", "arm_qd")
 
@@ -149,7 +150,7 @@ class WheelSlipConfig:
     # the sim sets the robot down at rest with a wheel a few mm up: the landing reads as slip for
     # two control steps (up to 1.8 m/s), which says nothing about the ground
     settle_time: float = 0.1  # [s] after a reset, slip is not watched
-    control_dt: float = 0.02  # [s]
+    control_dt: float = CONTROL_DT  # [s]
 
 
 @dataclass(frozen=True)

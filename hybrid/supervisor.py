@@ -25,6 +25,7 @@ from typing import Callable
 
 import numpy as np
 
+from sim.config import CONTROL_DT
 from sim.layout import ACTION_DIM, ARM_SLICE, TORQUE_SLICE
 from sim.protocol import Controller
 from sim.world import WorldState
@@ -38,7 +39,7 @@ CONTROLLER_NAMES = ("primary", "fallback")
 
 @dataclass(frozen=True)
 class SupervisorConfig:
-    control_dt: float = 0.02  # [s] control period (sim.config.SimConfig.control_dt)
+    control_dt: float = CONTROL_DT  # [s] control period
     hold_time: float = 1.0  # [s] every monitor clear this long before returning to the primary
     # back-off: a trip within `relapse_window` of a return doubles that world's hold time (up to
     # `max_hold_time`), so a primary that keeps failing gets control back ever more rarely

@@ -17,11 +17,14 @@ class ResetConfig:
     gripper_opening: float = 1.0  # initial opening in [0, 1]
 
 
+CONTROL_DT = 0.02  # [s] the 50 Hz control period: the world's, the controllers', the monitors'
+
+
 @dataclass(frozen=True)
 class SimConfig:
     n_envs: int = 16
     n_threads: int | None = None  # None: every core
-    control_dt: float = 0.02  # [s] the 50 Hz control period
+    control_dt: float = CONTROL_DT  # [s]
     seed: int = 0
     enforce_speed_limit: bool = True  # no torque that drives a joint further past its speed limit
     reset: ResetConfig = field(default_factory=ResetConfig)

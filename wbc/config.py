@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field
 
 from robot_description import DEFAULT_SPEC
 from robot_description.mjcf import MjcfOptions
+from sim.config import CONTROL_DT
 
 _MJCF = MjcfOptions()
 _P = DEFAULT_SPEC.params
@@ -21,7 +22,7 @@ class WbcConfig:
     """Configuration of `wbc.controller.WholeBodyController` (one flat, typed object)."""
 
     # ---- timing -------------------------------------------------------------------------------
-    control_dt: float = 0.02  # [s] the action is held this long (50 Hz)
+    control_dt: float = CONTROL_DT  # [s] the action is held this long (50 Hz)
     gravity: float = 9.81  # [m/s^2]
 
     # ---- reduced model: sagittal wheel-inverted pendulum, discrete LQR -------------------------
