@@ -29,6 +29,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from sim.layout import TEST_BOX_CENTER, TEST_BOX_SIZE
+
 MODES = ("policy", "wbc", "hybrid")
 MAX_MESSAGE_BYTES = 4096
 
@@ -45,8 +47,8 @@ class CommandLimits:
 
     vx: tuple[float, float] = (-2.0, 2.0)  # [m/s]
     wz: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
-    box_center: tuple[float, float, float] = (0.25, 0.0, 0.15)  # [m] arm frame
-    box_size: tuple[float, float, float] = (0.25, 0.2, 0.35)  # [m] full extents
+    box_center: tuple[float, float, float] = TEST_BOX_CENTER  # [m] arm frame
+    box_size: tuple[float, float, float] = TEST_BOX_SIZE  # [m] full extents
     grip_yaw: tuple[float, float] = (-math.pi / 2, math.pi / 2)  # [rad]
     gripper: tuple[float, float] = (0.0, 1.0)  # opening
     reject_beyond: float = 0.5  # fraction of a range's half-width clamped rather than rejected
@@ -82,7 +84,7 @@ class TeleopCommand:
 
     vx: float = 0.0
     wz: float = 0.0
-    target: tuple[float, float, float] = (0.25, 0.0, 0.15)
+    target: tuple[float, float, float] = TEST_BOX_CENTER
     grip_yaw: float = 0.0
     gripper: float = 1.0
 

@@ -76,3 +76,8 @@ CMD_VX, CMD_WZ = 0, 1
 CMD_GRIPPER_POS = slice(2, 5)
 CMD_GRIPPER_ROTVEC = slice(5, 8)
 CMD_DIM = 8
+
+# the paper's gripper test box [m], arm frame (docs/design.md): the protocol's targets, teleop's
+# reachable range and the default target at its centre
+TEST_BOX_CENTER: tuple[float, float, float] = (0.25, 0.0, 0.15)
+TEST_BOX_SIZE: tuple[float, float, float] = (0.25, 0.2, 0.35)  # full extents

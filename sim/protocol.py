@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
-from .layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
+from .layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, TEST_BOX_CENTER, TEST_BOX_SIZE
 from .world import BatchedWorld, WorldState
 
 
@@ -27,8 +27,8 @@ class ProtocolConfig:
     cases: tuple[tuple[float, float], ...] = ((0.5, 0.0), (0.0, 0.5), (0.5, 0.5))
     steps: int = 500  # control steps (50 Hz)
     repetitions: int = 4  # worlds per case
-    box_center: tuple[float, float, float] = (0.25, 0.0, 0.15)  # [m] arm frame
-    box_size: tuple[float, float, float] = (0.25, 0.2, 0.35)  # [m] full extents
+    box_center: tuple[float, float, float] = TEST_BOX_CENTER  # [m] arm frame
+    box_size: tuple[float, float, float] = TEST_BOX_SIZE  # [m] full extents
     walk_step: float = 0.002  # [m] std of the per-step random walk of the target
     retarget_period: float = 2.5  # [s] a fresh target every this long
     seed: int = 0

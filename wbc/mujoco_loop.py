@@ -13,6 +13,7 @@ from robot_description import DEFAULT_SPEC
 from robot_description.loaders import load_mujoco, load_pinocchio
 from robot_description.state_mapping import StateMapping
 from sim.falls import FallCriteria
+from sim.layout import TEST_BOX_CENTER, TEST_BOX_SIZE
 
 from .model import RobotModel, rot_z, yaw_of
 
@@ -76,8 +77,7 @@ class MujocoLoop:
 
 
 # ---- the paper's simulation test on one world (wbc's own quick check) --------------------------
-TEST_BOX_CENTRE = np.array([0.25, 0.0, 0.15])  # [m] arm frame (docs/design.md)
-TEST_BOX_SIZE = np.array([0.25, 0.2, 0.35])  # [m]
+TEST_BOX_CENTRE, TEST_BOX_SIZE = np.array(TEST_BOX_CENTER), np.array(TEST_BOX_SIZE)  # [m]
 
 
 def run_episode(ctl, sim: MujocoLoop, vx: float, wz: float, steps: int = 500,
