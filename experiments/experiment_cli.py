@@ -64,3 +64,6 @@ def experiment(
                        backend=backend)
     except RunFolderError as exc:
         raise typer.BadParameter(str(exc), param_hint="--out") from None
+    except ValueError as exc:  # a config the experiment cannot run (unknown key, kind, name)
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None

@@ -114,3 +114,18 @@ def test_tiny_tasks_experiment_writes_table_filmstrip_and_resumes(tmp_path):
     stamp = {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
     assert runner.invoke(app, ["experiment", "tasks", "--tiny", "--out", str(out)]).exit_code == 0
     assert stamp == {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
+
+
+def test_a_misspelt_config_key_is_refused_before_any_work(tmp_path, monkeypatch):
+    import experiments.experiment as ex
+
+    (tmp_path / "typo.toml").write_text('kind = "comparison"\nrepetitons = 4\n'
+                                        '[[controllers]]\nlabel = "WBC"\ncontroller = "wbc"\n')
+    (tmp_path / "typo2.toml").write_text('kind = "comparison"\n[[controllers]]\nlabel = "W"\n'
+                                         'controler = "wbc"\n')
+    monkeypatch.setattr(ex, "CONFIG_DIR", tmp_path)
+    r = runner.invoke(app, ["experiment", "typo", "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and "repetitons" in r.output and "repetitions" in r.output
+    assert not (tmp_path / "out").exists()
+    r = runner.invoke(app, ["experiment", "typo2", "--out", str(tmp_path / "out2")])
+    assert r.exit_code == 2 and "controler" in r.output
