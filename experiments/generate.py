@@ -20,7 +20,7 @@ from tqdm import tqdm
 from learning.command_sampling import sample_velocity_commands
 from learning.dataset import (LAYOUT_VERSION, Demo, DatasetError, env_args, finished_shards,
                               merge_shards, shard_attrs, write_shard)
-from learning.task_rewards import RewardTracker
+from learning.reward_tracker import RewardTracker
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria

@@ -59,7 +59,7 @@ from .command_sampling import sample_velocity_commands
 from .config import from_dict, require_fraction, require_interval, require_positive
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
-from .task_rewards import RewardTracker
+from .reward_tracker import RewardTracker
 
 
 AUTORESET_MODES = {"same_step": AutoresetMode.SAME_STEP, "next_step": AutoresetMode.NEXT_STEP}
