@@ -238,6 +238,38 @@ def bench_wbc(
                    f"{r['other_mean_ms']:.3f} mean)")
 
 
+@bench_app.command("shards")
+def bench_shards(
+    controller: str = typer.Option("policy", "--controller", "-c",
+                                   help="wbc | wbc_offset | wbc_mpc | wbc_placo | policy | hybrid"),
+    shards: int = typer.Option(8, "--shards", min=1, max=10_000),
+    episodes_per_shard: int = typer.Option(8, "--episodes-per-shard", min=1, max=10_000),
+    steps: int = typer.Option(500, "--steps", min=1, max=100_000),
+    workers: list[int] = typer.Option(None, "--workers", min=1, max=4096,
+                                      help="worker counts to compare (default: 1 and 2)"),
+    repeats: int = typer.Option(2, "--repeats", min=1, max=100),
+    no_ray: bool = typer.Option(False, "--no-ray", help="local processes instead of Ray"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+):
+    """Wall-clock of one sharded evaluation on 1, 2, ... warmed-up Ray workers, and speed-ups."""
+    from experiments.evaluate import CONTROLLERS
+    from experiments.shard_benchmark import run
+
+    if controller not in CONTROLLERS:
+        raise typer.BadParameter(f"unknown controller {controller!r}; one of "
+                                 f"{', '.join(CONTROLLERS)}", param_hint="--controller")
+    if not no_ray:
+        backend_or_exit(1, "local")
+    result = run(controller, shards, episodes_per_shard, steps,
+                 tuple(workers) if workers else (1, 2), repeats, ray=not no_ray)
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    for w, walls in result["wall_s"].items():
+        typer.echo(f"{w} worker(s): {', '.join(f'{x:.1f}' for x in walls)} s, speed-up "
+                   f"{result['speedup_median'][w]:.2f}")
+
+
 @bench_app.command("train")
 def bench_train(
     config: Path = typer.Option(Path("learning/policies/finetune.yaml"), "--config",

@@ -141,13 +141,14 @@ def _repository_root() -> Path:
 
 
 def ray_init(backend: Backend):
-    """Connect to (or start) the backend's Ray; returns the ray module."""
+    """Connect to (or start) the backend's Ray; returns (the ray module, whether this call
+    started or joined it: then the caller shuts it down)."""
     try:
         import ray
     except ImportError as exc:
         raise RuntimeError(f"--ray needs Ray: {RAY_HINT}") from exc
     if ray.is_initialized():
-        return ray
+        return ray, False
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}}
     kwargs: dict = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     if backend.ray == LOCAL_RAY:
@@ -165,11 +166,11 @@ def ray_init(backend: Backend):
             raise RuntimeError(f"cannot reach the Ray cluster at {backend.ray!r}: {exc}; start one "
                                "with `ray start --head` or pass --ray with no address for a "
                                "local one") from exc
-    return ray
+    return ray, True
 
 
 def _ray_map(fn, jobs, backend):
-    ray = ray_init(backend)
+    ray, owned = ray_init(backend)
     remote = ray.remote(num_cpus=1, max_retries=2)(_call)
     pending = {remote.remote(fn, k, args): k for k, args in jobs}
     try:
@@ -181,7 +182,7 @@ def _ray_map(fn, jobs, backend):
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)
-        if backend.ray == LOCAL_RAY:
+        if owned:
             ray.shutdown()
 
 

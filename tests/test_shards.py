@@ -144,3 +144,12 @@ def test_a_killed_ray_run_resumes_with_nothing_lost_or_repeated(tmp_path, monkey
     assert len(resumed["fell"]) == 18
     for key in reference:
         np.testing.assert_array_equal(resumed[key], reference[key], err_msg=key)
+
+
+def test_bench_shards_reports_wall_and_speedup_per_worker_count():
+    from experiments.shard_benchmark import run
+
+    out = run("policy", shards=2, episodes_per_shard=1, steps=5, workers=(1, 2), repeats=1,
+              ray=False)
+    assert set(out["wall_s"]) == {"1", "2"} and out["speedup_median"]["1"] == 1.0
+    assert all(len(v) == 1 and v[0] > 0 for v in out["wall_s"].values())
