@@ -81,7 +81,7 @@ def run_scored(controller: str, checkpoint: Path | None, cfg: ProtocolConfig,
     return scores, trace
 
 
-def _shard_scores(controller, checkpoint, cfg, disturbance, n_threads, metrics):
+def shard_scores(controller, checkpoint, cfg, disturbance, n_threads, metrics):
     return run_scored(controller, checkpoint, cfg, disturbance, n_threads, metrics=metrics)[0]
 
 
@@ -107,7 +107,7 @@ def evaluate(controller: str = "wbc", repetitions: int = 4, steps: int = 500, se
                 for k, c in enumerate(shards)]
         with tempfile.TemporaryDirectory(prefix="wlm-eval-") as tmp:
             store = ShardStore(parts or Path(tmp), job)
-            scores = Scores.join(run_shards(_shard_scores, jobs, store, sharding.backend,
+            scores = Scores.join(run_shards(shard_scores, jobs, store, sharding.backend,
                                             progress, desc=f"{controller} shards"))
     summary = {"controller": controller, "disturbance": disturbance.name, **figures(scores)}
     return summary, scores.episodes

@@ -14,7 +14,7 @@ import numpy as np
 
 from sim.protocol import ProtocolConfig
 
-from .evaluate import _shard_scores, protocol_shards
+from .evaluate import shard_scores, protocol_shards
 from .shards import Backend, ray_init
 
 
@@ -42,13 +42,13 @@ def run(controller: str = "policy", shards: int = 8, episodes_per_shard: int = 8
             if ray:
                 mod, _ = ray_init(backend)
                 try:
-                    _run(backend, _shard_scores, warm[:w])
-                    walls[w].append(_run(backend, _shard_scores, jobs))
+                    _run(backend, shard_scores, warm[:w])
+                    walls[w].append(_run(backend, shard_scores, jobs))
                 finally:
                     mod.shutdown()
             else:
-                _run(backend, _shard_scores, warm[:w])
-                walls[w].append(_run(backend, _shard_scores, jobs))
+                _run(backend, shard_scores, warm[:w])
+                walls[w].append(_run(backend, shard_scores, jobs))
     base = float(np.median(walls[workers[0]]))
     return {"controller": controller, "shards": shards, "episodes_per_shard": episodes_per_shard,
             "steps": steps, "backend": "ray (local)" if ray else "processes",

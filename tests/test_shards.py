@@ -126,19 +126,19 @@ def test_a_killed_ray_run_resumes_with_nothing_lost_or_repeated(tmp_path, monkey
     assert len(kept) >= 2 and not out.exists()
 
     ran = []
-    real = ev._shard_scores
+    real = ev.shard_scores
 
     def counting(*a):
         ran.append(a[2].seed)
         return real(*a)
 
-    monkeypatch.setattr(ev, "_shard_scores", counting)
+    monkeypatch.setattr(ev, "shard_scores", counting)
     sharding = ShardingConfig(1, Backend(workers=1))
     _, resumed = evaluate("policy", repetitions=6, steps=40, seed=4, progress=False,
                           sharding=sharding, parts=parts)
     assert len(ran) == 6 - len(kept)  # only the missing shards ran
     assert {p.name: p.stat().st_mtime_ns for p in parts.glob("0*.pkl") if p.name in kept} == kept
-    monkeypatch.setattr(ev, "_shard_scores", real)
+    monkeypatch.setattr(ev, "shard_scores", real)
     _, reference = evaluate("policy", repetitions=6, steps=40, seed=4, progress=False,
                             sharding=sharding)
     assert len(resumed["fell"]) == 18
