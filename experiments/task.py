@@ -153,7 +153,7 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
         rows, figures = task_episodes(task, controller, checkpoint, seed, 0, episodes, record,
                                       progress)
     else:
-        job = {"task": task, "controller": controller, "seed": seed,
+        job = {"task": task, "controller": controller, "seed": seed, "episodes": episodes,
                "checkpoint": checkpoint_id(controller, checkpoint),
                "episodes_per_shard": sharding.episodes_per_shard}
         jobs = [(k, (task, controller, checkpoint, seed, int(a), n))
