@@ -61,8 +61,14 @@ def build_report(results: Path = RESULTS_DIR, out: Path | None = None) -> Path:
     notes = results / "NOTES.md"
     if notes.exists():
         lines += [notes.read_text().strip(), ""]
+    unfinished = [f for f in folders if not (f / "summary.md").exists()]
     for folder in folders:
-        lines += _section(folder)
+        if folder not in unfinished:
+            lines += _section(folder)
+    if unfinished:  # a run still going (or stopped, to resume) has no figures to report yet
+        lines += ["## Runs in progress", ""]
+        lines += [f"- `{f.name}`: {len(list((f / 'cells').glob('*.done')))} cells done; rerun its "
+                  "command to resume" for f in unfinished] + [""]
     out = out or results / "REPORT.md"
     atomic_write_text(out, "\n".join(lines) + "\n")
     return out
