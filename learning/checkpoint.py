@@ -156,15 +156,24 @@ def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return blob
 
 
-def _check(blob: dict[str, Any], model: ActorCritic, spec_hash: str | None, path: Any) -> None:
+def checkpoint_problems(blob: dict[str, Any], spec_hash: str | None = None,
+                        where: str = "model", **sizes: int) -> list[str]:
+    """What keeps a checkpoint from fitting here: a robot spec other than `spec_hash` (default:
+    `DEFAULT_SPEC`'s) and every size in `sizes` (e.g. obs_dim=48) that differs; `where` names
+    the sizes' source in the messages."""
     want = spec_hash if spec_hash is not None else DEFAULT_SPEC.hash()
     problems = []
     if blob["spec_hash"] != want:
         problems.append(f"robot spec hash {blob['spec_hash']} (checkpoint) != {want} (now)")
-    for key, now in (("obs_dim", model.obs_dim), ("action_dim", model.action_dim),
-                     ("num_cost_heads", model.num_costs)):
+    for key, now in sizes.items():
         if blob[key] != now:
-            problems.append(f"{key} {blob[key]} (checkpoint) != {now} (model)")
+            problems.append(f"{key} {blob[key]} (checkpoint) != {now} ({where})")
+    return problems
+
+
+def _check(blob: dict[str, Any], model: ActorCritic, spec_hash: str | None, path: Any) -> None:
+    problems = checkpoint_problems(blob, spec_hash, obs_dim=model.obs_dim,
+                                   action_dim=model.action_dim, num_cost_heads=model.num_costs)
     if problems:
         raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
 

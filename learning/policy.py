@@ -25,7 +25,7 @@ import torch
 from robot_description import DEFAULT_SPEC
 from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 
-from .checkpoint import CheckpointMismatchError, DeployedPolicy, read_checkpoint
+from .checkpoint import CheckpointMismatchError, DeployedPolicy, checkpoint_problems, read_checkpoint
 from .action_scaling import ActionScaling
 from .networks import ActorCritic, NetworkConfig
 
@@ -54,14 +54,8 @@ def model_from_checkpoint(path: str | os.PathLike, spec_hash: str | None = None
                           ) -> tuple[ActorCritic, dict[str, Any]]:
     """The `ActorCritic` of a checkpoint (sizes from its `configs["network"]`) and its configs."""
     blob = read_checkpoint(path)
-    want = spec_hash if spec_hash is not None else DEFAULT_SPEC.hash()
-    problems = []
-    if blob["spec_hash"] != want:
-        problems.append(f"robot spec hash {blob['spec_hash']} (checkpoint) != {want} (now)")
-    if blob["obs_dim"] != OBS_DIM:
-        problems.append(f"obs_dim {blob['obs_dim']} (checkpoint) != {OBS_DIM} (sim.layout)")
-    if blob["action_dim"] != ACTION_DIM:
-        problems.append(f"action_dim {blob['action_dim']} (checkpoint) != {ACTION_DIM} (sim.layout)")
+    problems = checkpoint_problems(blob, spec_hash, "sim.layout", obs_dim=OBS_DIM,
+                                   action_dim=ACTION_DIM)
     if problems:
         raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
     configs = blob.get("configs") or {}

@@ -51,7 +51,8 @@ from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 
 from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text
-from .checkpoint import CheckpointMismatchError, export_policy, load_checkpoint, read_checkpoint, save_checkpoint
+from .checkpoint import (CheckpointMismatchError, checkpoint_problems, export_policy, load_checkpoint,
+                         read_checkpoint, save_checkpoint)
 from .config import ConfigError, from_dict, require_non_negative, require_positive, to_dict
 from .curriculum import LevelCurriculum
 from .env import EnvConfig, LocoManipEnv
@@ -242,12 +243,7 @@ def init_actor_from(model: ActorCritic, path: str | Path,
     if scaling is not None and theirs != scaling:
         problems.append(f"action scaling {theirs} (checkpoint) != {scaling} (this run's "
                         "env.action): set env.action to the checkpoint's")
-    if blob["spec_hash"] != DEFAULT_SPEC.hash():
-        problems.append(f"robot spec hash {blob['spec_hash']} (checkpoint) != "
-                        f"{DEFAULT_SPEC.hash()} (now)")
-    for key, now in (("obs_dim", model.obs_dim), ("action_dim", model.action_dim)):
-        if blob[key] != now:
-            problems.append(f"{key} {blob[key]} (checkpoint) != {now} (model)")
+    problems += checkpoint_problems(blob, obs_dim=model.obs_dim, action_dim=model.action_dim)
     if problems:
         raise CheckpointMismatchError(f"{path}: cannot initialise from it: " + "; ".join(problems))
     state = blob["algorithm"]["model"]
