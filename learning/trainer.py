@@ -46,7 +46,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from robot_description import DEFAULT_SPEC
 from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 
 from .action_scaling import ActionScaling
