@@ -15,9 +15,8 @@ import socket
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from learning.atomic_files import atomic_write_text
+from learning.config import jsonable
 
 
 class RunFolderError(RuntimeError):
@@ -50,16 +49,6 @@ def hardware() -> dict[str, str]:
             "gpu": "none (CPU only)"}
 
 
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    return value
-
-
 @dataclass
 class RunFolder:
     path: Path
@@ -89,7 +78,7 @@ class RunFolder:
         return self.path / "cells" / f"{name}{suffix}"
 
     def finish_cell(self, name: str, summary: dict) -> None:
-        atomic_write_text(self.cell_path(name, ".json"), json.dumps(_jsonable(summary), indent=2))
+        atomic_write_text(self.cell_path(name, ".json"), json.dumps(jsonable(summary), indent=2))
         atomic_write_text(self.cell_path(name, ".done"), "")
 
     def cell_summary(self, name: str) -> dict:

@@ -32,11 +32,11 @@ from sim.randomization import RandomizationConfig
 
 from .bc import BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
 from .checkpoint import export_policy, save_checkpoint
-from .config import from_dict, to_dict
+from .config import from_dict, jsonable, to_dict
 from .action_scaling import ActionScaling
-from .networks import ActorCritic, NetworkConfig
+from .networks import ActorCritic, NetworkConfig, default_network
 from .rewards import COST_NAMES
-from .trainer import _default_network, _jsonable, seed_everything
+from .trainer import seed_everything
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class BCRunConfig:
     bc: BCConfig = field(default_factory=BCConfig)
     dagger: DaggerConfig = field(default_factory=DaggerConfig)
     expert: RolloutConfig = field(default_factory=lambda: RolloutConfig(n_envs=32, steps=1000))
-    network: NetworkConfig = field(default_factory=_default_network)
+    network: NetworkConfig = field(default_factory=default_network)
     action: ActionScaling = field(default_factory=ActionScaling)
 
     @classmethod
@@ -71,7 +71,7 @@ def run_behaviour_cloning(cfg: BCRunConfig, out_dir: str | Path,
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bc_config.json").write_text(json.dumps(_jsonable(to_dict(cfg)), indent=1))
+    (out / "bc_config.json").write_text(json.dumps(jsonable(to_dict(cfg)), indent=1))
     seed_everything(cfg.bc.seed)
     torch.set_num_threads(1)  # see RunConfig.torch_threads: small nets beside MuJoCo's threads
     t_all = time.perf_counter()
@@ -132,8 +132,8 @@ def run_behaviour_cloning(cfg: BCRunConfig, out_dir: str | Path,
     tb.close()
 
     bc.set_std(cfg.bc.final_std) if cfg.bc.loss == "mse" else None
-    configs = {"network": _jsonable(to_dict(cfg.network)), "action": to_dict(cfg.action),
-               "bc": _jsonable(to_dict(cfg.bc)), "dagger": _jsonable(to_dict(cfg.dagger))}
+    configs = {"network": jsonable(to_dict(cfg.network)), "action": to_dict(cfg.action),
+               "bc": jsonable(to_dict(cfg.bc)), "dagger": jsonable(to_dict(cfg.dagger))}
     ck = save_checkpoint(out / "bc.pt", bc, configs=configs, extra={"kind": "behaviour_cloning"})
     ts = export_policy(model, out / "policy.ts",
                        meta_extra={"action_scaling": to_dict(cfg.action),
@@ -141,7 +141,7 @@ def run_behaviour_cloning(cfg: BCRunConfig, out_dir: str | Path,
     summary["final"] = bc.evaluate(held) if len(held) else {}
     summary["checkpoint"], summary["torchscript"] = str(ck), str(ts)
     summary["wall_seconds"] = time.perf_counter() - t_all
-    (out / "bc_metrics.json").write_text(json.dumps(_jsonable(summary), indent=1, default=float))
+    (out / "bc_metrics.json").write_text(json.dumps(jsonable(summary), indent=1, default=float))
     return summary
 
 

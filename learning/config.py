@@ -147,6 +147,17 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+def jsonable(value: Any) -> Any:
+    """`value` with tuples as lists and numpy scalars as Python ones, for json.dumps."""
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "item") and getattr(value, "shape", None) == ():  # numpy scalar
+        return value.item()
+    return value
+
+
 def _coerce(hint: Any, value: Any, where: str) -> Any:
     if hint is None:
         return value

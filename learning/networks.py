@@ -57,6 +57,11 @@ class NetworkConfig:
         return from_dict(cls, data)
 
 
+def default_network() -> NetworkConfig:
+    """The training recipes' network (smaller than NetworkConfig's own defaults, for 2 cores)."""
+    return NetworkConfig(actor_hidden=(256, 128, 64), critic_hidden=(256, 128, 64), init_std=1.0)
+
+
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str,
         out_gain: float = 1.0) -> nn.Sequential:
     """Plain MLP, orthogonal init (gain sqrt(2) hidden, `out_gain` on the last layer), zero bias."""

@@ -52,10 +52,10 @@ from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text
 from .checkpoint import (CheckpointMismatchError, checkpoint_problems, export_policy, load_checkpoint,
                          read_checkpoint, save_checkpoint)
-from .config import ConfigError, from_dict, require_non_negative, require_positive, to_dict
+from .config import ConfigError, from_dict, jsonable, require_non_negative, require_positive, to_dict
 from .curriculum import LevelCurriculum
 from .env import EnvConfig, LocoManipEnv
-from .networks import ActorCritic, NetworkConfig
+from .networks import ActorCritic, NetworkConfig, default_network
 from .p3o import ACPPO, P3OConfig, make_acppo
 from .ppo import PPOConfig
 from .rewards import COST_NAMES
@@ -107,15 +107,11 @@ class RunConfig:
         require_non_negative(self, "update_threads")
 
 
-def _default_network() -> NetworkConfig:
-    return NetworkConfig(actor_hidden=(256, 128, 64), critic_hidden=(256, 128, 64), init_std=1.0)
-
-
 @dataclass(frozen=True)
 class TrainConfig:
     run: RunConfig = field(default_factory=RunConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
-    network: NetworkConfig = field(default_factory=_default_network)
+    network: NetworkConfig = field(default_factory=default_network)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     p3o: P3OConfig = field(default_factory=P3OConfig)
 
@@ -124,7 +120,7 @@ class TrainConfig:
         return from_dict(cls, data)
 
     def to_dict(self) -> dict[str, Any]:
-        return _jsonable(to_dict(self))
+        return jsonable(to_dict(self))
 
     def replace(self, **sections: dict[str, Any]) -> TrainConfig:
         """A copy with fields of the named sections replaced, e.g. replace(run={"seed": 1})."""
@@ -145,14 +141,6 @@ def _shallow(cfg) -> dict[str, Any]:
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return x
-
-
 def finetune_config(**run: Any) -> TrainConfig:
     """The settings chosen for finetuning a cloned actor on 2 CPU cores (see module doc).
 
@@ -165,7 +153,7 @@ def finetune_config(**run: Any) -> TrainConfig:
       low ceiling), short 24-step rollouts on 64 worlds.
     - the curriculum starts at its narrow default and widens on success.
     """
-    net = dataclasses.replace(_default_network(), init_std=0.05, max_std=0.1)
+    net = dataclasses.replace(default_network(), init_std=0.05, max_std=0.1)
     ppo = PPOConfig(num_steps_per_env=24, num_learning_epochs=4, num_mini_batches=4,
                     learning_rate=3e-4, max_learning_rate=1e-3, desired_kl=0.005,
                     entropy_coef=0.0, freeze_actor_iterations=10, update_normalizer=False)
