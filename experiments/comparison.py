@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from learning.atomic_files import atomic_write
 from learning.rewards import COST_NAMES, arm_centroid_distance_cost, arm_contact_force_cost, arm_joint_limit_cost
 from robot_description import DEFAULT_SPEC
 from sim.disturbances import disturbance as disturbance_case
@@ -124,9 +125,7 @@ def run_cell(folder: RunFolder, label: str, spec: dict, case: str, cfg: Protocol
         summary[f"cost_{cname}"] = scores.extra_mean(f"cost_{cname}")
         episodes[f"cost_{cname}"] = np.where(alive, values, 0).sum(0) / np.maximum(alive.sum(0), 1)
     write_csv(folder.cell_path(name, ".csv"), episodes)
-    tmp = folder.cell_path(name, ".tmp.npz")
-    np.savez_compressed(tmp, **results[0][1])
-    tmp.replace(folder.cell_path(name, ".npz"))
+    atomic_write(folder.cell_path(name, ".npz"), lambda f: np.savez_compressed(f, **results[0][1]))
     folder.finish_cell(name, summary)
     shutil.rmtree(parts, ignore_errors=True)
     return summary

@@ -73,10 +73,9 @@ class FilmstripRecorder:
         return out
 
     def save(self, path: Path, title: str) -> Path:
-        import matplotlib
-
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+
+        from .plots import save_figure
 
         shots = self.frames()
         fig, axes = plt.subplots(1, len(shots), figsize=(2.6 * len(shots), 2.3))
@@ -86,9 +85,4 @@ class FilmstripRecorder:
             ax.axis("off")
         fig.suptitle(title, fontsize=10)
         fig.tight_layout()
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp.png")
-        fig.savefig(tmp, dpi=90)
-        plt.close(fig)
-        tmp.replace(path)
-        return path
+        return save_figure(fig, Path(path), dpi=90)

@@ -11,6 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from learning.atomic_files import atomic_write  # noqa: E402
+
 from .run_folder import RunFolder  # noqa: E402
 
 
@@ -76,13 +78,12 @@ def distribution_figure(columns: dict[str, dict[str, np.ndarray]], title: str) -
     return fig
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+def save_figure(fig: plt.Figure, path: Path, dpi: int = 110) -> Path:
+    """The figure as a PNG at `path`, written atomically, and closed."""
+    try:
+        return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    finally:
+        plt.close(fig)
 
 
 def comparison_plots(folder: RunFolder, cells: list[tuple[str, str]]) -> list[Path]:
@@ -90,10 +91,10 @@ def comparison_plots(folder: RunFolder, cells: list[tuple[str, str]]) -> list[Pa
     for case in dict.fromkeys(c for _, c in cells):
         labels = [l for l, c in cells if c == case]
         samples = {l: dict(np.load(folder.cell_path(f"{l}__{case}", ".npz"))) for l in labels}
-        out.append(_save(tracking_figure(samples, f"tracking ({case})"),
+        out.append(save_figure(tracking_figure(samples, f"tracking ({case})"),
                          folder.path / f"tracking_{case}.png"))
         cols = {l: _read_csv(folder.cell_path(f"{l}__{case}", ".csv")) for l in labels}
-        out.append(_save(distribution_figure(cols, f"per-episode distributions ({case})"),
+        out.append(save_figure(distribution_figure(cols, f"per-episode distributions ({case})"),
                          folder.path / f"distributions_{case}.png"))
     return out
 
@@ -121,4 +122,4 @@ def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel
 
 def save_curves(curves, ylabel: str, title: str, path: Path,
                 xlabel: str = "training iteration") -> Path:
-    return _save(curves_figure(curves, ylabel, title, xlabel), path)
+    return save_figure(curves_figure(curves, ylabel, title, xlabel), path)
