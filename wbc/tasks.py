@@ -122,6 +122,7 @@ class FloatingBaseDynamics:
     def __init__(self, rows_idx):
         self.rows_idx = np.asarray(rows_idx)
         self.tau = np.zeros(len(self.rows_idx))
+        self.n_rows = len(self.rows_idx)
 
     def equality(self, t):
         r = self.rows_idx
@@ -163,6 +164,7 @@ class JointTorqueLimit:
 
     def __init__(self, rows_idx, limit):
         self.rows_idx, self.limit = np.asarray(rows_idx), np.asarray(limit, dtype=float)
+        self.n_rows = len(self.rows_idx)
 
     def inequality(self, t):
         r = self.rows_idx
@@ -178,6 +180,7 @@ class JointLimit:
         self.v_idx, self.q_idx = np.asarray(v_idx), np.asarray(q_idx)
         self.lower, self.upper = np.asarray(lower) + margin, np.asarray(upper) - margin
         self.vmax, self.dt = np.asarray(vmax), dt
+        self.n_rows = len(self.v_idx)
 
     def inequality(self, t):
         q, v, dt = t.q[self.q_idx], t.v[self.v_idx], self.dt
@@ -193,11 +196,13 @@ class FrictionPyramid:
     """Inequality per wheel: f_z >= f_min and |f_lat| <= mu f_z (forward force is set by the
     wheel torque, which the balance layer keeps under the traction limit)."""
 
+    n_rows = 6  # per wheel: f_z >= f_min, and the two faces of |f_lat| <= mu f_z
+
     def __init__(self, mu, f_min):
         self.mu, self.f_min = mu, f_min
 
     def inequality(self, t):
-        C = np.zeros((6, t.nz))
+        C = np.zeros((self.n_rows, t.nz))
         for k in range(2):
             o = t.nv + 3 * k
             C[3 * k, o + 2] = 1.0

@@ -60,8 +60,9 @@ class WholeBodyQP:
         self.equalities = [self.base_dyn, self.wheel_dyn, self.contact]
         self.inequalities = [self.leg_torque, self.arm_torque, self.leg_limits, self.friction]
         self.nz = nv + 6
-        n_eq = 6 + len(rm.wheel_v) + RollingContact.n_rows
-        n_in = len(rm.leg_v) + len(rm.arm_v) + len(rm.leg_v) + 6
+        # every equality and inequality declares its rows (n_rows); the QP is sized from them
+        n_eq = sum(c.n_rows for c in self.equalities)
+        n_in = sum(c.n_rows for c in self.inequalities)
         self.solver = DenseQP(self.nz, n_eq, n_in, cfg.qp_max_iter, cfg.qp_eps_abs,
                               cfg.qp_time_limit, cfg.qp_warm_start)
 
