@@ -130,3 +130,24 @@ def test_unreachable_target_is_clamped_with_one_warning():
     assert np.linalg.norm(p - ctl.workspace.shoulder) <= ctl.cfg.reach_max + 1e-9
     inside = np.array([0.25, 0.0, 0.15])
     assert np.allclose(ctl.workspace(inside), inside)
+
+
+def test_step_info_reports_each_soft_tasks_error():
+    """A stance 2 cm below the height target (legs more bent) reads as +0.02 m on the height
+    task."""
+    import numpy as np
+
+    from wbc.controller import WholeBodyController
+
+    ctl = WholeBodyController()
+    low = ctl.cfg.base_height - 0.02
+    q = ctl.rm.neutral_stance(base_height=low)
+    q[ctl.rm.leg_q] = ctl.rm.leg_posture_for_height(low, q[ctl.rm.leg_q])
+    kin = ctl.rm.update(q, np.zeros(ctl.rm.nv))
+    ctl.compute(q, np.zeros(ctl.rm.nv))
+    errors = ctl.info.task_errors
+    assert set(errors) == {t.name for t in ctl.wbqp.tasks}
+    assert kin.base_height == pytest.approx(ctl.cfg.base_height - 0.02, abs=2e-3)
+    assert errors["base_height"] == pytest.approx(ctl.cfg.base_height - kin.base_height, abs=1e-9)
+    assert errors["base_height"] == pytest.approx(0.02, abs=2e-3)
+    assert abs(errors["base_roll"]) < 1e-6

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -47,6 +47,9 @@ class StepInfo:
     gripper_error: float = 0.0  # [m] IK's model-predicted error at the new targets
     qp_status: str = ""
     qp_iterations: int = 0
+    # the whole-body QP's soft tasks: error each was asked to remove (base height [m], roll
+    # [rad], leg posture norm [rad], ...), by task name
+    task_errors: dict = field(default_factory=dict)
     compute_time: float = 0.0  # [s]
 
 
@@ -180,6 +183,7 @@ class WholeBodyController:
         terms = self.wbqp.terms(q, v, kin)
         wb = self.wbqp.solve(terms, kin, bal.wheel_torque, self.leg_target)
         info.qp_status, info.qp_iterations = wb.qp.status, wb.qp.iterations
+        info.task_errors = {task.name: task.error() for task in self.wbqp.tasks}
         if wb.ok:
             tau_leg, tau_arm_ff = wb.leg_torque, wb.arm_torque
         else:

@@ -39,12 +39,14 @@ class Task:
 
     def __init__(self, name: str, weight: float):
         self.name, self.weight = name, weight
+        self._err = 0.0  # set by `rows`: the error the task asks the step to remove
 
     def rows(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
-    def error(self) -> float:  # last task-space error norm (diagnostics)
-        return float(getattr(self, "_err", 0.0))
+    def error(self) -> float:
+        """The last `rows` call's error (signed for scalar tasks, a norm otherwise)."""
+        return float(self._err)
 
 
 class BaseHeightTask(Task):
@@ -156,7 +158,8 @@ class ContactLateralTask(Task):
     def rows(self, t):
         A = np.zeros((1, t.nz))
         A[0, :t.nv] = t.Jc[1] - t.Jc[4]
-        return A, -np.array([t.contact_drift[1] - t.contact_drift[4]])
+        self._err = float(t.contact_drift[1] - t.contact_drift[4])  # [m/s^2]
+        return A, -np.array([self._err])
 
 
 class JointTorqueLimit:
