@@ -20,6 +20,7 @@ term, the curriculum's signal).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -139,19 +140,29 @@ class OnPolicyRunner:
             out["episode/length"] = torch.cat(finished_lengths).mean().item()
         return out
 
+    def iteration(self, update: Callable[[], dict[str, float]] | None = None) -> dict[str, float]:
+        """One collect + update (`update`, default the learner's) + curriculum step; the stats
+        carry the collect and update wall-clock (perf/collect_s, perf/update_s)."""
+        t0 = time.perf_counter()
+        stats = self.collect()
+        t1 = time.perf_counter()
+        stats.update((update or self.alg.update)())
+        t2 = time.perf_counter()
+        if self.curriculum is not None and self.curriculum_signal in stats:
+            stats["curriculum/widened"] = float(
+                self.curriculum.update(stats[self.curriculum_signal]))
+            stats["curriculum/level"] = float(self.curriculum.level)
+        stats["perf/collect_s"], stats["perf/update_s"] = t1 - t0, t2 - t1
+        return stats
+
     def learn(self, num_iterations: int,
               on_iteration: Callable[[int, dict[str, float]], None] | None = None
               ) -> list[dict[str, float]]:
-        """Run `num_iterations` collect+update rounds; `on_iteration(iteration, stats)` after
-        each (logging, checkpointing). Returns every iteration's stats."""
+        """Run `num_iterations` iterations; `on_iteration(iteration, stats)` after each
+        (logging, checkpointing). Returns every iteration's stats."""
         history = []
         for _ in range(num_iterations):
-            stats = self.collect()
-            stats.update(self.alg.update())
-            if self.curriculum is not None and self.curriculum_signal in stats:
-                stats["curriculum/widened"] = float(
-                    self.curriculum.update(stats[self.curriculum_signal]))
-                stats["curriculum/level"] = float(self.curriculum.level)
+            stats = self.iteration()
             if on_iteration is not None:
                 on_iteration(self.alg.iteration, stats)
             history.append(stats)

@@ -471,17 +471,11 @@ class Trainer:
         env, alg = self.env, self.alg
         env.iteration = alg.iteration
         sim0, steps0 = env.sim_seconds, env.steps
-        t0 = time.perf_counter()
-        stats = self.runner.collect()
-        t1 = time.perf_counter()
-        stats.update(self._update())
-        t2 = time.perf_counter()
-        if self.curriculum_signal in stats:
-            stats["curriculum/widened"] = float(self.curriculum.update(stats[self.curriculum_signal]))
+        stats = self.runner.iteration(self._update)  # the reward curriculum steps in there
         if self.randomization_curriculum is not None:
             stats["randomization/raised"] = float(self.randomization_curriculum.update(stats))
             self.env.env.randomizer.level = self.randomization_curriculum.level
-        total = t2 - t0
+        total = stats["perf/collect_s"] + stats["perf/update_s"]
         sim = env.sim_seconds - sim0
         std = alg.model.actor.std.detach()
         stats.update({
@@ -491,14 +485,12 @@ class Trainer:
             "perf/env_steps_per_s": (env.steps - steps0) / total,
             "perf/sim_share": sim / total,
             "perf/learn_share": 1.0 - sim / total,
-            "perf/collect_s": t1 - t0, "perf/update_s": t2 - t1, "perf/iteration_s": total,
+            "perf/iteration_s": total,
         })
         self._log(alg.iteration, stats)
         if self.progress:
             self.echo(self._line(stats))
         return stats
-
-    curriculum_signal = "reward/gripper_pos_tracking"
 
     def _line(self, s: dict[str, float]) -> str:
         it = self.alg.iteration
