@@ -550,7 +550,7 @@ def bc_cmd(
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ):
     """Behaviour cloning of the actor on expert data (optionally DAgger with the WBC)."""
-    from experiments.bc import run
+    from experiments.bc_cli import run
     from learning.config import ConfigError
     from learning.dataset import DatasetError
 
@@ -598,7 +598,7 @@ def train_cmd(
     """AC-PPO (or PPO) finetune on the RL env: TensorBoard, checkpoints, resume, export."""
     import shutil
 
-    from experiments.train import run
+    from experiments.train_cli import run
     from learning.checkpoint import CheckpointMismatchError
     from learning.config import ConfigError
     from learning.trainer import TrainingDiverged

@@ -5,7 +5,7 @@ import pytest
 from typer.testing import CliRunner
 
 from experiments.cli import app
-from learning.bc_run import BCRunConfig
+from learning.bc_pipeline import BCRunConfig
 from learning.config import read_config_file
 
 runner = CliRunner()

@@ -8,7 +8,7 @@ import torch
 
 from learning.bc import (BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions,
                          collect, policy_action_fn, run_dagger, split_by_demo)
-from learning.bc_run import load_dataset
+from learning.bc_pipeline import load_dataset
 from learning.dataset import DatasetError, Demo, merge_shards, write_shard
 from learning.action_scaling import ActionScaling
 from learning.networks import ActorCritic, NetworkConfig

@@ -1,10 +1,10 @@
-"""`wlm bc` glue: the whole-body controller as the expert of `learning.bc_run`."""
+"""`wlm bc` glue: the whole-body controller as the expert of `learning.bc_pipeline`."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from learning.bc_run import BCRunConfig, cli_overrides, run_behaviour_cloning
+from learning.bc_pipeline import BCRunConfig, cli_overrides, run_behaviour_cloning
 from learning.config import read_config_file
 
 
