@@ -21,6 +21,20 @@ def _is_run_folder(path: Path) -> bool:
         return False
 
 
+def _command(folder: Path, cfg: dict) -> str:
+    """The command that reproduces (or resumes) the run in `folder`."""
+    name = cfg.get("name", folder.name)
+    command = f"wlm experiment {name}"
+    try:  # a run with another count than its config's names it, and its folder
+        default = load_config(name)
+        for key in ("repetitions", "episodes"):
+            if key in cfg and cfg[key] != default.get(key):
+                command += f" -n {cfg[key]} -o experiments/results/{folder.name}"
+    except (KeyError, ValueError):
+        pass
+    return command
+
+
 def _section(folder: Path) -> list[str]:
     meta = json.loads((folder / "config.json").read_text())
     cfg = meta["config"]
@@ -29,15 +43,7 @@ def _section(folder: Path) -> list[str]:
                                   "iterations", "n_envs", "bc_epochs") if k in cfg}
     lines.append("Settings: " + ", ".join(f"{k} = {v}" for k, v in budget.items()))
     lines.append("")
-    name = cfg.get("name", folder.name)
-    command = f"wlm experiment {name}"
-    try:  # a run with another count than its config's names it, and its folder
-        default = load_config(name)
-        for key in ("repetitions", "episodes"):
-            if key in cfg and cfg[key] != default.get(key):
-                command += f" -n {cfg[key]} -o experiments/results/{folder.name}"
-    except KeyError:
-        pass
+    command = _command(folder, cfg)
     lines.append(f"Reproduce: `{command}`"
                  + (f" (config `experiments/configs/{cfg['name']}.toml`)" if "name" in cfg else ""))
     lines.append("")
@@ -67,8 +73,11 @@ def build_report(results: Path = RESULTS_DIR, out: Path | None = None) -> Path:
             lines += _section(folder)
     if unfinished:  # a run still going (or stopped, to resume) has no figures to report yet
         lines += ["## Runs in progress", ""]
-        lines += [f"- `{f.name}`: {len(list((f / 'cells').glob('*.done')))} cells done; rerun its "
-                  "command to resume" for f in unfinished] + [""]
+        for f in unfinished:
+            cfg = json.loads((f / "config.json").read_text())["config"]
+            lines.append(f"- `{f.name}`: {len(list((f / 'cells').glob('*.done')))} cells done; "
+                         f"`{_command(f, cfg)}` resumes it")
+        lines.append("")
     out = out or results / "REPORT.md"
     atomic_write_text(out, "\n".join(lines) + "\n")
     return out
