@@ -82,7 +82,6 @@ def test_offset_estimate_recovers_a_pitch_torque_on_the_model(rm):
     d_true, z = 3.0, np.zeros(4)
     est = b.estimator
     for k in range(150):  # 3 s
-        lean_eq = est.lean_equilibrium(b.params, 9.81)
         est.update(b.Ad, b.Bd.ravel(), b.Ed, z)
         x = np.array([0.0, z[1] - est.lean_equilibrium(b.params, 9.81), z[2], z[3]])
         u = float(-(b.K @ x)[0])
@@ -92,7 +91,6 @@ def test_offset_estimate_recovers_a_pitch_torque_on_the_model(rm):
             assert est.offset == pytest.approx(d_true, rel=0.1)
     assert est.offset == pytest.approx(d_true, rel=0.02)
     assert abs(z[2]) < 0.02  # no steady speed error
-    del lean_eq
 
 
 def test_offset_estimate_finds_an_untold_payload_in_closed_loop():

@@ -102,7 +102,7 @@ class PlacoArmIK:
         self.orientation.R_world_frame = R_yaw @ pin.exp3(k * e_o) @ R
         try:
             self.solver.solve(True)
-        except RuntimeError as exc:  # infeasible problem
+        except RuntimeError:  # infeasible problem
             self.failures += 1
             return False
         q_new = np.asarray(robot.state.q)[rm.arm_q]

@@ -165,7 +165,7 @@ class PitchOffsetEstimator:
     def update(self, Ad: np.ndarray, Bd: np.ndarray, Ed: np.ndarray, state: np.ndarray,
                trusted: bool = True) -> float:
         """state [4] (x, lean, speed, lean rate) measured now; returns the offset [Nm]."""
-        if self._prev is not None and self.cfg.offset_gain > 0 and trusted:
+        if self._prev is not None and trusted:
             prev, u = self._prev
             e = (state - (Ad @ prev + Bd * u + Ed * self.offset))[1:]  # x is not measured
             E = Ed[1:]
@@ -262,11 +262,13 @@ class BalanceController:
         ev = kin.forward_speed - self.vx_ref
         self.pos_err = float(np.clip(self.pos_err + ev * dt, -cfg.position_error_max,
                                      cfg.position_error_max))
-        # the estimator sees speed, not speed error: a moving reference is no disturbance
-        physical = np.array([0.0, kin.lean, kin.forward_speed, kin.lean_rate])
-        self.estimator.update(self.Ad, self.Bd.ravel(), self.Ed, physical,
-                              self.estimator.trusted(kin.lean_rate, ev))
-        lean_eq = self.estimator.lean_equilibrium(self.params, cfg.gravity)
+        lean_eq = 0.0
+        if cfg.offset_gain > 0:  # off (the default): nothing of it on the control path
+            # the estimator sees speed, not speed error: a moving reference is no disturbance
+            physical = np.array([0.0, kin.lean, kin.forward_speed, kin.lean_rate])
+            self.estimator.update(self.Ad, self.Bd.ravel(), self.Ed, physical,
+                                  self.estimator.trusted(kin.lean_rate, ev))
+            lean_eq = self.estimator.lean_equilibrium(self.params, cfg.gravity)
         return np.array([self.pos_err, kin.lean - lean_eq, ev, kin.lean_rate])
 
     def sagittal_torque(self, x: np.ndarray, bound: np.ndarray) -> float:
@@ -290,6 +292,7 @@ class BalanceController:
         d = float(np.clip(d, -room, room))
         wheel = half + np.array([-d, d])
         self.last_wheel_torque = wheel
-        free = not self.traction.slipping.any() and bool(np.all(np.abs(half) < lim - 1e-9))
-        self.estimator.applied(float(wheel.sum()), free)
+        if cfg.offset_gain > 0:
+            free = not self.traction.slipping.any() and bool(np.all(np.abs(half) < lim - 1e-9))
+            self.estimator.applied(float(wheel.sum()), free)
         return BalanceOutput(wheel, tau, d, x)

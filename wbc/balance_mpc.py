@@ -100,7 +100,6 @@ def param_vector(p: PendulumParams, g: float) -> np.ndarray:
 class MpcStats:
     solves: int = 0
     fallbacks: int = 0  # steps the LQR acted because the QP failed or was too slow
-    saturated: int = 0  # steps with the torque bound active in the first move
 
 
 class BalanceMPC(BalanceController):
@@ -177,6 +176,4 @@ class BalanceMPC(BalanceController):
         if not res.ok:
             self.stats.fallbacks += 1
             return float(np.clip(-(self.K @ x)[0], -tau_max, tau_max))
-        tau = float(np.clip(res.z[0], -tau_max, tau_max))
-        self.stats.saturated += int(abs(tau) >= tau_max * (1 - 1e-6))
-        return tau
+        return float(np.clip(res.z[0], -tau_max, tau_max))

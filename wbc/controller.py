@@ -27,7 +27,6 @@ import pinocchio as pin
 from .arm_ik import ArmIK
 from .arm_ik_placo import PlacoArmIK
 from .balance import BalanceController
-from .balance_mpc import BalanceMPC
 from .config import WbcConfig
 from .fallback import (FaultCounters, damped_wheel_torque, safe_leg_torque, sanitise_action)
 from .model import Kinematics, RobotModel
@@ -72,7 +71,9 @@ class WholeBodyController:
         self.q_nominal = q0
         self.leg_nominal = q0[rm.leg_q].copy()
         self.arm_ready = q0[rm.arm_q].copy()
-        balance = {"lqr": BalanceController, "mpc": BalanceMPC}[cfg.balance]
+        balance = BalanceController
+        if cfg.balance == "mpc":  # casadi is imported only for it (a tenth of a second)
+            from .balance_mpc import BalanceMPC as balance
         self.balance = balance(cfg, rm.wheel_mass, rm.wheel_spin_inertia, rm.wheel_armature,
                                rm.wheel_radius)
         self.wbqp = WholeBodyQP(cfg, rm)

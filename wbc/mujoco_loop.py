@@ -77,7 +77,6 @@ class MujocoLoop:
 
 
 # ---- the paper's simulation test on one world (wbc's own quick check) --------------------------
-TEST_BOX_CENTRE, TEST_BOX_SIZE = np.array(TEST_BOX_CENTER), np.array(TEST_BOX_SIZE)  # [m]
 
 
 def run_episode(ctl, sim: MujocoLoop, vx: float, wz: float, steps: int = 500,
@@ -88,7 +87,8 @@ def run_episode(ctl, sim: MujocoLoop, vx: float, wz: float, steps: int = 500,
     position error median / p95 (MuJoCo site vs target, arm frame), fault counters and timing.
     """
     rng = np.random.default_rng(seed)
-    lo, hi = TEST_BOX_CENTRE - TEST_BOX_SIZE / 2, TEST_BOX_CENTRE + TEST_BOX_SIZE / 2
+    centre, half = np.array(TEST_BOX_CENTER), 0.5 * np.array(TEST_BOX_SIZE)  # [m] arm frame
+    lo, hi = centre - half, centre + half
     target = rng.uniform(lo, hi)
     sim.reset()
     ctl.reset()
