@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -13,7 +12,7 @@ from sim.disturbances import NOMINAL, Disturbance
 from sim.metrics import MetricsConfig, Scores, figures, score
 from sim.protocol import ProtocolConfig, Trace, run_protocol
 
-from .shards import Backend, ShardStore, run_shards, shard_seed, split
+from .shards import Backend, open_store, run_shards, shard_seed, split
 
 # wbc_<preset>: the WBC with a wbc.config.PRESETS variant of its balance layer
 CONTROLLERS = ("wbc", "wbc_offset", "wbc_mpc", "wbc_placo", "policy", "hybrid")
@@ -21,7 +20,7 @@ CONTROLLERS = ("wbc", "wbc_offset", "wbc_mpc", "wbc_placo", "policy", "hybrid")
 
 def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
     """A sim.protocol.Controller of the named kind for a batch of n_envs worlds."""
-    if name in ("wbc", "wbc_offset", "wbc_mpc", "wbc_placo"):
+    if name in CONTROLLERS and name.startswith("wbc"):  # wbc, wbc_<preset>
         from wbc.batched import BatchedWbc
         from wbc.config import WbcConfig
 
@@ -105,8 +104,7 @@ def evaluate(controller: str = "wbc", repetitions: int = 4, steps: int = 500, se
                "disturbance": asdict(disturbance), "episodes_per_shard": sharding.episodes_per_shard}
         jobs = [(k, (controller, checkpoint, c, disturbance, 1, metrics))
                 for k, c in enumerate(shards)]
-        with tempfile.TemporaryDirectory(prefix="wlm-eval-") as tmp:
-            store = ShardStore(parts or Path(tmp), job)
+        with open_store(parts, job) as store:
             scores = Scores.join(run_shards(shard_scores, jobs, store, sharding.backend,
                                             progress, desc=f"{controller} shards"))
     summary = {"controller": controller, "disturbance": disturbance.name, **figures(scores)}

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from experiments.cli_options import backend_or_exit, ray_option, workers_option
+
 
 def experiment(
     name: str = typer.Argument(..., help="a config in experiments/configs/, or 'report' / 'list'"),
@@ -20,11 +22,8 @@ def experiment(
     seed: int = typer.Option(None, "--seed", min=0,
                              help="replaces the config's seed(s): another run, in another --out"),
     results: Path = typer.Option(None, "--results", help="report: folder of runs to gather"),
-    workers: int = typer.Option(0, "--workers", min=0, max=4096,
-                                help="processes (or Ray CPUs) that run shards side by side (0: "
-                                "every core)"),
-    ray: str = typer.Option(None, "--ray", metavar="[ADDRESS]",
-                            help="run the cells' shards on Ray (no address: a local one)"),
+    workers: int = workers_option(),
+    ray: str = ray_option(),
 ):
     """Run (or resume) a named experiment; `report` gathers the runs into one Markdown page."""
     from experiments.experiment import available, run_experiment
@@ -55,8 +54,6 @@ def experiment(
         raise typer.BadParameter(f"no experiment {name!r}; available: {', '.join(available())}, "
                                  "report, list", param_hint="NAME")
     from experiments.run_folder import RunFolderError
-
-    from experiments.cli import backend_or_exit
 
     backend = backend_or_exit(workers, ray)
     try:

@@ -12,6 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from sim.disturbances import NOMINAL
+from sim.metrics import MetricsConfig
 from sim.protocol import ProtocolConfig
 
 from .evaluate import shard_scores, protocol_shards
@@ -28,36 +30,26 @@ def _run(backend: Backend, fn, jobs) -> float:
 def run(controller: str = "policy", shards: int = 8, episodes_per_shard: int = 8,
         steps: int = 500, workers: tuple[int, ...] = (1, 2), repeats: int = 2,
         ray: bool = True, seed: int = 0) -> dict:
-    from sim.metrics import MetricsConfig
-
     cfg = ProtocolConfig(repetitions=shards * episodes_per_shard, steps=steps, seed=seed)
     parts = protocol_shards(cfg, episodes_per_shard)
-    jobs = [(k, (controller, None, c, _nominal(), 1, MetricsConfig())) for k, c in enumerate(parts)]
-    warm = [(k, (controller, None, replace(parts[0], steps=2), _nominal(), 1, MetricsConfig()))
+    jobs = [(k, (controller, None, c, NOMINAL, 1, MetricsConfig())) for k, c in enumerate(parts)]
+    warm = [(k, (controller, None, replace(parts[0], steps=2), NOMINAL, 1, MetricsConfig()))
             for k in range(max(workers))]
     walls: dict[int, list[float]] = {w: [] for w in workers}
     for _ in range(repeats):
         for w in workers:
             backend = Backend(workers=w, ray="local" if ray else None)
-            if ray:
-                mod, _ = ray_init(backend)
-                try:
-                    _run(backend, shard_scores, warm[:w])
-                    walls[w].append(_run(backend, shard_scores, jobs))
-                finally:
-                    mod.shutdown()
-            else:
+            # one Ray for the warm-up and the timed run (a process pool is new per map)
+            mod = ray_init(backend)[0] if ray else None
+            try:
                 _run(backend, shard_scores, warm[:w])
                 walls[w].append(_run(backend, shard_scores, jobs))
+            finally:
+                if mod is not None:
+                    mod.shutdown()
     base = float(np.median(walls[workers[0]]))
     return {"controller": controller, "shards": shards, "episodes_per_shard": episodes_per_shard,
             "steps": steps, "backend": "ray (local)" if ray else "processes",
             "wall_s": {str(w): [round(x, 2) for x in v] for w, v in walls.items()},
             "speedup_median": {str(w): round(base / float(np.median(v)), 3)
                                for w, v in walls.items()}}
-
-
-def _nominal():
-    from sim.disturbances import NOMINAL
-
-    return NOMINAL

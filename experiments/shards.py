@@ -13,8 +13,9 @@ remote cluster, get this checkout's code through Ray's working_dir.
 
 from __future__ import annotations
 
-import hashlib
+import contextlib
 import json
+import tempfile
 import multiprocessing as mp
 import os
 import pickle
@@ -47,10 +48,6 @@ def split(total: int, per_shard: int) -> list[int]:
     if total < 1 or per_shard < 1:
         raise ValueError(f"need total >= 1 and per_shard >= 1, got {total} and {per_shard}")
     return [min(per_shard, total - start) for start in range(0, total, per_shard)]
-
-
-def digest(config: dict) -> str:
-    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 class ShardStoreError(RuntimeError):
@@ -88,6 +85,17 @@ class ShardStore:
     def read(self, shard: int) -> Any:
         with open(self.path(shard), "rb") as fh:
             return pickle.load(fh)
+
+
+@contextlib.contextmanager
+def open_store(parts: Path | None, config: dict) -> Iterator[ShardStore]:
+    """The job's ShardStore in `parts` (kept: a rerun resumes there), or in a temporary folder
+    removed afterwards when there is none."""
+    if parts is not None:
+        yield ShardStore(parts, config)
+        return
+    with tempfile.TemporaryDirectory(prefix="wlm-shards-") as tmp:
+        yield ShardStore(Path(tmp), config)
 
 
 @dataclass(frozen=True)

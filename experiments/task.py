@@ -7,7 +7,6 @@ sim.scenes.door.DoorRandomization) and the robot's initial state from the k-th c
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -22,7 +21,7 @@ from sim.tasks import door as door_task
 from sim.tasks import fan as fan_task
 from sim.tasks.episode import OUTCOMES, EpisodeResult, TaskCriteria
 
-from .shards import Backend, ShardStore, run_shards, split
+from .shards import Backend, open_store, run_shards, split
 
 
 @dataclass(frozen=True)
@@ -44,6 +43,16 @@ class Task:
         """The MuJoCo model of this task's scene as episode 0 of `seed` draws it."""
         scene_rng, _ = episode_seeds(seed, 1)[0]
         return self.model(self.randomization.sample(scene_rng, self.base))
+
+    def episode(self, controller, draws: tuple[np.random.Generator, int], on_step=None,
+                figures: list | None = None) -> tuple[Any, EpisodeResult]:
+        """(scene, result) of one episode with `draws` = (scene generator, world seed) from
+        `episode_seeds`; the camera tasks add their frames' figures to `figures`."""
+        scene_rng, world_seed = draws
+        scene = self.randomization.sample(scene_rng, self.base)
+        extra = {"figures": [] if figures is None else figures} if self.camera else {}
+        return scene, self.run(controller, scene, world_seed, criteria=self.criteria,
+                               on_step=on_step, **extra)
 
 
 def _door_criteria(base: DoorConfig) -> dict:
@@ -107,12 +116,9 @@ def task_episodes(task: str, controller: str, checkpoint: Path | None, seed: int
     rows: list[dict] = []
     figures: list = []
     seeds = episode_seeds(seed, first + count)[first:]
-    for k, (scene_rng, world_seed) in enumerate(seeds, start=first):
-        scene = spec.randomization.sample(scene_rng, spec.base)
+    for k, draws in enumerate(seeds, start=first):
         recorder = _Recorder(record, controller) if record is not None and k == first else None
-        extra = {"figures": figures} if spec.camera else {}
-        res = spec.run(ctrl, scene, world_seed, criteria=spec.criteria, on_step=recorder,
-                       **extra)
+        scene, res = spec.episode(ctrl, draws, on_step=recorder, figures=figures)
         if recorder is not None:
             recorder.save()
         rows.append({"episode": k, "outcome": res.outcome, "time": round(res.time, 3),
@@ -158,8 +164,7 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
                "episodes_per_shard": sharding.episodes_per_shard}
         jobs = [(k, (task, controller, checkpoint, seed, int(a), n))
                 for k, (a, n) in enumerate(zip(starts, sizes))]
-        with tempfile.TemporaryDirectory(prefix="wlm-task-") as tmp:
-            store = ShardStore(parts or Path(tmp), job)
+        with open_store(parts, job) as store:
             if record is not None and 0 not in store.done():
                 store.write(0, task_episodes(*jobs[0][1], record=record, progress=progress))
             results = run_shards(task_episodes, jobs, store, sharding.backend,

@@ -68,13 +68,9 @@ def filmstrip(folder: RunFolder, task: str, controller: str, seed: int) -> Path:
     path = folder.path / f"filmstrip_{task}.png"
     if path.exists():
         return path
-    spec = TASKS[task]
-    scene_rng, world_seed = episode_seeds(seed, 1)[0]
-    scene = spec.randomization.sample(scene_rng, spec.base)
     recorder = FilmstripRecorder()
-    extra = {"figures": []} if spec.camera else {}
-    res = spec.run(build_controller(controller, 1), scene, world_seed, criteria=spec.criteria,
-                   on_step=recorder, **extra)
+    _, res = TASKS[task].episode(build_controller(controller, 1), episode_seeds(seed, 1)[0],
+                                 on_step=recorder)
     return recorder.save(path, f"{task}, {controller}, episode 0 of seed {seed}: {res.outcome} "
                                f"at {res.time:.1f} s")
 

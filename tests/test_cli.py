@@ -80,3 +80,25 @@ def test_generate_json_summary(tmp_path):
     assert r.exit_code == 0, r.output
     summary = json.loads(r.output.strip().splitlines()[-1])
     assert summary["episodes"] == 1 and summary["out"] == str(out) and out.is_file()
+
+
+def test_every_controller_name_is_one_the_evaluation_builds():
+    """The CLI's choices, the evaluation's names and the WBC presets name the same controllers."""
+    from experiments.cli import ControllerName
+    from experiments.evaluate import CONTROLLERS
+    from wbc.config import PRESETS
+
+    assert [c.value for c in ControllerName] == list(CONTROLLERS)
+    assert {f"wbc_{p}" for p in PRESETS if p != "default"} == {c for c in CONTROLLERS
+                                                             if c.startswith("wbc_")}
+
+
+def test_a_bare_ray_flag_means_a_local_ray():
+    from experiments.cli_options import optional_ray_address
+    from experiments.shards import LOCAL_RAY
+
+    assert optional_ray_address(["eval", "--ray"]) == ["eval", "--ray", LOCAL_RAY]
+    assert optional_ray_address(["eval", "--ray", "-n", "2"]) == ["eval", "--ray", LOCAL_RAY,
+                                                                   "-n", "2"]
+    assert optional_ray_address(["eval", "--ray", "10.0.0.1:6379"]) == ["eval", "--ray",
+                                                                        "10.0.0.1:6379"]

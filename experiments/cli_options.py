@@ -1,0 +1,41 @@
+"""Options that several `wlm` commands share: where their shards run (--workers, --ray)."""
+
+from __future__ import annotations
+
+import typer
+
+
+def ray_option():
+    return typer.Option(None, "--ray", metavar="[ADDRESS]",
+                        help="run the shards on Ray: no address starts one on this machine's "
+                        "cores (--workers of them); ADDRESS joins a cluster (e.g. "
+                        "127.0.0.1:6379 after `ray start --head`); needs the cluster extra")
+
+
+def workers_option():
+    return typer.Option(0, "--workers", min=0, max=4096,
+                        help="processes (or Ray CPUs) that run shards side by side (0: every core)")
+
+
+def backend_or_exit(workers: int, ray: str | None):
+    """The experiments.shards.Backend the options name; a clear error if Ray is missing."""
+    from experiments.shards import RAY_HINT, Backend
+
+    if ray is not None:
+        try:
+            import ray as _  # noqa: F401
+        except ImportError:
+            raise typer.BadParameter(f"Ray is not installed: {RAY_HINT}", param_hint="--ray")
+    return Backend(workers=workers or None, ray=ray)
+
+
+def optional_ray_address(args: list[str]) -> list[str]:
+    """`--ray` given without an address (last, or followed by another option) means a local Ray."""
+    from experiments.shards import LOCAL_RAY
+
+    out = []
+    for i, arg in enumerate(args):
+        out.append(arg)
+        if arg == "--ray" and (i + 1 == len(args) or args[i + 1].startswith("-")):
+            out.append(LOCAL_RAY)
+    return out
