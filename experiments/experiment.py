@@ -22,7 +22,7 @@ _KEYS: dict[str, tuple[set[str], str | None, set[str]]] = {  # kind: (keys, list
     "tasks": ({"kind", "episodes", "seed", "episodes_per_shard", "tasks", "controllers",
                "filmstrip_controller"}, "controllers", _CONTROLLER_KEYS),
     "ablation": ({"kind", "seeds", "iterations", "checkpoint_every", "n_envs", "bc_checkpoint",
-                  "finetune_config", "eval_repetitions", "eval_steps", "variants"}, "variants",
+                  "finetune_config", "scratch_config", "eval_repetitions", "eval_steps", "variants"}, "variants",
                  {"label", "algo", "curriculum", "from_bc"}),
 }
 
@@ -90,5 +90,5 @@ def run_experiment(name: str, out: Path | None = None, tiny: bool = False,
     if kind == "ablation":
         from .ablation import run
 
-        return run(config, out, progress=progress, echo=echo)
+        return run(config, out, progress=progress, echo=echo, backend=backend)
     raise ValueError(f"experiment {name!r} has unknown kind {kind!r}")  # check_keys stops it first

@@ -120,6 +120,35 @@ def curves_figure(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], ylabel
     return fig
 
 
+def joint_exceedance_figure(rows: list[dict], title: str) -> plt.Figure:
+    """Per arm joint, each variant's mean limit exceedance over its seeds (bars) and the seeds'
+    min-max (whiskers); rows: per-seed summaries with `controller` and `limit_exceed_<joint>_rad`."""
+    prefix, suffix = "limit_exceed_", "_rad"
+    joints = [k[len(prefix):-len(suffix)] for k in rows[0]
+              if k.startswith(prefix) and k.endswith(suffix)]
+    labels = list(dict.fromkeys(r["controller"] for r in rows))
+    fig, ax = plt.subplots(figsize=(1.2 * len(joints) + 2, 3.8))
+    width = 0.8 / max(len(labels), 1)
+    for i, label in enumerate(labels):
+        vals = np.array([[r[f"{prefix}{j}{suffix}"] for j in joints]
+                         for r in rows if r["controller"] == label]) * 1e3  # [seeds, joints] mrad
+        x = np.arange(len(joints)) + (i - (len(labels) - 1) / 2) * width
+        mean = vals.mean(0)
+        ax.bar(x, mean, width, label=f"{label} ({len(vals)} seeds)")
+        ax.errorbar(x, mean, yerr=[mean - vals.min(0), vals.max(0) - mean], fmt="none",
+                    ecolor="k", capsize=2, lw=0.8)
+    ax.set_xticks(range(len(joints)), joints, rotation=20, fontsize=8)
+    ax.set_ylabel("mean exceedance of the joint limit [mrad]")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def save_joint_exceedance(rows: list[dict], path: Path) -> Path:
+    return save_figure(joint_exceedance_figure(rows, "arm joint-limit exceedance (paper test)"), path)
+
+
 def save_curves(curves, ylabel: str, title: str, path: Path,
                 xlabel: str = "training iteration") -> Path:
     return save_figure(curves_figure(curves, ylabel, title, xlabel), path)

@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from experiments.cli import app
-from experiments.experiment import available
+from experiments.experiment import available, load_config
 
 runner = CliRunner()
 
@@ -16,7 +16,7 @@ PHYSICAL_BOUNDS = {"falls_pct": (0, 100), "vx_rmse": (0, 5), "wz_rmse": (0, 5),
                    "gripper_err_median_m": (0, 2), "energy_per_step": (0, 1e6)}
 
 
-@pytest.mark.parametrize("name", [n for n in available() if n not in ("ablation", "tasks")])
+@pytest.mark.parametrize("name", [n for n in available() if n not in ("ablation", "ablation_scratch", "tasks")])
 def test_tiny_experiment_outputs(name, tmp_path):
     out = tmp_path / name
     r = runner.invoke(app, ["experiment", name, "--tiny", "--out", str(out)])
@@ -58,14 +58,26 @@ def test_unknown_experiment_and_changed_config(tmp_path):
     assert r.exit_code == 2 and "another config" in r.output  # one usage line, no traceback
 
 
-def test_tiny_ablation_writes_curves_and_table(tmp_path):
-    out = tmp_path / "ablation"
-    r = runner.invoke(app, ["experiment", "ablation", "--tiny", "--out", str(out)])
+@pytest.mark.parametrize("name", ["ablation", "ablation_scratch"])
+def test_tiny_ablation_writes_curves_and_table(name, tmp_path):
+    out = tmp_path / name
+    r = runner.invoke(app, ["experiment", name, "--tiny", "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert (out / "curve_reward.png").exists() and (out / "curve_action_std.png").exists()
+    assert (out / "arm_limit_exceedance.png").exists()
     with open(out / "summary.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 4 and all("falls_pct_range" in row for row in rows)
+    n_variants = len(load_config(name)["variants"])
+    assert len(rows) == n_variants and all("falls_pct_range" in row for row in rows)
+    # every run trained on the config the experiment names, and was trained once
+    runs = sorted((out / "runs").iterdir())
+    assert len(runs) == n_variants
+    for run_dir in runs:
+        saved = json.loads((run_dir / "config.json").read_text())
+        assert saved["run"]["iterations"] == 2 and saved["env"]["n_envs"] == 4
+        assert (saved["run"]["init_from"] is None) == (name == "ablation_scratch" or "scratch" in run_dir.name)
+        cur = saved["env"]["curriculum"]
+        assert (cur["start_std"] == cur["max_std"]) == ("no_curriculum" in run_dir.name)
     for row in rows:  # falls are bounded; tracking may be NaN for a variant that never stood
         assert 0 <= float(row["falls_pct"]) <= 100
 
