@@ -199,9 +199,14 @@ class MonitorConfig:
 
 # ---- monitors ----------------------------------------------------------------------------------
 class Monitor(abc.ABC):
-    """One watched quantity with a trip and a release threshold."""
+    """One watched quantity with a trip and a release threshold.
+
+    covers: what a trip hands to the fallback when the supervisor's `arm_handover` is "arm":
+    "arm" for the arm's own constraints (the fallback takes the arm targets, the primary keeps
+    balancing), "whole" for everything else (the fallback takes the whole action)."""
 
     name: str = "monitor"
+    covers: str = "whole"
 
     @abc.abstractmethod
     def check(self, inp: MonitorInput) -> MonitorResult:
@@ -230,6 +235,7 @@ class JointLimitMonitor(Monitor):
     """Smallest distance [rad] of any arm joint to its range limits (spec joint ranges)."""
 
     name = "joint_limit"
+    covers = "arm"
 
     def __init__(self, cfg: JointLimitConfig = JointLimitConfig(), spec: RobotSpec = DEFAULT_SPEC):
         self.cfg = cfg
@@ -254,6 +260,7 @@ class CentroidDistanceMonitor(Monitor):
     """Distance [m] between the arm's and the base's centres of mass (the paper's C_Gripper)."""
 
     name = "centroid"
+    covers = "arm"
 
     def __init__(self, cfg: CentroidConfig = CentroidConfig()):
         self.cfg = cfg
@@ -270,6 +277,7 @@ class ContactForceMonitor(Monitor):
     """Sum over arm links of the contact force norm [N] (the paper's C_force)."""
 
     name = "contact_force"
+    covers = "arm"
 
     def __init__(self, cfg: ContactForceConfig = ContactForceConfig()):
         self.cfg = cfg
@@ -355,6 +363,7 @@ class ArmClearanceMonitor(Monitor):
     arm joints of the state (the WBC's own clearance model, wbc.clearance)."""
 
     name = "arm_clearance"
+    covers = "arm"
 
     def __init__(self, cfg: ArmClearanceConfig = ArmClearanceConfig()):
         self.cfg = cfg

@@ -12,7 +12,13 @@ Per world, every control step (50 Hz):
 4. bumpless switching: at a switch the difference between the last output and the new
    controller's action becomes an offset that is added to the new action and shrinks by at most
    `max_torque_step` [Nm] (torques) and `max_arm_step` [rad] (arm targets) per step, so the
-   switch itself moves no output by more than those bounds in one step.
+   switch itself moves no output by more than those bounds in one step;
+5. arm-only handover (`arm_handover="arm"`, the default): when only monitors of the arm's
+   constraints trip (joint limit, centroid, contact force, clearance: `Monitor.covers`), the
+   fallback takes the arm targets and the primary keeps the wheel and leg torques, so a policy
+   that balances better than the WBC (latency, pushes) keeps balancing while the WBC's IK brings
+   the arm back inside its constraints; a trip of any other monitor while there hands the
+   fallback the whole action.
 
 Every switch is logged (`events`) with its cause; `stats()` gives counters for the metrics.
 """
@@ -52,6 +58,9 @@ class SupervisorConfig:
     # and combined disturbances (robustness experiment: the WBC falls in every episode with a
     # 40 ms latency, the policy in none), so the policy drives from the reset on
     start_on: int = PRIMARY  # controller in charge after reset
+    # what the fallback takes when only arm monitors trip: "arm" (its arm targets; the primary
+    # keeps balancing) or "whole" (the whole action)
+    arm_handover: str = "arm"
     track_inactive_fallback: bool = True  # reset the idle fallback from the state every step
 
     def __post_init__(self):
@@ -59,6 +68,8 @@ class SupervisorConfig:
             raise ValueError("hold_time must be >= 0 and control_dt > 0")
         if self.max_torque_step <= 0 or self.max_arm_step <= 0:
             raise ValueError("the switch bounds max_torque_step and max_arm_step must be > 0")
+        if self.arm_handover not in ("arm", "whole"):
+            raise ValueError(f"arm_handover must be 'arm' or 'whole', not {self.arm_handover!r}")
 
     @property
     def hold_steps(self) -> int:
@@ -91,11 +102,15 @@ class BumplessBlender:
         self.offset[env_ids] = 0.0
         self.last[env_ids] = np.nan
 
-    def switch(self, env_ids: np.ndarray, new_action: np.ndarray) -> None:
-        """Worlds that change controller this step: the jump to absorb is last - new."""
+    def switch(self, env_ids: np.ndarray, new_action: np.ndarray,
+               columns: np.ndarray | None = None) -> None:
+        """Worlds that change controller this step: the jump to absorb is last - new, in the
+        action entries `columns` ([len(env_ids), ACTION_DIM] bool; None: all) that change source."""
+        env_ids = np.asarray(env_ids, dtype=int)
+        cols = np.ones((len(env_ids), ACTION_DIM), bool) if columns is None else columns
         have = np.isfinite(self.last[env_ids]).all(axis=1)
-        ids = env_ids[have]
-        self.offset[ids] = self.last[ids] - new_action[ids]
+        ids, cols = env_ids[have], cols[have]
+        self.offset[ids] = np.where(cols, self.last[ids] - new_action[ids], self.offset[ids])
 
     def __call__(self, action: np.ndarray) -> np.ndarray:
         mag = np.maximum(np.abs(self.offset) - self.step_bound, 0.0)
@@ -128,8 +143,9 @@ class Supervisor:
         self.n_envs = n_envs
         self.events: list[SwitchEvent] = []
         self.counters: dict[str, int] = {"to_fallback": 0, "to_primary": 0, "forced": 0,
-                                         "steps": 0, "world_steps_on_fallback": 0,
-                                         "world_steps": 0}
+                                         "to_whole": 0, "steps": 0,
+                                         "world_steps_on_fallback": 0,
+                                         "world_steps_arm_only": 0, "world_steps": 0}
         self.trip_counts: dict[str, int] = {m.name: 0 for m in self.monitors}
         self.last_results: list[MonitorResult] = []
         self.last_primary = self.last_fallback = None  # [B, 12] both proposals of the last step
@@ -143,10 +159,14 @@ class Supervisor:
         self.safe_steps = np.zeros(n, dtype=int)
         self.hold = np.full(n, max(1, self.cfg.hold_steps), dtype=int)  # per world [steps]
         self.since_return = np.full(n, np.iinfo(np.int64).max // 2, dtype=np.int64)
+        self.arm_only = np.zeros(n, dtype=bool)  # on the fallback for the arm targets only
+        # [B, ACTION_DIM] bool: which action entries came from the fallback at the last step
+        self.source = np.full((n, ACTION_DIM), self.cfg.start_on == FALLBACK)
         self.blender = BumplessBlender(n, self.cfg.max_torque_step, self.cfg.max_arm_step)
 
-    def _log(self, env_ids: np.ndarray, to: int, causes: list[str], time: np.ndarray) -> None:
-        key = "to_fallback" if to == FALLBACK else "to_primary"
+    def _log(self, env_ids: np.ndarray, to: int, causes: list[str], time: np.ndarray,
+             key: str | None = None) -> None:
+        key = key or ("to_fallback" if to == FALLBACK else "to_primary")
         self.counters[key] += len(env_ids)
         for i, cause in zip(env_ids, causes):
             if len(self.events) < self.cfg.max_events:
@@ -166,6 +186,8 @@ class Supervisor:
         self.safe_steps[env_ids] = 0
         self.hold[env_ids] = max(1, self.cfg.hold_steps)
         self.since_return[env_ids] = np.iinfo(np.int64).max // 2
+        self.arm_only[env_ids] = False
+        self.source[env_ids] = self.cfg.start_on == FALLBACK
         self.blender.reset(env_ids)
 
     def force(self, env_ids, to: int) -> None:
@@ -194,10 +216,13 @@ class Supervisor:
         results = [m.check(inp) for m in self.monitors]
         self.last_results = results
         tripped = np.zeros(B, bool)
+        whole = np.zeros(B, bool)  # a monitor beyond the arm's constraints tripped
         clear = np.ones(B, bool)
-        for r in results:
+        for m, r in zip(self.monitors, results):
             tripped |= r.tripped
             clear &= r.clear
+            if m.covers != "arm" or self.cfg.arm_handover == "whole":
+                whole |= r.tripped
             self.trip_counts[r.name] += int(r.tripped.sum())
 
         prev = self.active.copy()
@@ -209,6 +234,7 @@ class Supervisor:
         for to in (PRIMARY, FALLBACK):
             ids = np.array([i for i in forced_ids if forced[i] == to], dtype=int)
             self.active[ids] = to
+            self.arm_only[ids] = False
             self.safe_steps[ids] = 0
             self.counters["forced"] += len(ids)
             self._log(ids, to, ["forced"] * len(ids), time)
@@ -218,7 +244,14 @@ class Supervisor:
         self.hold[relapse] = np.minimum(2 * self.hold[relapse],
                                         max(1, self.cfg.steps(self.cfg.max_hold_time)))
         self.active[trip_ids] = FALLBACK
-        self._log(trip_ids, FALLBACK, [self._cause(results, i) for i in trip_ids], time)
+        self.arm_only[trip_ids] = ~whole[trip_ids]
+        self._log(trip_ids, FALLBACK, [self._cause(results, i, self.arm_only[i]) for i in trip_ids],
+                  time)
+        # an arm-only handover becomes a whole one when a monitor beyond the arm trips
+        grow = np.flatnonzero((self.active == FALLBACK) & self.arm_only & whole)
+        grow = np.setdiff1d(grow, trip_ids)
+        self.arm_only[grow] = False
+        self._log(grow, FALLBACK, [self._cause(results, i) for i in grow], time, key="to_whole")
         # fallback -> primary after the hold time of all-clear (not in a world just forced there)
         on_fb = self.active == FALLBACK
         self.safe_steps = np.where(on_fb & clear & ~tripped, self.safe_steps + 1, 0)
@@ -231,10 +264,14 @@ class Supervisor:
         self.since_return += 1
         self.since_return[back_ids] = 0
 
-        raw = np.where((self.active == PRIMARY)[:, None], a_primary, a_fallback)
-        switched = np.flatnonzero(self.active != prev)
+        source = np.repeat((self.active == FALLBACK)[:, None], ACTION_DIM, axis=1)
+        source[self.arm_only & (self.active == FALLBACK), TORQUE_SLICE] = False
+        raw = np.where(source, a_fallback, a_primary)
+        changed = source != self.source
+        switched = np.flatnonzero(changed.any(axis=1))
         if len(switched):
-            self.blender.switch(switched, raw)
+            self.blender.switch(switched, raw, changed[switched])
+        self.source = source
         # a non-finite primary proposal never reaches the output (its world is on the fallback
         # by now; this guards a custom monitor set without the sanity monitor)
         raw = np.where(np.isfinite(raw), raw, a_fallback)
@@ -242,6 +279,7 @@ class Supervisor:
         self.counters["steps"] += 1
         self.counters["world_steps"] += B
         self.counters["world_steps_on_fallback"] += int((self.active == FALLBACK).sum())
+        self.counters["world_steps_arm_only"] += int((self.arm_only & (self.active == FALLBACK)).sum())
         return out
 
     def _default_signals(self) -> Callable[[WorldState], MonitorSignals]:
@@ -249,8 +287,9 @@ class Supervisor:
         return self.signals
 
     @staticmethod
-    def _cause(results: list[MonitorResult], i: int) -> str:
-        return ", ".join(f"{r.name}={r.value[i]:.3g}" for r in results if r.tripped[i])
+    def _cause(results: list[MonitorResult], i: int, arm_only: bool = False) -> str:
+        cause = ", ".join(f"{r.name}={r.value[i]:.3g}" for r in results if r.tripped[i])
+        return f"{cause} (arm only)" if arm_only else cause
 
     # ---- reporting -------------------------------------------------------------------------------
     def monitor_states(self, env: int = 0) -> dict[str, dict]:
@@ -265,7 +304,10 @@ class Supervisor:
             "switches_to_fallback": self.counters["to_fallback"],
             "switches_to_primary": self.counters["to_primary"],
             "forced_switches": self.counters["forced"],
+            "arm_to_whole_switches": self.counters["to_whole"],
+            # share of world-steps with any part of the action from the fallback / the arm only
             "fallback_fraction": self.counters["world_steps_on_fallback"] / ws,
+            "arm_only_fraction": self.counters["world_steps_arm_only"] / ws,
             "trips": dict(self.trip_counts),
             "events": [asdict(e) for e in self.events],
         }

@@ -268,3 +268,64 @@ def test_idle_fallback_is_re_initialised_from_the_state_each_step():
     before = f_off.resets
     step(sup_off)
     assert f_off.resets == before
+
+
+class ArmScriptedMonitor(ScriptedMonitor):
+    name = "arm_scripted"
+    covers = "arm"
+
+
+def make_arm_sup(**kw):
+    arm, whole = ArmScriptedMonitor(), ScriptedMonitor()
+    p, f = ConstantController(1.0), ConstantController(-1.0)
+    cfg = SupervisorConfig(control_dt=0.02, hold_time=0.1, start_on=PRIMARY, **kw)
+    sup = Supervisor(p, f, [arm, whole], cfg, n_envs=B, signals=zero_signals)
+    sup.reset(np.arange(B), fake_state())
+    return sup, arm, whole
+
+
+def test_arm_trip_hands_over_the_arm_only_and_a_balance_trip_the_whole():
+    from sim.layout import ARM_SLICE, TORQUE_SLICE
+
+    sup, arm, whole = make_arm_sup(max_torque_step=100.0, max_arm_step=100.0)
+    step(sup)
+    arm.trip[0], arm.clear_[0] = True, False
+    a = step(sup, 1)
+    assert sup.active.tolist() == [FALLBACK, PRIMARY] and sup.arm_only.tolist() == [True, False]
+    np.testing.assert_allclose(a[0, TORQUE_SLICE], 1.0)  # the primary keeps balancing
+    np.testing.assert_allclose(a[0, ARM_SLICE], -1.0)  # the fallback's arm targets
+    np.testing.assert_allclose(a[1], 1.0)
+    assert sup.stats()["events"][-1]["cause"].endswith("(arm only)")
+    # a monitor beyond the arm trips while there: the fallback takes the whole action
+    arm.trip[0] = False
+    whole.trip[0], whole.clear_[0] = True, False
+    a = step(sup, 2)
+    np.testing.assert_allclose(a[0], -1.0)
+    assert not sup.arm_only[0]
+    st = sup.stats()
+    assert st["switches_to_fallback"] == 1 and st["arm_to_whole_switches"] == 1
+    # everything clear for the hold time: back to the primary, whole action
+    whole.trip[0] = False
+    arm.clear_[0] = whole.clear_[0] = True
+    for k in range(5):
+        a = step(sup, 3 + k)
+    assert sup.active[0] == PRIMARY
+    np.testing.assert_allclose(a[0], 1.0)
+    assert 0 < sup.stats()["arm_only_fraction"] < sup.stats()["fallback_fraction"]
+
+
+def test_arm_only_switch_leaves_the_torques_unblended_and_whole_mode_takes_everything():
+    from sim.layout import ARM_SLICE, TORQUE_SLICE
+
+    sup, arm, _ = make_arm_sup(max_torque_step=0.5, max_arm_step=0.5)
+    step(sup)
+    arm.trip[0] = True
+    a = step(sup, 1)
+    np.testing.assert_allclose(a[0, TORQUE_SLICE], 1.0)  # no offset on entries that kept source
+    np.testing.assert_allclose(a[0, ARM_SLICE], 0.5)  # 1 -> -1 absorbed at 0.5 per step
+    sup, arm, _ = make_arm_sup(max_torque_step=100.0, max_arm_step=100.0, arm_handover="whole")
+    step(sup)
+    arm.trip[0] = True
+    np.testing.assert_allclose(step(sup, 1)[0], -1.0)
+    with pytest.raises(ValueError, match="arm_handover"):
+        SupervisorConfig(arm_handover="legs")
