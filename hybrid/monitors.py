@@ -1,6 +1,6 @@
 """Safety monitors of the hybrid supervisor: one small class per watched quantity.
 
-Every monitor reads one `MonitorInput` (the batch's observation, state, physical signals and the
+Every monitor reads one `MonitorInput` (the batch's observation, state, the state probe's readings and the
 primary controller's proposed action) and returns a `MonitorResult`: per world, `tripped` (the
 quantity crossed its trip threshold: hand the world to the fallback) and `clear` (the quantity is
 back inside its release threshold: safe enough to count towards the hold time before handing the
@@ -27,20 +27,11 @@ from learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
 from robot_description import DEFAULT_SPEC, RobotSpec
 from sim.config import CONTROL_DT
 from sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+from sim.state_probe import ProbeReadings
 from sim.world import WorldState
 from wbc import WbcConfig
 from wbc.clearance import ChassisClearance
 from wbc.model import RobotModel
-
-
-@dataclass(frozen=True)
-class MonitorSignals:
-    """Physical quantities the monitors need beyond the observation, per world."""
-
-    base_com_world: np.ndarray  # [B, 3] m
-    arm_com_world: np.ndarray  # [B, 3] m
-    arm_contact_force: np.ndarray  # [B, n_arm_links, 3] N, net contact force per arm link
-    wheel_slip: np.ndarray  # [B, 2] m/s, rim speed - hub speed per wheel (sim.wheel_slip)
 
 
 @dataclass(frozen=True)
@@ -49,7 +40,7 @@ class MonitorInput:
 
     obs: np.ndarray  # [B, OBS_DIM] sim.layout
     state: WorldState
-    signals: MonitorSignals
+    readings: ProbeReadings  # masses and contacts of the state (sim.state_probe)
     primary_action: np.ndarray  # [B, 12] the primary controller's proposal this step
 
 
@@ -266,7 +257,7 @@ class CentroidDistanceMonitor(Monitor):
         self.cfg = cfg
 
     def check(self, inp: MonitorInput) -> MonitorResult:
-        d = arm_centroid_distance_cost(inp.signals.arm_com_world, inp.signals.base_com_world,
+        d = arm_centroid_distance_cost(inp.readings.arm_com_world, inp.readings.base_com_world,
                                        horizontal=self.cfg.horizontal)
         return self._above(d, self.cfg.trip_distance, self.cfg.release_distance,
                             lambda v: f"arm centroid {v:.3f} m from the base's "
@@ -283,7 +274,7 @@ class ContactForceMonitor(Monitor):
         self.cfg = cfg
 
     def check(self, inp: MonitorInput) -> MonitorResult:
-        f = arm_contact_force_cost(inp.signals.arm_contact_force)
+        f = arm_contact_force_cost(inp.readings.arm_contact_force)
         return self._above(f, self.cfg.trip_force, self.cfg.release_force,
                             lambda v: f"arm contact force {v:.1f} N "
                                       f"(trip above {self.cfg.trip_force} N)")
@@ -409,7 +400,7 @@ class WheelSlipMonitor(Monitor):
         self.settling[env_ids] = self.settle_steps
 
     def check(self, inp: MonitorInput) -> MonitorResult:
-        raw = np.asarray(inp.signals.wheel_slip, float)
+        raw = np.asarray(inp.readings.wheel_slip, float)
         raw = np.where(self.settling[:, None] > 0, 0.0, raw)
         self.settling = np.maximum(self.settling - 1, 0)
         # smoothed with its sign, so that zero-mean velocity noise averages out while a wheel

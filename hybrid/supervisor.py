@@ -34,10 +34,10 @@ import numpy as np
 from sim.config import CONTROL_DT
 from sim.layout import ACTION_DIM, ARM_SLICE, TORQUE_SLICE
 from sim.protocol import Controller
+from sim.state_probe import ProbeReadings, StateProbe
 from sim.world import WorldState
 
-from .monitors import Monitor, MonitorConfig, MonitorInput, MonitorResult, MonitorSignals, build_monitors
-from .signals import StateSignals
+from .monitors import Monitor, MonitorConfig, MonitorInput, MonitorResult, build_monitors
 
 PRIMARY, FALLBACK = 0, 1
 CONTROLLER_NAMES = ("primary", "fallback")
@@ -129,17 +129,17 @@ class Supervisor:
     """Controller protocol over a batch: `reset(env_ids, state)`, `act(obs, state, commands)`.
 
     primary, fallback: any sim.protocol.Controller (the policy and the WBC).
-    monitors: hybrid.monitors.Monitor objects; signals: state -> MonitorSignals (default: MuJoCo
-    recomputation, hybrid.signals.StateSignals).
+    monitors: hybrid.monitors.Monitor objects; probe: state -> ProbeReadings (default: MuJoCo
+    recomputation, sim.state_probe.StateProbe).
     """
 
     def __init__(self, primary: Controller, fallback: Controller, monitors: list[Monitor],
                  config: SupervisorConfig | None = None, n_envs: int | None = None,
-                 signals: Callable[[WorldState], MonitorSignals] | None = None):
+                 probe: Callable[[WorldState], ProbeReadings] | None = None):
         self.primary, self.fallback = primary, fallback
         self.monitors = list(monitors)
         self.cfg = config or SupervisorConfig()
-        self.signals = signals
+        self.probe = probe
         self.n_envs = n_envs
         self.events: list[SwitchEvent] = []
         self.counters: dict[str, int] = {"to_fallback": 0, "to_primary": 0, "forced": 0,
@@ -211,8 +211,8 @@ class Supervisor:
                 self.fallback.reset(idle, state)
         a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
         self.last_primary, self.last_fallback = a_primary, a_fallback
-        sig = (self.signals or self._default_signals())(state)
-        inp = MonitorInput(obs, state, sig, a_primary)
+        readings = (self.probe or self._default_probe())(state)
+        inp = MonitorInput(obs, state, readings, a_primary)
         results = [m.check(inp) for m in self.monitors]
         self.last_results = results
         tripped = np.zeros(B, bool)
@@ -282,9 +282,9 @@ class Supervisor:
         self.counters["world_steps_arm_only"] += int((self.arm_only & (self.active == FALLBACK)).sum())
         return out
 
-    def _default_signals(self) -> Callable[[WorldState], MonitorSignals]:
-        self.signals = StateSignals()
-        return self.signals
+    def _default_probe(self) -> Callable[[WorldState], ProbeReadings]:
+        self.probe = StateProbe()
+        return self.probe
 
     @staticmethod
     def _cause(results: list[MonitorResult], i: int, arm_only: bool = False) -> str:

@@ -54,7 +54,7 @@ from .commands import MODES, CommandLimits, MessageError, TeleopCommand, parse_m
 from .controllers import PolicyUnavailable, load_policy, make_wbc, wbc_command_ranges
 from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
-from .signals import from_world_signals
+from sim.state_probe import ProbeReadings
 from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
 
 log = logging.getLogger("hybrid.teleop")
@@ -175,7 +175,7 @@ class TeleopSession:
             primary = make_wbc(1)
         return Supervisor(primary, make_wbc(1), build_monitors(1),
                           self.cfg.supervisor, n_envs=1,
-                          signals=lambda state: from_world_signals(self.world.signals()))
+                          probe=lambda state: ProbeReadings.of(self.world.signals()))
 
     def controller(self, mode: str | None = None):
         mode = mode or self.mode
@@ -325,7 +325,7 @@ class TeleopSession:
         sig = self.world.signals()
         self.fallen = self.fallen or bool(self.falls.fallen(sig)[0])
         if self.mode != "hybrid":
-            inp = MonitorInput(self.world.observe(), self.world.state(), from_world_signals(sig),
+            inp = MonitorInput(self.world.observe(), self.world.state(), ProbeReadings.of(sig),
                                action)
             self._monitor_results = [m.check(inp) for m in self.monitors]
         if self.viewer is not None:

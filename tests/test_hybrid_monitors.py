@@ -6,7 +6,7 @@ import pytest
 from hybrid.monitors import (ActionSanityConfig, ActionSanityMonitor, CentroidConfig,
                              CentroidDistanceMonitor, ContactForceConfig, ContactForceMonitor,
                              CriticConfig, CriticCostMonitor, JointLimitConfig, JointLimitMonitor,
-                             MonitorConfig, MonitorInput, MonitorSignals, TiltConfig, TiltMonitor,
+                             MonitorConfig, MonitorInput, ProbeReadings, TiltConfig, TiltMonitor,
                              TiltRateConfig, TiltRateMonitor, build_monitors)
 from robot_description import DEFAULT_SPEC
 from sim.layout import OBS_DIM, OBS_SLICES
@@ -23,7 +23,7 @@ def make_input(obs=None, base_com=None, arm_com=None, force=None, action=None,
         obs[:, OBS_SLICES["arm_q"]] = DEFAULT_SPEC.params.arm_ready
     state = WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), np.zeros((B, 22)),
                        np.zeros((B, 20)))
-    sig = MonitorSignals(np.zeros((B, 3)) if base_com is None else base_com,
+    sig = ProbeReadings(np.zeros((B, 3)) if base_com is None else base_com,
                          np.zeros((B, 3)) if arm_com is None else arm_com,
                          np.zeros((B, 7, 3)) if force is None else force,
                          np.zeros((B, 2)) if slip is None else slip)
@@ -135,11 +135,11 @@ def test_build_monitors_names_and_unknown():
 
 def test_nominal_robot_trips_nothing():
     from sim import SimConfig, make_world
-    from hybrid.signals import StateSignals, from_world_signals
+    from sim.state_probe import ProbeReadings, StateProbe
 
     with make_world(SimConfig(n_envs=2, n_threads=1)) as world:
-        sig_world = from_world_signals(world.signals())
-        sig_state = StateSignals(world.model)(world.state())
+        sig_world = ProbeReadings.of(world.signals())
+        sig_state = StateProbe(world.model)(world.state())
         np.testing.assert_allclose(sig_state.arm_com_world, sig_world.arm_com_world, atol=1e-9)
         np.testing.assert_allclose(sig_state.base_com_world, sig_world.base_com_world, atol=1e-9)
         np.testing.assert_allclose(sig_state.wheel_slip, sig_world.wheel_slip, atol=1e-9)
@@ -243,7 +243,7 @@ def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
     q = np.stack([ready, folded, near])
     inp = make_input()
     inp = MonitorInput(inp.obs, WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), q,
-                                           np.zeros((B, 20))), inp.signals, inp.primary_action)
+                                           np.zeros((B, 20))), inp.readings, inp.primary_action)
     r = ArmClearanceMonitor(ArmClearanceConfig(trip_clearance=0.0, release_clearance=0.03)).check(inp)
     # the sphere cover is conservative: a palm just touching reads inside (-8 mm)
     assert r.value[0] > 0.1 and r.value[1] < r.value[2] < 0

@@ -4,7 +4,7 @@ switches are bumpless within the configured bound, every switch is logged with i
 import numpy as np
 import pytest
 
-from hybrid.monitors import MonitorConfig, Monitor, MonitorResult, MonitorSignals, build_monitors
+from hybrid.monitors import MonitorConfig, Monitor, MonitorResult, ProbeReadings, build_monitors
 from hybrid.supervisor import FALLBACK, PRIMARY, Supervisor, SupervisorConfig
 from sim.layout import OBS_DIM, OBS_SLICES
 from sim.world import WorldState
@@ -40,9 +40,9 @@ class ScriptedMonitor(Monitor):
                              self.trip.astype(float), "scripted" if self.trip.any() else "")
 
 
-def zero_signals(state):
+def zero_readings(state):
     n = state.qpos.shape[0]
-    return MonitorSignals(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 7, 3)), np.zeros((n, 2)))
+    return ProbeReadings(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 7, 3)), np.zeros((n, 2)))
 
 
 def fake_state(t=0.0):
@@ -55,7 +55,7 @@ def make_sup(hold_time=0.1, **kw):
     p, f = ConstantController(1.0), ConstantController(-1.0)
     kw.setdefault("start_on", PRIMARY)  # these tests follow switches away from the primary
     cfg = SupervisorConfig(control_dt=0.02, hold_time=hold_time, **kw)
-    sup = Supervisor(p, f, [mon], cfg, n_envs=B, signals=zero_signals)
+    sup = Supervisor(p, f, [mon], cfg, n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
     return sup, mon, p, f
 
@@ -190,7 +190,7 @@ def test_forced_switch_mid_motion_bounded_and_upright():
     """Driving at 0.5 m/s on a primary whose torques differ by up to 4 Nm, a forced switch to
     the WBC moves no torque by more than the bound beyond the WBC's own change, and nobody falls."""
     from hybrid.controllers import make_wbc
-    from hybrid.signals import from_world_signals
+    from sim.state_probe import ProbeReadings
     from sim import SimConfig, make_world
     from sim.falls import FallCriteria
     from wbc import WbcConfig
@@ -212,7 +212,7 @@ def test_forced_switch_mid_motion_bounded_and_upright():
         sup = Supervisor(primary, fallback, build_monitors(2, no_tracking),
                          SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02,
                                           start_on=PRIMARY),
-                         n_envs=2, signals=lambda s: from_world_signals(world.signals()))
+                         n_envs=2, probe=lambda s: ProbeReadings.of(world.signals()))
         cmd = np.tile(world.nominal_commands(), (2, 1))
         cmd[:, 0] = 0.5
         world.set_commands(cmd)
@@ -250,7 +250,7 @@ def test_start_on_the_wbc_then_hand_over_when_clear():
     p, f = ConstantController(1.0), ConstantController(-1.0)
     sup = Supervisor(p, f, [mon], SupervisorConfig(control_dt=0.02, hold_time=0.1,
                                                    start_on=FALLBACK),
-                     n_envs=B, signals=zero_signals)
+                     n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
     assert (sup.active == FALLBACK).all()
     for k in range(6):  # 5 clear steps make the 0.1 s hold
@@ -279,7 +279,7 @@ def make_arm_sup(**kw):
     arm, whole = ArmScriptedMonitor(), ScriptedMonitor()
     p, f = ConstantController(1.0), ConstantController(-1.0)
     cfg = SupervisorConfig(control_dt=0.02, hold_time=0.1, start_on=PRIMARY, **kw)
-    sup = Supervisor(p, f, [arm, whole], cfg, n_envs=B, signals=zero_signals)
+    sup = Supervisor(p, f, [arm, whole], cfg, n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
     return sup, arm, whole
 

@@ -1,37 +1,47 @@
-"""The monitors' physical signals, recomputed from the state alone.
+"""Body quantities recomputed from a robot state alone.
 
-The Controller protocol hands a controller the observation and the `WorldState`, not the world's
-`Signals`, so the supervisor recomputes what its monitors need (base and arm centres of mass, arm
-contact forces, wheel slip) with MuJoCo on a scratch `MjData`: the model's own sensors
-(`base_com`, `arm_com`, `<arm link>_contact`, the wheels' frame velocities, see
-robot_description.mjcf) after `mj_forward` of each world's qpos, qvel.
+Callers that hold a `WorldState` but not its world (the hybrid's monitors: the Controller
+protocol hands a controller the observation and the state, not the world's `Signals`) read the
+base and arm centres of mass, the arm contact forces and the wheel slip here: the model's own
+sensors (`base_com`, `arm_com`, `<arm link>_contact`, the wheels' frame velocities, see
+robot_description.mjcf) after `mj_forward` of each world's qpos, qvel on one scratch `MjData`.
 
 Contact forces depend on the applied controls a little; the scratch data holds the arm PD at the
-current arm angles and zero motor torque, so a resting arm contact reads its static force. Where a
-world's own `signals()` is at hand (teleop, the viewer), use `from_world_signals` instead.
+current arm angles and zero motor torque, so a resting arm contact reads its static force. Where
+a world's own `signals()` is at hand (teleop, the viewer), `ProbeReadings.of` takes them exactly.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.loaders import load_mujoco
-from sim.wheel_slip import wheel_slip
-from sim.world import Signals, WorldState
 
-from .monitors import MonitorSignals
-
-
-def from_world_signals(sig: Signals) -> MonitorSignals:
-    """The monitors' view of a world's own signals (exact, no recomputation)."""
-    return MonitorSignals(sig.base_com_world, sig.arm_com_world, sig.arm_contact_force,
-                          sig.wheel_slip)
+from .wheel_slip import wheel_slip
+from .world import Signals, WorldState
 
 
-class StateSignals:
-    """MonitorSignals of a batch of states, by mj_forward on one scratch MjData."""
+@dataclass(frozen=True)
+class ProbeReadings:
+    """Per world: what a state alone tells of the robot's masses and contacts."""
+
+    base_com_world: np.ndarray  # [B, 3] m
+    arm_com_world: np.ndarray  # [B, 3] m
+    arm_contact_force: np.ndarray  # [B, n_arm_links, 3] N, net contact force per arm link
+    wheel_slip: np.ndarray  # [B, 2] m/s, rim speed - hub speed per wheel (sim.wheel_slip)
+
+    @classmethod
+    def of(cls, sig: Signals) -> ProbeReadings:
+        """The readings of a world's own signals (exact, no recomputation)."""
+        return cls(sig.base_com_world, sig.arm_com_world, sig.arm_contact_force, sig.wheel_slip)
+
+
+class StateProbe:
+    """ProbeReadings of a batch of states, by mj_forward on one scratch MjData."""
 
     def __init__(self, model: mujoco.MjModel | None = None, spec: RobotSpec = DEFAULT_SPEC):
         self.model = model if model is not None else load_mujoco()
@@ -50,7 +60,7 @@ class StateSignals:
         self._arm_act = np.array([m.actuator(f"{n}_pd").id for n in spec.arm_joints])
         self._arm_qpos = np.array([m.joint(n).qposadr[0] for n in spec.arm_joints])
 
-    def __call__(self, state: WorldState) -> MonitorSignals:
+    def __call__(self, state: WorldState) -> ProbeReadings:
         m, d = self.model, self.data
         B = state.qpos.shape[0]
         base = np.full((B, 3), np.nan)
@@ -60,7 +70,7 @@ class StateSignals:
         for i in range(B):
             qpos, qvel = state.qpos[i], state.qvel[i]
             if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
-                continue  # NaN signals make every monitor trip for this world
+                continue  # NaN readings make every monitor trip for this world
             d.qpos[:], d.qvel[:] = qpos, qvel
             d.ctrl[:] = 0.0
             d.ctrl[self._arm_act] = qpos[self._arm_qpos]
@@ -69,4 +79,4 @@ class StateSignals:
             base[i], arm[i] = sd[self._base_com], sd[self._arm_com]
             force[i] = np.stack([sd[s] for s in self._contact])
             slip[i] = [wheel_slip(sd[v], sd[w], sd[a], self._radius) for v, w, a in self._wheel]
-        return MonitorSignals(base, arm, force, slip)
+        return ProbeReadings(base, arm, force, slip)
