@@ -1,10 +1,10 @@
 """Safety monitors of the hybrid supervisor: one small class per watched quantity.
 
-Every monitor reads one `MonitorInput` (the batch's observation, state, the state probe's readings and the
-primary controller's proposed action) and returns a `MonitorResult`: per world, `tripped` (the
-quantity crossed its trip threshold: hand the world to the fallback) and `clear` (the quantity is
-back inside its release threshold: safe enough to count towards the hold time before handing the
-world back). Trip and release thresholds differ, which gives each monitor its own hysteresis band
+Every monitor reads one `MonitorInput` (the batch's observation, state, the state probe's
+readings and the primary controller's proposed action) and returns a `MonitorResult`: per
+world, `tripped` (the quantity crossed its trip threshold: hand the world to the fallback) and
+`clear` (the quantity is back inside its release threshold: safe enough to count towards the
+hold time before handing the world back). Trip and release thresholds differ, which gives each monitor its own hysteresis band
 on top of the supervisor's hold time.
 
 Units and frames: angles [rad], rates [rad/s], distances [m] (world frame), forces [N]; the arm

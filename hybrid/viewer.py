@@ -1,8 +1,8 @@
 """meshcat view of one world: robot, gripper target, command arrows, contact forces, who's in charge.
 
 Geometry comes from the robot description (`RobotSpec` links and their box/capsule/cylinder
-geoms); body poses from MuJoCo (`mj_kinematics` on a scratch `MjData` from the world's qpos), so
-the picture is exactly the simulated one. Scene tree (meshcat paths under /meshcat):
+geoms) and, for a scene's objects, from the model; body poses from the simulator's kinematics of
+the world's qpos (both through sim.scene_geometry), so the picture is exactly the simulated one. Scene tree (meshcat paths under /meshcat):
 
     (the root /meshcat and the /Grid are shifted by -base xy when `follow` is on)
     robot/<link>                  body pose (world frame), every frame
@@ -25,14 +25,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.spec import Geom
-from robot_description.loaders import load_mujoco
 from sim.layout import CMD_GRIPPER_POS
 from sim.observation import arm_frame_to_world
+from sim.scene_geometry import SceneGeometry, quat_xyzw
 
 IN_CHARGE_COLOURS = {  # rgba of the base box per controller in charge
     "policy": (0.20, 0.70, 0.35, 1.0),
@@ -91,46 +89,16 @@ def _rotation_y_to(direction: np.ndarray) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx / (1 + c)
 
 
-def _quat_xyzw(R: np.ndarray) -> list[float]:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).reshape(9))
-    return [float(q[1]), float(q[2]), float(q[3]), float(q[0])]
-
-
-class BodyPoses:
-    """World poses (4x4) of the bodies that carry geometry, from a MuJoCo qpos."""
-
-    def __init__(self, model: mujoco.MjModel, names: list[str]):
-        self.model, self.data = model, mujoco.MjData(model)
-        self.ids = {n: model.body(n).id for n in names}
-
-    def __call__(self, qpos: np.ndarray) -> dict[str, np.ndarray]:
-        self.data.qpos[:] = qpos
-        mujoco.mj_kinematics(self.model, self.data)
-        out = {}
-        for name, i in self.ids.items():
-            R = self.data.xmat[i].reshape(3, 3)
-            out[name] = _transform(R, self.data.xpos[i])
-        return out
-
-    def position(self, name: str) -> np.ndarray:
-        return self.data.xpos[self.model.body(name).id].copy()
-
-
 class RobotViewer:
     """Draws one world of a BatchedWorld in meshcat; `update()` once per control step."""
 
-    def __init__(self, vis, model: mujoco.MjModel | None = None, spec: RobotSpec = DEFAULT_SPEC,
-                 env: int = 0, config: ViewerConfig | None = None):
+    def __init__(self, vis, model=None, spec: RobotSpec = DEFAULT_SPEC, env: int = 0,
+                 config: ViewerConfig | None = None):
+        """model: the world's MuJoCo model (`world.model`; None: the robot alone)."""
         self.vis, self.spec, self.env = vis, spec, env
         self.cfg = config or ViewerConfig()
-        self.model = model if model is not None else load_mujoco()
-        self.links = [link for link in spec.links if link.geoms]
-        robot = {link.name for link in spec.links}
-        # a scene's objects: bodies with geoms that are not the robot's (the world's floor aside)
-        self.objects = [self.model.body(b).name for b in range(1, self.model.nbody)
-                        if self.model.body(b).name not in robot and self.model.body_geomnum[b]]
-        self.poses = BodyPoses(self.model, [link.name for link in self.links] + self.objects)
+        self.geometry = SceneGeometry(model, spec)
+        self.links, self.objects = self.geometry.links, self.geometry.objects
         self.mount = np.array(spec.params.arm_mount_xyz)
         self.animation = None
         self.frame = 0
@@ -168,25 +136,11 @@ class RobotViewer:
             "position", list(self.cfg.camera_position))
 
     def _build_objects(self, g) -> None:
-        """The scene objects' geoms from the MuJoCo model (box, capsule, cylinder)."""
-        m = self.model
+        """The scene objects' geoms (box, capsule, cylinder)."""
         self.vis["scene"].delete()
-        t = mujoco.mjtGeom
-        kinds = {int(t.mjGEOM_BOX): "box", int(t.mjGEOM_CAPSULE): "capsule",
-                 int(t.mjGEOM_CYLINDER): "cylinder"}
-        for name in self.objects:
-            b = m.body(name).id
-            for k in range(m.body_geomadr[b], m.body_geomadr[b] + m.body_geomnum[b]):
-                kind = kinds.get(int(m.geom_type[k]))
-                if kind is None:
-                    continue
-                size = tuple(m.geom_size[k][:3 if kind == "box" else 2])
-                R = np.zeros(9)
-                mujoco.mju_quat2Mat(R, m.geom_quat[k])
-                geom = Geom(m.geom(k).name or f"geom{k}", kind, size, tuple(m.geom_pos[k]))
-                rgba = m.geom_rgba[k]
-                self._add_geom(f"scene/{name}/{geom.name}", geom, R.reshape(3, 3),
-                               {"color": _rgba_to_hex(rgba), "opacity": float(rgba[3])}, g)
+        for name, geom, R, rgba in self.geometry.object_geoms():
+            self._add_geom(f"scene/{name}/{geom.name}", geom, R,
+                           {"color": _rgba_to_hex(rgba), "opacity": rgba[3]}, g)
 
     def _add_geom(self, path: str, geom, R: np.ndarray, colour: dict, g) -> None:
         mat = g.MeshPhongMaterial(color=colour["color"], opacity=colour["opacity"],
@@ -230,7 +184,7 @@ class RobotViewer:
             with self.animation.at_frame(self.vis, self.frame) as f:
                 node = f[path]
                 node.set_property("position", "vector3", [float(x) for x in p])
-                node.set_property("quaternion", "quaternion", _quat_xyzw(R))
+                node.set_property("quaternion", "quaternion", quat_xyzw(R))
                 node.set_property("scale", "vector3", [float(s) for s in scale])
 
     def _visible(self, path: str, visible: bool) -> None:
@@ -264,7 +218,7 @@ class RobotViewer:
         model is a scene); commands [8]: vx, wz, gripper target (arm frame),
         rotvec; in_charge: "policy" or "wbc"; arm_contact_force [n_arm_links, 3] N, world frame.
         """
-        poses = self.poses(qpos)
+        poses = self.geometry.poses(qpos)
         objects = set(self.objects)
         for name, T in poses.items():
             self._pose(f"{'scene' if name in objects else 'robot'}/{name}", T[:3, :3], T[:3, 3])
@@ -290,7 +244,7 @@ class RobotViewer:
                                                self.cfg.force_arrow_scale * mag)
                 if mag < self.cfg.force_visible_min:
                     vec = np.zeros(3)
-                self._arrow(f"arrows/contact_{name}", self.poses.position(name), vec)
+                self._arrow(f"arrows/contact_{name}", self.geometry.position(name), vec)
         if self.animation is not None:
             self.frame += 1
 
