@@ -1,28 +1,24 @@
 """A filmstrip of one task episode: frames rendered offscreen at evenly spaced times, one PNG.
 
-The frames come from MuJoCo's renderer (headless through EGL or OSMesa, like the gripper camera)
-with a free camera that follows the robot's base from behind and to its side.
+The frames come from sim.follow_camera (MuJoCo's renderer, headless) with a camera that follows
+the robot's base from behind and to its side.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from sim.follow_camera import FollowCamera
 
 
 @dataclass(frozen=True)
 class FilmstripConfig:
     frames: int = 5
     every_s: float = 1.5  # [s] of simulated time between frames (the last frame is the end)
-    width: int = 400  # [px]
-    height: int = 300  # [px]
-    distance: float = 2.2  # [m] camera to its look-at point
-    azimuth: float = 40.0  # [deg] view direction from the robot's heading (0: from behind)
-    elevation: float = -20.0  # [deg]
-    lookat_ahead: float = 0.5  # [m] look-at point ahead of the base, where the object is
-    lookat_height: float = 0.45  # [m]
+    camera: FollowCamera = field(default_factory=FollowCamera)
 
 
 class FilmstripRecorder:
@@ -47,30 +43,11 @@ class FilmstripRecorder:
 
     def frames(self) -> list[tuple[float, np.ndarray]]:
         """(time [s], RGB image) of each kept snapshot and of the last step."""
-        import mujoco
-
         if self.model is None:
             raise RuntimeError("the recorder saw no step; run an episode with on_step=recorder")
         shots = self.snapshots + ([self.last] if self.last is not None else [])
-        data = mujoco.MjData(self.model)
-        cam = mujoco.MjvCamera()
-        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        c = self.cfg
-        cam.distance, cam.elevation = c.distance, c.elevation
-        out = []
-        with mujoco.Renderer(self.model, c.height, c.width) as renderer:
-            for t, qpos in shots:
-                data.qpos[:] = qpos
-                mujoco.mj_forward(self.model, data)
-                base = data.qpos[:3]
-                w, x, y, z = data.qpos[3:7]
-                heading = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)])
-                heading /= max(np.linalg.norm(heading), 1e-9)
-                cam.lookat[:] = [*(base[:2] + c.lookat_ahead * heading), c.lookat_height]
-                cam.azimuth = np.degrees(np.arctan2(heading[1], heading[0])) + c.azimuth
-                renderer.update_scene(data, cam)
-                out.append((t, renderer.render().copy()))
-        return out
+        images = self.cfg.camera.render(self.model, [qpos for _, qpos in shots])
+        return [(t, image) for (t, _), image in zip(shots, images)]
 
     def save(self, path: Path, title: str) -> Path:
         import matplotlib.pyplot as plt

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from wbc.controller import WholeBodyController
-from wbc.mujoco_loop import MujocoLoop, run_episode
+from wbc_mujoco_loop import MujocoLoop, run_episode
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
-"""A plain single-`MjData` closed loop for the controller's tests and quick checks.
+"""A plain single-`MjData` closed loop for the WBC's own tests.
 
-Stands in for `sim.world.BatchedWorld` in wbc's own tests: reset to the nominal stance, hold the
+Kept beside the tests (not in wbc/, which never touches the engine) because it checks the
+controller against raw MuJoCo without the batched world in between: reset to the nominal stance, hold the
 12-d action for `substeps` physics steps (ctrl[:6] torques, ctrl[6:12] arm targets, ctrl[12:14]
 finger targets), and report the state in Pinocchio's convention plus ground-truth measures.
 """
@@ -15,7 +16,7 @@ from robot_description.state_mapping import StateMapping
 from sim.falls import FallCriteria
 from sim.layout import TEST_BOX_CENTER, TEST_BOX_SIZE
 
-from .model import RobotModel, rot_z, yaw_of
+from wbc.model import RobotModel, rot_z, yaw_of
 
 
 class MujocoLoop:
@@ -76,7 +77,7 @@ class MujocoLoop:
         return bool(self.data.qpos[2] < criteria.min_base_height or tilt > criteria.max_tilt)
 
 
-# ---- the paper's simulation test on one world (wbc's own quick check) --------------------------
+# ---- the paper's simulation test on one world (the WBC's own quick check) ----------------------
 
 
 def run_episode(ctl, sim: MujocoLoop, vx: float, wz: float, steps: int = 500,
