@@ -39,10 +39,11 @@ def run(n_envs: int = 256, control_steps: int = 100, n_threads: int | None = Non
         seed: int = 0, repeats: int = 3) -> SimBenchmark:
     """Best of `repeats` for each side, interleaved so that machine noise hits both alike."""
     world = MujocoWorld(SimConfig(n_envs=n_envs, n_threads=n_threads, seed=seed))
-    initial = world._state.copy()
+    snapshot = world.state_dict()
+    initial = snapshot["state"]
     action = _hold_action(world)
     dec = world.decimation
-    ctrl = world._ctrl.copy()
+    ctrl = snapshot["ctrl"]
     raw_ctrl = np.ascontiguousarray(np.repeat(ctrl[:, :1], dec * control_steps, axis=1))
     raw_state = np.zeros((n_envs, dec * control_steps, world.nstate))
     raw_sens = np.zeros((n_envs, dec * control_steps, world.model.nsensordata))
@@ -51,7 +52,7 @@ def run(n_envs: int = 256, control_steps: int = 100, n_threads: int | None = Non
     best_world, best_raw = np.inf, np.inf
     with mujoco.rollout.Rollout(nthread=world.n_threads if world.n_threads > 1 else 0) as pool:
         for _ in range(repeats):
-            world._state[:] = initial
+            world.load_state_dict(snapshot)
             t0 = time.perf_counter()
             for _ in range(control_steps):
                 world.step(action)
@@ -85,7 +86,7 @@ def replay_seconds(world: MujocoWorld, start: np.ndarray, controls: np.ndarray) 
     datas = [mujoco.MjData(world.model) for _ in range(world.n_threads)]
     with mujoco.rollout.Rollout(nthread=world.n_threads if world.n_threads > 1 else 0) as pool:
         t0 = time.perf_counter()
-        pool.rollout(list(world._models), datas, start, ctrl,
+        pool.rollout(world.physics_models, datas, start, ctrl,
                      control_spec=mujoco.mjtState.mjSTATE_CTRL, skip_checks=True, nstep=T,
                      initial_warmstart=None, state=state, sensordata=sens, chunk_size=None)
         return time.perf_counter() - t0

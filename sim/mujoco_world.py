@@ -385,6 +385,12 @@ class MujocoWorld(BatchedWorld):
             self._own_model[i] = True
         return self._models[i]
 
+    @property
+    def physics_models(self) -> list[mujoco.MjModel]:
+        """The model each world steps (a world's own copy once friction, payload or mass vary);
+        what a raw `mujoco.rollout` of these worlds takes."""
+        return list(self._models)
+
     def _per_env(self, value, env_ids, name: str) -> tuple[np.ndarray, np.ndarray]:
         ids = self._ids(env_ids)
         value = np.broadcast_to(np.asarray(value, dtype=float), (len(ids),))
