@@ -8,16 +8,19 @@ from learning.bc_pipeline import BCRunConfig, cli_overrides, run_behaviour_cloni
 from learning.config import read_config_file
 
 
-def wbc_expert(n_envs: int):
-    """A batch of whole-body controllers (sim.protocol.Controller)."""
-    from wbc.batched import BatchedWbc
+def expert_factory(name: str):
+    """n_envs -> the named WBC (`wlm eval -c` names: wbc, wbc_offset, ...) for a batch."""
+    from .evaluate import CONTROLLERS, build_controller
 
-    return BatchedWbc(n_envs)
+    if not (name in CONTROLLERS and name.startswith("wbc")):
+        wbcs = ", ".join(c for c in CONTROLLERS if c.startswith("wbc"))
+        raise ValueError(f"expert_controller {name!r} is not a whole-body controller; one of {wbcs}")
+    return lambda n_envs: build_controller(name, n_envs)
 
 
 def run(out_dir: Path, config: Path | None = None, data: Path | None = None, echo=print,
         **overrides) -> dict:
     cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
     cfg = cli_overrides(cfg, **overrides)
-    return run_behaviour_cloning(cfg, out_dir, expert_factory=wbc_expert, data_path=data,
-                                 progress=True, echo=echo)
+    return run_behaviour_cloning(cfg, out_dir, expert_factory=expert_factory(cfg.expert_controller),
+                                 data_path=data, progress=True, echo=echo)

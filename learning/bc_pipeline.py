@@ -42,8 +42,11 @@ from .trainer import seed_everything
 @dataclass(frozen=True)
 class BCRunConfig:
     """Everything `wlm bc` does. `expert` is used only when no dataset file is given: that many
-    expert-only rollout steps are flown with the expert to make the initial data."""
+    expert-only rollout steps are flown with the expert to make the initial data.
+    `expert_controller` names the expert for the caller's factory (`wlm bc`: "wbc" or a WBC
+    preset such as "wbc_offset", the names of `wlm eval -c`)."""
 
+    expert_controller: str = "wbc"
     bc: BCConfig = field(default_factory=BCConfig)
     dagger: DaggerConfig = field(default_factory=DaggerConfig)
     expert: RolloutConfig = field(default_factory=lambda: RolloutConfig(n_envs=32, steps=1000))

@@ -99,6 +99,7 @@ def test_malformed_config_file(tmp_path):
     ("bc", "bc:\n  epochs: 0\n", "BCConfig.epochs must be > 0"),
     ("bc", "dagger:\n  beta0: 3\n", "DaggerConfig.beta0 must be in [0, 1]"),
     ("bc", "expert:\n  n_envs: -2\n", "RolloutConfig.n_envs must be > 0"),
+    ("bc", "expert_controller: policy\n", "'policy' is not a whole-body controller; one of wbc"),
 ])
 def test_config_value_out_of_range(tmp_path, command, body, names):
     cfg = tmp_path / "cfg.yaml"
@@ -129,3 +130,11 @@ def test_teleop_port_in_use_is_refused_before_anything_starts():
         r = runner.invoke(app, ["teleop", "--port", str(port), "--seconds", "1"])
     line = _error_line(r)
     assert f"port {port} on 127.0.0.1 is in use" in line and "--port 0" in line
+
+
+def test_the_cloning_expert_is_the_named_wbc_preset():
+    from experiments.bc_cli import expert_factory
+    from wbc.config import WbcConfig
+
+    expert = expert_factory("wbc_offset")(2)
+    assert expert.n_envs == 2 and expert.cfg == WbcConfig.preset("offset") != WbcConfig()
