@@ -47,16 +47,20 @@ TRACKING_COLUMNS = ["controller", "disturbance", "episodes", "falls_pct", "vx_rm
 CONSTRAINT_COLUMNS = ["controller", "disturbance", *(f"cost_{c}" for c in COST_NAMES),
                       *(f"limit_exceed_{j}_rad" for j in DEFAULT_SPEC.arm_joints)]
 SUPERVISOR_COLUMNS = ["controller", "disturbance", "falls_pct", "policy_share_pct",
-                      "controller_switches_to_fallback", "controller_switches_to_primary"]
+                      "policy_balance_share_pct", "controller_switches_to_fallback",
+                      "controller_switches_to_primary"]
 
 
 def supervisor_rows(rows: list[dict]) -> list[dict]:
-    """The hybrid's rows with the share of control steps the policy had [%] and its monitors'
-    trips (columns `controller_trips_<monitor>`)."""
+    """The hybrid's rows with the share of control steps [%] the policy had the whole action
+    (`policy_share_pct`) and the wheel-leg torques, i.e. the balance (`policy_balance_share_pct`:
+    arm-only handovers leave it the torques), and its monitors' trips (`controller_trips_<name>`)."""
     out = []
     for r in rows:
         if "controller_fallback_fraction" in r:
-            out.append({**r, "policy_share_pct": 100.0 * (1.0 - r["controller_fallback_fraction"])})
+            whole = r["controller_fallback_fraction"] - r.get("controller_arm_only_fraction", 0.0)
+            out.append({**r, "policy_share_pct": 100.0 * (1.0 - r["controller_fallback_fraction"]),
+                        "policy_balance_share_pct": 100.0 * (1.0 - whole)})
     return out
 
 
@@ -170,8 +174,9 @@ def write_summary(folder: RunFolder, rows: list[dict], extra: tuple[str, ...] = 
     hybrid = supervisor_rows(rows)
     if hybrid:
         trips = sorted({k for r in hybrid for k in r if k.startswith("controller_trips_")})
-        text += ("\nSupervisor (share of control steps with the policy in charge [%], switches, "
-                 "monitor trips)\n\n" + markdown_table(hybrid, SUPERVISOR_COLUMNS + trips) + "\n")
+        text += ("\nSupervisor (share of control steps with the policy in charge of the whole "
+                 "action and of the balance [%], switches, monitor trips)\n\n"
+                 + markdown_table(hybrid, SUPERVISOR_COLUMNS + trips) + "\n")
     folder.write("summary.md", text)
     columns = list(dict.fromkeys(tracking + CONSTRAINT_COLUMNS))
     write_csv(folder.path / "summary.csv", {c: np.array([r.get(c, "") for r in rows], dtype=object)

@@ -88,11 +88,13 @@ def test_summary_reports_the_hybrids_policy_share(tmp_path):
 
     rows = [{"controller": "WBC", "disturbance": "nominal", "falls_pct": 0.0},
             {"controller": "Hybrid", "disturbance": "nominal", "falls_pct": 2.0,
-             "controller_fallback_fraction": 0.25, "controller_switches_to_fallback": 3,
-             "controller_switches_to_primary": 2, "controller_trips_centroid": 5}]
+             "controller_fallback_fraction": 0.25, "controller_arm_only_fraction": 0.2,
+             "controller_switches_to_fallback": 3, "controller_switches_to_primary": 2,
+             "controller_trips_centroid": 5}]
     hybrid = supervisor_rows(rows)
     assert [r["controller"] for r in hybrid] == ["Hybrid"]
     assert hybrid[0]["policy_share_pct"] == pytest.approx(75.0)
+    assert hybrid[0]["policy_balance_share_pct"] == pytest.approx(95.0)  # arm-only: it balances
     folder = RunFolder.open(tmp_path / "run", {"kind": "test"})
     write_summary(folder, rows)
     text = (tmp_path / "run" / "summary.md").read_text()
