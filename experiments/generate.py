@@ -17,15 +17,16 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from learning.command_sampling import sample_velocity_commands
 from learning.dataset import (LAYOUT_VERSION, Demo, DatasetError, env_args, finished_shards,
                               merge_shards, shard_attrs, write_shard)
 from learning.reward_tracker import RewardTracker
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, CMD_GRIPPER_POS, OBS_FIELDS
-from sim.protocol import ProtocolConfig, TargetGenerator
+from sim.layout import ACTION_NAMES, OBS_FIELDS
+from sim.disturbances import push_base
+from sim.protocol import ProtocolConfig
+from sim.rollout import CommandSchedule, Rollout, sample_velocity_commands
 
 from .run_folder import package_versions
 from .shards import Backend
@@ -79,52 +80,42 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
     n = min(cfg.envs_per_shard, cfg.episodes - shard * cfg.envs_per_shard)
     seed = cfg.seed * 1_000_003 + shard
     rng = np.random.default_rng(seed)
-    falls = FallCriteria()
     with make_world(SimConfig(n_envs=n, n_threads=1, seed=seed)) as world:
-        targets = TargetGenerator(ProtocolConfig(), n, rng)
-        nominal = world.nominal_commands()
-        cmd = np.tile(nominal, (n, 1))
-        cmd[:, CMD_GRIPPER_POS] = targets.sample()
-        world.set_commands(cmd)
-        world.reset()
+        box = ProtocolConfig()
+        schedule = CommandSchedule(
+            box.targets(n, rng), max(1, int(round(cfg.retarget_period_s / world.control_dt))),
+            velocities=lambda ids: sample_velocity_commands(rng, len(ids), cfg.vx_range,
+                                                            cfg.wz_range),
+            velocity_steps=max(1, int(round(cfg.command_period_s / world.control_dt))))
+        roll = Rollout(world, schedule, FallCriteria())
+        roll.start()
         tracker = RewardTracker(n, world.control_dt)
         tracker.reset(world, np.arange(n))
         expert = BatchedWbc(n)
         expert.reset(np.arange(n), world.state())
-        cmd_every = max(1, int(round(cfg.command_period_s / world.control_dt)))
-        target_every = max(1, int(round(cfg.retarget_period_s / world.control_dt)))
         rec = {k: [] for k in ("obs", "next_obs", "actions", "rewards", "costs", "commands",
                                "states")}
         terms_rec: dict[str, list] = {}
-        alive = np.ones(n, dtype=bool)
         length = np.full(n, cfg.steps)
         for t in range(cfg.steps):
-            if t % cmd_every == 0:
-                cmd[:, 0], cmd[:, 1] = sample_velocity_commands(rng, n, cfg.vx_range,
-                                                                cfg.wz_range)
-            cmd[:, CMD_GRIPPER_POS] = targets.sample() if (t > 0 and t % target_every == 0) else targets.walk(cmd[:, CMD_GRIPPER_POS])
-            world.set_commands(cmd)
-            pushed = rng.random(n) < cfg.push_probability
-            if pushed.any():
-                ang = rng.uniform(-np.pi, np.pi, pushed.sum())
-                speed = rng.uniform(0, cfg.push_velocity, pushed.sum())
-                world.push(np.stack([speed * np.cos(ang), speed * np.sin(ang), 0 * ang], -1),
-                           np.flatnonzero(pushed))
+            cmd, _ = roll.advance_commands()
+            pushed = np.flatnonzero(rng.random(n) < cfg.push_probability)
+            if pushed.size:  # a random push widens the states the data covers
+                angle = rng.uniform(-np.pi, np.pi, pushed.size)
+                speed = rng.uniform(0, cfg.push_velocity, pushed.size)  # [m/s]
+                push_base(world, speed * world.total_mass, angle, pushed)
             obs, state = world.observe(), world.state()
             action = expert.act(obs, state, cmd)
-            obs_next = world.step(action)
-            reward, terms, costs = tracker.step(world, obs_next)
-            for key, value in (("obs", obs), ("next_obs", np.array(obs_next)), ("actions", action),
-                               ("rewards", reward),
-                               ("costs", costs), ("commands", cmd.copy()),
+            step = roll.step(action)
+            reward, terms, costs = tracker.step(world, step.obs)
+            for key, value in (("obs", obs), ("next_obs", np.array(step.obs)), ("actions", action),
+                               ("rewards", reward), ("costs", costs), ("commands", cmd),
                                ("states", np.concatenate([state.qpos, state.qvel], axis=1))):
                 rec[key].append(value)
             for name, value in terms.items():
                 terms_rec.setdefault(name, []).append(value)
-            fell = falls.fallen(world.signals()) & alive
-            length[fell] = t + 1
-            alive &= ~fell
-            if not alive.any():
+            length[step.fell] = t + 1
+            if roll.fallen.all():
                 break
     arrays = {k: np.stack(v) for k, v in rec.items()}
     term_arrays = {k: np.stack(v) for k, v in terms_rec.items()}

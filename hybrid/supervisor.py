@@ -25,7 +25,7 @@ Every switch is logged (`events`) with its cause; `stats()` gives counters for t
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 

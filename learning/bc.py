@@ -41,14 +41,14 @@ import torch
 from tqdm import tqdm
 
 from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, ARM_SLICE, CMD_GRIPPER_POS, OBS_DIM, TORQUE_SLICE
-from sim.protocol import ProtocolConfig, TargetGenerator
+from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, TORQUE_SLICE
+from sim.protocol import ProtocolConfig
+from sim.rollout import CommandSchedule, Rollout, sample_velocity_commands
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import (from_dict, require_fraction, require_interval, require_non_negative,
                      require_positive)
 from .action_scaling import ActionScaling
-from .command_sampling import sample_velocity_commands
 from .networks import ActorCritic
 
 LOSSES = ("mse", "nll")
@@ -99,7 +99,7 @@ class BCConfig:
 class RolloutConfig:
     """Episodes flown for expert data and DAgger: commands and gripper targets.
 
-    Commands per episode (learning.command_sampling): vx ~ U(vx_range) [m/s], wz ~ U(wz_range)
+    Commands per episode (sim.rollout.sample_velocity_commands): vx ~ U(vx_range) [m/s], wz ~ U(wz_range)
     [rad/s]; a share `zero_command_fraction` of episodes stands still, a share `turn_fraction`
     turns on the spot. Gripper targets follow the evaluation
     protocol (uniform in its test box, random walk, a fresh target every `retarget_period` s).
@@ -400,44 +400,29 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     rng = np.random.default_rng([config.seed, round_index])
     randomizer = DomainRandomizer(world, config.randomization, rng)
     box = ProtocolConfig().with_box_scaled(config.target_box_scale)
-    targets = TargetGenerator(box, B, rng)
-    retarget_every = max(1, int(round(box.retarget_period / world.control_dt)))
-    nominal = world.nominal_commands()
-    commands = np.tile(nominal, (B, 1)).astype(np.float64)
-    episode = np.zeros(B, dtype=np.int64)
-    ep_step = np.zeros(B, dtype=np.int64)
+    schedule = CommandSchedule(
+        box.targets(B, rng), box.retarget_steps(world.control_dt),
+        velocities=lambda ids: sample_velocity_commands(
+            rng, len(ids), config.vx_range, config.wz_range, config.zero_command_fraction,
+            config.turn_fraction))
     stats = RolloutStats()
-    next_episode = 0
 
     def new_episodes(ids: np.ndarray) -> None:
-        nonlocal next_episode
-        n = len(ids)
-        commands[ids, 0], commands[ids, 1] = sample_velocity_commands(
-            rng, n, config.vx_range, config.wz_range, config.zero_command_fraction,
-            config.turn_fraction)
-        commands[ids, CMD_GRIPPER_POS] = targets.sample(n)
-        world.set_commands(commands[ids], ids)
-        world.reset(ids)
         randomizer.reset(ids)
         expert.reset(ids, world.state())
-        episode[ids] = next_episode + np.arange(n)
-        ep_step[ids] = 0
-        next_episode += n
-        stats.episodes += n
+        stats.episodes += len(ids)
 
+    roll = Rollout(world, schedule, falls, config.episode_steps, on_new_episodes=new_episodes)
     t0 = time.perf_counter()
-    new_episodes(np.arange(B))
+    roll.start()
     obs_out, act_out, demo_out = [], [], []
     for _ in tqdm(range(config.steps), desc=f"rollout beta={beta:.2f}", unit="step",
                   disable=not progress):
-        retarget = (ep_step > 0) & (ep_step % retarget_every == 0)
-        walk = targets.walk(commands[:, CMD_GRIPPER_POS])
-        commands[:, CMD_GRIPPER_POS] = np.where(retarget[:, None], targets.sample(B), walk)
-        world.set_commands(commands)
-        randomizer.before_step(ep_step)
+        commands, _ = roll.advance_commands()
+        randomizer.before_step(roll.ep_step)
         obs = world.observe()
         seen = randomizer.perceive(obs)[0]
-        label = expert.act(obs, world.state(), commands.copy())
+        label = expert.act(obs, world.state(), commands)
         action = label
         use_policy = np.zeros(B, dtype=bool)
         if policy is not None and beta < 1.0:
@@ -450,17 +435,15 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
             action = action + noise * rng.standard_normal(action.shape)
         obs_out.append(seen.astype(np.float32))
         act_out.append(np.asarray(label, dtype=np.float32))
-        demo_out.append(episode.copy())
-        world.step(np.asarray(action, dtype=np.float64))
+        demo_out.append(roll.episode.copy())
+        step = roll.step(action)
         if config.expert_follows_arm and use_policy.any():
-            expert.follow_arm(np.flatnonzero(use_policy), world.state())
-        ep_step += 1
+            # worlds that just restarted have a freshly reset expert already
+            follow = np.setdiff1d(np.flatnonzero(use_policy), step.ended)
+            if follow.size:
+                expert.follow_arm(follow, world.state())
         stats.steps += B
-        fell = falls.fallen(world.signals())
-        stats.falls += int(fell.sum())
-        done = np.flatnonzero(fell | (ep_step >= config.episode_steps))
-        if done.size:
-            new_episodes(done)
+        stats.falls += int(step.fell.sum())
     stats.seconds = time.perf_counter() - t0
     data = Transitions(np.concatenate(obs_out), np.concatenate(act_out), np.concatenate(demo_out))
     return data.finite(), stats

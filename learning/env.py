@@ -50,12 +50,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import ACTION_DIM, ARM_SLICE, CMD_GRIPPER_POS, OBS_DIM, TORQUE_JOINTS, TORQUE_SLICE
+from sim.layout import ACTION_DIM, CMD_GRIPPER_POS, OBS_DIM, TORQUE_JOINTS, TORQUE_SLICE
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
+from sim.rollout import sample_velocity_commands
 
 from .action_scaling import ActionScaling
-from .command_sampling import sample_velocity_commands
 from .config import from_dict, require_fraction, require_interval, require_positive
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
@@ -73,7 +73,7 @@ class EnvConfig:
     episode_length_s: float = 10.0
     vx_range: tuple[float, float] = (-2.0, 2.0)  # [m/s]
     wz_range: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
-    still_fraction: float = 0.0  # episodes standing still (learning.command_sampling)
+    still_fraction: float = 0.0  # episodes standing still (sim.rollout.sample_velocity_commands)
     turn_fraction: float = 0.0  # episodes turning on the spot
     # gripper targets are clipped to the test box scaled by this about its centre
     target_box_scale: float = 1.0

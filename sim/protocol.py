@@ -18,7 +18,8 @@ from tqdm import tqdm
 
 from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
-from .layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, TEST_BOX_CENTER, TEST_BOX_SIZE
+from .layout import TEST_BOX_CENTER, TEST_BOX_SIZE
+from .rollout import CommandSchedule, Rollout, TargetGenerator
 from .world import BatchedWorld, WorldState
 
 
@@ -45,6 +46,14 @@ class ProtocolConfig:
             raise ValueError(f"box scale must be > 0, got {scale}")
         return replace(self, box_size=tuple(scale * s for s in self.box_size))
 
+    def targets(self, n: int, rng: np.random.Generator) -> TargetGenerator:
+        """The gripper targets of `n` worlds in this protocol's box."""
+        return TargetGenerator(self.box_center, self.box_size, self.walk_step, n, rng)
+
+    def retarget_steps(self, control_dt: float) -> int:
+        """Control steps between fresh targets."""
+        return max(1, int(round(self.retarget_period / control_dt)))
+
 
 class Controller(Protocol):
     """Anything that maps the batch's observation and state to a [B, 12] action."""
@@ -52,21 +61,6 @@ class Controller(Protocol):
     def reset(self, env_ids: np.ndarray, state: WorldState) -> None: ...
 
     def act(self, obs: np.ndarray, state: WorldState, commands: np.ndarray) -> np.ndarray: ...
-
-
-class TargetGenerator:
-    """Gripper targets in the test box: uniform start, clipped random walk, periodic jumps."""
-
-    def __init__(self, cfg: ProtocolConfig, n: int, rng: np.random.Generator):
-        self.cfg, self.n, self.rng = cfg, n, rng
-        self.center, self.half = np.array(cfg.box_center), 0.5 * np.array(cfg.box_size)
-
-    def sample(self, n: int | None = None) -> np.ndarray:
-        return self.center + self.rng.uniform(-self.half, self.half, (n or self.n, 3))
-
-    def walk(self, targets: np.ndarray) -> np.ndarray:
-        step = self.cfg.walk_step * self.rng.standard_normal(targets.shape)
-        return np.clip(targets + step, self.center - self.half, self.center + self.half)
 
 
 @dataclass
@@ -94,8 +88,7 @@ class Trace:
 
 
 def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfig | None = None,
-                 progress: bool = False, rotvec_target: np.ndarray | None = None,
-                 disturbance: Disturbance = NOMINAL) -> Trace:
+                 progress: bool = False, disturbance: Disturbance = NOMINAL) -> Trace:
     cfg = cfg or ProtocolConfig()
     B = world.n_envs
     if B != cfg.n_envs:
@@ -104,29 +97,19 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
     rng = np.random.default_rng(cfg.seed)
     case = np.arange(B) % len(cfg.cases)
     vel = np.array(cfg.cases)[case]
-    targets = TargetGenerator(cfg, B, rng)
-    p_target = targets.sample()
-    if rotvec_target is None:
-        rotvec_target = _nominal_rotvec(world)
-    commands = np.concatenate([vel, p_target, np.broadcast_to(rotvec_target, (B, 3))], axis=1)
-    world.set_commands(commands)
+    schedule = CommandSchedule(cfg.targets(B, rng), cfg.retarget_steps(world.control_dt),
+                               velocities=lambda ids: (vel[ids, 0], vel[ids, 1]))
     disturbance.setup(world)
-    obs = world.reset()
+    roll = Rollout(world, schedule, cfg.falls)
+    roll.start()
     controller.reset(np.arange(B), world.state())
     perceive = Perception(disturbance)
     push_rng = np.random.default_rng(cfg.seed + 7)
-    retarget_every = max(1, int(round(cfg.retarget_period / world.control_dt)))
     rec: dict[str, list] = {k: [] for k in Trace.__dataclass_fields__ if k not in
                             ("case", "control_dt", "controller_stats", "control_time")}
     times = []
-    fallen = np.zeros(B, dtype=bool)
     for t in tqdm(range(cfg.steps), disable=not progress, desc="protocol", unit="step"):
-        retarget = np.full(B, t % retarget_every == 0)
-        if t > 0:
-            p_target = np.where(retarget[:, None], targets.sample(), targets.walk(p_target))
-        commands = commands.copy()
-        commands[:, CMD_GRIPPER_POS] = p_target
-        world.set_commands(commands)
+        commands, retarget = roll.advance_commands()
         disturbance.before_step(t, world, push_rng)
         obs, state = world.observe(), world.state()
         if disturbance.perturbs_perception:
@@ -134,11 +117,10 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
         t0 = time.perf_counter()
         action = controller.act(obs, state, commands)
         times.append(time.perf_counter() - t0)
-        obs_next = world.step(action)
-        sig = world.signals()
-        fallen |= cfg.falls.fallen(sig)
-        for key, value in (("obs", obs_next), ("action", action), ("commands", commands),
-                           ("fallen", fallen.copy()), ("retarget", retarget),
+        step = roll.step(action)
+        sig = step.signals
+        for key, value in (("obs", step.obs), ("action", action), ("commands", commands),
+                           ("fallen", roll.fallen.copy()), ("retarget", retarget),
                            ("arm_torque", sig.arm_torque), ("applied_torque", sig.applied_torque),
                            ("arm_contact_force", sig.arm_contact_force),
                            ("base_com_world", sig.base_com_world),
@@ -149,7 +131,3 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
     stats = controller.stats() if hasattr(controller, "stats") else {}
     return Trace(**{k: np.stack(v) for k, v in rec.items()}, control_time=np.array(times),
                  case=case, control_dt=world.control_dt, controller_stats=stats)
-
-
-def _nominal_rotvec(world: BatchedWorld) -> np.ndarray:
-    return world.nominal_commands()[CMD_GRIPPER_ROTVEC]

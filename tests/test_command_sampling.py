@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from learning.command_sampling import sample_velocity_commands
+from sim.rollout import sample_velocity_commands
 
 
 def test_shares_of_still_and_turning_episodes():

@@ -211,11 +211,11 @@ def test_an_expert_that_follows_the_arm_labels_steps_from_the_measured_arm():
 
 
 def test_a_scaled_target_box_reaches_past_the_test_box():
-    from sim.protocol import ProtocolConfig, TargetGenerator
+    from sim.protocol import ProtocolConfig
 
     test = ProtocolConfig()
     wide = test.with_box_scaled(1.3)
-    p = TargetGenerator(wide, 4000, np.random.default_rng(0)).sample()
+    p = wide.targets(4000, np.random.default_rng(0)).sample()
     lo, hi = (np.array(test.box_center) + s * 0.5 * np.array(test.box_size) for s in (-1, 1))
     assert np.allclose(wide.box_center, test.box_center)
     assert (p < lo).any(0).all() and (p > hi).any(0).all()  # past every face

@@ -1,0 +1,92 @@
+"""The shared closed loop (sim.rollout): command schedule, episode ends and restarts, falls."""
+
+import numpy as np
+import pytest
+
+from sim import SimConfig, make_world
+from sim.layout import CMD_GRIPPER_POS, CMD_VX, CMD_WZ
+from sim.protocol import ProtocolConfig
+from sim.rollout import CommandSchedule, Rollout
+
+
+def schedule(n, retarget_steps=5, velocity_steps=None, seed=0):
+    rng = np.random.default_rng(seed)
+    draws = []
+
+    def velocities(ids):
+        draws.append(np.array(ids))
+        return rng.uniform(-1, 1, len(ids)), rng.uniform(-0.5, 0.5, len(ids))
+
+    box = ProtocolConfig()
+    return CommandSchedule(box.targets(n, rng), retarget_steps, velocities, velocity_steps), draws
+
+
+def test_targets_walk_inside_the_box_and_jump_on_each_worlds_own_clock():
+    sched, _ = schedule(3, retarget_steps=5)
+    cmd = np.zeros((3, 8))
+    sched.start(cmd, np.arange(3))
+    first = cmd[:, CMD_GRIPPER_POS].copy()
+    ep_step = np.array([0, 4, 5])  # a fresh episode, one before its jump, one at its jump
+    retarget = sched.advance(cmd, ep_step)
+    assert retarget.tolist() == [True, False, True]
+    p = cmd[:, CMD_GRIPPER_POS]
+    assert np.array_equal(p[0], first[0])  # a fresh episode keeps its first target
+    assert 0 < np.linalg.norm(p[1] - first[1]) < 0.02  # a walk step (2 mm std per axis)
+    assert np.linalg.norm(p[2] - first[2]) > 0.02  # a jump
+    box = ProtocolConfig()
+    half = 0.5 * np.array(box.box_size)
+    for k in range(1, 300):
+        sched.advance(cmd, np.full(3, k))
+        assert (np.abs(cmd[:, CMD_GRIPPER_POS] - box.box_center) <= half + 1e-12).all()
+
+
+def test_speeds_are_redrawn_on_their_period_only():
+    sched, draws = schedule(2, velocity_steps=10)
+    cmd = np.zeros((2, 8))
+    sched.start(cmd, np.arange(2))
+    v0 = cmd[:, [CMD_VX, CMD_WZ]].copy()
+    sched.advance(cmd, np.array([9, 9]))
+    assert np.array_equal(cmd[:, [CMD_VX, CMD_WZ]], v0)
+    sched.advance(cmd, np.array([10, 3]))
+    assert not np.array_equal(cmd[0, [CMD_VX, CMD_WZ]], v0[0])
+    assert np.array_equal(cmd[1, [CMD_VX, CMD_WZ]], v0[1])
+    assert [d.tolist() for d in draws] == [[0, 1], [0]]
+    with pytest.raises(ValueError, match="retarget_steps"):
+        schedule(2, retarget_steps=0)
+
+
+def push_at_step_two(world, roll, ids):
+    """3 m/s forward on the base at episode step 2: without torques the robot tips in < 0.5 s."""
+    due = ids[roll.ep_step[ids] == 2]
+    if due.size:
+        world.push(np.tile([3.0, 0.0, 0.0], (due.size, 1)), due)
+
+
+def test_episodes_end_at_a_fall_or_their_length_and_restart():
+    started = []
+    idle = np.zeros((3, 12))
+    with make_world(SimConfig(n_envs=3, n_threads=1, seed=0)) as world:
+        sched, _ = schedule(3)
+        roll = Rollout(world, sched, episode_steps=60, on_new_episodes=lambda ids: started.append(ids))
+        roll.start()
+        fell_ids, ends = [], 0
+        for _ in range(180):  # worlds 0, 1 pushed over in every episode; world 2 left alone
+            roll.advance_commands()
+            push_at_step_two(world, roll, np.array([0, 1]))
+            step = roll.step(idle)
+            fell_ids += np.flatnonzero(step.fell).tolist()
+            ends += len(step.ended)
+            assert set(np.flatnonzero(step.fell)) <= set(step.ended.tolist())
+            assert (roll.ep_step[step.ended] == 0).all() and not roll.fallen[step.ended].any()
+        assert set(fell_ids) == {0, 1} and len(fell_ids) >= 6  # a fall in every pushed episode
+        assert ends == len(fell_ids) + 3 == sum(len(s) for s in started[1:])  # + world 2's three
+        assert roll.episodes_started == 3 + ends and roll.episode.max() == roll.episodes_started - 1
+        # one episode per world: the fall is kept, nothing restarts
+        sched, _ = schedule(3)
+        roll = Rollout(world, sched)
+        roll.start()
+        for _ in range(100):
+            roll.advance_commands()
+            push_at_step_two(world, roll, np.array([0]))
+            assert len(roll.step(idle).ended) == 0
+        assert roll.fallen.tolist() == [True, False, False] and roll.episodes_started == 3
