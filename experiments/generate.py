@@ -23,7 +23,7 @@ from learning.reward_tracker import RewardTracker
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, OBS_FIELDS
+from sim.layout import ACTION_NAMES, OBS_FIELDS, PAPER_VX_RANGE, PAPER_WZ_RANGE
 from sim.disturbances import push_base
 from sim.protocol import ProtocolConfig
 from sim.rollout import CommandSchedule, Rollout, sample_velocity_commands
@@ -38,8 +38,8 @@ class GenerateConfig:
     steps: int = 250  # control steps per episode (5 s at 50 Hz)
     envs_per_shard: int = 16
     seed: int = 0
-    vx_range: tuple[float, float] = (-2.0, 2.0)  # [m/s] the paper's training range
-    wz_range: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
+    vx_range: tuple[float, float] = PAPER_VX_RANGE  # [m/s]
+    wz_range: tuple[float, float] = PAPER_WZ_RANGE  # [rad/s]
     command_period_s: float = 2.5  # [s] velocity commands are redrawn this often
     retarget_period_s: float = 2.0  # [s] a fresh gripper target this often (random walk between)
     push_probability: float = 0.01  # per step: a random push widens the states the data covers

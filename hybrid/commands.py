@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sim.layout import TEST_BOX_CENTER, TEST_BOX_SIZE
+from sim.layout import PAPER_VX_RANGE, PAPER_WZ_RANGE, TEST_BOX_CENTER, TEST_BOX_SIZE
 
 MODES = ("policy", "wbc", "hybrid")
 MAX_MESSAGE_BYTES = 4096
@@ -45,8 +45,8 @@ class CommandLimits:
     session narrows vx and wz to what the controller in charge was trained on or can do
     (`narrowed`)."""
 
-    vx: tuple[float, float] = (-2.0, 2.0)  # [m/s]
-    wz: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
+    vx: tuple[float, float] = PAPER_VX_RANGE  # [m/s]
+    wz: tuple[float, float] = PAPER_WZ_RANGE  # [rad/s]
     box_center: tuple[float, float, float] = TEST_BOX_CENTER  # [m] arm frame
     box_size: tuple[float, float, float] = TEST_BOX_SIZE  # [m] full extents
     grip_yaw: tuple[float, float] = (-math.pi / 2, math.pi / 2)  # [rad]

@@ -41,7 +41,7 @@ import torch
 from tqdm import tqdm
 
 from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, TORQUE_SLICE
+from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, PAPER_WZ_RANGE, TORQUE_SLICE
 from sim.protocol import ProtocolConfig
 from sim.rollout import CommandSchedule, Rollout, sample_velocity_commands
 from sim.randomization import DomainRandomizer, RandomizationConfig
@@ -99,11 +99,11 @@ class BCConfig:
 class RolloutConfig:
     """Episodes flown for expert data and DAgger: commands and gripper targets.
 
-    Commands per episode (sim.rollout.sample_velocity_commands): vx ~ U(vx_range) [m/s], wz ~ U(wz_range)
-    [rad/s]; a share `zero_command_fraction` of episodes stands still, a share `turn_fraction`
-    turns on the spot. Gripper targets follow the evaluation
-    protocol (uniform in its test box, random walk, a fresh target every `retarget_period` s).
-    Episodes last `episode_steps` control steps or end at a fall (sim.falls), and the world is reset.
+    Commands per episode (sim.rollout.sample_velocity_commands): vx ~ U(vx_range) [m/s],
+    wz ~ U(wz_range) [rad/s]; a share `zero_command_fraction` of episodes stands still, a share
+    `turn_fraction` turns on the spot. Gripper targets follow the evaluation protocol (uniform
+    in its test box, random walk, a fresh target every `retarget_period` s). Episodes last
+    `episode_steps` control steps or end at a fall (sim.falls), and the world is reset.
 
     action_noise: std of Gaussian noise added to the *executed* action (normalised action units:
     x 10 Nm on the torques, rad on the arm targets; a float or 12 values), labels stay clean
@@ -130,8 +130,8 @@ class RolloutConfig:
     n_envs: int = 32
     steps: int = 250  # control steps per world per round
     episode_steps: int = 250
-    vx_range: tuple[float, float] = (-1.0, 1.0)
-    wz_range: tuple[float, float] = (-0.5, 0.5)
+    vx_range: tuple[float, float] = (-1.0, 1.0)  # [m/s] inside the WBC's 1.2 m/s reference cap
+    wz_range: tuple[float, float] = PAPER_WZ_RANGE  # [rad/s]
     zero_command_fraction: float = 0.1
     turn_fraction: float = 0.0
     action_noise: float | tuple[float, ...] = 0.0

@@ -50,7 +50,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import ACTION_DIM, CMD_GRIPPER_POS, OBS_DIM, TORQUE_JOINTS, TORQUE_SLICE
+from sim.layout import (ACTION_DIM, CMD_GRIPPER_POS, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
+                        TORQUE_JOINTS, TORQUE_SLICE)
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
 from sim.rollout import sample_velocity_commands
@@ -71,8 +72,8 @@ class EnvConfig:
     seed: int = 0
     n_threads: int | None = None
     episode_length_s: float = 10.0
-    vx_range: tuple[float, float] = (-2.0, 2.0)  # [m/s]
-    wz_range: tuple[float, float] = (-0.5, 0.5)  # [rad/s]
+    vx_range: tuple[float, float] = PAPER_VX_RANGE  # [m/s]
+    wz_range: tuple[float, float] = PAPER_WZ_RANGE  # [rad/s]
     still_fraction: float = 0.0  # episodes standing still (sim.rollout.sample_velocity_commands)
     turn_fraction: float = 0.0  # episodes turning on the spot
     # gripper targets are clipped to the test box scaled by this about its centre

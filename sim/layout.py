@@ -76,6 +76,9 @@ CMD_VX, CMD_WZ = 0, 1
 CMD_GRIPPER_POS = slice(2, 5)
 CMD_GRIPPER_ROTVEC = slice(5, 8)
 CMD_DIM = 8
+# the paper's velocity command ranges: vx [m/s], wz [rad/s] (the wheels top out near 1.6 m/s)
+PAPER_VX_RANGE = (-2.0, 2.0)
+PAPER_WZ_RANGE = (-0.5, 0.5)
 
 # the paper's gripper test box [m], arm frame (docs/design.md): the protocol's targets, teleop's
 # reachable range and the default target at its centre
