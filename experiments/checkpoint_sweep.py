@@ -1,13 +1,13 @@
 """The paper's test on a training run's checkpoints: how a policy's figures grew with training time.
 
     python -m experiments.checkpoint_sweep runs/scratch [runs/other ...] -o OUT [-n 16]
-        [--every 250] [--start 250]
+        [--every 250] [--start 250] [-d nominal -d payload_1kg ...]
 
 For each run folder, the checkpoints at iterations start, start + every, ... (and the last) are
-scored with
-`wlm eval`'s protocol; OUT/checkpoints_eval.json holds the rows (iteration, env steps, minutes
-since the run's start by the checkpoint's file time, falls, vx/wz RMSE, gripper median) and
-OUT/progress_<figure>.png plots them against the minutes.
+scored with `wlm eval`'s protocol under each disturbance case (`-d`, sim.disturbances; default
+nominal); OUT/checkpoints_eval.json holds the rows (iteration, env steps, minutes since the
+run's start by the checkpoint's file time, case, falls, vx/wz RMSE, gripper median) and
+OUT/progress_<figure>.png plots them against the minutes (one curve per run and case).
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from learning.atomic_files import atomic_write_text
+
+from sim.disturbances import disturbance
 
 from .evaluate import evaluate
 from .plots import save_curves
@@ -40,18 +42,20 @@ def checkpoints(run: Path, every: int, start: int | None = None) -> list[tuple[i
             if (i >= start and (i - start) % every == 0) or (i, p) == found[-1]]
 
 
-def sweep(run: Path, episodes: int, every: int, seed: int, start: int | None = None) -> list[dict]:
+def sweep(run: Path, episodes: int, every: int, seed: int, start: int | None = None,
+          cases: tuple[str, ...] = ("nominal",)) -> list[dict]:
     config = json.loads((run / "config.json").read_text())
     steps_per_iteration = config["env"]["n_envs"] * config["ppo"]["num_steps_per_env"]
-    start = (run / "config.json").stat().st_mtime
+    t_start = (run / "config.json").stat().st_mtime
     rows = []
     for it, path in checkpoints(run, every, start):
-        summary, _ = evaluate("policy", repetitions=episodes, seed=seed, checkpoint=path,
-                              progress=False, n_threads=1)
-        rows.append({"iteration": it, "env_steps": it * steps_per_iteration,
-                     "minutes": round((path.stat().st_mtime - start) / 60, 1),
-                     **{k: summary[k] for k in FIGURES}})
-        print(run.name, rows[-1], flush=True)
+        for case in cases:
+            summary, _ = evaluate("policy", repetitions=episodes, seed=seed, checkpoint=path,
+                                  progress=False, n_threads=1, disturbance=disturbance(case))
+            rows.append({"iteration": it, "env_steps": it * steps_per_iteration,
+                         "minutes": round((path.stat().st_mtime - t_start) / 60, 1),
+                         "case": case, **{k: summary[k] for k in FIGURES}})
+            print(run.name, rows[-1], flush=True)
     return rows
 
 
@@ -63,8 +67,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--every", type=int, default=250)
     ap.add_argument("--start", type=int, default=None, help="first iteration (default: --every)")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("-d", "--disturbance", action="append", dest="cases",
+                    help="disturbance case (sim.disturbances name or key=value list; repeatable)")
     args = ap.parse_args(argv)
-    results = {run.name: sweep(run, args.episodes, args.every, args.seed, args.start)
+    cases = tuple(args.cases or ("nominal",))
+    results = {run.name: sweep(run, args.episodes, args.every, args.seed, args.start, cases)
                for run in args.runs}
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out / "checkpoints_eval.json", json.dumps(results, indent=1))
@@ -74,8 +81,14 @@ def main(argv: list[str] | None = None) -> None:
 def plot(results: dict[str, list[dict]], out: Path) -> list[Path]:
     paths = []
     for key, label in FIGURES.items():
-        curves = {name: [(np.array([r["minutes"] for r in rows]), np.array([r[key] for r in rows]))]
-                  for name, rows in results.items()}
+        curves = {}
+        for name, rows in results.items():
+            cases = list(dict.fromkeys(r.get("case", "nominal") for r in rows))
+            for case in cases:
+                sel = [r for r in rows if r.get("case", "nominal") == case]
+                tag = name if len(cases) == 1 else f"{name} ({case})"
+                curves[tag] = [(np.array([r["minutes"] for r in sel]),
+                                np.array([r[key] for r in sel]))]
         paths.append(save_curves(curves, label, f"{label} over training", out / f"progress_{key}.png",
                                  xlabel="minutes of training"))
     return paths

@@ -21,3 +21,29 @@ def test_plots_one_figure_per_measure(tmp_path):
     paths = plot({"a": rows, "b": rows[:2]}, tmp_path)
     assert len(paths) == len(FIGURES)
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
+
+
+def test_sweep_scores_the_chosen_checkpoints_under_each_case(tmp_path):
+    """A real two-iteration run; its checkpoints are scored on the protocol under two cases."""
+    from learning.env import EnvConfig
+    from learning.networks import NetworkConfig
+    from learning.ppo import PPOConfig
+    from learning.trainer import RunConfig, TrainConfig, Trainer
+
+    import experiments.checkpoint_sweep as cs
+
+    cfg = TrainConfig(run=RunConfig(iterations=3, checkpoint_every=1),
+                      env=EnvConfig.from_dict({"n_envs": 4, "n_threads": 1}),
+                      network=NetworkConfig(actor_hidden=(16,), critic_hidden=(16,)),
+                      ppo=PPOConfig(num_steps_per_env=4, num_mini_batches=1,
+                                    num_learning_epochs=1))
+    tr = Trainer(cfg, tmp_path / "run", progress=False, echo=lambda line: None)
+    try:
+        tr.run()
+    finally:
+        tr.close()
+    rows = cs.sweep(tmp_path / "run", 1, 2, 0, start=1, cases=("nominal", "push_10Ns"))
+    assert [(r["iteration"], r["case"]) for r in rows] == [
+        (it, c) for it in (1, 3) for c in ("nominal", "push_10Ns")]
+    assert rows[0]["env_steps"] == 16
+    assert all(0 <= r["falls_pct"] <= 100 for r in rows)
