@@ -198,6 +198,10 @@ class Monitor(abc.ABC):
 
     name: str = "monitor"
     covers: str = "whole"
+    config_type: type | None = None  # the thresholds' dataclass of a stateless monitor
+
+    def __init__(self, cfg=None):
+        self.cfg = cfg if cfg is not None else self.config_type()
 
     @abc.abstractmethod
     def check(self, inp: MonitorInput) -> MonitorResult:
@@ -251,10 +255,8 @@ class CentroidDistanceMonitor(Monitor):
     """Distance [m] between the arm's and the base's centres of mass (the paper's C_Gripper)."""
 
     name = "centroid"
+    config_type = CentroidConfig
     covers = "arm"
-
-    def __init__(self, cfg: CentroidConfig = CentroidConfig()):
-        self.cfg = cfg
 
     def check(self, inp: MonitorInput) -> MonitorResult:
         d = arm_centroid_distance_cost(inp.readings.arm_com_world, inp.readings.base_com_world,
@@ -268,10 +270,8 @@ class ContactForceMonitor(Monitor):
     """Sum over arm links of the contact force norm [N] (the paper's C_force)."""
 
     name = "contact_force"
+    config_type = ContactForceConfig
     covers = "arm"
-
-    def __init__(self, cfg: ContactForceConfig = ContactForceConfig()):
-        self.cfg = cfg
 
     def check(self, inp: MonitorInput) -> MonitorResult:
         f = arm_contact_force_cost(inp.readings.arm_contact_force)
@@ -290,9 +290,7 @@ class TiltMonitor(Monitor):
     """Base tilt [rad] from upright."""
 
     name = "tilt"
-
-    def __init__(self, cfg: TiltConfig = TiltConfig()):
-        self.cfg = cfg
+    config_type = TiltConfig
 
     def check(self, inp: MonitorInput) -> MonitorResult:
         t = base_tilt(inp.obs)
@@ -305,9 +303,7 @@ class TiltRateMonitor(Monitor):
     """Roll/pitch rate [rad/s]: norm of the base angular velocity's body x and y components."""
 
     name = "tilt_rate"
-
-    def __init__(self, cfg: TiltRateConfig = TiltRateConfig()):
-        self.cfg = cfg
+    config_type = TiltRateConfig
 
     def check(self, inp: MonitorInput) -> MonitorResult:
         w = inp.obs[:, OBS_SLICES["base_ang_vel_body"]]
