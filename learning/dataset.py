@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 import os
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +37,8 @@ import h5py
 import numpy as np
 
 from sim.layout import OBS_DIM, OBS_FIELDS
+
+from .atomic_files import atomic_path
 
 LAYOUT_VERSION = 2  # 1: flat obs per demo; 2: robomimic's per-key obs/next_obs and masks
 ARRAY_KEYS = ("actions", "rewards", "costs", "commands", "dones", "states")
@@ -119,22 +121,13 @@ def _write_demo(group: h5py.Group, demo: Demo) -> None:
 @contextmanager
 def _atomic_h5(path: Path):
     """An h5py file at a temporary name, renamed into place only if the block succeeds."""
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        f = h5py.File(tmp, "w")
-    except OSError as exc:
-        raise DatasetError(f"cannot write {path}: {exc}") from exc
-    try:
+    with ExitStack() as stack:
+        try:
+            tmp = stack.enter_context(atomic_path(path))
+            f = stack.enter_context(h5py.File(tmp, "w"))
+        except OSError as exc:
+            raise DatasetError(f"cannot write {path}: {exc}") from exc
         yield f
-    except BaseException:
-        f.close()
-        tmp.unlink(missing_ok=True)
-        raise
-    f.close()
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _write_attrs(group: h5py.Group, attrs: dict) -> None:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -36,8 +35,9 @@ from torch import nn
 from robot_description import DEFAULT_SPEC
 from sim.layout import ACTION_DIM, ACTION_NAMES, OBS_DIM, OBS_FIELDS, OBS_SLICES
 
-from .config import to_dict
 from .action_scaling import ActionScaling
+from .atomic_files import atomic_path
+from .config import to_dict
 
 OPSET = 17  # old enough for every onnxruntime of the last years, new enough for the MLP ops
 INPUT_NAME, OUTPUT_NAME = "obs", "action"
@@ -86,27 +86,20 @@ def export_onnx(policy: nn.Module, path: str | os.PathLike, scaling: ActionScali
     """
     onnx = _onnx()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     policy = policy.cpu().eval()
     example = torch.zeros(1, OBS_DIM)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with warnings.catch_warnings():  # the TorchScript-based exporter warns it is legacy
             warnings.simplefilter("ignore")
-            torch.onnx.export(policy, (example,), tmp, dynamo=False, opset_version=opset,
+            torch.onnx.export(policy, (example,), str(tmp), dynamo=False, opset_version=opset,
                               input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
                               dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}})
-        model = onnx.load(tmp)
+        model = onnx.load(str(tmp))
         for key, value in policy_metadata(scaling, spec_hash).items():
             entry = model.metadata_props.add()
             entry.key, entry.value = key, value
         onnx.checker.check_model(model)
-        onnx.save(model, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        onnx.save(model, str(tmp))
     return path
 
 
