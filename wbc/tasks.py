@@ -27,6 +27,10 @@ class DynamicsTerms:
     v: np.ndarray
     R: np.ndarray  # base rotation (world <- body)
     R_yaw: np.ndarray  # world <- yaw
+    base_height: float = 0.0  # [m] base origin above the ground
+    height_rate: float = 0.0  # [m/s]
+    roll: float = 0.0  # [rad] about the heading axis
+    roll_rate: float = 0.0  # [rad/s]
 
     @property
     def nz(self) -> int:
@@ -35,7 +39,8 @@ class DynamicsTerms:
 
 # ---- base class -----------------------------------------------------------------------------
 class Task:
-    """A weighted least-squares objective; subclasses fill `rows`."""
+    """A weighted least-squares objective; subclasses fill `rows`. A task reads the measured
+    state from the `DynamicsTerms` it is given; only its target is set on it (`set_target`)."""
 
     def __init__(self, name: str, weight: float):
         self.name, self.weight = name, weight
@@ -55,8 +60,10 @@ class BaseHeightTask(Task):
     def __init__(self, weight, kp, kd):
         super().__init__("base_height", weight)
         self.kp, self.kd = kp, kd
-        self.target = 0.0
-        self.height = self.rate = 0.0
+        self.target = 0.0  # [m]
+
+    def set_target(self, height: float) -> None:
+        self.target = float(height)
 
     def rows(self, t):
         A = np.zeros((1, t.nz))
@@ -65,8 +72,8 @@ class BaseHeightTask(Task):
         wxu = np.array([w[1] * u[2] - w[2] * u[1], w[2] * u[0] - w[0] * u[2],
                         w[0] * u[1] - w[1] * u[0]])
         drift = t.R[2, :] @ wxu
-        self._err = self.target - self.height
-        b = np.array([self.kp * self._err - self.kd * self.rate - drift])
+        self._err = self.target - t.base_height
+        b = np.array([self.kp * self._err - self.kd * t.height_rate - drift])
         return A, b
 
 
@@ -76,13 +83,12 @@ class BaseRollTask(Task):
     def __init__(self, weight, kp, kd):
         super().__init__("base_roll", weight)
         self.kp, self.kd = kp, kd
-        self.roll = self.rate = 0.0
 
     def rows(self, t):
         A = np.zeros((1, t.nz))
         A[0, 3:6] = t.R_yaw[:, 0] @ t.R
-        self._err = -self.roll
-        return A, np.array([self.kp * self._err - self.kd * self.rate])
+        self._err = -t.roll
+        return A, np.array([self.kp * self._err - self.kd * t.roll_rate])
 
 
 class JointPostureTask(Task):
@@ -94,6 +100,9 @@ class JointPostureTask(Task):
         self.kp, self.kd = kp, kd
         self.target = np.zeros(len(self.v_idx))
         self._A = None
+
+    def set_target(self, q: np.ndarray) -> None:
+        self.target = np.asarray(q, dtype=float)
 
     def rows(self, t):
         if self._A is None or self._A.shape[1] != t.nz:
@@ -125,6 +134,10 @@ class FloatingBaseDynamics:
         self.rows_idx = np.asarray(rows_idx)
         self.tau = np.zeros(len(self.rows_idx))
         self.n_rows = len(self.rows_idx)
+
+    def set_torque(self, tau: np.ndarray) -> None:
+        """The generalised forces given on these rows (zero on the floating base) [N, Nm]."""
+        self.tau = np.asarray(tau, dtype=float)
 
     def equality(self, t):
         r = self.rows_idx

@@ -86,18 +86,17 @@ class WholeBodyQP:
             alpha = pin.getAcceleration(m, d, jid, LWA).angular
             Jc[3 * k:3 * k + 3] = RyT @ Jp
             drift[3 * k:3 * k + 3] = RyT @ (a_lin + r * np.array([-alpha[1], alpha[0], 0.0]))
-        return DynamicsTerms(rm.nv, M, h, Jc, drift, q, v, kin.R, kin.R_yaw)
+        return DynamicsTerms(rm.nv, M, h, Jc, drift, q, v, kin.R, kin.R_yaw, kin.base_height,
+                             kin.height_rate, kin.roll, kin.roll_rate)
 
     # ---- solve ---------------------------------------------------------------------------------
     def solve(self, t: DynamicsTerms, kin: Kinematics, wheel_torque: np.ndarray,
               leg_target: np.ndarray) -> WholeBodyOutput:
         cfg = self.cfg
-        self.height.target, self.height.height, self.height.rate = (
-            cfg.base_height, kin.base_height, kin.height_rate)
-        self.roll.roll, self.roll.rate = kin.roll, kin.roll_rate
-        self.legs.target = leg_target
-        self.arm.target = t.q[self.arm.q_idx]  # with kp = 0: zero relative acceleration
-        self.wheel_dyn.tau = np.asarray(wheel_torque, dtype=float)
+        self.height.set_target(cfg.base_height)
+        self.legs.set_target(leg_target)
+        self.arm.set_target(t.q[self.arm.q_idx])  # with kp = 0: zero relative acceleration
+        self.wheel_dyn.set_torque(wheel_torque)
 
         H = np.diag(self.reg.diag(t))
         g = np.zeros(self.nz)
