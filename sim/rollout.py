@@ -125,14 +125,13 @@ class Rollout:
 
     def __init__(self, world: BatchedWorld, schedule: CommandSchedule,
                  falls: FallCriteria | None = None, episode_steps: int | None = None,
-                 on_new_episodes: Callable[[np.ndarray], None] | None = None,
-                 base_commands: np.ndarray | None = None):
+                 on_new_episodes: Callable[[np.ndarray], None] | None = None):
         self.world, self.schedule = world, schedule
         self.falls = falls or FallCriteria()
         self.episode_steps = episode_steps
         self.on_new_episodes = on_new_episodes
         n = world.n_envs
-        nominal = world.nominal_commands() if base_commands is None else base_commands
+        nominal = world.nominal_commands()  # the ready pose's grasp orientation stays
         self.commands = np.array(np.broadcast_to(nominal, (n, len(nominal))), dtype=np.float64)
         self.ep_step = np.zeros(n, dtype=np.int64)
         self.episode = np.zeros(n, dtype=np.int64)  # episode number of each world's current one
