@@ -161,20 +161,30 @@ def bench_sim(
     threads: int = typer.Option(0, "--threads", min=0, max=256,
                                 help="physics threads (0: every core)"),
     repeats: int = typer.Option(3, "--repeats", min=1, help="best of this many runs per side"),
+    driver: str = typer.Option("policy", "--driver",
+                               help="who picks the replayed actions: policy or wbc (standing "
+                                    "robots) or hold (zero torques, no balance)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Env-steps/s of the batched world next to raw mujoco.rollout of the same physics."""
+    from experiments.evaluate import build_controller
     from sim.benchmark import run
 
-    result = run(n_envs=envs, control_steps=steps, n_threads=threads or None, repeats=repeats)
+    if driver not in ("policy", "wbc", "hold"):
+        raise typer.BadParameter(f"{driver!r}: one of policy, wbc, hold", param_hint="--driver")
+    controller = None if driver == "hold" else build_controller(driver, envs)
+    result = run(n_envs=envs, control_steps=steps, n_threads=threads or None, repeats=repeats,
+                 controller=controller, driver=driver)
     if as_json:
         typer.echo(json.dumps(result.as_dict()))
         return
     typer.echo(f"batched world: {result.world_env_steps_per_s:,.0f} env-steps/s "
                f"({result.world_physics_steps_per_s:,.0f} physics steps/s, observation included)")
     typer.echo(f"raw rollout  : {result.raw_physics_steps_per_s:,.0f} physics steps/s")
-    typer.echo(f"ratio        : {result.ratio:.2f}  ({envs} envs, {result.n_threads} threads, "
-               f"{result.physics_steps_per_control} physics steps per control step)")
+    typer.echo(f"ratio        : {result.ratio:.2f} (per repeat {result.ratio_min:.2f}-"
+               f"{result.ratio_max:.2f}; {envs} envs, {result.n_threads} threads, "
+               f"{result.physics_steps_per_control} physics steps per control step; actions of "
+               f"the {result.driver}, {100 * result.standing_fraction:.0f} % of the robots up)")
 
 
 @bench_app.command("wbc")

@@ -13,7 +13,8 @@ def test_bench_sim_prints_the_ratio_as_json():
     r = runner.invoke(app, ["bench", "sim", "--envs", "4", "--steps", "3", "--repeats", "1", "--json"])
     assert r.exit_code == 0, r.output
     figures = json.loads(r.output.strip().splitlines()[-1])
-    assert figures["ratio"] > 0 and figures["n_envs"] == 4
+    assert figures["ratio"] > 0 and figures["n_envs"] == 4 and figures["driver"] == "policy"
+    assert {"ratio_min", "ratio_max", "standing_fraction"} <= set(figures)
 
 
 def test_demo_prints_the_metrics_table():

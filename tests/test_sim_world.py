@@ -198,12 +198,16 @@ def test_bad_commands_state_and_ids(world):
         make_world(backend="warp")
 
 
-def test_bench_reports_a_ratio():
+def test_bench_reports_a_ratio_from_standing_states():
     from sim.benchmark import run
+    from wbc.batched import BatchedWbc
 
-    r = run(n_envs=8, control_steps=5, n_threads=2, repeats=1)
-    assert 0 < r.ratio < 5 and r.raw_physics_steps_per_s > 0
-    assert r.physics_steps_per_control == 4
+    r = run(n_envs=4, control_steps=40, n_threads=2, repeats=2, controller=BatchedWbc(4),
+            driver="wbc")
+    assert 0 < r.ratio_min <= r.ratio_max < 5 and r.raw_physics_steps_per_s > 0
+    assert r.physics_steps_per_control == 4 and r.driver == "wbc" and r.standing_fraction == 1.0
+    hold = run(n_envs=4, control_steps=5, n_threads=2, repeats=1)
+    assert hold.driver == "hold" and hold.ratio_min == hold.ratio == hold.ratio_max
 
 
 def test_a_snapshot_continues_bit_for_bit_in_another_world():
