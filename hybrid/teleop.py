@@ -217,7 +217,7 @@ class TeleopSession:
             return "policy" if (on_primary and self.policy_real) else "wbc"
         return "policy" if (self.mode == "policy" and self.policy_real) else "wbc"
 
-    def in_charge_colour_key(self) -> str:
+    def in_charge_color_key(self) -> str:
         """Viewer colour: the primary (policy slot) is green even when a stand-in fills it."""
         if self.mode == "hybrid":
             return "policy" if self.controller().active[0] == PRIMARY else "wbc"
@@ -330,7 +330,7 @@ class TeleopSession:
             self._monitor_results = [m.check(inp) for m in self.monitors]
         if self.viewer is not None:
             self.viewer.update(self.world.full_qpos[0], self.applied_commands,
-                               self.in_charge_colour_key(), sig.arm_contact_force[0])
+                               self.in_charge_color_key(), sig.arm_contact_force[0])
         self.steps += 1
         self.t += self.dt
 

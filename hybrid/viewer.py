@@ -32,7 +32,7 @@ from sim.layout import CMD_GRIPPER_POS
 from sim.observation import arm_frame_to_world
 from sim.scene_geometry import SceneGeometry, quat_xyzw
 
-IN_CHARGE_COLOURS = {  # rgba of the base box per controller in charge
+IN_CHARGE_COLORS = {  # rgba of the base box per controller in charge
     "policy": (0.20, 0.70, 0.35, 1.0),
     "wbc": (0.95, 0.55, 0.10, 1.0),
 }
@@ -119,7 +119,7 @@ class RobotViewer:
                     continue
                 self._add_geom(f"robot/{link.name}/{geom.name}", geom, R, colour, g)
         base = self.spec.link("base").geoms[0]
-        for who, rgba in IN_CHARGE_COLOURS.items():
+        for who, rgba in IN_CHARGE_COLORS.items():
             path = f"robot/base/in_charge_{who}"
             self._add_geom(path, base, _rpy_matrix(base.rpy),
                            {"color": _rgba_to_hex(rgba), "opacity": 1.0}, g)
@@ -205,9 +205,9 @@ class RobotViewer:
 
     def show_in_charge(self, who: str) -> None:
         """Colour the base by the controller in charge ("policy" or "wbc")."""
-        if who not in IN_CHARGE_COLOURS:
-            raise ValueError(f"unknown controller {who!r}; one of {sorted(IN_CHARGE_COLOURS)}")
-        for name in IN_CHARGE_COLOURS:
+        if who not in IN_CHARGE_COLORS:
+            raise ValueError(f"unknown controller {who!r}; one of {sorted(IN_CHARGE_COLORS)}")
+        for name in IN_CHARGE_COLORS:
             self._visible(f"robot/base/in_charge_{name}", name == who)
 
     def update(self, qpos: np.ndarray, commands: np.ndarray, in_charge: str,

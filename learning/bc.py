@@ -224,7 +224,7 @@ def split_by_demo(demo: np.ndarray, holdout_fraction: float, seed: int = 0
     return ~hold_mask, hold_mask
 
 
-class BehaviourCloning:
+class BehaviorCloning:
     """Trains `model.actor` (and its std for NLL) on normalised expert actions.
 
     Checkpoint-compatible with `learning.checkpoint.save_checkpoint`: it has `.model` and a
@@ -449,7 +449,7 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     return data.finite(), stats
 
 
-def run_dagger(bc: BehaviourCloning, world, expert, config: DaggerConfig, data: Transitions,
+def run_dagger(bc: BehaviorCloning, world, expert, config: DaggerConfig, data: Transitions,
                held_out: Transitions | None = None, progress: bool = False,
                on_round: Callable[[int, dict[str, float]], None] | None = None
                ) -> tuple[Transitions, list[dict[str, float]]]:

@@ -30,7 +30,7 @@ from sim import SimConfig, make_world
 from sim.layout import ACTION_DIM, OBS_DIM
 from sim.randomization import RandomizationConfig
 
-from .bc import BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
+from .bc import BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
 from .checkpoint import export_policy, save_checkpoint
 from .config import from_dict, jsonable, to_dict
 from .action_scaling import ActionScaling
@@ -65,7 +65,7 @@ def load_dataset(path: str | Path) -> Transitions:
     return Transitions.from_tensors(load_tensors(path, DEFAULT_SPEC.hash())).finite()
 
 
-def run_behaviour_cloning(cfg: BCRunConfig, out_dir: str | Path,
+def run_behavior_cloning(cfg: BCRunConfig, out_dir: str | Path,
                           expert_factory: Callable[[int], Any] | None = None,
                           data_path: str | Path | None = None, progress: bool = True,
                           echo: Callable[[str], None] = print) -> dict[str, Any]:
@@ -101,7 +101,7 @@ def run_behaviour_cloning(cfg: BCRunConfig, out_dir: str | Path,
          f"({len(np.unique(train.demo))} / {len(np.unique(held.demo))} demos)")
 
     model = ActorCritic(OBS_DIM, ACTION_DIM, len(COST_NAMES), cfg.network)
-    bc = BehaviourCloning(model, cfg.bc, cfg.action)
+    bc = BehaviorCloning(model, cfg.bc, cfg.action)
     bc.fit_normalizer(train.obs, train.actions)
     tb = SummaryWriter(str(out / "tb"))
     summary["before"] = bc.evaluate(held) if len(held) else {}

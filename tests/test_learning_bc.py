@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from learning.bc import (BCConfig, BehaviourCloning, DaggerConfig, RolloutConfig, Transitions,
+from learning.bc import (BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, Transitions,
                          collect, policy_action_fn, run_dagger, split_by_demo)
 from learning.bc_pipeline import load_dataset
 from learning.dataset import DatasetError, Demo, merge_shards, write_shard
@@ -41,7 +41,7 @@ def test_short_bc_run_lowers_the_heldout_loss(tmp_path):
     assert len(data) == 12 * 40 and data.actions.shape == (480, 12)
     tr, ho = split_by_demo(data.demo, 0.25, seed=0)
     model = ActorCritic(OBS_DIM, 12, 3, NET)
-    bc = BehaviourCloning(model, BCConfig(batch_size=64, learning_rate=3e-3))
+    bc = BehaviorCloning(model, BCConfig(batch_size=64, learning_rate=3e-3))
     bc.fit_normalizer(data.subset(tr).obs, data.subset(tr).actions)
     before = bc.evaluate(data.subset(ho))
     hist = bc.train(data.subset(tr), 15, data.subset(ho))
@@ -100,7 +100,7 @@ def test_dagger_aggregates_relabelled_states():
 
     torch.manual_seed(0)
     model = ActorCritic(OBS_DIM, 12, 3, NET)
-    bc = BehaviourCloning(model, BCConfig(batch_size=32))
+    bc = BehaviorCloning(model, BCConfig(batch_size=32))
     expert = RecordingExpert()
     roll = RolloutConfig(n_envs=2, steps=15, episode_steps=10)
     executed = []
@@ -144,7 +144,7 @@ def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states
     varied = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=1)
     probe = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=9)
     model = ActorCritic(OBS_DIM, 12, 3, NetworkConfig(actor_hidden=(128, 64), critic_hidden=(16,)))
-    bc = BehaviourCloning(model, BCConfig(batch_size=256, learning_rate=2e-3))
+    bc = BehaviorCloning(model, BCConfig(batch_size=256, learning_rate=2e-3))
     with make_world(SimConfig(n_envs=8, n_threads=1, seed=0)) as world:
         expert = BatchedWbc(8)
         data, _ = collect(world, expert, nominal)

@@ -59,7 +59,7 @@ def test_lqr_closed_loop_eigenvalues_inside_unit_circle(rm, arm):
         q[rm.arm_q[1]], q[rm.arm_q[2]] = arm
     bal = BalanceController(cfg, rm.wheel_mass, rm.wheel_spin_inertia, rm.wheel_armature,
                             rm.wheel_radius)
-    bal.relinearise(_params(rm, q))
+    bal.relinearize(_params(rm, q))
     assert np.max(np.abs(bal.closed_loop_eigenvalues())) < 1.0
     Ay, By = yaw_continuous(bal.params)
     Ayd, Byd = discretise(Ay, By, cfg.control_dt)

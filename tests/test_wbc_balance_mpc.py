@@ -8,7 +8,7 @@ import pytest
 from robot_description import DEFAULT_SPEC
 from wbc.balance import BalanceController, discretise, params_from_kinematics, \
     pendulum_continuous_with_offset
-from wbc.balance_mpc import BalanceMPC, discrete_linearisation, param_vector
+from wbc.balance_mpc import BalanceMPC, discrete_linearization, param_vector
 from wbc.config import WbcConfig
 from wbc.model import RobotModel
 from wbc.qp import QpResult
@@ -23,14 +23,14 @@ def _balance(rm, cls, **kw):
     cfg = WbcConfig(**kw)
     b = cls(cfg, rm.wheel_mass, rm.wheel_spin_inertia, rm.wheel_armature, rm.wheel_radius)
     kin = rm.update(rm.neutral_stance(), np.zeros(rm.nv))
-    b.relinearise(params_from_kinematics(kin, rm.wheel_mass, rm.wheel_spin_inertia,
+    b.relinearize(params_from_kinematics(kin, rm.wheel_mass, rm.wheel_spin_inertia,
                                          rm.wheel_armature, rm.wheel_radius))
     return b
 
 
 def test_casadi_linearisation_is_the_hand_derived_model(rm):
     b = _balance(rm, BalanceMPC)
-    Ad, Bd, Ed = (np.array(m) for m in discrete_linearisation(0.02)(param_vector(b.params, 9.81)))
+    Ad, Bd, Ed = (np.array(m) for m in discrete_linearization(0.02)(param_vector(b.params, 9.81)))
     A, BE = pendulum_continuous_with_offset(b.params, 9.81)
     Ad_ref, BEd = discretise(A, BE, 0.02)
     np.testing.assert_allclose(Ad, Ad_ref, atol=1e-6)

@@ -197,7 +197,7 @@ class BalanceController:
     """Sagittal LQR (balance + forward speed) and yaw-rate LQR; keeps its own references.
 
     `compute(kin, vx_cmd, wz_cmd)` returns wheel torques; the LQR gains are re-solved when the
-    pendulum parameters drift by more than `cfg.lqr_relinearise_tol` (at most once per
+    pendulum parameters drift by more than `cfg.lqr_relinearize_tol` (at most once per
     `cfg.lqr_min_period` steps).
     """
 
@@ -209,7 +209,7 @@ class BalanceController:
         self.K = np.zeros((1, 4))
         self.K_yaw = np.zeros((1, 2))
         self.Ad = self.Bd = None
-        self.relinearisations = 0
+        self.relinearizations = 0
         self._since_update = 0
         self.traction = TractionLimit(cfg)
         self.estimator = PitchOffsetEstimator(cfg)
@@ -224,7 +224,7 @@ class BalanceController:
         self.vx_ref = 0.0
         self.wz_ref = 0.0
 
-    def relinearise(self, params: PendulumParams) -> None:
+    def relinearize(self, params: PendulumParams) -> None:
         cfg = self.cfg
         A, BE = pendulum_continuous_with_offset(params, cfg.gravity)
         Ad, BEd = discretise(A, BE, cfg.control_dt)
@@ -234,20 +234,20 @@ class BalanceController:
         Ayd, Byd = discretise(Ay, By, cfg.control_dt)
         self.K_yaw = dlqr(Ayd, Byd, np.diag(cfg.yaw_lqr_q), np.array([[cfg.yaw_lqr_r]]))
         self.params = params
-        self.relinearisations += 1
+        self.relinearizations += 1
         self._since_update = 0
 
-    def maybe_relinearise(self, kin: Kinematics) -> None:
+    def maybe_relinearize(self, kin: Kinematics) -> None:
         p = params_from_kinematics(kin, *self._wheel)
         self._since_update += 1
         if self.params is None:
-            self.relinearise(p)
+            self.relinearize(p)
             return
         if self._since_update < self.cfg.lqr_min_period:
             return
         old = self.params.as_vector()
-        if np.max(np.abs(p.as_vector() - old) / np.abs(old)) > self.cfg.lqr_relinearise_tol:
-            self.relinearise(p)
+        if np.max(np.abs(p.as_vector() - old) / np.abs(old)) > self.cfg.lqr_relinearize_tol:
+            self.relinearize(p)
 
     def closed_loop_eigenvalues(self) -> np.ndarray:
         return np.linalg.eigvals(self.Ad - self.Bd @ self.K)
@@ -277,7 +277,7 @@ class BalanceController:
 
     def compute(self, kin: Kinematics, vx_cmd: float, wz_cmd: float) -> BalanceOutput:
         cfg, dt = self.cfg, self.cfg.control_dt
-        self.maybe_relinearise(kin)
+        self.maybe_relinearize(kin)
         x = self.sagittal_state(kin, vx_cmd)
         dw = np.clip(wz_cmd - self.wz_ref, -cfg.wz_accel_max * dt, cfg.wz_accel_max * dt)
         self.wz_ref += dw

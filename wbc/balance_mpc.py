@@ -49,7 +49,7 @@ def pendulum_rhs() -> ca.Function:
     return ca.Function("pendulum_rhs", [s, u, d, p], [ca.vertcat(xd, thd, acc)])
 
 
-def discrete_linearisation(dt: float, substeps: int = 4) -> ca.Function:
+def discrete_linearization(dt: float, substeps: int = 4) -> ca.Function:
     """params -> (Ad, Bd, Ed): RK4 over `dt`, linearised about upright at rest."""
     f = pendulum_rhs()
     s, u, d = ca.SX.sym("s", 4), ca.SX.sym("u"), ca.SX.sym("d")
@@ -69,7 +69,7 @@ def discrete_linearisation(dt: float, substeps: int = 4) -> ca.Function:
 def condensed_qp(dt: float, horizon: int, q: np.ndarray, r: float) -> ca.Function:
     """(params, terminal P) -> (H, F, Phi, Gamma) of the condensed horizon: the stacked states
     Z = Phi z0 + Gamma U, the cost 1/2 U'HU + (F z0)'U (up to a constant)."""
-    lin = discrete_linearisation(dt)
+    lin = discrete_linearization(dt)
     p = ca.SX.sym("p", 8)
     P = ca.SX.sym("P", 4, 4)
     Ad, Bd, _ = lin(p)
@@ -111,7 +111,7 @@ class BalanceMPC(BalanceController):
         self.horizon = cfg.mpc_horizon
         self._condense = condensed_qp(cfg.control_dt, self.horizon, np.array(cfg.lqr_q),
                                       cfg.lqr_r)
-        self._lin = discrete_linearisation(cfg.control_dt)
+        self._lin = discrete_linearization(cfg.control_dt)
         n_var, n_in = self.horizon + 1, 5 * self.horizon + 1
         self.qp = DenseQP(n_var, 0, n_in, cfg.mpc_max_iter, cfg.qp_eps_abs, cfg.mpc_time_limit,
                           warm_start=False)
@@ -122,8 +122,8 @@ class BalanceMPC(BalanceController):
         super().reset()
         self.qp.reset()
 
-    def relinearise(self, params: PendulumParams) -> None:
-        super().relinearise(params)  # LQR gains (the fallback) and yaw
+    def relinearize(self, params: PendulumParams) -> None:
+        super().relinearize(params)  # LQR gains (the fallback) and yaw
         cfg = self.cfg
         pv = param_vector(params, cfg.gravity)
         Ad, Bd, _ = (np.array(m) for m in self._lin(pv))

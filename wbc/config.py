@@ -30,7 +30,7 @@ class WbcConfig:
     # of both wheel torques [Nm]
     lqr_q: tuple[float, float, float, float] = (20.0, 50.0, 100.0, 1.0)
     lqr_r: float = 0.1
-    lqr_relinearise_tol: float = 0.03  # relative change of (M, l, I) that triggers a new DARE
+    lqr_relinearize_tol: float = 0.03  # relative change of (M, l, I) that triggers a new DARE
     lqr_min_period: int = 5  # [control steps] at most one DARE per this many steps
     position_error_max: float = 0.25  # [m] clamp on the integrated position error (anti-windup)
     vx_accel_max: float = 5.0  # [m/s^2] slew limit of the forward speed reference

@@ -28,7 +28,7 @@ from .arm_ik import ArmIK
 from .arm_ik_placo import PlacoArmIK
 from .balance import BalanceController
 from .config import WbcConfig
-from .fallback import (FaultCounters, damped_wheel_torque, safe_leg_torque, sanitise_action)
+from .fallback import (FaultCounters, damped_wheel_torque, safe_leg_torque, sanitize_action)
 from .model import Kinematics, RobotModel
 from .wholebody import WholeBodyQP
 from .workspace import WorkspaceClamp
@@ -91,7 +91,7 @@ class WholeBodyController:
         self.default_gripper_rotation = R0.copy()
         self.default_gripper_position = rm.gripper_in_arm_frame(kin0)[0].copy()
         self.leg_target = rm.leg_posture_for_height(cfg.base_height, self.leg_nominal)
-        self.balance.maybe_relinearise(kin0)
+        self.balance.maybe_relinearize(kin0)
         self._last_arm_action = self.arm_ready.copy()
 
     # ---- lifecycle ---------------------------------------------------------------------------
@@ -128,7 +128,7 @@ class WholeBodyController:
             self.counters.qp_failed += 1
             info.mode, info.reason = "safe", f"exception: {type(exc).__name__}: {exc}"
             action = self._safe_action(q, v)
-        action, changed = sanitise_action(action, self.torque_limit, self.rm.arm_q_lo,
+        action, changed = sanitize_action(action, self.torque_limit, self.rm.arm_q_lo,
                                           self.rm.arm_q_hi, self.arm_ready)
         if changed and info.mode == "nominal":
             self.counters.output_sanitised += 1

@@ -55,7 +55,7 @@ def damped_wheel_torque(cfg: WbcConfig, wheel_rate) -> np.ndarray:
     return np.clip(-cfg.safe_wheel_kd * w, -cfg.wheel_torque_limit, cfg.wheel_torque_limit)
 
 
-def sanitise_action(action: np.ndarray, torque_limit: np.ndarray, arm_lo: np.ndarray,
+def sanitize_action(action: np.ndarray, torque_limit: np.ndarray, arm_lo: np.ndarray,
                     arm_hi: np.ndarray, arm_default: np.ndarray) -> tuple[np.ndarray, bool]:
     """Replace non-finite entries and clip to limits; returns (action, changed)."""
     a = np.asarray(action, float).copy()

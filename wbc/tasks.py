@@ -113,7 +113,7 @@ class JointPostureTask(Task):
         return self._A, self.kp * e - self.kd * t.v[self.v_idx]
 
 
-class Regularisation(Task):
+class Regularization(Task):
     """Tikhonov term on accelerations and contact forces (makes the coaxial wheels well posed)."""
 
     def __init__(self, accel_weight, force_weight):

@@ -20,7 +20,7 @@ from .model import LWA, Kinematics, RobotModel
 from .qp import DenseQP, QpResult
 from .tasks import (BaseHeightTask, BaseRollTask, ContactLateralTask, DynamicsTerms, FloatingBaseDynamics,
                     FrictionPyramid, JointLimit, JointPostureTask, JointTorqueLimit,
-                    Regularisation, RollingContact)
+                    Regularization, RollingContact)
 
 
 @dataclass
@@ -48,7 +48,7 @@ class WholeBodyQP:
                                     0.0, 0.0)
         self.lateral = ContactLateralTask(cfg.contact_lateral_weight)
         self.tasks = [self.height, self.roll, self.legs, self.arm, self.lateral]
-        self.reg = Regularisation(cfg.accel_reg, cfg.force_reg)
+        self.reg = Regularization(cfg.accel_reg, cfg.force_reg)
         self.base_dyn = FloatingBaseDynamics(np.arange(6))
         self.wheel_dyn = FloatingBaseDynamics(rm.wheel_v)
         self.contact = RollingContact()
