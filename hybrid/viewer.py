@@ -8,7 +8,7 @@ the world's qpos (both through sim.scene_geometry), so the picture is exactly th
     robot/<link>                  body pose (world frame), every frame
     robot/<link>/<geom>           the geom's fixed pose in the link frame
     robot/<link>/<geom>/shape     the meshcat object (cylinders turned from meshcat's y to z)
-    robot/base/in_charge_<name>   the base box in the colour of the controller in charge
+    robot/base/in_charge_<name>   the base box in the color of the controller in charge
     scene/<body>/<geom>           a scene object's geoms (sim.scenes; bodies outside the robot),
                                   posed from the qpos of the whole scene
     target                        gripper target (arm frame command -> world)
@@ -113,11 +113,11 @@ class RobotViewer:
         root["robot"].delete()
         for link in self.links:
             for geom in link.geoms:
-                colour = {"color": _rgba_to_hex(geom.rgba), "opacity": geom.rgba[3]}
+                color = {"color": _rgba_to_hex(geom.rgba), "opacity": geom.rgba[3]}
                 R = _rpy_matrix(geom.rpy)
                 if link.name == "base":  # drawn per controller in charge, below
                     continue
-                self._add_geom(f"robot/{link.name}/{geom.name}", geom, R, colour, g)
+                self._add_geom(f"robot/{link.name}/{geom.name}", geom, R, color, g)
         base = self.spec.link("base").geoms[0]
         for who, rgba in IN_CHARGE_COLORS.items():
             path = f"robot/base/in_charge_{who}"
@@ -142,9 +142,9 @@ class RobotViewer:
             self._add_geom(f"scene/{name}/{geom.name}", geom, R,
                            {"color": _rgba_to_hex(rgba), "opacity": rgba[3]}, g)
 
-    def _add_geom(self, path: str, geom, R: np.ndarray, colour: dict, g) -> None:
-        mat = g.MeshPhongMaterial(color=colour["color"], opacity=colour["opacity"],
-                                  transparent=colour["opacity"] < 1.0)
+    def _add_geom(self, path: str, geom, R: np.ndarray, color: dict, g) -> None:
+        mat = g.MeshPhongMaterial(color=color["color"], opacity=color["opacity"],
+                                  transparent=color["opacity"] < 1.0)
         node = self.vis[path]
         to_z = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # meshcat y axis -> geom z
         if geom.kind == "box":
@@ -163,9 +163,9 @@ class RobotViewer:
         else:
             raise ValueError(f"the viewer cannot draw geom kind {geom.kind!r} ({geom.name})")
 
-    def _arrow_object(self, path: str, colour: int, g) -> None:
+    def _arrow_object(self, path: str, color: int, g) -> None:
         """A unit arrow along +y from the origin: shaft 0..0.85, head 0.85..1 (scaled per frame)."""
-        mat = g.MeshPhongMaterial(color=colour)
+        mat = g.MeshPhongMaterial(color=color)
         r = self.cfg.arrow_radius
         node = self.vis[path]
         node["shaft"].set_transform(_transform(p=(0.0, 0.425, 0.0)))
