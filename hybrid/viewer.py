@@ -8,7 +8,7 @@ the world's qpos (both through sim.scene_geometry), so the picture is exactly th
     robot/<link>                  body pose (world frame), every frame
     robot/<link>/<geom>           the geom's fixed pose in the link frame
     robot/<link>/<geom>/shape     the meshcat object (cylinders turned from meshcat's y to z)
-    robot/base/in_charge_<name>   the base box in the color of the controller in charge
+    robot/base/in_charge_<name>   the base box in the colour of the controller in charge
     scene/<body>/<geom>           a scene object's geoms (sim.scenes; bodies outside the robot),
                                   posed from the qpos of the whole scene
     target                        gripper target (arm frame command -> world)
