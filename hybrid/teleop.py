@@ -210,17 +210,20 @@ class TeleopSession:
         return limits
 
     def in_charge(self) -> str:
-        """"policy" or "wbc": who computes the action now (a WBC stand-in counts as wbc)."""
-        ctrl = self.controller()
+        """"policy", "wbc" or "wbc_arm" (the policy balances, the WBC holds the arm after an
+        arm-constraint trip): who computes the action now (a WBC stand-in counts as wbc)."""
         if self.mode == "hybrid":
-            on_primary = bool(ctrl.active[0] == PRIMARY)
-            return "policy" if (on_primary and self.policy_real) else "wbc"
+            key = self.in_charge_color_key()
+            return "wbc" if (key == "policy" and not self.policy_real) else key
         return "policy" if (self.mode == "policy" and self.policy_real) else "wbc"
 
     def in_charge_color_key(self) -> str:
         """Viewer colour: the primary (policy slot) is green even when a stand-in fills it."""
         if self.mode == "hybrid":
-            return "policy" if self.controller().active[0] == PRIMARY else "wbc"
+            ctrl = self.controller()
+            if ctrl.active[0] == PRIMARY:
+                return "policy"
+            return "wbc_arm" if ctrl.arm_only[0] else "wbc"
         return self.in_charge()
 
     # ---- lifecycle -----------------------------------------------------------------------------

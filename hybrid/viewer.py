@@ -35,6 +35,7 @@ from sim.scene_geometry import SceneGeometry, quat_xyzw
 IN_CHARGE_COLORS = {  # rgba of the base box per controller in charge
     "policy": (0.20, 0.70, 0.35, 1.0),
     "wbc": (0.95, 0.55, 0.10, 1.0),
+    "wbc_arm": (0.85, 0.80, 0.15, 1.0),  # the policy balances, the WBC holds the arm
 }
 
 
@@ -204,7 +205,7 @@ class RobotViewer:
             self._pose(path, _rotation_y_to(vector), origin, (1.0, length, 1.0))
 
     def show_in_charge(self, who: str) -> None:
-        """Colour the base by the controller in charge ("policy" or "wbc")."""
+        """Colour the base by the controller in charge (a key of IN_CHARGE_COLORS)."""
         if who not in IN_CHARGE_COLORS:
             raise ValueError(f"unknown controller {who!r}; one of {sorted(IN_CHARGE_COLORS)}")
         for name in IN_CHARGE_COLORS:
@@ -216,7 +217,7 @@ class RobotViewer:
 
         qpos [nq]: MuJoCo qpos of the world (of the whole scene, objects included, when the
         model is a scene); commands [8]: vx, wz, gripper target (arm frame),
-        rotvec; in_charge: "policy" or "wbc"; arm_contact_force [n_arm_links, 3] N, world frame.
+        rotvec; in_charge: a key of IN_CHARGE_COLORS; arm_contact_force [n_arm_links, 3] N, world frame.
         """
         poses = self.geometry.poses(qpos)
         objects = set(self.objects)

@@ -216,6 +216,15 @@ def test_limits_follow_the_controller_in_charge():
     st = s.snapshot()
     assert st["limits"]["vx"] == [-1.0, 1.0] and set(st["measured"]) == {"vx", "wz"}
     assert CommandLimits().narrowed(vx=(-5.0, 0.5)).vx == (-2.0, 0.5)
+    # who is in charge in the hybrid: the policy, the WBC holding the arm only, or the WBC
+    from hybrid.supervisor import FALLBACK
+
+    sup = s.controller()
+    assert s.in_charge() == "policy"
+    sup.active[0], sup.arm_only[0] = FALLBACK, True
+    assert s.in_charge() == s.in_charge_color_key() == "wbc_arm"
+    sup.arm_only[0] = False
+    assert s.in_charge() == "wbc"
 
 
 def test_session_in_a_task_scene_drives_among_its_objects():
