@@ -25,6 +25,7 @@ at any point resumes from its last checkpoint.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -101,8 +102,6 @@ def _curve(metrics: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
 
 def train_cell(cfg, run_dir: str, progress: bool) -> float:
     """One training run to its end (resumed if its folder holds one); returns its seconds."""
-    import time
-
     from learning.trainer import Trainer
 
     t0 = time.perf_counter()

@@ -10,11 +10,11 @@ from learning.config import read_config_file
 
 def expert_factory(name: str):
     """n_envs -> the named WBC (`wlm eval -c` names: wbc, wbc_offset, ...) for a batch."""
-    from .evaluate import CONTROLLERS, build_controller
+    from .evaluate import WBC_CONTROLLERS, build_controller
 
-    if not (name in CONTROLLERS and name.startswith("wbc")):
-        wbcs = ", ".join(c for c in CONTROLLERS if c.startswith("wbc"))
-        raise ValueError(f"expert_controller {name!r} is not a whole-body controller; one of {wbcs}")
+    if name not in WBC_CONTROLLERS:
+        raise ValueError(f"expert_controller {name!r} is not a whole-body controller; one of "
+                         f"{', '.join(WBC_CONTROLLERS)}")
     return lambda n_envs: build_controller(name, n_envs)
 
 

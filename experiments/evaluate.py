@@ -16,11 +16,12 @@ from .shards import Backend, open_store, run_shards, shard_seed, split
 
 # wbc_<preset>: the WBC with a wbc.config.PRESETS variant of its balance layer
 CONTROLLERS = ("wbc", "wbc_offset", "wbc_mpc", "wbc_placo", "policy", "hybrid")
+WBC_CONTROLLERS = tuple(c for c in CONTROLLERS if c.startswith("wbc"))
 
 
 def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
     """A sim.protocol.Controller of the named kind for a batch of n_envs worlds."""
-    if name in CONTROLLERS and name.startswith("wbc"):  # wbc, wbc_<preset>
+    if name in WBC_CONTROLLERS:
         from wbc.batched import BatchedWbc
         from wbc.config import WbcConfig
 

@@ -26,7 +26,7 @@ from sim.falls import FallCriteria
 from sim.layout import ACTION_NAMES, OBS_FIELDS, PAPER_VX_RANGE, PAPER_WZ_RANGE
 from sim.disturbances import push_base
 from sim.protocol import ProtocolConfig
-from sim.rollout import CommandSchedule, Rollout, sample_velocity_commands
+from sim.rollout import CommandSchedule, Rollout, control_steps, sample_velocity_commands
 
 from .run_folder import package_versions
 from .shards import Backend
@@ -83,10 +83,10 @@ def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
     with make_world(SimConfig(n_envs=n, n_threads=1, seed=seed)) as world:
         box = ProtocolConfig()
         schedule = CommandSchedule(
-            box.targets(n, rng), max(1, int(round(cfg.retarget_period_s / world.control_dt))),
+            box.targets(n, rng), control_steps(cfg.retarget_period_s, world.control_dt),
             velocities=lambda ids: sample_velocity_commands(rng, len(ids), cfg.vx_range,
                                                             cfg.wz_range),
-            velocity_steps=max(1, int(round(cfg.command_period_s / world.control_dt))))
+            velocity_steps=control_steps(cfg.command_period_s, world.control_dt))
         roll = Rollout(world, schedule, FallCriteria())
         roll.start()
         tracker = RewardTracker(n, world.control_dt)

@@ -160,6 +160,7 @@ class Supervisor:
         self.hold = np.full(n, max(1, self.cfg.hold_steps), dtype=int)  # per world [steps]
         self.since_return = np.full(n, np.iinfo(np.int64).max // 2, dtype=np.int64)
         self.arm_only = np.zeros(n, dtype=bool)  # on the fallback for the arm targets only
+        # (never set on the primary)
         # [B, ACTION_DIM] bool: which action entries came from the fallback at the last step
         self.source = np.full((n, ACTION_DIM), self.cfg.start_on == FALLBACK)
         self.blender = BumplessBlender(n, self.cfg.max_torque_step, self.cfg.max_arm_step)
@@ -238,6 +239,10 @@ class Supervisor:
             self.safe_steps[ids] = 0
             self.counters["forced"] += len(ids)
             self._log(ids, to, ["forced"] * len(ids), time)
+        # an arm-only handover becomes a whole one when a monitor beyond the arm trips
+        grow = np.flatnonzero(self.arm_only & whole)
+        self.arm_only[grow] = False
+        self._log(grow, FALLBACK, [self._cause(results, i) for i in grow], time, key="to_whole")
         # primary -> fallback on any trip
         trip_ids = np.flatnonzero(tripped & (self.active == PRIMARY))
         relapse = trip_ids[self.since_return[trip_ids] < self.cfg.steps(self.cfg.relapse_window)]
@@ -247,17 +252,13 @@ class Supervisor:
         self.arm_only[trip_ids] = ~whole[trip_ids]
         self._log(trip_ids, FALLBACK, [self._cause(results, i, self.arm_only[i]) for i in trip_ids],
                   time)
-        # an arm-only handover becomes a whole one when a monitor beyond the arm trips
-        grow = np.flatnonzero((self.active == FALLBACK) & self.arm_only & whole)
-        grow = np.setdiff1d(grow, trip_ids)
-        self.arm_only[grow] = False
-        self._log(grow, FALLBACK, [self._cause(results, i) for i in grow], time, key="to_whole")
         # fallback -> primary after the hold time of all-clear (not in a world just forced there)
         on_fb = self.active == FALLBACK
         self.safe_steps = np.where(on_fb & clear & ~tripped, self.safe_steps + 1, 0)
         self.safe_steps[forced_ids] = 0
         back_ids = np.flatnonzero(on_fb & (self.safe_steps >= self.hold))
         self.active[back_ids] = PRIMARY
+        self.arm_only[back_ids] = False
         self.safe_steps[back_ids] = 0
         self._log(back_ids, PRIMARY, [f"all monitors clear for {self.hold[i] * self.cfg.control_dt:g} s"
                                       for i in back_ids], time)
@@ -265,7 +266,7 @@ class Supervisor:
         self.since_return[back_ids] = 0
 
         source = np.repeat((self.active == FALLBACK)[:, None], ACTION_DIM, axis=1)
-        source[self.arm_only & (self.active == FALLBACK), TORQUE_SLICE] = False
+        source[self.arm_only, TORQUE_SLICE] = False
         raw = np.where(source, a_fallback, a_primary)
         changed = source != self.source
         switched = np.flatnonzero(changed.any(axis=1))
@@ -279,7 +280,7 @@ class Supervisor:
         self.counters["steps"] += 1
         self.counters["world_steps"] += B
         self.counters["world_steps_on_fallback"] += int((self.active == FALLBACK).sum())
-        self.counters["world_steps_arm_only"] += int((self.arm_only & (self.active == FALLBACK)).sum())
+        self.counters["world_steps_arm_only"] += int(self.arm_only.sum())
         return out
 
     def _default_probe(self) -> Callable[[WorldState], ProbeReadings]:

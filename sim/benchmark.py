@@ -40,17 +40,18 @@ def _hold_action(world: MujocoWorld) -> np.ndarray:
     return action
 
 
-def _actions(world: MujocoWorld, controller, control_steps: int) -> list[np.ndarray]:
-    """The actions `controller` (a sim.protocol.Controller; None: hold) applies over
-    `control_steps` from the world's current state, commanded to stand at the ready pose."""
-    if controller is None:
-        return [_hold_action(world)] * control_steps
-    ids = np.arange(world.n_envs)
-    controller.reset(ids, world.state())
+def _drive(world: MujocoWorld, controller, control_steps: int) -> list[np.ndarray]:
+    """Steps the world `control_steps` times with the actions `controller` (a
+    sim.protocol.Controller, commanded to stand at the ready pose; None: hold) picks from its
+    current state, and returns them."""
+    if controller is not None:
+        controller.reset(np.arange(world.n_envs), world.state())
+    hold = _hold_action(world)
     actions = []
     for _ in range(control_steps):
-        actions.append(np.asarray(controller.act(world.observe(), world.state(), world.commands),
-                                  dtype=float))
+        action = hold if controller is None else controller.act(world.observe(), world.state(),
+                                                                world.commands)
+        actions.append(np.asarray(action, dtype=float))
         world.step(actions[-1])
     return actions
 
@@ -64,11 +65,8 @@ def run(n_envs: int = 256, control_steps: int = 100, n_threads: int | None = Non
     best of the repeats and the spread of the per-repeat ratios."""
     world = MujocoWorld(SimConfig(n_envs=n_envs, n_threads=n_threads, seed=seed))
     snapshot = world.state_dict()
-    actions = _actions(world, controller, control_steps)
-    world.load_state_dict(snapshot)
     world.start_control_log()
-    for action in actions:
-        world.step(action)
+    actions = _drive(world, controller, control_steps)
     standing = float(np.mean(~FallCriteria().fallen(world.signals())))
     start, controls = world.stop_control_log()
     dec = world.decimation

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
 from .layout import TEST_BOX_CENTER, TEST_BOX_SIZE
-from .rollout import CommandSchedule, Rollout, TargetGenerator
+from .rollout import CommandSchedule, Rollout, TargetGenerator, control_steps
 from .world import BatchedWorld, WorldState
 
 
@@ -52,7 +52,7 @@ class ProtocolConfig:
 
     def retarget_steps(self, control_dt: float) -> int:
         """Control steps between fresh targets."""
-        return max(1, int(round(self.retarget_period / control_dt)))
+        return control_steps(self.retarget_period, control_dt)
 
 
 class Controller(Protocol):

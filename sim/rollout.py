@@ -29,6 +29,11 @@ from .layout import CMD_GRIPPER_POS, CMD_VX, CMD_WZ
 from .world import BatchedWorld, Signals
 
 
+def control_steps(seconds: float, control_dt: float) -> int:
+    """The whole control steps [>= 1] nearest to a period of `seconds` [s]."""
+    return max(1, int(round(seconds / control_dt)))
+
+
 def sample_velocity_commands(rng: np.random.Generator, n: int, vx_range: tuple[float, float],
                              wz_range: tuple[float, float], still_fraction: float = 0.0,
                              turn_fraction: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -140,12 +145,12 @@ class Rollout:
 
     def start(self) -> np.ndarray:
         """First episode of every world; returns the observations."""
-        return self._new_episodes(np.arange(self.world.n_envs), first=True)
+        return self._new_episodes(np.arange(self.world.n_envs))
 
-    def _new_episodes(self, ids: np.ndarray, first: bool = False) -> np.ndarray:
+    def _new_episodes(self, ids: np.ndarray) -> np.ndarray:
         self.schedule.start(self.commands, ids)
         self.world.set_commands(self.commands[ids], ids)
-        obs = self.world.reset(None if first else ids)
+        obs = self.world.reset(ids)
         self.ep_step[ids] = 0
         self.fallen[ids] = False
         self.episode[ids] = self.episodes_started + np.arange(len(ids))
