@@ -149,7 +149,7 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
     there; none: a temporary folder); the recorded episode runs in this process."""
     from experiments.evaluate import checkpoint_id
 
-    spec = _check_task(task)
+    _check_task(task)
     sizes = split(episodes, sharding.episodes_per_shard)
     starts = np.cumsum([0, *sizes[:-1]])
     # a run with a parts folder always goes by shards, so that an interruption keeps them
@@ -224,7 +224,7 @@ def format_task_summary(summary: dict) -> str:
     lines = [f"task {summary['task']}, controller {summary['controller']}, "
              f"{summary['episodes']} episodes (seed {summary['seed']})",
              f"success rate      {100 * summary['success_rate']:.1f} %",
-             f"time to success   " + (f"{t:.2f} s mean, {summary['time_to_success_median_s']:.2f}"
+             "time to success   " + (f"{t:.2f} s mean, {summary['time_to_success_median_s']:.2f}"
                                       " s median" if t is not None else "-"),
              "failures          " + ", ".join(f"{k} {v}" for k, v in summary["failures"].items())]
     if "camera" in summary:

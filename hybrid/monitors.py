@@ -226,11 +226,40 @@ class Monitor(abc.ABC):
                              reason)
 
 
-class JointLimitMonitor(Monitor):
+class ThresholdMonitor(Monitor):
+    """A stateless monitor of one quantity, `value(inp)` [B], against two levels of its config
+    named by `levels` (trip, release): above the trip level trips, at or under the release level
+    clears; `below` turns both round (a margin that must stay large). A value that is not finite
+    trips. `label`, `unit` and `unit_scale` (display unit per SI unit) word the reason."""
+
+    levels: tuple[str, str] = ("trip", "release")
+    below: bool = False
+    label, unit, unit_scale = "value", "", 1.0
+
+    @abc.abstractmethod
+    def value(self, inp: MonitorInput) -> np.ndarray:
+        """[B] the watched quantity [SI units]."""
+
+    def check(self, inp: MonitorInput) -> MonitorResult:
+        trip, release = (getattr(self.cfg, f) for f in self.levels)
+        side = "below" if self.below else "above"
+        k = self.unit_scale
+
+        def describe(v: float) -> str:
+            return f"{self.label} {k * v:.3g} {self.unit} (trip {side} {k * trip:.3g} {self.unit})"
+
+        v = np.asarray(self.value(inp), float)
+        if not self.below:
+            return self._above(v, trip, release, describe)
+        v = np.where(np.isfinite(v), v, -np.inf)
+        return self._result(v < trip, v >= release, v, describe)
+
+
+class JointLimitMonitor(ThresholdMonitor):
     """Smallest distance [rad] of any arm joint to its range limits (spec joint ranges)."""
 
-    name = "joint_limit"
-    covers = "arm"
+    name, covers, below = "joint_limit", "arm", True
+    levels, label, unit = ("trip_margin", "release_margin"), "arm joint from its limit by", "rad"
 
     def __init__(self, cfg: JointLimitConfig = JointLimitConfig(), spec: RobotSpec = DEFAULT_SPEC):
         self.cfg = cfg
@@ -242,42 +271,29 @@ class JointLimitMonitor(Monitor):
         """[B] min over joints of min(q - lower, upper - q) [rad]; negative beyond a limit."""
         return np.minimum(arm_q - self.lower, self.upper - arm_q).min(axis=-1)
 
-    def check(self, inp: MonitorInput) -> MonitorResult:
-        arm_q = inp.obs[:, OBS_SLICES["arm_q"]]
-        m = self.margin(arm_q)
-        m = np.where(np.isfinite(m), m, -np.inf)
-        return self._result(m < self.cfg.trip_margin, m >= self.cfg.release_margin, m,
-                            lambda v: f"arm joint {v:.3f} rad from its limit "
-                                      f"(trip below {self.cfg.trip_margin} rad)")
+    def value(self, inp: MonitorInput) -> np.ndarray:
+        return self.margin(inp.obs[:, OBS_SLICES["arm_q"]])
 
 
-class CentroidDistanceMonitor(Monitor):
+class CentroidDistanceMonitor(ThresholdMonitor):
     """Distance [m] between the arm's and the base's centres of mass (the paper's C_Gripper)."""
 
-    name = "centroid"
-    config_type = CentroidConfig
-    covers = "arm"
+    name, config_type, covers = "centroid", CentroidConfig, "arm"
+    levels, label, unit = ("trip_distance", "release_distance"), "arm centroid off the base's by", "m"
 
-    def check(self, inp: MonitorInput) -> MonitorResult:
-        d = arm_centroid_distance_cost(inp.readings.arm_com_world, inp.readings.base_com_world,
-                                       horizontal=self.cfg.horizontal)
-        return self._above(d, self.cfg.trip_distance, self.cfg.release_distance,
-                            lambda v: f"arm centroid {v:.3f} m from the base's "
-                                      f"(trip above {self.cfg.trip_distance} m)")
+    def value(self, inp: MonitorInput) -> np.ndarray:
+        return arm_centroid_distance_cost(inp.readings.arm_com_world, inp.readings.base_com_world,
+                                          horizontal=self.cfg.horizontal)
 
 
-class ContactForceMonitor(Monitor):
+class ContactForceMonitor(ThresholdMonitor):
     """Sum over arm links of the contact force norm [N] (the paper's C_force)."""
 
-    name = "contact_force"
-    config_type = ContactForceConfig
-    covers = "arm"
+    name, config_type, covers = "contact_force", ContactForceConfig, "arm"
+    levels, label, unit = ("trip_force", "release_force"), "arm contact force", "N"
 
-    def check(self, inp: MonitorInput) -> MonitorResult:
-        f = arm_contact_force_cost(inp.readings.arm_contact_force)
-        return self._above(f, self.cfg.trip_force, self.cfg.release_force,
-                            lambda v: f"arm contact force {v:.1f} N "
-                                      f"(trip above {self.cfg.trip_force} N)")
+    def value(self, inp: MonitorInput) -> np.ndarray:
+        return arm_contact_force_cost(inp.readings.arm_contact_force)
 
 
 def base_tilt(obs: np.ndarray) -> np.ndarray:
@@ -286,31 +302,24 @@ def base_tilt(obs: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(-g[:, 2] / np.maximum(np.linalg.norm(g, axis=1), 1e-12), -1.0, 1.0))
 
 
-class TiltMonitor(Monitor):
+class TiltMonitor(ThresholdMonitor):
     """Base tilt [rad] from upright."""
 
-    name = "tilt"
-    config_type = TiltConfig
+    name, config_type = "tilt", TiltConfig
+    levels, label, unit, unit_scale = ("trip_tilt", "release_tilt"), "base tilt", "deg", 180 / np.pi
 
-    def check(self, inp: MonitorInput) -> MonitorResult:
-        t = base_tilt(inp.obs)
-        return self._above(t, self.cfg.trip_tilt, self.cfg.release_tilt,
-                            lambda v: f"base tilt {np.degrees(v):.1f} deg "
-                                      f"(trip above {np.degrees(self.cfg.trip_tilt):.1f} deg)")
+    def value(self, inp: MonitorInput) -> np.ndarray:
+        return base_tilt(inp.obs)
 
 
-class TiltRateMonitor(Monitor):
+class TiltRateMonitor(ThresholdMonitor):
     """Roll/pitch rate [rad/s]: norm of the base angular velocity's body x and y components."""
 
-    name = "tilt_rate"
-    config_type = TiltRateConfig
+    name, config_type = "tilt_rate", TiltRateConfig
+    levels, label, unit = ("trip_rate", "release_rate"), "base tilt rate", "rad/s"
 
-    def check(self, inp: MonitorInput) -> MonitorResult:
-        w = inp.obs[:, OBS_SLICES["base_ang_vel_body"]]
-        r = np.linalg.norm(w[:, :2], axis=1)
-        return self._above(r, self.cfg.trip_rate, self.cfg.release_rate,
-                            lambda v: f"base tilt rate {v:.2f} rad/s "
-                                      f"(trip above {self.cfg.trip_rate} rad/s)")
+    def value(self, inp: MonitorInput) -> np.ndarray:
+        return np.linalg.norm(inp.obs[:, OBS_SLICES["base_ang_vel_body"]][:, :2], axis=1)
 
 
 class TrackingMonitor(Monitor):
@@ -345,12 +354,13 @@ class TrackingMonitor(Monitor):
                                      f"(trip above {self.cfg.trip_error} m/s)")
 
 
-class ArmClearanceMonitor(Monitor):
+class ArmClearanceMonitor(ThresholdMonitor):
     """Smallest distance [m] between the arm's collision spheres and the chassis box, from the
     arm joints of the state (the WBC's own clearance model, wbc.clearance)."""
 
-    name = "arm_clearance"
-    covers = "arm"
+    name, covers, below = "arm_clearance", "arm", True
+    levels, label = ("trip_clearance", "release_clearance"), "arm clearance to the chassis"
+    unit, unit_scale = "cm", 100.0
 
     def __init__(self, cfg: ArmClearanceConfig = ArmClearanceConfig()):
         self.cfg = cfg
@@ -358,7 +368,7 @@ class ArmClearanceMonitor(Monitor):
         self.data = self.rm.model.createData()
         self.clearance = ChassisClearance(WbcConfig(), self.rm)
 
-    def check(self, inp: MonitorInput) -> MonitorResult:
+    def value(self, inp: MonitorInput) -> np.ndarray:
         m, d = self.rm.model, self.data
         q = np.asarray(inp.state.q, float)
         value = np.full(q.shape[0], -np.inf)  # a state that cannot be read trips
@@ -370,9 +380,7 @@ class ArmClearanceMonitor(Monitor):
             pin.forwardKinematics(m, d, qi)
             pin.updateFramePlacements(m, d)
             value[i] = self.clearance.distances(d)[0].min()
-        return self._result(value < self.cfg.trip_clearance, value >= self.cfg.release_clearance,
-                            value, lambda v: f"arm {v * 100:.1f} cm from the chassis "
-                                             f"(trip below {self.cfg.trip_clearance * 100:.1f} cm)")
+        return value
 
 
 class WheelSlipMonitor(Monitor):

@@ -443,23 +443,22 @@ class TeleopServer:
 
         server = self
 
-        class PageHandler(tornado.web.RequestHandler):
+        class Handler(tornado.web.RequestHandler):
             def prepare(self):
                 server._check_request(self)
 
-            def get(self):
+            def reply(self, body, content_type: str):
                 self.set_header("Cache-Control", "no-store")
-                self.set_header("Content-Type", "text/html; charset=utf-8")
-                self.write((STATIC_DIR / "teleop.html").read_bytes())
+                self.set_header("Content-Type", content_type)
+                self.write(body)
 
-        class StateHandler(tornado.web.RequestHandler):
-            def prepare(self):
-                server._check_request(self)
-
+        class PageHandler(Handler):
             def get(self):
-                self.set_header("Content-Type", "application/json")
-                self.set_header("Cache-Control", "no-store")
-                self.write(json.dumps(server.session.snapshot()))
+                self.reply((STATIC_DIR / "teleop.html").read_bytes(), "text/html; charset=utf-8")
+
+        class StateHandler(Handler):
+            def get(self):
+                self.reply(json.dumps(server.session.snapshot()), "application/json")
 
         class SocketHandler(tornado.websocket.WebSocketHandler):
             def prepare(self):

@@ -46,7 +46,7 @@ from sim.protocol import ProtocolConfig
 from sim.rollout import CommandSchedule, Rollout, sample_velocity_commands
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
-from .config import (from_dict, require_fraction, require_interval, require_non_negative,
+from .config import (FromDict, require_fraction, require_interval, require_non_negative,
                      require_positive)
 from .action_scaling import ActionScaling
 from .networks import ActorCritic
@@ -56,7 +56,7 @@ WEIGHTINGS = ("uniform", "inverse_variance")
 
 
 @dataclass(frozen=True)
-class BCConfig:
+class BCConfig(FromDict):
     """Cloning hyper-parameters.
 
     epochs: passes over the training split (per DAgger round: `DaggerConfig.epochs`).
@@ -90,13 +90,9 @@ class BCConfig:
                          "max_grad_norm", "final_std")
         require_non_negative(self, "weight_decay")
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> BCConfig:
-        return from_dict(cls, data)
-
 
 @dataclass(frozen=True)
-class RolloutConfig:
+class RolloutConfig(FromDict):
     """Episodes flown for expert data and DAgger: commands and gripper targets.
 
     Commands per episode (sim.rollout.sample_velocity_commands): vx ~ U(vx_range) [m/s],
@@ -146,13 +142,9 @@ class RolloutConfig:
         require_non_negative(self, "action_noise")
         require_interval(self, "vx_range", "wz_range")
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> RolloutConfig:
-        return from_dict(cls, data)
-
 
 @dataclass(frozen=True)
-class DaggerConfig:
+class DaggerConfig(FromDict):
     """DAgger rounds: beta_i = beta0 * beta_decay**i is the chance the expert acts."""
 
     rounds: int = 0
@@ -164,10 +156,6 @@ class DaggerConfig:
     def __post_init__(self) -> None:
         require_non_negative(self, "rounds", "epochs")
         require_fraction(self, "beta0", "beta_decay")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> DaggerConfig:
-        return from_dict(cls, data)
 
     def beta(self, i: int) -> float:
         return float(self.beta0 * self.beta_decay ** i)

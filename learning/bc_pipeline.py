@@ -32,7 +32,7 @@ from sim.randomization import RandomizationConfig
 
 from .bc import BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
 from .checkpoint import export_policy, save_checkpoint
-from .config import from_dict, jsonable, to_dict
+from .config import FromDict, jsonable, to_dict
 from .action_scaling import ActionScaling
 from .networks import ActorCritic, NetworkConfig, default_network
 from .rewards import COST_NAMES
@@ -40,7 +40,7 @@ from .trainer import seed_everything
 
 
 @dataclass(frozen=True)
-class BCRunConfig:
+class BCRunConfig(FromDict):
     """Everything `wlm bc` does. `expert` is used only when no dataset file is given: that many
     expert-only rollout steps are flown with the expert to make the initial data.
     `expert_controller` names the expert for the caller's factory (`wlm bc`: "wbc" or a WBC
@@ -52,10 +52,6 @@ class BCRunConfig:
     expert: RolloutConfig = field(default_factory=lambda: RolloutConfig(n_envs=32, steps=1000))
     network: NetworkConfig = field(default_factory=default_network)
     action: ActionScaling = field(default_factory=ActionScaling)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> BCRunConfig:
-        return from_dict(cls, data)
 
 
 def load_dataset(path: str | Path) -> Transitions:

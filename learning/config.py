@@ -105,6 +105,14 @@ def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
         raise ConfigError(text if text.startswith(cls.__name__) else f"{cls.__name__}: {text}") from None
 
 
+class FromDict:
+    """Mixin of the config dataclasses: `Config.from_dict(data)` is `from_dict(Config, data)`."""
+
+    @classmethod
+    def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
+        return from_dict(cls, data)
+
+
 def _values(cfg: Any, name: str) -> tuple:
     value = getattr(cfg, name)
     return tuple(value) if isinstance(value, (tuple, list)) else (value,)

@@ -17,14 +17,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .config import from_dict
+from .config import FromDict
 
 if TYPE_CHECKING:
     import torch
 
 
 @dataclass(frozen=True)
-class CurriculumConfig:
+class CurriculumConfig(FromDict):
     """Per-axis std settings [m] (x, y, z) and the widening rule.
 
     cooldown_updates: after a widening, this many `update` calls are ignored (the reward of the
@@ -47,10 +47,6 @@ class CurriculumConfig:
         if any(s < 0 for s in self.step) or any(a > b for a, b in zip(self.start_std,
                                                                           self.max_std)):
             raise ValueError("need step >= 0 and start_std <= max_std per axis")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> CurriculumConfig:
-        return from_dict(cls, data)
 
 
 class RewardCurriculum:
@@ -115,7 +111,7 @@ class RewardCurriculum:
 
 
 @dataclass(frozen=True)
-class LevelCurriculumConfig:
+class LevelCurriculumConfig(FromDict):
     """A scalar difficulty level in [0, 1] (e.g. the domain-randomisation level, sim.randomization)
     that rises by `step` whenever the logged `signal` of an update exceeds `reward_fraction` of
     `max_reward` (the paper's 90 % rule, applied to the disturbance level). `enabled` False keeps
@@ -132,10 +128,6 @@ class LevelCurriculumConfig:
     def __post_init__(self) -> None:
         if not (0.0 <= self.start <= 1.0 and self.step >= 0.0):
             raise ValueError("LevelCurriculumConfig needs start in [0, 1] and step >= 0")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> LevelCurriculumConfig:
-        return from_dict(cls, data)
 
 
 class LevelCurriculum:

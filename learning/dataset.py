@@ -28,7 +28,6 @@ rerun resumes with the next shard. `merge_shards` builds the final file the same
 from __future__ import annotations
 
 import json
-import os
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path

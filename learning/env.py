@@ -57,7 +57,7 @@ from sim.randomization import DomainRandomizer, RandomizationConfig
 from sim.rollout import sample_velocity_commands
 
 from .action_scaling import ActionScaling
-from .config import from_dict, require_fraction, require_interval, require_positive
+from .config import FromDict, require_fraction, require_interval, require_positive
 from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
 from .rewards import COST_NAMES, RewardConfig
 from .reward_tracker import RewardTracker
@@ -67,7 +67,7 @@ AUTORESET_MODES = {"same_step": AutoresetMode.SAME_STEP, "next_step": AutoresetM
 
 
 @dataclass(frozen=True)
-class EnvConfig:
+class EnvConfig(FromDict):
     n_envs: int = 64
     seed: int = 0
     n_threads: int | None = None
@@ -99,10 +99,6 @@ class EnvConfig:
         if self.still_fraction + self.turn_fraction > 1.0:
             raise ValueError("EnvConfig.still_fraction + turn_fraction must be <= 1, got "
                              f"{self.still_fraction} + {self.turn_fraction}")
-
-    @classmethod
-    def from_dict(cls, data) -> "EnvConfig":
-        return from_dict(cls, data)
 
 
 class LocoManipEnv(VectorEnv):

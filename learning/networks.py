@@ -13,19 +13,18 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 from torch import nn
 from torch.distributions import Normal
 
-from .config import from_dict, require_positive
+from .config import FromDict, require_positive
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU}
 
 
 @dataclass(frozen=True)
-class NetworkConfig:
+class NetworkConfig(FromDict):
     """Sizes and initial/limit settings of the actor-critic.
 
     init_std / max_std / min_std: action standard deviation in *action units* (Nm for the torque
@@ -51,10 +50,6 @@ class NetworkConfig:
                              f"{self.activation!r}")
         require_positive(self, "actor_hidden", "critic_hidden", "init_std", "max_std", "min_std",
                          "obs_clip", "normalizer_eps")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> NetworkConfig:
-        return from_dict(cls, data)
 
 
 def default_network() -> NetworkConfig:

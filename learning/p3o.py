@@ -40,11 +40,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 
-from .config import from_dict
+from .config import FromDict
 from .networks import ActorCritic, NetworkConfig
 from .ppo import PPO, PPOConfig
 from .rewards import COST_NAMES
@@ -52,7 +51,7 @@ from .storage import MiniBatch
 
 
 @dataclass(frozen=True)
-class P3OConfig:
+class P3OConfig(FromDict):
     """Constraint settings; per-cost tuples have one entry per cost (a 1-tuple broadcasts).
 
     thresholds: d_k, per-step average cost limits, in the cost's units (rad, m, N). The default
@@ -124,10 +123,6 @@ class P3OConfig:
         f = 1.0 if self.kappa_ramp_iterations <= 0 else min(
             1.0, iteration / self.kappa_ramp_iterations)
         return tuple(x + (y - x) * f for x, y in zip(a, b))
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> P3OConfig:
-        return from_dict(cls, data)
 
 
 def relu_penalty(ratio: torch.Tensor, cost_adv_n: torch.Tensor, violation: torch.Tensor,

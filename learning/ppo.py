@@ -23,13 +23,13 @@ from typing import Any
 import torch
 from torch import nn
 
-from .config import from_dict, require_interval, require_non_negative, require_positive
+from .config import FromDict, require_interval, require_non_negative, require_positive
 from .networks import ActorCritic
 from .storage import MiniBatch, RolloutStorage
 
 
 @dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(FromDict):
     """PPO hyper-parameters (time in control steps, 50 Hz for the robot).
 
     schedule: "fixed" learning rate, or "adaptive" (KL-driven: lr /= 1.5 when the minibatch KL
@@ -101,10 +101,6 @@ class PPOConfig:
     def learning_rate_bounds(self) -> tuple[float, float]:
         """(min, max) the adaptive schedule keeps the learning rate in."""
         return (self.min_learning_rate, self.max_learning_rate)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> PPOConfig:
-        return from_dict(cls, data)
 
 
 def clipped_surrogate_loss(ratio: torch.Tensor, advantages: torch.Tensor,

@@ -39,7 +39,7 @@ import numpy as np
 
 from robot_description import DEFAULT_SPEC
 
-from .config import from_dict
+from .config import FromDict
 
 if TYPE_CHECKING:
     import torch
@@ -225,7 +225,7 @@ class RewardScales:
 
 
 @dataclass(frozen=True)
-class RewardConfig:
+class RewardConfig(FromDict):
     """Scales, kernel widths and arm limits shared by the rewards and the joint-limit cost.
 
     arm_lower / arm_upper [rad]: default the robot spec's arm joint limits (arm_j1..arm_j6).
@@ -254,10 +254,6 @@ class RewardConfig:
         lo, up = np.asarray(self.arm_lower, float), np.asarray(self.arm_upper, float)
         mid, half = 0.5 * (lo + up), 0.5 * (up - lo) * self.soft_limit_fraction
         return mid - half, mid + half
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> RewardConfig:
-        return from_dict(cls, data)
 
 
 class RewardSet:

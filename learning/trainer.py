@@ -52,7 +52,7 @@ from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text
 from .checkpoint import (CheckpointMismatchError, checkpoint_problems, export_policy, load_checkpoint,
                          read_checkpoint, save_checkpoint)
-from .config import ConfigError, from_dict, jsonable, require_non_negative, require_positive, to_dict
+from .config import ConfigError, FromDict, from_dict, jsonable, require_non_negative, require_positive, to_dict
 from .curriculum import LevelCurriculum
 from .env import EnvConfig, LocoManipEnv
 from .networks import ActorCritic, NetworkConfig, default_network
@@ -108,16 +108,12 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(FromDict):
     run: RunConfig = field(default_factory=RunConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     network: NetworkConfig = field(default_factory=default_network)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     p3o: P3OConfig = field(default_factory=P3OConfig)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> TrainConfig:
-        return from_dict(cls, data)
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable(to_dict(self))

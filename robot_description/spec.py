@@ -137,6 +137,15 @@ class RobotParams:
     base_height_target: float = 0.25
 
 
+def _by_name(items, name: str, kind: str):
+    """The item of `items` called `name`; a KeyError lists the names there are."""
+    for item in items:
+        if item.name == name:
+            return item
+    raise KeyError(f"unknown {kind} {name!r}; the robot's {kind}s are: "
+                   f"{', '.join(i.name for i in items)}")
+
+
 @dataclass(frozen=True)
 class RobotSpec:
     params: RobotParams
@@ -171,20 +180,10 @@ class RobotSpec:
         }
 
     def joint(self, name: str) -> Joint:
-        for j in self.joints:
-            if j.name == name:
-                return j
-        raise KeyError(
-            f"unknown joint {name!r}; the robot's joints are: {', '.join(self.joint_names)}"
-        )
+        return _by_name(self.joints, name, "joint")
 
     def link(self, name: str) -> Link:
-        for link in self.links:
-            if link.name == name:
-                return link
-        raise KeyError(
-            f"unknown link {name!r}; the robot's links are: {', '.join(l.name for l in self.links)}"
-        )
+        return _by_name(self.links, name, "link")
 
     def limits(self, names: tuple[str, ...] | list[str]) -> tuple[list[float], list[float]]:
         """Lower and upper position limits of the named joints."""

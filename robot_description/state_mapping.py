@@ -150,6 +150,7 @@ class StateMapping:
         return v
 
     def v_pin_to_mj(self, qpos: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """qvel = T^-1 v (`velocity_map`)."""
         v = np.asarray(v, dtype=float)
         qvel = np.zeros_like(v)
         qvel[..., self.v_perm_mj_to_pin] = v
@@ -165,13 +166,9 @@ class StateMapping:
         return T
 
     def force_pin_to_mj(self, qpos: np.ndarray, tau_pin: np.ndarray) -> np.ndarray:
-        """Generalised force in MuJoCo's coordinates, tau_mj = T^T tau_pin."""
-        tau_pin = np.asarray(tau_pin, dtype=float)
-        tau = np.zeros_like(tau_pin)
-        tau[..., self.v_perm_mj_to_pin] = tau_pin
-        rot = self.base_rotation(qpos)
-        tau[..., 0:3] = np.einsum("...ij,...j->...i", rot, tau_pin[..., 0:3])
-        return tau
+        """Generalised force in MuJoCo's coordinates, tau_mj = T^T tau_pin. T is a permutation
+        with one rotation block, so T^T = T^-1 and forces map back as velocities do."""
+        return self.v_pin_to_mj(qpos, tau_pin)
 
     def mass_matrix_pin_to_mj(self, qpos: np.ndarray, M_pin: np.ndarray) -> np.ndarray:
         T = self.velocity_map(qpos)

@@ -1,3 +1,5 @@
+from contextlib import closing
+
 import numpy as np
 import pytest
 
@@ -10,9 +12,8 @@ from sim.layout import OBS_DIM, OBS_SLICES
 
 @pytest.fixture(scope="module")
 def env():
-    e = LocoManipEnv(EnvConfig(n_envs=6, n_threads=1, episode_length_s=0.2))
-    yield e
-    e.close()
+    with closing(LocoManipEnv(EnvConfig(n_envs=6, n_threads=1, episode_length_s=0.2))) as e:
+        yield e
 
 
 def _hold(env):

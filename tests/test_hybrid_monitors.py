@@ -30,6 +30,10 @@ def make_input(obs=None, base_com=None, arm_com=None, force=None, action=None,
     return MonitorInput(obs, state, sig, np.zeros((B, 12)) if action is None else action)
 
 
+def assert_result(r, tripped, clear):
+    assert (r.tripped.tolist(), r.clear.tolist()) == (tripped, clear)
+
+
 def test_joint_limit_margin():
     cfg = JointLimitConfig(trip_margin=0.02, release_margin=0.1)
     mon = JointLimitMonitor(cfg)
@@ -41,8 +45,7 @@ def test_joint_limit_margin():
     inp.obs[2, j5] = upper + 0.2  # beyond the limit
     r = mon.check(inp)
     np.testing.assert_allclose(r.value[:2], [0.01, 0.05], atol=1e-12)
-    assert r.tripped.tolist() == [True, False, True]
-    assert r.clear.tolist() == [False, False, False]
+    assert_result(r, tripped=[True, False, True], clear=[False, False, False])
     assert "world 0" in r.reason and "limit" in r.reason
     assert mon.check(make_input()).clear.all()
 
@@ -52,8 +55,7 @@ def test_centroid_distance_horizontal():
     arm = np.array([[0.3, 0.0, 0.5], [0.1, 0.0, 0.9], [0.0, 0.2, 0.0]])
     r = mon.check(make_input(arm_com=arm))
     np.testing.assert_allclose(r.value, [0.3, 0.1, 0.2])  # height does not count
-    assert r.tripped.tolist() == [True, False, False]
-    assert r.clear.tolist() == [False, True, False]
+    assert_result(r, tripped=[True, False, False], clear=[False, True, False])
 
 
 def test_contact_force_sum_over_links():
@@ -64,8 +66,7 @@ def test_contact_force_sum_over_links():
     f[1, 3] = (0.0, 6.0, 0.0)  # + 6 N = 16 N
     r = mon.check(make_input(force=f))
     np.testing.assert_allclose(r.value, [20.0, 16.0, 0.0])
-    assert r.tripped.tolist() == [True, True, False]
-    assert r.clear.tolist() == [False, False, True]
+    assert_result(r, tripped=[True, True, False], clear=[False, False, True])
 
 
 def test_tilt_and_nan_state_trips():
@@ -77,8 +78,7 @@ def test_tilt_and_nan_state_trips():
     inp.obs[2, g] = np.nan
     r = mon.check(inp)
     np.testing.assert_allclose(r.value[:2], [0.5, 0.3], atol=1e-9)
-    assert r.tripped.tolist() == [True, False, True]
-    assert r.clear.tolist() == [False, False, False]
+    assert_result(r, tripped=[True, False, True], clear=[False, False, False])
 
 
 def test_tilt_rate_ignores_yaw_rate():
@@ -89,8 +89,7 @@ def test_tilt_rate_ignores_yaw_rate():
     inp.obs[1, w] = (0.0, 0.0, 5.0)  # spinning on the spot is fine
     inp.obs[2, w] = (1.2, 0.0, 0.0)
     r = mon.check(inp)
-    assert r.tripped.tolist() == [True, False, False]
-    assert r.clear.tolist() == [False, True, False]
+    assert_result(r, tripped=[True, False, False], clear=[False, True, False])
 
 
 def test_critic_predicted_cost_per_constraint():
@@ -98,8 +97,7 @@ def test_critic_predicted_cost_per_constraint():
     mon = CriticCostMonitor(lambda obs: pred, CriticConfig(trip_cost=(0.5, 0.5, 0.5),
                                                            release_cost=(0.2,)))
     r = mon.check(make_input())
-    assert r.tripped.tolist() == [False, True, False]
-    assert r.clear.tolist() == [True, False, False]
+    assert_result(r, tripped=[False, True, False], clear=[True, False, False])
     np.testing.assert_allclose(r.value, [0.2, 1.8, 0.6])
 
 
@@ -197,8 +195,7 @@ def test_wheel_slip_monitor_smooths_trips_and_releases():
     np.testing.assert_allclose(r.value, 0.2 * np.abs(slip).max(axis=1))
     for _ in range(20):
         r = mon.check(make_input(slip=slip))
-    assert r.tripped.tolist() == [False, True, False]
-    assert r.clear.tolist() == [True, False, False]
+    assert_result(r, tripped=[False, True, False], clear=[True, False, False])
     assert "wheel slip" in r.reason and "world 1" in r.reason
     for _ in range(30):
         r = mon.check(make_input(slip=np.zeros((B, 2))))
@@ -247,6 +244,5 @@ def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
     r = ArmClearanceMonitor(ArmClearanceConfig(trip_clearance=0.0, release_clearance=0.03)).check(inp)
     # the sphere cover is conservative: a palm just touching reads inside (-8 mm)
     assert r.value[0] > 0.1 and r.value[1] < r.value[2] < 0
-    assert r.tripped.tolist() == [False, True, True]
-    assert r.clear.tolist() == [True, False, False]
+    assert_result(r, tripped=[False, True, True], clear=[True, False, False])
     assert "chassis" in r.reason

@@ -64,6 +64,11 @@ def step(sup, k=0):
     return sup.act(np.zeros((B, OBS_DIM)), fake_state(0.02 * k), np.zeros((B, 8)))
 
 
+def steps(sup, first, n):
+    """Step the control steps first .. first + n - 1; world 0's controller after each."""
+    return [(step(sup, k), int(sup.active[0]))[1] for k in range(first, first + n)]
+
+
 def test_trip_hold_and_return():
     sup, mon, p, f = make_sup(hold_time=0.1, max_torque_step=100.0, max_arm_step=100.0,
                               relapse_window=0.0)
@@ -75,30 +80,19 @@ def test_trip_hold_and_return():
     np.testing.assert_allclose(a[1], 1.0)
     # not tripped but not clear either (inside the hysteresis band): stays on the fallback
     mon.trip[0] = False
-    for k in range(10):
-        step(sup, 2 + k)
-    assert sup.active[0] == FALLBACK
+    assert steps(sup, 2, 10) == [FALLBACK] * 10
     # clear: back after hold_time / control_dt = 5 steps, not before
     mon.clear_[0] = True
-    for k in range(4):
-        step(sup, 12 + k)
-        assert sup.active[0] == FALLBACK
-    step(sup, 16)
-    assert sup.active[0] == PRIMARY
+    assert steps(sup, 12, 5) == [FALLBACK] * 4 + [PRIMARY]
     # a trip inside the hold time restarts it
     mon.trip[0], mon.clear_[0] = True, False
     step(sup, 17)
     mon.trip[0], mon.clear_[0] = False, True
-    for k in range(3):
-        step(sup, 18 + k)
+    assert steps(sup, 18, 3) == [FALLBACK] * 3
     mon.trip[0] = True
     step(sup, 21)
     mon.trip[0] = False
-    for k in range(4):
-        step(sup, 22 + k)
-    assert sup.active[0] == FALLBACK
-    step(sup, 26)
-    assert sup.active[0] == PRIMARY
+    assert steps(sup, 22, 5) == [FALLBACK] * 4 + [PRIMARY]
     st = sup.stats()
     assert st["switches_to_fallback"] == 2 and st["switches_to_primary"] == 2
     assert [e["to"] for e in st["events"]] == ["fallback", "primary", "fallback", "primary"]

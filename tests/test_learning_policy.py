@@ -1,8 +1,6 @@
 """PolicyController: checkpoint and TorchScript give the same physical actions, the protocol runs
 through it, NaN and out-of-range outputs are made safe and counted, mismatches are refused."""
 
-import json
-import zipfile
 
 import numpy as np
 import pytest

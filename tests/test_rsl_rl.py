@@ -1,7 +1,6 @@
 """rsl-rl-lib's own OnPolicyRunner trains on LocoManipEnv through the adapter: TensorDict
 observation groups, time-outs, final observations, and two real learning iterations."""
 
-import numpy as np
 import pytest
 import torch
 

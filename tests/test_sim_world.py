@@ -13,14 +13,13 @@ from sim.layout import ACTION_NAMES, OBS_SLICES
 
 @pytest.fixture(scope="module")
 def world():
-    w = make_world(SimConfig(n_envs=4, n_threads=2, seed=3))
-    yield w
-    w.close()
+    with make_world(SimConfig(n_envs=4, n_threads=2, seed=3)) as w:
+        yield w
 
 
 def _hold(world):
     a = np.zeros((world.n_envs, 12))
-    a[:, 6:] = world.qpos[:, world._index.arm_q]
+    a[:, 6:] = world.qpos[:, world.state_index.arm_q]
     return a
 
 

@@ -9,10 +9,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robot_description.loaders import load_pinocchio
-from robot_description.mjcf import to_mjcf
-from robot_description.spec import DEFAULT_SPEC
-from robot_description.state_mapping import StateMapping
 from sim.camera import CAMERA_NAME, CameraConfig, GripperCamera
 from sim.config import ResetConfig, SimConfig
 from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
@@ -26,12 +22,8 @@ from sim.tasks.operator import pitched_grasp, slew, turn_towards
 STILL = dict(speed=0.0, sway=0.0)
 
 
-def test_scene_compiles_from_the_spec_with_the_robot_first():
+def test_camera_rides_the_wrist_and_the_fingers_feel():
     m = baton_model()
-    mapping = StateMapping(m, load_pinocchio())
-    robot = mujoco.MjModel.from_xml_string(to_mjcf(DEFAULT_SPEC))
-    assert (mapping.nq_mj, mapping.nv) == (robot.nq, robot.nv)
-    assert mapping.object_joints == (TRACK_JOINT, SWAY_JOINT)
     assert m.camera(CAMERA_NAME).bodyid[0] == m.body("arm_link6").id
     assert all(m.sensor(name).type[0] == mujoco.mjtSensor.mjSENS_TOUCH for name in TOUCH_SENSORS)
 

@@ -41,14 +41,6 @@ def _push_door(model, handle_torque: float, force: float = 15.0,
             float(d.qpos[model.joint(HANDLE_JOINT).qposadr[0]]))
 
 
-def test_scene_compiles_from_the_spec_with_the_robot_first(door):
-    mapping = StateMapping(door, load_pinocchio())
-    robot = mujoco.MjModel.from_xml_string(to_mjcf(DEFAULT_SPEC))
-    assert (mapping.nq_mj, mapping.nv) == (robot.nq, robot.nv)
-    assert mapping.object_joints == (HINGE_JOINT, HANDLE_JOINT)
-    assert door.nq == robot.nq + 2 and door.nv == robot.nv + 2
-
-
 def test_object_before_the_robot_is_refused():
     box = ('<body name="box" pos="2 0 0.5"><joint name="box_slide" type="slide" axis="0 0 1"/>'
            '<inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'

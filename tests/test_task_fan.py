@@ -8,10 +8,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot_description.loaders import load_pinocchio
-from robot_description.mjcf import to_mjcf
-from robot_description.spec import DEFAULT_SPEC
-from robot_description.state_mapping import StateMapping
 from sim.scenes.fan import (KNOB_JOINT, KNOB_POS_SENSOR, KNOB_SITE, PLUNGER_JOINT, FanConfig,
                             FanRandomization, fan_model, knob_pose)
 from sim.tasks.fan import FanCriteria, run_episode
@@ -37,14 +33,6 @@ def _turn_knob(model, torque: float, start: float = 0.0,
         top = max(top, float(d.qpos[knob.qposadr[0]]))
         lift = max(lift, float(d.qpos[plunger.qposadr[0]]))
     return float(d.qpos[knob.qposadr[0]]), top, lift
-
-
-def test_scene_compiles_from_the_spec_with_the_robot_first(fan):
-    mapping = StateMapping(fan, load_pinocchio())
-    robot = mujoco.MjModel.from_xml_string(to_mjcf(DEFAULT_SPEC))
-    assert (mapping.nq_mj, mapping.nv) == (robot.nq, robot.nv)
-    assert mapping.object_joints == (KNOB_JOINT, PLUNGER_JOINT)
-    assert fan.nq == robot.nq + 2 and fan.nv == robot.nv + 2
 
 
 def test_detent_holds_the_knob_until_a_torque_threshold(fan):

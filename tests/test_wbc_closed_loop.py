@@ -1,6 +1,5 @@
 """Closed loop in MuJoCo (single MjData, 50 Hz control, 4 physics steps per action)."""
 
-import numpy as np
 import pytest
 
 from wbc.controller import WholeBodyController

@@ -5,7 +5,6 @@ import warnings
 import numpy as np
 import pytest
 
-from wbc.config import WbcConfig
 from wbc.controller import WholeBodyController
 
 

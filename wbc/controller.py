@@ -29,7 +29,7 @@ from .arm_ik_placo import PlacoArmIK
 from .balance import BalanceController
 from .config import WbcConfig
 from .fallback import (FaultCounters, damped_wheel_torque, safe_leg_torque, sanitize_action)
-from .model import Kinematics, RobotModel
+from .model import RobotModel
 from .wholebody import WholeBodyQP
 from .workspace import WorkspaceClamp
 

@@ -21,13 +21,15 @@ import math
 from dataclasses import dataclass
 
 import mujoco
+from typing import ClassVar
+
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.mjcf import MjcfOptions
 
 from ..camera import CameraConfig, add_gripper_camera
-from .compose import (add_geom, add_site_sensors, check_finite, check_positive, draw_uniform,
+from .compose import (add_geom, add_site_sensors, check_finite, check_positive, UniformDraws,
                       robot_spec, set_inertial, yaw_quat)
 
 TRACK_JOINT = "baton_track"
@@ -83,8 +85,10 @@ class BatonConfig:
 
 
 @dataclass(frozen=True)
-class BatonRandomization:
+class BatonRandomization(UniformDraws):
     """Per-seed draws of the run around a base config: uniform in [lo, hi] per field."""
+
+    config_type: ClassVar[type] = BatonConfig
 
     distance: tuple[float, float] = (1.0, 1.4)  # [m]
     lateral: tuple[float, float] = (-0.15, 0.15)  # [m]
@@ -93,9 +97,6 @@ class BatonRandomization:
     speed: tuple[float, float] = (0.08, 0.2)  # [m/s]
     sway: tuple[float, float] = (-0.05, 0.05)  # [m]
     sway_period: tuple[float, float] = (3.0, 6.0)  # [s]
-
-    def sample(self, rng: np.random.Generator, base: BatonConfig | None = None) -> BatonConfig:
-        return draw_uniform(self, rng, base or BatonConfig())
 
 
 def baton_spec(cfg: BatonConfig | None = None, camera: CameraConfig | None = None,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import fields, replace
+from typing import ClassVar
 
 import mujoco
 import numpy as np
@@ -36,16 +37,21 @@ def check_positive(cfg, names: tuple[str, ...]) -> None:
         raise ValueError(f"{type(cfg).__name__} fields must be positive: {bad}")
 
 
-def draw_uniform(ranges, rng: np.random.Generator, base):
-    """`base` (a config dataclass) with each field named in dataclass `ranges` (lo, hi) drawn
-    uniformly from its range, in the order of `ranges`' fields."""
-    draws = {}
-    for f in fields(ranges):
-        lo, hi = getattr(ranges, f.name)
-        if lo > hi:
-            raise ValueError(f"{type(ranges).__name__}.{f.name}: lower bound {lo} > upper {hi}")
-        draws[f.name] = float(rng.uniform(lo, hi))
-    return replace(base, **draws)
+class UniformDraws:
+    """Base of a scene's per-seed randomisation (a frozen dataclass): each field is a (lo, hi)
+    range of the `config_type` field of that name; `sample` draws them uniformly, in field
+    order, over `base` (default: the config's defaults)."""
+
+    config_type: ClassVar[type]
+
+    def sample(self, rng: np.random.Generator, base=None):
+        draws = {}
+        for f in fields(self):
+            lo, hi = getattr(self, f.name)
+            if lo > hi:
+                raise ValueError(f"{type(self).__name__}.{f.name}: lower bound {lo} > upper {hi}")
+            draws[f.name] = float(rng.uniform(lo, hi))
+        return replace(base if base is not None else self.config_type(), **draws)
 
 
 def box_inertia(mass: float, half) -> list[float]:

@@ -23,13 +23,15 @@ import math
 from dataclasses import dataclass
 
 import mujoco
+from typing import ClassVar
+
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.mjcf import MjcfOptions
 
 from .compose import (add_geom, add_site_sensors, box_inertia, check_finite, check_positive,
-                      draw_uniform, robot_spec, rot_x, rot_z)
+                      UniformDraws, robot_spec, rot_x, rot_z)
 
 HINGE_JOINT = "door_hinge"
 HANDLE_JOINT = "door_handle"
@@ -125,8 +127,10 @@ class DoorConfig:
 
 
 @dataclass(frozen=True)
-class DoorRandomization:
+class DoorRandomization(UniformDraws):
     """Per-seed draws of the door around a base config: uniform in [lo, hi] per field."""
+
+    config_type: ClassVar[type] = DoorConfig
 
     distance: tuple[float, float] = (0.95, 1.2)  # [m]
     lateral: tuple[float, float] = (-0.08, 0.08)  # [m]
@@ -134,9 +138,6 @@ class DoorRandomization:
     mass: tuple[float, float] = (2.0, 5.0)  # [kg]
     hinge_damping: tuple[float, float] = (0.5, 2.0)  # [N m s/rad]
     handle_height: tuple[float, float] = (0.55, 0.65)  # [m]
-
-    def sample(self, rng: np.random.Generator, base: DoorConfig | None = None) -> DoorConfig:
-        return draw_uniform(self, rng, base or DoorConfig())
 
 
 def door_spec(cfg: DoorConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,

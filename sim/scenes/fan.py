@@ -28,12 +28,14 @@ import math
 from dataclasses import dataclass
 
 import mujoco
+from typing import ClassVar
+
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.mjcf import MjcfOptions
 
-from .compose import (add_geom, add_site_sensors, check_finite, check_positive, draw_uniform,
+from .compose import (add_geom, add_site_sensors, check_finite, check_positive, UniformDraws,
                       mat_quat, robot_spec, rot_z, set_inertial, yaw_quat)
 
 KNOB_JOINT = "fan_knob"
@@ -128,17 +130,16 @@ class FanConfig:
 
 
 @dataclass(frozen=True)
-class FanRandomization:
+class FanRandomization(UniformDraws):
     """Per-seed draws of the fan around a base config: uniform in [lo, hi] per field."""
+
+    config_type: ClassVar[type] = FanConfig
 
     distance: tuple[float, float] = (0.85, 1.1)  # [m]
     lateral: tuple[float, float] = (-0.08, 0.08)  # [m]
     yaw: tuple[float, float] = (-0.1, 0.1)  # [rad]
     knob_height: tuple[float, float] = (0.5, 0.65)  # [m]
     detent_force: tuple[float, float] = (3.5, 6.5)  # [N]
-
-    def sample(self, rng: np.random.Generator, base: FanConfig | None = None) -> FanConfig:
-        return draw_uniform(self, rng, base or FanConfig())
 
 
 def fan_spec(cfg: FanConfig | None = None, spec: RobotSpec = DEFAULT_SPEC,

@@ -224,9 +224,8 @@ PHASES: tuple[type[Phase], ...] = (Chase, Reach, Grasp, Hold)
 class BatonOperator(PhaseOperator):
     """The chase's phase machine for one world, on the camera's detections alone."""
 
-    def __init__(self, nominal_commands: np.ndarray, mount: np.ndarray, dt: float,
-                 cfg: BatonTaskConfig | None = None):
-        super().__init__(PHASES, nominal_commands, mount, dt, cfg or BatonTaskConfig())
+    def __init__(self, world: BatchedWorld, cfg: BatonTaskConfig | None = None):
+        super().__init__(PHASES, world, cfg or BatonTaskConfig())
         self.tracker = BatonTracker()
         self.grasp_yaw: float | None = None
 
@@ -346,17 +345,13 @@ def run_episode(controller: Controller, baton: BatonConfig, seed: int = 0,
     loop = CameraLoop(GripperCamera(model, camera), baton, cfg.latency)
     judge = Judge(baton, criteria)
 
-    def make_operator(world):
-        return BatonOperator(world.nominal_commands(), world.spec.params.arm_mount_xyz,
-                             world.control_dt, cfg)
-
     def read(world, t):
         return BatonReading(**robot_reading(world, t), detections=loop.tick(world, t),
                             gripper_pos_world=world.signals().gripper_pos_world[0].copy())
 
     try:
         res = episode.run_episode(
-            controller, model, make_operator, read,
+            controller, model, lambda world: BatonOperator(world, cfg), read,
             lambda world, t, op: judge(world, t, op.phase_name in HOLDING),
             lambda world: judge.longest_hold, seed, on_step)
     finally:

@@ -37,8 +37,8 @@ from ..scenes.compose import rot_z
 from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose
 from ..world import BatchedWorld
 from . import episode
-from .episode import EpisodeResult, TaskCriteria, failure
-from .operator import (ApproachConfig, HandPhase, Phase, PhaseOperator, Reading, WaypointReach,
+from .episode import EpisodeResult, TaskCriteria
+from .operator import (Approach, ApproachConfig, HandPhase, Phase, PhaseOperator, Reading, WaypointReach,
                        robot_reading, rot2, wrap)
 
 
@@ -59,7 +59,8 @@ def _grasp_frames(pitch: float) -> tuple[np.ndarray, np.ndarray]:
 # onto their limits. The reach pitches first (j5), then rolls the fingers a quarter turn (j6).
 GRASP_IN_LEVER, GRASP_PITCHED = _grasp_frames(0.5)
 
-HOLDING = ("turn", "pull", "push")  # the phases in which the fingers must keep the lever
+# the lever: the door opens on its hinge; the fingers keep the lever while turning and moving it
+LEVER = episode.HeldPart(HINGE_JOINT, HANDLE_POS_SENSOR, ("turn", "pull", "push"))
 
 
 @dataclass(frozen=True)
@@ -93,16 +94,6 @@ class DoorTaskConfig(ApproachConfig):
 class DoorReading(Reading):
     hinge: float  # [rad]
     handle: float  # [rad]
-
-
-class Approach(Phase):
-    name = "approach"
-
-    def step(self, r):
-        op, c = self.op, self.op.cfg
-        ahead, vx, wz = op.to_stop(r)
-        done = op.arrived(r, ahead, op.door.yaw)
-        return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
 
 
 class Reach(WaypointReach):
@@ -225,12 +216,11 @@ PUSH_PHASES: tuple[type[Phase], ...] = (Push, Release, Pass)  # after Turn, for 
 class DoorOperator(PhaseOperator):
     """The door's phase machine for one world: `__call__(reading) -> Command`."""
 
-    def __init__(self, door: DoorConfig, nominal_commands: np.ndarray, mount: np.ndarray,
-                 dt: float, cfg: DoorTaskConfig | None = None, half_width: float = 0.19):
-        """half_width [m]: the robot's, wheels included (the push drives it through)."""
-        super().__init__((*PHASES, *PUSH_PHASES), nominal_commands, mount, dt,
-                         cfg or DoorTaskConfig())
+    def __init__(self, door: DoorConfig, world: BatchedWorld, cfg: DoorTaskConfig | None = None):
+        super().__init__((*PHASES, *PUSH_PHASES), world, cfg or DoorTaskConfig())
+        half_width = episode.half_width(world)  # [m] wheels included: the push drives it through
         self.door = door
+        self.facing = door.yaw  # [rad] the heading of the stop (operator.Approach)
         # push: stand in line with the doorway's passage (its free-edge side, clear of the
         # wall by pass_clearance), not with the lever
         self.passage_y = door.doorway[0] + half_width + self.cfg.pass_clearance  # door frame
@@ -272,30 +262,20 @@ def past_frame_line(door: DoorConfig, base_pos: np.ndarray) -> bool:
     return float(c * d[0] + s * d[1]) >= door.thickness
 
 
-def outcome(world: BatchedWorld, criteria: DoorCriteria, t: float, holding: bool,
-            door: DoorConfig, i: int = 0) -> str | None:
-    """The episode's end at this step, or None while it goes on."""
-    if world.object_qpos(HINGE_JOINT)[i] >= criteria.open_angle and (
-            not door.push or past_frame_line(door, world.signals().base_pos_world[i])):
-        return "success"
-    held = world.scene_sensor(HANDLE_POS_SENSOR)[i] if holding else None
-    return failure(world, criteria, t, held, i)
-
-
 def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
                 cfg: DoorTaskConfig | None = None, criteria: DoorCriteria | None = None,
                 on_step=None) -> EpisodeResult:
-    """One door episode in a fresh one-world scene (sim.tasks.episode.run_episode); its peak is
-    the widest the door opened [rad]."""
+    """One door episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
+    peak is the widest the door opened [rad]. Success: open to `criteria.open_angle` (a push
+    door: and the robot through the doorway)."""
     from ..scenes.door import door_model
 
     criteria = criteria or DoorCriteria()
 
-    def make_operator(world):
-        return DoorOperator(door, world.nominal_commands(), world.spec.params.arm_mount_xyz,
-                            world.control_dt, cfg, half_width=episode.half_width(world))
+    def opened(world: BatchedWorld) -> bool:
+        return world.object_qpos(HINGE_JOINT)[0] >= criteria.open_angle and (
+            not door.push or past_frame_line(door, world.signals().base_pos_world[0]))
 
-    return episode.run_episode(
-        controller, door_model(door), make_operator, read,
-        lambda world, t, op: outcome(world, criteria, t, op.phase_name in HOLDING, door),
-        lambda world: world.object_qpos(HINGE_JOINT)[0], seed, on_step)
+    return episode.run_part_episode(controller, door_model(door),
+                                    lambda world: DoorOperator(door, world, cfg), read, LEVER,
+                                    criteria, opened, seed, on_step)

@@ -89,6 +89,34 @@ def run_episode(controller: Controller, model, make_operator: Callable,
         return EpisodeResult(end, t, peak, phases)
 
 
+@dataclass(frozen=True)
+class HeldPart:
+    """The articulated part a task turns: its joint (the progress figure [rad]), the scene sensor
+    of the point the grasp point must stay at while held, and the operator's phases that hold it."""
+
+    joint: str
+    grip_sensor: str
+    holding_phases: tuple[str, ...]
+
+
+def run_part_episode(controller: Controller, model, make_operator: Callable, read: Callable,
+                     part: HeldPart, criteria: TaskCriteria,
+                     succeeded: Callable[[BatchedWorld], bool], seed: int = 0,
+                     on_step=None) -> EpisodeResult:
+    """`run_episode` for a task that turns `part`: success once `succeeded(world)`, otherwise
+    the shared failures, with the part's grip point held in its holding phases."""
+
+    def judge(world: BatchedWorld, t: float, op) -> str | None:
+        if succeeded(world):
+            return "success"
+        holding = op.phase_name in part.holding_phases
+        return failure(world, criteria, t, world.scene_sensor(part.grip_sensor)[0] if holding
+                       else None)
+
+    return run_episode(controller, model, make_operator, read, judge,
+                       lambda world: world.object_qpos(part.joint)[0], seed, on_step)
+
+
 def half_width(world) -> float:
     """[m] half the robot's width over its wheels."""
     p = world.spec.params

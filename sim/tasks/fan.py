@@ -28,10 +28,11 @@ from ..protocol import Controller
 from ..scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig, knob_pose
 from ..world import BatchedWorld
 from . import episode
-from .episode import EpisodeResult, TaskCriteria, failure
-from .operator import (ApproachConfig, Phase, PhaseOperator, Reading, WaypointReach, robot_reading)
+from .episode import EpisodeResult, TaskCriteria
+from .operator import (Approach, ApproachConfig, Phase, PhaseOperator, Reading, WaypointReach, robot_reading)
 
-HOLDING = ("twist",)  # the phases in which the fingers must keep the fin
+# the knob turns on its joint; the fingers keep its fin while twisting
+KNOB = episode.HeldPart(KNOB_JOINT, KNOB_POS_SENSOR, ("twist",))
 
 
 @dataclass(frozen=True)
@@ -56,16 +57,6 @@ class FanTaskConfig(ApproachConfig):
 @dataclass
 class FanReading(Reading):
     knob: float  # [rad]
-
-
-class Approach(Phase):
-    name = "approach"
-
-    def step(self, r):
-        op = self.op
-        ahead, vx, wz = op.to_stop(r)
-        done = op.arrived(r, ahead, op.fan.yaw)
-        return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
 
 
 class Reach(WaypointReach):
@@ -114,10 +105,10 @@ PHASES: tuple[type[Phase], ...] = (Approach, Reach, Grasp, Twist)
 class FanOperator(PhaseOperator):
     """The fan's phase machine for one world: `__call__(reading) -> Command`."""
 
-    def __init__(self, fan: FanConfig, nominal_commands: np.ndarray, mount: np.ndarray,
-                 dt: float, cfg: FanTaskConfig | None = None):
-        super().__init__(PHASES, nominal_commands, mount, dt, cfg or FanTaskConfig())
+    def __init__(self, fan: FanConfig, world: BatchedWorld, cfg: FanTaskConfig | None = None):
+        super().__init__(PHASES, world, cfg or FanTaskConfig())
         self.fan = fan
+        self.facing = fan.yaw  # [rad] the heading of the stop (operator.Approach)
 
     def to_stop(self, r: Reading) -> tuple[float, float, float]:
         """(distance [m] still to go, vx, wz) towards the spot in front of the knob."""
@@ -129,29 +120,16 @@ def read(world: BatchedWorld, t: float, i: int = 0) -> FanReading:
     return FanReading(**robot_reading(world, t, i), knob=float(world.object_qpos(KNOB_JOINT)[i]))
 
 
-def outcome(world: BatchedWorld, criteria: FanCriteria, t: float, holding: bool,
-            fan: FanConfig, i: int = 0) -> str | None:
-    """The episode's end at this step, or None while it goes on."""
-    if world.object_qpos(KNOB_JOINT)[i] >= criteria.success_angle(fan):
-        return "success"
-    held = world.scene_sensor(KNOB_POS_SENSOR)[i] if holding else None
-    return failure(world, criteria, t, held, i)
-
-
 def run_episode(controller: Controller, fan: FanConfig, seed: int = 0,
                 cfg: FanTaskConfig | None = None, criteria: FanCriteria | None = None,
                 on_step=None) -> EpisodeResult:
-    """One fan episode in a fresh one-world scene (sim.tasks.episode.run_episode); its peak is
-    the farthest the knob turned [rad]."""
+    """One fan episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
+    peak is the farthest the knob turned [rad], its success the knob at
+    `criteria.success_angle`."""
     from ..scenes.fan import fan_model
 
     criteria = criteria or FanCriteria()
-
-    def make_operator(world):
-        return FanOperator(fan, world.nominal_commands(), world.spec.params.arm_mount_xyz,
-                           world.control_dt, cfg)
-
-    return episode.run_episode(
-        controller, fan_model(fan), make_operator, read,
-        lambda world, t, op: outcome(world, criteria, t, op.phase_name in HOLDING, fan),
-        lambda world: world.object_qpos(KNOB_JOINT)[0], seed, on_step)
+    success_angle = criteria.success_angle(fan)
+    return episode.run_part_episode(
+        controller, fan_model(fan), lambda world: FanOperator(fan, world, cfg), read, KNOB,
+        criteria, lambda world: world.object_qpos(KNOB_JOINT)[0] >= success_angle, seed, on_step)

@@ -170,14 +170,29 @@ def slew(current: np.ndarray, goal: np.ndarray, step: float) -> np.ndarray:
     return goal.copy() if n <= step else current + d * (step / n)
 
 
+class Approach(Phase):
+    """Drive to the operator's stop (`op.to_stop`) and face `op.facing` [rad] with the arm at
+    its ready pose; then reach."""
+
+    name = "approach"
+
+    def step(self, r: Reading) -> tuple[Command, str | None]:
+        op = self.op
+        ahead, vx, wz = op.to_stop(r)
+        done = op.arrived(r, ahead, op.facing)
+        return op.command(vx, wz, op.ready_target, op.ready_rotvec, 1.0), "reach" if done else None
+
+
 class PhaseOperator:
     """The phase machine for one world: `__call__(reading) -> Command`, starting in the first
     of `phases` and moving to the phase each step names."""
 
-    def __init__(self, phases: tuple[type[Phase], ...], nominal_commands: np.ndarray,
-                 mount: np.ndarray, dt: float, cfg: ApproachConfig):
-        self.cfg, self.dt = cfg, dt
-        self.mount = np.asarray(mount, float)
+    def __init__(self, phases: tuple[type[Phase], ...], world: BatchedWorld, cfg: ApproachConfig):
+        """`world` gives the nominal commands (the ready pose), the arm mount and the control
+        period; the operator keeps copies and reads nothing else from it."""
+        self.cfg, self.dt = cfg, world.control_dt
+        self.mount = np.asarray(world.spec.params.arm_mount_xyz, float)
+        nominal_commands = world.nominal_commands()
         self.ready_target = np.asarray(nominal_commands[CMD_GRIPPER_POS], float)
         self.ready_rotvec = np.asarray(nominal_commands[CMD_GRIPPER_ROTVEC], float)
         self.first = phases[0].name
