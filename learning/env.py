@@ -50,11 +50,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import (ACTION_DIM, CMD_GRIPPER_POS, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
+from sim.layout import (ACTION_DIM, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
                         TORQUE_JOINTS, TORQUE_SLICE)
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
-from sim.rollout import sample_velocity_commands
+from sim.rollout import CommandSchedule, sample_velocity_commands
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
@@ -101,6 +101,21 @@ class EnvConfig(FromDict):
                              f"{self.still_fraction} + {self.turn_fraction}")
 
 
+class CurriculumTargets:
+    """First gripper targets of the training episodes (sim.rollout.CommandSchedule's targets):
+    the grasp point after the reset plus the reward curriculum's offset, clipped to the target
+    box (arm frame) [m]. They hold for the episode."""
+
+    def __init__(self, world, curriculum: RewardCurriculum, rng: np.random.Generator, box):
+        self.world, self.curriculum, self.rng = world, curriculum, rng
+        self.lo = np.array(box.box_center) - 0.5 * np.array(box.box_size)
+        self.hi = np.array(box.box_center) + 0.5 * np.array(box.box_size)
+
+    def first(self, ids: np.ndarray) -> np.ndarray:
+        grip = self.world.signals().gripper_pos_arm[ids]
+        return np.clip(grip + self.curriculum.sample(self.rng, len(ids)), self.lo, self.hi)
+
+
 class LocoManipEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
@@ -126,9 +141,12 @@ class LocoManipEnv(VectorEnv):
         self.cost_names = COST_NAMES
         self._rng = np.random.default_rng(cfg.seed + 1)
         box = ProtocolConfig().with_box_scaled(cfg.target_box_scale)
-        self._box_lo = np.array(box.box_center) - 0.5 * np.array(box.box_size)
-        self._box_hi = np.array(box.box_center) + 0.5 * np.array(box.box_size)
-        self._nominal_cmd = self.world.nominal_commands()
+        self.schedule = CommandSchedule(
+            CurriculumTargets(self.world, self.curriculum, self._rng, box), retarget_steps=None,
+            velocities=lambda ids: sample_velocity_commands(
+                self._rng, len(ids), cfg.vx_range, cfg.wz_range, cfg.still_fraction,
+                cfg.turn_fraction))
+        self.commands = np.tile(self.world.nominal_commands(), (self.num_envs, 1))  # [B, 8]
         self._scale = cfg.action
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         self.randomizer = DomainRandomizer(self.world, cfg.randomization, self._rng)
@@ -139,7 +157,8 @@ class LocoManipEnv(VectorEnv):
     # ---- Gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
-            self._rng = self.randomizer.rng = np.random.default_rng(seed)
+            # in place: the command schedule and the randomiser hold this generator
+            self._rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
             # the world's reset noise from a child stream of the same seed, set in place (the
             # world and the trainer's checkpoints hold that generator object)
             child = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
@@ -220,14 +239,8 @@ class LocoManipEnv(VectorEnv):
         if not len(ids):
             return
         self.world.reset(ids)
-        n = len(ids)
-        cmd = np.tile(self._nominal_cmd, (n, 1))
-        cmd[:, 0], cmd[:, 1] = sample_velocity_commands(
-            self._rng, n, self.cfg.vx_range, self.cfg.wz_range, self.cfg.still_fraction,
-            self.cfg.turn_fraction)
-        grip = self.world.signals().gripper_pos_arm[ids]
-        cmd[:, CMD_GRIPPER_POS] = np.clip(grip + self.curriculum.sample(self._rng, n), self._box_lo, self._box_hi)
-        self.world.set_commands(cmd, ids)
+        self.schedule.start(self.commands, ids)
+        self.world.set_commands(self.commands[ids], ids)
         self.task.reset(self.world, ids)
         self.episode_step[ids] = 0
         self.randomizer.reset(ids)

@@ -325,11 +325,7 @@ class Trainer:
 
     # ---- persistence ---------------------------------------------------------------------------
     def _generators(self) -> dict[str, np.random.Generator]:
-        gens = {"env": self.env.env.rng}
-        world_rng = getattr(self.env.env.world, "rng", None)
-        if isinstance(world_rng, np.random.Generator):
-            gens["world"] = world_rng
-        return gens
+        return {"env": self.env.env.rng, "world": self.env.env.world.rng}
 
     def checkpoints(self) -> list[Path]:
         return sorted(self.ckpt_dir.glob("it_*.pt"))

@@ -69,6 +69,10 @@ class TargetGenerator:
     def sample(self, n: int | None = None) -> np.ndarray:
         return self.center + self.rng.uniform(-self.half, self.half, (n or self.n, 3))
 
+    def first(self, ids: np.ndarray) -> np.ndarray:
+        """[len(ids), 3] the first targets of episodes starting in worlds `ids`."""
+        return self.sample(len(ids))
+
     def walk(self, targets: np.ndarray) -> np.ndarray:
         step = self.walk_step * self.rng.standard_normal(targets.shape)
         return np.clip(targets + step, self.center - self.half, self.center + self.half)
@@ -78,30 +82,34 @@ class TargetGenerator:
 class CommandSchedule:
     """How each world's commands evolve over its episode.
 
-    targets: the gripper targets; a fresh one every `retarget_steps` steps of an episode, a
-    random walk in between. velocities(ids) -> (vx, wz) for worlds starting an episode (and,
-    when `velocity_steps` is set, for every world each `velocity_steps` steps)."""
+    targets: the gripper targets; `targets.first(ids)` starts an episode, then a fresh one
+    every `retarget_steps` steps of it with a random walk in between (None: the first target
+    holds for the whole episode). velocities(ids) -> (vx, wz) for worlds starting an episode
+    (and, when `velocity_steps` is set, for every world each `velocity_steps` steps)."""
 
     targets: TargetGenerator
-    retarget_steps: int
+    retarget_steps: int | None
     velocities: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     velocity_steps: int | None = None
 
     def __post_init__(self):
-        if self.retarget_steps < 1 or (self.velocity_steps is not None and self.velocity_steps < 1):
+        if any(n is not None and n < 1 for n in (self.retarget_steps, self.velocity_steps)):
             raise ValueError("retarget_steps and velocity_steps must be >= 1 control step")
 
     def start(self, commands: np.ndarray, ids: np.ndarray) -> None:
-        """Commands of worlds starting an episode: their velocities and a first target."""
+        """Commands of worlds starting an episode: their velocities, then a first target."""
         commands[ids, CMD_VX], commands[ids, CMD_WZ] = self.velocities(ids)
-        commands[ids, CMD_GRIPPER_POS] = self.targets.sample(len(ids))
+        commands[ids, CMD_GRIPPER_POS] = self.targets.first(ids)
 
     def advance(self, commands: np.ndarray, ep_step: np.ndarray) -> np.ndarray:
         """The commands of this step in place; returns [B] bool: a fresh target (step 0 counts,
         the episode's first target)."""
-        retarget = ep_step % self.retarget_steps == 0
         running = ep_step > 0
-        if running.any():
+        if self.retarget_steps is None:
+            retarget = ep_step == 0
+        else:
+            retarget = ep_step % self.retarget_steps == 0
+        if self.retarget_steps is not None and running.any():
             p = commands[:, CMD_GRIPPER_POS]
             moved = np.where(retarget[:, None], self.targets.sample(), self.targets.walk(p))
             commands[:, CMD_GRIPPER_POS] = np.where(running[:, None], moved, p)

@@ -63,6 +63,7 @@ class BatchedWorld(abc.ABC):
     control_dt: float  # [s]
     mapping: "StateMapping"  # MuJoCo <-> Pinocchio state conventions (robot_description)
     state_index: "StateIndex"  # where each joint sits in qpos / qvel (sim.observation)
+    rng: np.random.Generator  # the reset noise's (SimConfig.seed); a resumed run restores it
     object_joints: tuple[str, ...] = ()  # the scene's joints that are not the robot's
 
     # ---- scene objects (task code; the robot side never reads them) --------------------------

@@ -40,6 +40,17 @@ def test_targets_walk_inside_the_box_and_jump_on_each_worlds_own_clock():
         assert (np.abs(cmd[:, CMD_GRIPPER_POS] - box.box_center) <= half + 1e-12).all()
 
 
+def test_without_retargeting_the_first_target_holds_and_speeds_still_redraw():
+    sched, draws = schedule(2, retarget_steps=None, velocity_steps=3)
+    cmd = np.zeros((2, 8))
+    sched.start(cmd, np.arange(2))
+    first = cmd[:, CMD_GRIPPER_POS].copy()
+    retargets = [sched.advance(cmd, np.full(2, k)).tolist() for k in range(7)]
+    assert retargets == [[True, True]] + [[False, False]] * 6
+    assert np.array_equal(cmd[:, CMD_GRIPPER_POS], first)
+    assert len(draws) == 3  # the start, then steps 3 and 6
+
+
 def test_speeds_are_redrawn_on_their_period_only():
     sched, draws = schedule(2, velocity_steps=10)
     cmd = np.zeros((2, 8))
