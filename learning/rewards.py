@@ -16,6 +16,10 @@ Readings of the paper (docs/design.md), chosen here:
 - Arm limits: the hard joint limits of the robot spec, optionally shrunk to a soft fraction of
   the range (`soft_limit_fraction`, 1.0 = the paper's hard limits).
 
+Beyond Table I (scale 0 by default): arm_clearance, max(margin - d, 0) [m] with d the smallest
+distance of the arm's collision spheres to the chassis box (sim `Signals.arm_clearance`): a
+palm that sags onto the body under a payload is penalised before it presses.
+
 Costs (the constraint critic's channels, order `COST_NAMES`):
 - arm_joint_limit: sum_i max(q_i - q_up_i, 0) + sum_i max(q_lo_i - q_i, 0)  [rad], the L1
   exceedance of the same limits as the reward terms.
@@ -129,6 +133,15 @@ def arm_lower_limit(arm_q: Array, lower: Array) -> Array:
 
 
 # ---- constraint costs --------------------------------------------------------------------------
+def arm_clearance(clearance: Array, margin: float = 0.03) -> Array:
+    """Penetration of the arm's collision spheres into a `margin` [m] around the chassis box:
+    max(margin - clearance, 0) [m], growing before the arm touches (contact forces are zero
+    until it presses, then spike; the WBC's IK keeps its own 1 cm margin)."""
+    t = _torch_of(clearance)
+    gap = margin - clearance
+    return t.clamp(gap, min=0.0) if t is not None else np.maximum(gap, 0.0)
+
+
 def arm_joint_limit_cost(arm_q: Array, lower: Array, upper: Array) -> Array:
     """L1 limit exceedance sum_i max(q - q_up, 0) + max(q_lo - q, 0) [rad], (N, 6) -> (N,)."""
     return ((arm_q - upper).clip(min=0) + (lower - arm_q).clip(min=0)).sum(-1)
@@ -176,6 +189,7 @@ class RewardInputs:
     p_ee, p_ee_cmd (N, 3) [m] arm frame. p_base, p_base_cmd (N, 2) [m] world horizontal.
     arm_q (N, 6) [rad]. arm_centroid, base_centroid (N, 3) [m] world.
     arm_contact_forces (N, L, 3) [N] net contact force on each arm link.
+    arm_clearance (N,) [m] smallest distance of the arm's collision spheres to the chassis box.
     """
 
     vx: Array | None = None
@@ -195,6 +209,7 @@ class RewardInputs:
     arm_centroid: Array | None = None
     base_centroid: Array | None = None
     arm_contact_forces: Array | None = None
+    arm_clearance: Array | None = None
 
     def need(self, *names: str) -> list[Array]:
         missing = [n for n in names if getattr(self, n) is None]
@@ -222,6 +237,7 @@ class RewardScales:
     body_pos_tracking: float = 1.0
     arm_upper_limit: float = -10.0
     arm_lower_limit: float = -10.0
+    arm_clearance: float = 0.0  # not in Table I: the arm kept off the chassis [per m inside]
 
 
 @dataclass(frozen=True)
@@ -242,6 +258,7 @@ class RewardConfig(FromDict):
     arm_upper: tuple[float, ...] = field(default_factory=lambda: _arm_limits()[1])
     soft_limit_fraction: float = 1.0
     centroid_horizontal: bool = True
+    clearance_margin: float = 0.03  # [m] around the chassis box (arm_clearance term)
 
     def __post_init__(self) -> None:
         if len(self.arm_lower) != len(self.arm_upper):
@@ -278,6 +295,8 @@ class RewardSet:
                 s.need("arm_q")[0], _like(self._upper, s.arm_q)),
             "arm_lower_limit": lambda s: arm_lower_limit(
                 s.need("arm_q")[0], _like(self._lower, s.arm_q)),
+            "arm_clearance": lambda s: arm_clearance(s.need("arm_clearance")[0],
+                                                     c.clearance_margin),
         }
         self.scales = {f.name: getattr(c.scales, f.name) for f in fields(RewardScales)}
         self.active = tuple(n for n, s in self.scales.items() if s != 0.0)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .collision_spheres import sphere_links
 from .spec import GROUP_ARM, GROUP_CHASSIS, GROUP_FINGER, GROUP_WHEEL, Geom, Link, RobotSpec
 
 # Contact bit masks. MuJoCo lets two geoms collide when (contype1 & conaffinity2) or
@@ -117,6 +118,12 @@ def _sensors(spec: RobotSpec) -> list[str]:
     for name in spec.arm_links:
         out.append(f'    <contact name="{name}_contact" body1="{name}" data="force" '
                    'reduce="netforce"/>')
+    # in the base frame: the arm's collision spheres against the chassis box (sim clearance)
+    root = next(l for l in spec.links if l.parent is None).name
+    for name in sphere_links(spec):
+        for kind in ("pos", "quat"):
+            out.append(f'    <frame{kind} name="{name}_{kind}_base" objtype="xbody" '
+                       f'objname="{name}" reftype="xbody" refname="{root}"/>')
     for name in spec.wheel_links:  # world frame: wheel slip (sim.wheel_slip)
         out.append(f'    <framelinvel name="{name}_linvel" objtype="xbody" objname="{name}"/>')
         out.append(f'    <frameangvel name="{name}_angvel" objtype="xbody" objname="{name}"/>')

@@ -48,6 +48,9 @@ class Signals:
     applied_torque: np.ndarray  # [B, 6] Nm, leg and wheel torques applied in the last step
     arm_torque: np.ndarray  # [B, 6] Nm, arm PD torques at the end of the last step
     wheel_slip: np.ndarray  # [B, 2] m/s, left, right: rim speed - hub speed (sim.wheel_slip)
+    # [B] m, smallest distance of the arm's collision spheres to the chassis box, negative
+    # inside (robot_description.collision_spheres: the WBC's own clearance model)
+    arm_clearance: np.ndarray
 
 
 class BatchedWorld(abc.ABC):

@@ -1,5 +1,6 @@
 """Each Table I term and constraint cost against a hand computation on a known state."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +18,7 @@ from learning.rewards import (
     acceleration,
     ang_vel_tracking,
     arm_centroid_distance_cost,
+    arm_clearance,
     arm_contact_force_cost,
     arm_joint_limit_cost,
     arm_lower_limit,
@@ -115,6 +117,19 @@ def test_reward_set_sums_scaled_terms(as_torch):
     log = rs.log_dict(terms)
     assert set(log) == {f"reward/{n}" for n in terms} and len(log) == 10
     assert rs.max_reward() == 1.0
+
+
+@pytest.mark.parametrize("as_torch", [False, True])
+def test_arm_clearance_penalises_inside_the_margin_only(as_torch):
+    d = [0.10, 0.03, 0.01, -0.02]  # [m] far, at the margin, inside it, pressed in
+    x = torch.tensor(d, dtype=torch.float64) if as_torch else np.array(d)
+    np.testing.assert_allclose(np.asarray(arm_clearance(x, margin=0.03)), [0, 0, 0.02, 0.05],
+                               atol=1e-12)
+    scales = RewardScales(**{f: 0.0 for f in RewardScales.__dataclass_fields__})
+    rs = RewardSet(RewardConfig(scales=dataclasses.replace(scales, arm_clearance=-20.0)))
+    total, terms = rs.compute(RewardInputs(arm_clearance=x))
+    assert set(terms) == {"arm_clearance"}
+    np.testing.assert_allclose(np.asarray(total), [0, 0, -0.4, -1.0], atol=1e-12)
 
 
 def test_disabled_terms_need_no_inputs_and_soft_limits():

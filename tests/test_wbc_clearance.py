@@ -7,8 +7,8 @@ import pinocchio as pin
 import pytest
 
 from robot_description import DEFAULT_SPEC
+from robot_description.collision_spheres import arm_spheres, box_distance
 from wbc import WbcConfig
-from wbc.clearance import arm_spheres, box_distance
 from wbc.controller import WholeBodyController
 
 
@@ -142,3 +142,33 @@ def test_placo_ik_reaches_reachable_targets():
                 assert ctl.ik.step(q, kin, p_goal, R_goal)
                 assert np.all(ctl.ik.q_target >= rm.arm_q_lo) and np.all(ctl.ik.q_target <= rm.arm_q_hi)
             assert np.linalg.norm(ctl.ik.position_error) < 1e-3, solver
+
+
+def test_the_simulator_reports_the_iks_clearance():
+    """sim's Signals.arm_clearance (from link poses in the base frame, sensors) equals the IK's
+    sphere model on Pinocchio's kinematics, at random arm angles and a pitched base."""
+    from sim import SimConfig, make_world
+    from wbc.clearance import ChassisClearance
+    from wbc.model import RobotModel
+
+    rng = np.random.default_rng(5)
+    with make_world(SimConfig(n_envs=8, n_threads=1, seed=2)) as world:
+        world.reset()
+        st = world.state()
+        qpos = st.qpos.copy()
+        qpos[:, world.state_index.arm_q] += rng.uniform(-1.5, 1.5, (8, 6))
+        pitch = rng.uniform(-0.3, 0.3, 8)
+        qpos[:, 3:7] = np.stack([np.cos(pitch / 2), 0 * pitch, np.sin(pitch / 2), 0 * pitch], 1)
+        world.set_state(qpos, np.zeros_like(st.qvel))
+        sim_clearance = world.signals().arm_clearance
+        q = world.state().q
+    rm = RobotModel()
+    data = rm.model.createData()
+    clearance = ChassisClearance(WbcConfig(), rm)
+    ref = []
+    for qi in q:
+        pin.forwardKinematics(rm.model, data, np.asarray(qi, float))
+        pin.updateFramePlacements(rm.model, data)
+        ref.append(clearance.distances(data)[0].min())
+    assert (np.array(ref) < 0).any() and (np.array(ref) > 0.05).any()  # both sides seen
+    np.testing.assert_allclose(sim_clearance, ref, atol=1e-9)

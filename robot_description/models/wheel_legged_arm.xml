@@ -121,6 +121,12 @@
     <contact name="arm_link4_contact" body1="arm_link4" data="force" reduce="netforce"/>
     <contact name="arm_link5_contact" body1="arm_link5" data="force" reduce="netforce"/>
     <contact name="arm_link6_contact" body1="arm_link6" data="force" reduce="netforce"/>
+    <framepos name="arm_link2_pos_base" objtype="xbody" objname="arm_link2" reftype="xbody" refname="base"/>
+    <framequat name="arm_link2_quat_base" objtype="xbody" objname="arm_link2" reftype="xbody" refname="base"/>
+    <framepos name="arm_link4_pos_base" objtype="xbody" objname="arm_link4" reftype="xbody" refname="base"/>
+    <framequat name="arm_link4_quat_base" objtype="xbody" objname="arm_link4" reftype="xbody" refname="base"/>
+    <framepos name="arm_link6_pos_base" objtype="xbody" objname="arm_link6" reftype="xbody" refname="base"/>
+    <framequat name="arm_link6_quat_base" objtype="xbody" objname="arm_link6" reftype="xbody" refname="base"/>
     <framelinvel name="l_tire_linvel" objtype="xbody" objname="l_tire"/>
     <frameangvel name="l_tire_angvel" objtype="xbody" objname="l_tire"/>
     <framezaxis name="l_tire_axis" objtype="xbody" objname="l_tire"/>
