@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-import pinocchio as pin
 
 from learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
 from robot_description import DEFAULT_SPEC, RobotSpec
@@ -29,9 +28,6 @@ from sim.config import CONTROL_DT
 from sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 from sim.state_probe import ProbeReadings
 from sim.world import WorldState
-from wbc import WbcConfig
-from wbc.clearance import ChassisClearance
-from wbc.model import RobotModel
 
 
 @dataclass(frozen=True)
@@ -355,32 +351,15 @@ class TrackingMonitor(Monitor):
 
 
 class ArmClearanceMonitor(ThresholdMonitor):
-    """Smallest distance [m] between the arm's collision spheres and the chassis box, from the
-    arm joints of the state (the WBC's own clearance model, wbc.clearance)."""
+    """Smallest distance [m] between the arm's collision spheres and the chassis box (the WBC's
+    own clearance model, read from the state: sim.arm_clearance)."""
 
-    name, covers, below = "arm_clearance", "arm", True
+    name, config_type, covers, below = "arm_clearance", ArmClearanceConfig, "arm", True
     levels, label = ("trip_clearance", "release_clearance"), "arm clearance to the chassis"
     unit, unit_scale = "cm", 100.0
 
-    def __init__(self, cfg: ArmClearanceConfig = ArmClearanceConfig()):
-        self.cfg = cfg
-        self.rm = RobotModel()
-        self.data = self.rm.model.createData()
-        self.clearance = ChassisClearance(WbcConfig(), self.rm)
-
     def value(self, inp: MonitorInput) -> np.ndarray:
-        m, d = self.rm.model, self.data
-        q = np.asarray(inp.state.q, float)
-        value = np.full(q.shape[0], -np.inf)  # a state that cannot be read trips
-        for i in range(q.shape[0]):
-            if not np.isfinite(q[i]).all() or q[i].shape[0] != m.nq:
-                continue
-            qi = q[i].copy()
-            qi[3:7] /= max(np.linalg.norm(qi[3:7]), 1e-12)
-            pin.forwardKinematics(m, d, qi)
-            pin.updateFramePlacements(m, d)
-            value[i] = self.clearance.distances(d)[0].min()
-        return value
+        return inp.readings.arm_clearance
 
 
 class WheelSlipMonitor(Monitor):

@@ -22,11 +22,11 @@ import mujoco.rollout
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.collision_spheres import arm_spheres, box_distance, sphere_links
 from robot_description.loaders import load_mujoco, load_pinocchio
 from robot_description.state_mapping import StateMapping, quat_wxyz_to_matrix
 
 from .action import ActionMapper, check_action
+from .arm_clearance import ArmClearance, sensor_slice
 from .config import SimConfig
 from .layout import CMD_DIM, OBS_SLICES, TORQUE_JOINTS
 from .observation import (CommandErrorIntegral, StateIndex, compute_observation, rotvec_of,
@@ -81,15 +81,7 @@ class MujocoWorld(BatchedWorld):
                       ("gripper_pos", "gripper_quat", "base_com", "arm_com")}
         self._sens_arm_torque = [self._sensor_slice(f"{n}_torque") for n in spec.arm_joints]
         self._sens_contact = [self._sensor_slice(f"{n}_contact") for n in spec.arm_links]
-        # the arm's collision spheres by the link that carries them, and the chassis box
-        spheres = arm_spheres(spec)
-        self._sens_spheres = [
-            (self._sensor_slice(f"{n}_pos_base"), self._sensor_slice(f"{n}_quat_base"),
-             np.array([sp.centre for sp in spheres if sp.frame == n]),
-             np.array([sp.radius for sp in spheres if sp.frame == n]))
-            for n in sphere_links(spec)]
-        self._chassis_box = (np.asarray(spec.params.base_box_center, float),
-                             np.asarray(spec.params.base_half_size, float))
+        self._arm_clearance = ArmClearance(m, spec)
         self._sens_wheel = [tuple(self._sensor_slice(f"{n}_{k}") for k in ("linvel", "angvel", "axis"))
                             for n in spec.wheel_links]
 
@@ -128,8 +120,7 @@ class MujocoWorld(BatchedWorld):
 
     # ---- helpers -----------------------------------------------------------------------------
     def _sensor_slice(self, name: str) -> slice:
-        s = self.model.sensor(name)
-        return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
+        return sensor_slice(self.model, name)
 
     def _nominal(self) -> np.ndarray:
         qpos = np.zeros(self.mapping.nq_mj)
@@ -365,15 +356,6 @@ class MujocoWorld(BatchedWorld):
                                  for v, w, a in self._sens_wheel], axis=1),
             arm_clearance=self._arm_clearance(sd),
         )
-
-    def _arm_clearance(self, sd: np.ndarray) -> np.ndarray:
-        """[B] m, from the sphere links' poses in the base frame (sensors)."""
-        gaps = []
-        for pos, quat, centres, radii in self._sens_spheres:
-            rot = quat_wxyz_to_matrix(sd[:, quat])  # [B, 3, 3] link to base
-            p = sd[:, pos][:, None, :] + np.einsum("bij,kj->bki", rot, centres)
-            gaps.append(box_distance(p, *self._chassis_box)[0] - radii)
-        return np.concatenate(gaps, axis=1).min(axis=1)
 
     def set_commands(self, commands, env_ids=None) -> None:
         ids = self._ids(env_ids)

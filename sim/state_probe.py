@@ -2,7 +2,8 @@
 
 Callers that hold a `WorldState` but not its world (the hybrid's monitors: the Controller
 protocol hands a controller the observation and the state, not the world's `Signals`) read the
-base and arm centres of mass, the arm contact forces and the wheel slip here: the model's own
+base and arm centres of mass, the arm contact forces, the wheel slip and the arm's clearance
+to the chassis here: the model's own
 sensors (`base_com`, `arm_com`, `<arm link>_contact`, the wheels' frame velocities, see
 robot_description.mjcf) after `mj_forward` of each world's qpos, qvel on one scratch `MjData`.
 
@@ -21,6 +22,7 @@ import numpy as np
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.loaders import load_mujoco
 
+from .arm_clearance import ArmClearance, sensor_slice
 from .wheel_slip import wheel_slip
 from .world import Signals, WorldState
 
@@ -33,11 +35,13 @@ class ProbeReadings:
     arm_com_world: np.ndarray  # [B, 3] m
     arm_contact_force: np.ndarray  # [B, n_arm_links, 3] N, net contact force per arm link
     wheel_slip: np.ndarray  # [B, 2] m/s, rim speed - hub speed per wheel (sim.wheel_slip)
+    arm_clearance: np.ndarray  # [B] m, arm spheres to the chassis box (sim.arm_clearance)
 
     @classmethod
     def of(cls, sig: Signals) -> ProbeReadings:
         """The readings of a world's own signals (exact, no recomputation)."""
-        return cls(sig.base_com_world, sig.arm_com_world, sig.arm_contact_force, sig.wheel_slip)
+        return cls(sig.base_com_world, sig.arm_com_world, sig.arm_contact_force, sig.wheel_slip,
+                   sig.arm_clearance)
 
 
 class StateProbe:
@@ -49,14 +53,14 @@ class StateProbe:
         m = self.model
 
         def sl(name: str) -> slice:
-            s = m.sensor(name)
-            return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
+            return sensor_slice(m, name)
 
         self._base_com, self._arm_com = sl("base_com"), sl("arm_com")
         self._contact = [sl(f"{n}_contact") for n in spec.arm_links]
         self._wheel = [tuple(sl(f"{n}_{k}") for k in ("linvel", "angvel", "axis"))
                        for n in spec.wheel_links]
         self._radius = spec.params.wheel_radius
+        self._clearance = ArmClearance(m, spec)
         self._arm_act = np.array([m.actuator(f"{n}_pd").id for n in spec.arm_joints])
         self._arm_qpos = np.array([m.joint(n).qposadr[0] for n in spec.arm_joints])
 
@@ -67,6 +71,7 @@ class StateProbe:
         arm = np.full((B, 3), np.nan)
         force = np.full((B, len(self._contact), 3), np.nan)
         slip = np.full((B, len(self._wheel)), np.nan)
+        clearance = np.full(B, np.nan)
         for i in range(B):
             qpos, qvel = state.qpos[i], state.qvel[i]
             if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
@@ -79,4 +84,5 @@ class StateProbe:
             base[i], arm[i] = sd[self._base_com], sd[self._arm_com]
             force[i] = np.stack([sd[s] for s in self._contact])
             slip[i] = [wheel_slip(sd[v], sd[w], sd[a], self._radius) for v, w, a in self._wheel]
-        return ProbeReadings(base, arm, force, slip)
+            clearance[i] = self._clearance(sd)[0]
+        return ProbeReadings(base, arm, force, slip, clearance)

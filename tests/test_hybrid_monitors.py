@@ -26,7 +26,8 @@ def make_input(obs=None, base_com=None, arm_com=None, force=None, action=None,
     sig = ProbeReadings(np.zeros((B, 3)) if base_com is None else base_com,
                          np.zeros((B, 3)) if arm_com is None else arm_com,
                          np.zeros((B, 7, 3)) if force is None else force,
-                         np.zeros((B, 2)) if slip is None else slip)
+                         np.zeros((B, 2)) if slip is None else slip,
+                         np.full(B, 0.2))  # [m] arm clearance: far from the chassis
     return MonitorInput(obs, state, sig, np.zeros((B, 12)) if action is None else action)
 
 
@@ -228,19 +229,24 @@ def test_wheel_slip_monitor_ignores_the_landing_and_latches_a_trip():
 
 
 def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
+    """Through the state probe, as the hybrid reads it: MuJoCo states of the ready arm, a palm
+    folded into the chassis and one just touching it."""
     from hybrid.monitors import ArmClearanceConfig, ArmClearanceMonitor
-    from wbc.model import RobotModel
+    from sim import SimConfig, make_world
+    from sim.state_probe import StateProbe
 
-    rm = RobotModel()
-    ready = rm.neutral_stance()
-    folded = ready.copy()
-    folded[rm.arm_q] = (0.1, -2.3, 2.95, -0.13, 0.54, 0.17)  # palm in the chassis (MuJoCo)
-    near = ready.copy()
-    near[rm.arm_q] = (0.1, -2.16, 2.79, -0.13, 0.54, 0.17)  # palm just touching
-    q = np.stack([ready, folded, near])
+    with make_world(SimConfig(n_envs=B, n_threads=1)) as world:
+        world.reset()
+        st = world.state()
+        qpos = st.qpos.copy()
+        arm = world.state_index.arm_q
+        qpos[1, arm] = (0.1, -2.3, 2.95, -0.13, 0.54, 0.17)  # palm in the chassis (MuJoCo)
+        qpos[2, arm] = (0.1, -2.16, 2.79, -0.13, 0.54, 0.17)  # palm just touching
+        world.set_state(qpos, st.qvel)
+        readings = StateProbe(world.model)(world.state())
+        np.testing.assert_allclose(readings.arm_clearance, world.signals().arm_clearance)
     inp = make_input()
-    inp = MonitorInput(inp.obs, WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), q,
-                                           np.zeros((B, 20))), inp.readings, inp.primary_action)
+    inp = MonitorInput(inp.obs, inp.state, readings, inp.primary_action)
     r = ArmClearanceMonitor(ArmClearanceConfig(trip_clearance=0.0, release_clearance=0.03)).check(inp)
     # the sphere cover is conservative: a palm just touching reads inside (-8 mm)
     assert r.value[0] > 0.1 and r.value[1] < r.value[2] < 0

@@ -42,7 +42,8 @@ class ScriptedMonitor(Monitor):
 
 def zero_readings(state):
     n = state.qpos.shape[0]
-    return ProbeReadings(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 7, 3)), np.zeros((n, 2)))
+    return ProbeReadings(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 7, 3)), np.zeros((n, 2)),
+                         np.full(n, 0.2))
 
 
 def fake_state(t=0.0):
