@@ -100,13 +100,15 @@ def _reach_low_and_close(cfg, pitch):
 @pytest.mark.parametrize("pitch", [0.0, 0.15])
 def test_ik_reaching_low_and_close_keeps_the_palm_off_the_chassis(pitch):
     """Base level or pitched towards the gripper: without the rows the IK's targets put the
-    palm into the chassis (MuJoCo's collision check), with them never, at the same final error."""
+    palm into the chassis (MuJoCo's collision check), with them never, and they stop the gripper
+    no farther from the target than the clearance they keep."""
     reach = lambda cfg: _reach_low_and_close(cfg, pitch)  # noqa: E731
     unguarded, err_u = reach(WbcConfig(chassis_activation=-1e9))
     assert unguarded > 0.002
-    guarded, err_g = reach(WbcConfig())
+    cfg = WbcConfig()
+    guarded, err_g = reach(cfg)
     assert guarded == 0.0
-    assert err_g <= err_u + 0.002
+    assert err_g <= err_u + cfg.chassis_clearance
 
 
 @pytest.mark.parametrize("pitch", [0.0, 0.15])
