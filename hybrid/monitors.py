@@ -115,7 +115,7 @@ class NoveltyConfig:
 
 @dataclass(frozen=True)
 class ArmClearanceConfig:
-    # the WBC's IK keeps the arm's collision spheres 1 cm off the chassis (wbc.clearance); the
+    # the WBC's IK keeps the arm's collision spheres 3 cm off the chassis (wbc.clearance); the
     # policy knows no such rule, and handed a low, close target it may press the palm on the body
     trip_clearance: float = 0.0  # [m] smallest sphere-to-chassis distance, trip below
     release_clearance: float = 0.03  # [m]

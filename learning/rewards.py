@@ -136,7 +136,7 @@ def arm_lower_limit(arm_q: Array, lower: Array) -> Array:
 def arm_clearance(clearance: Array, margin: float = 0.03) -> Array:
     """Penetration of the arm's collision spheres into a `margin` [m] around the chassis box:
     max(margin - clearance, 0) [m], growing before the arm touches (contact forces are zero
-    until it presses, then spike; the WBC's IK keeps its own 1 cm margin)."""
+    until it presses, then spike; the WBC's IK keeps WbcConfig.chassis_clearance)."""
     t = _torch_of(clearance)
     gap = margin - clearance
     return t.clamp(gap, min=0.0) if t is not None else np.maximum(gap, 0.0)

@@ -3,7 +3,8 @@
 The MJCF reports the pose of each link that carries arm collision spheres in the base frame
 (`<link>_pos_base`, `<link>_quat_base`, robot_description.mjcf); with the sphere model of
 robot_description.collision_spheres that gives, per world, the smallest distance [m] of any
-sphere to the chassis box (negative: inside it), the very figure the WBC's IK keeps above 1 cm.
+sphere to the chassis box (negative: inside it), the very figure the WBC's IK keeps above
+`WbcConfig.chassis_clearance`.
 """
 
 from __future__ import annotations

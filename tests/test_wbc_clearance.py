@@ -115,7 +115,7 @@ def test_ik_reaching_low_and_close_keeps_the_palm_off_the_chassis(pitch):
 def test_placo_ik_keeps_the_palm_off_the_chassis_as_well(pitch):
     """placo's self-collision constraint (the URDF's arm link boxes against the base box) does
     what the QP's clearance rows do; it stops within 1 cm of this target close to the chassis
-    (the QP, on spheres round the arm, 2.4 mm level and 8.4 mm pitched)."""
+    (the QP, keeping spheres round the arm 3 cm off, 20 mm level and 9 mm pitched)."""
     worst, err = _reach_low_and_close(WbcConfig(ik_solver="placo"), pitch)
     assert worst == 0.0
     assert err < 0.01

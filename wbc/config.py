@@ -110,7 +110,7 @@ class WbcConfig:
     # [m] kept between the arm's spheres and the base box. 3 cm, not 1: an untold payload sags
     # the arm's PD ~3 cm below its targets, and with 1 cm the palm struck the chassis (> 50 N,
     # a fall) after low, close targets in 3 of 240 episodes at 1 kg and 4 of 48 at 1.5 kg; with
-    # 3 cm in 0 of 144 and 1 of 48, nominal gripper error unchanged (6.5 mm median)
+    # 3 cm in 0 of 240 and 1 of 48, nominal gripper error unchanged (6.5 mm median)
     chassis_clearance: float = 0.03
     chassis_activation: float = 0.05  # [m] a row is active within this of the clearance
     chassis_gain: float = 0.5  # fraction of the remaining gap the arm may close per IK step
