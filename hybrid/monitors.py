@@ -275,7 +275,8 @@ class CentroidDistanceMonitor(ThresholdMonitor):
     """Distance [m] between the arm's and the base's centres of mass (the paper's C_Gripper)."""
 
     name, config_type, covers = "centroid", CentroidConfig, "arm"
-    levels, label, unit = ("trip_distance", "release_distance"), "arm centroid off the base's by", "m"
+    levels, unit = ("trip_distance", "release_distance"), "m"
+    label = "arm centroid off the base's by"
 
     def value(self, inp: MonitorInput) -> np.ndarray:
         return arm_centroid_distance_cost(inp.readings.arm_com_world, inp.readings.base_com_world,

@@ -52,7 +52,8 @@ from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text
 from .checkpoint import (CheckpointMismatchError, checkpoint_problems, export_policy, load_checkpoint,
                          read_checkpoint, save_checkpoint)
-from .config import ConfigError, FromDict, from_dict, jsonable, require_non_negative, require_positive, to_dict
+from .config import (ConfigError, FromDict, from_dict, jsonable, require_non_negative,
+                     require_positive, to_dict)
 from .curriculum import LevelCurriculum
 from .env import EnvConfig, LocoManipEnv
 from .networks import ActorCritic, NetworkConfig, default_network

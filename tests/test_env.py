@@ -38,7 +38,8 @@ def test_commands_in_the_paper_ranges_and_targets_in_the_box(env):
     vx, wz = obs[:, OBS_SLICES["cmd_vx"]], obs[:, OBS_SLICES["cmd_wz"]]
     assert (np.abs(vx) <= 2).all() and (np.abs(wz) <= 0.5).all()
     target = obs[:, OBS_SLICES["cmd_gripper_pos_arm"]]
-    assert (target >= env.schedule.targets.lo - 1e-12).all() and (target <= env.schedule.targets.hi + 1e-12).all()
+    box = env.schedule.targets
+    assert (target >= box.lo - 1e-12).all() and (target <= box.hi + 1e-12).all()
     # the curriculum starts near the gripper: offsets within 2 sigma of the start std
     gap = np.abs(target - obs[:, OBS_SLICES["gripper_pos_arm"]])
     assert (gap <= 2 * np.array(env.cfg.curriculum.start_std) + 1e-9).all()

@@ -38,8 +38,8 @@ from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConf
 from ..world import BatchedWorld
 from . import episode
 from .episode import EpisodeResult, TaskCriteria
-from .operator import (Approach, ApproachConfig, HandPhase, Phase, PhaseOperator, Reading, WaypointReach,
-                       robot_reading, rot2, wrap)
+from .operator import (Approach, ApproachConfig, HandPhase, Phase, PhaseOperator, Reading,
+                       WaypointReach, robot_reading, rot2, wrap)
 
 
 def _grasp_frames(pitch: float) -> tuple[np.ndarray, np.ndarray]:

@@ -29,7 +29,8 @@ from ..scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig, knob_pose
 from ..world import BatchedWorld
 from . import episode
 from .episode import EpisodeResult, TaskCriteria
-from .operator import (Approach, ApproachConfig, Phase, PhaseOperator, Reading, WaypointReach, robot_reading)
+from .operator import (Approach, ApproachConfig, Phase, PhaseOperator, Reading, WaypointReach,
+                       robot_reading)
 
 # the knob turns on its joint; the fingers keep its fin while twisting
 KNOB = episode.HeldPart(KNOB_JOINT, KNOB_POS_SENSOR, ("twist",))
