@@ -117,7 +117,10 @@ class NoveltyConfig:
 class ArmClearanceConfig:
     # the WBC's IK keeps the arm's collision spheres 3 cm off the chassis (wbc.clearance); the
     # policy knows no such rule, and handed a low, close target it may press the palm on the body
-    trip_clearance: float = 0.0  # [m] smallest sphere-to-chassis distance, trip below
+    # tripping 1 cm before contact (not at it) hands the WBC the arm while its IK can still keep
+    # the palm off: over seeds 1-3 (144 episodes a case) falls at 1 kg 1 -> 0, at 1.5 kg 7 -> 6,
+    # after a 15 N s push 12 -> 9; the WBC then holds the arm in 3-13 % of the steps
+    trip_clearance: float = 0.01  # [m] smallest sphere-to-chassis distance, trip below
     release_clearance: float = 0.03  # [m]
 
 
@@ -173,15 +176,16 @@ class MonitorConfig:
     critic: CriticConfig = field(default_factory=CriticConfig)
     action_sanity: ActionSanityConfig = field(default_factory=ActionSanityConfig)
     # The shipped policy, trained under domain randomisation, balances at least as well as the WBC
-    # under every disturbance case but the untold 1 kg payload, and much better under latency;
-    # a WBC taking over on a balance trip (tilt, tilt rate, slip, tracking, novelty) made the
-    # hybrid fall in 21-100 % of the latency episodes where the policy alone fell in 0-2 %. So
-    # the WBC takes over on the arm's constraints, which its QP enforces (the paper's constraint
-    # monitoring). Arm-chassis clearance is left out too: every hybrid fall under a 1.5 kg
-    # payload or a 40 ms latency (7 of 96 episodes) came within 1.7 s of a WBC take-over on a
-    # grazing palm (clearance -0.1 to -6 mm); a palm that presses trips the contact-force monitor.
+    # under pushes, slip and latency, and much better under latency; a WBC taking over on a
+    # balance trip (tilt, tilt rate, slip, tracking, novelty) made the hybrid fall in 21-100 % of
+    # the latency episodes where the policy alone fell in 0-2 %. So the WBC takes over the arm on
+    # the arm's constraints, which its IK enforces (the paper's constraint monitoring), arm-chassis
+    # clearance among them: the policy's palm sags onto the chassis under untold payloads, the
+    # WBC keeps it 3 cm off. (With the whole action handed over and a trip at contact, clearance
+    # trips preceded every hybrid fall under 1.5 kg or a 40 ms latency, 7 of 96 episodes.)
     # Every monitor stays available by name.
-    enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "action_sanity")
+    enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "arm_clearance",
+                                "action_sanity")
 
 
 # ---- monitors ----------------------------------------------------------------------------------

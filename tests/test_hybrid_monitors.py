@@ -124,7 +124,8 @@ def test_action_sanity_nan_and_saturation_run():
 
 def test_build_monitors_names_and_unknown():
     names = [m.name for m in build_monitors(B, critic=lambda obs: np.zeros((B, 3)))]
-    assert names == ["joint_limit", "centroid", "contact_force", "action_sanity", "critic"]
+    assert names == ["joint_limit", "centroid", "contact_force", "arm_clearance", "action_sanity",
+                     "critic"]
     every = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate", "tracking",
              "wheel_slip", "arm_clearance", "action_sanity")
     assert [m.name for m in build_monitors(B, MonitorConfig(enabled=every))] == list(every)
