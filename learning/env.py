@@ -108,8 +108,7 @@ class CurriculumTargets:
 
     def __init__(self, world, curriculum: RewardCurriculum, rng: np.random.Generator, box):
         self.world, self.curriculum, self.rng = world, curriculum, rng
-        self.lo = np.array(box.box_center) - 0.5 * np.array(box.box_size)
-        self.hi = np.array(box.box_center) + 0.5 * np.array(box.box_size)
+        self.lo, self.hi = box.box_bounds()
 
     def first(self, ids: np.ndarray) -> np.ndarray:
         grip = self.world.signals().gripper_pos_arm[ids]

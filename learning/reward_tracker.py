@@ -59,7 +59,7 @@ class RewardTracker:
             p_base=sig.base_pos_world[:, :2], p_base_cmd=self._p_base_cmd,
             arm_q=obs[:, OBS_SLICES["arm_q"]], arm_centroid=sig.arm_com_world,
             base_centroid=sig.base_com_world, arm_contact_forces=sig.arm_contact_force,
-            arm_clearance=sig.arm_clearance)
+            arm_clearance=sig.arm_clearance if "arm_clearance" in self.rewards.active else None)
         reward, terms = self.rewards.compute(inputs)
         costs, _ = self.costs.compute(inputs)
         self._vx_last, self._leg_qd_last = vx, leg_qd

@@ -16,11 +16,7 @@ from robot_description import RobotSpec
 from robot_description.collision_spheres import arm_spheres, box_distance, sphere_links
 from robot_description.state_mapping import quat_wxyz_to_matrix
 
-
-def sensor_slice(model: mujoco.MjModel, name: str) -> slice:
-    """Where the named sensor's values sit in sensordata."""
-    s = model.sensor(name)
-    return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
+from .sensors import sensor_slice
 
 
 class ArmClearance:

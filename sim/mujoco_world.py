@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import os
 import time
+from functools import partial
 
 import mujoco
 import mujoco.rollout
@@ -26,11 +27,12 @@ from robot_description.loaders import load_mujoco, load_pinocchio
 from robot_description.state_mapping import StateMapping, quat_wxyz_to_matrix
 
 from .action import ActionMapper, check_action
-from .arm_clearance import ArmClearance, sensor_slice
+from .arm_clearance import ArmClearance
 from .config import SimConfig
 from .layout import CMD_DIM, OBS_SLICES, TORQUE_JOINTS
 from .observation import (CommandErrorIntegral, StateIndex, compute_observation, rotvec_of,
                           velocity_in_yaw_frame, world_to_arm_frame, yaw_of)
+from .sensors import sensor_slice
 from .wheel_slip import wheel_slip
 from .world import BatchedWorld, Signals, WorldState
 
@@ -354,7 +356,7 @@ class MujocoWorld(BatchedWorld):
             wheel_slip=np.stack([wheel_slip(sd[:, v], sd[:, w], sd[:, a],
                                             self.spec.params.wheel_radius)
                                  for v, w, a in self._sens_wheel], axis=1),
-            arm_clearance=self._arm_clearance(sd),
+            clearance_of=partial(self._arm_clearance, sd.copy()),
         )
 
     def set_commands(self, commands, env_ids=None) -> None:

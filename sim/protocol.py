@@ -46,6 +46,11 @@ class ProtocolConfig:
             raise ValueError(f"box scale must be > 0, got {scale}")
         return replace(self, box_size=tuple(scale * s for s in self.box_size))
 
+    def box_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) corners [3] [m] of the target box (arm frame)."""
+        half = 0.5 * np.asarray(self.box_size, float)
+        return np.asarray(self.box_center, float) - half, np.asarray(self.box_center, float) + half
+
     def targets(self, n: int, rng: np.random.Generator) -> TargetGenerator:
         """The gripper targets of `n` worlds in this protocol's box."""
         return TargetGenerator(self.box_center, self.box_size, self.walk_step, n, rng)

@@ -105,14 +105,14 @@ class CommandSchedule:
         """The commands of this step in place; returns [B] bool: a fresh target (step 0 counts,
         the episode's first target)."""
         running = ep_step > 0
-        if self.retarget_steps is None:
-            retarget = ep_step == 0
+        if self.retarget_steps is None:  # the first target holds
+            retarget = ~running
         else:
             retarget = ep_step % self.retarget_steps == 0
-        if self.retarget_steps is not None and running.any():
-            p = commands[:, CMD_GRIPPER_POS]
-            moved = np.where(retarget[:, None], self.targets.sample(), self.targets.walk(p))
-            commands[:, CMD_GRIPPER_POS] = np.where(running[:, None], moved, p)
+            if running.any():
+                p = commands[:, CMD_GRIPPER_POS]
+                moved = np.where(retarget[:, None], self.targets.sample(), self.targets.walk(p))
+                commands[:, CMD_GRIPPER_POS] = np.where(running[:, None], moved, p)
         if self.velocity_steps is not None:
             redraw = np.flatnonzero(running & (ep_step % self.velocity_steps == 0))
             if redraw.size:

@@ -22,7 +22,8 @@ import numpy as np
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.loaders import load_mujoco
 
-from .arm_clearance import ArmClearance, sensor_slice
+from .arm_clearance import ArmClearance
+from .sensors import sensor_slice
 from .wheel_slip import wheel_slip
 from .world import Signals, WorldState
 
@@ -52,12 +53,9 @@ class StateProbe:
         self.data = mujoco.MjData(self.model)
         m = self.model
 
-        def sl(name: str) -> slice:
-            return sensor_slice(m, name)
-
-        self._base_com, self._arm_com = sl("base_com"), sl("arm_com")
-        self._contact = [sl(f"{n}_contact") for n in spec.arm_links]
-        self._wheel = [tuple(sl(f"{n}_{k}") for k in ("linvel", "angvel", "axis"))
+        self._base_com, self._arm_com = sensor_slice(m, "base_com"), sensor_slice(m, "arm_com")
+        self._contact = [sensor_slice(m, f"{n}_contact") for n in spec.arm_links]
+        self._wheel = [tuple(sensor_slice(m, f"{n}_{k}") for k in ("linvel", "angvel", "axis"))
                        for n in spec.wheel_links]
         self._radius = spec.params.wheel_radius
         self._clearance = ArmClearance(m, spec)
@@ -67,22 +65,19 @@ class StateProbe:
     def __call__(self, state: WorldState) -> ProbeReadings:
         m, d = self.model, self.data
         B = state.qpos.shape[0]
-        base = np.full((B, 3), np.nan)
-        arm = np.full((B, 3), np.nan)
-        force = np.full((B, len(self._contact), 3), np.nan)
-        slip = np.full((B, len(self._wheel)), np.nan)
-        clearance = np.full(B, np.nan)
+        sd = np.full((B, m.nsensordata), np.nan)  # NaN readings make every monitor trip
         for i in range(B):
             qpos, qvel = state.qpos[i], state.qvel[i]
             if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
-                continue  # NaN readings make every monitor trip for this world
+                continue
             d.qpos[:], d.qvel[:] = qpos, qvel
             d.ctrl[:] = 0.0
             d.ctrl[self._arm_act] = qpos[self._arm_qpos]
             mujoco.mj_forward(m, d)
-            sd = d.sensordata
-            base[i], arm[i] = sd[self._base_com], sd[self._arm_com]
-            force[i] = np.stack([sd[s] for s in self._contact])
-            slip[i] = [wheel_slip(sd[v], sd[w], sd[a], self._radius) for v, w, a in self._wheel]
-            clearance[i] = self._clearance(sd)[0]
-        return ProbeReadings(base, arm, force, slip, clearance)
+            sd[i] = d.sensordata
+        return ProbeReadings(
+            sd[:, self._base_com], sd[:, self._arm_com],
+            np.stack([sd[:, s] for s in self._contact], axis=1),
+            np.stack([wheel_slip(sd[:, v], sd[:, w], sd[:, a], self._radius)
+                      for v, w, a in self._wheel], axis=1),
+            self._clearance(sd))

@@ -7,7 +7,9 @@ nothing above `sim/` touches the physics engine directly.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -48,9 +50,14 @@ class Signals:
     applied_torque: np.ndarray  # [B, 6] Nm, leg and wheel torques applied in the last step
     arm_torque: np.ndarray  # [B, 6] Nm, arm PD torques at the end of the last step
     wheel_slip: np.ndarray  # [B, 2] m/s, left, right: rim speed - hub speed (sim.wheel_slip)
-    # [B] m, smallest distance of the arm's collision spheres to the chassis box, negative
-    # inside (robot_description.collision_spheres: the WBC's own clearance model)
-    arm_clearance: np.ndarray
+    # computes arm_clearance on first read: most steps of training and evaluation never read it
+    clearance_of: Callable[[], np.ndarray] = field(repr=False, compare=False)
+
+    @cached_property
+    def arm_clearance(self) -> np.ndarray:
+        """[B] m, smallest distance of the arm's collision spheres to the chassis box, negative
+        inside (robot_description.collision_spheres: the WBC's own clearance model)."""
+        return self.clearance_of()
 
 
 class BatchedWorld(abc.ABC):
