@@ -349,6 +349,7 @@ class ControllerName(str, Enum):
     wbc_mpc = "wbc_mpc"
     wbc_placo = "wbc_placo"
     policy = "policy"
+    policy_unguarded = "policy_unguarded"
     hybrid = "hybrid"
 
 

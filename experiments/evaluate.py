@@ -15,7 +15,8 @@ from sim.protocol import ProtocolConfig, Trace, run_protocol
 from .shards import Backend, open_store, run_shards, shard_seed, split
 
 # wbc_<preset>: the WBC with a wbc.config.PRESETS variant of its balance layer
-CONTROLLERS = ("wbc", "wbc_offset", "wbc_mpc", "wbc_placo", "policy", "hybrid")
+CONTROLLERS = (
+    "wbc", "wbc_offset", "wbc_mpc", "wbc_placo", "policy", "policy_unguarded", "hybrid")
 WBC_CONTROLLERS = tuple(c for c in CONTROLLERS if c.startswith("wbc"))
 
 
@@ -27,10 +28,12 @@ def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
 
         preset = name.partition("_")[2] or "default"
         return BatchedWbc(n_envs, WbcConfig.preset(preset))
-    if name == "policy":
+    if name in ("policy", "policy_unguarded"):  # the latter without the arm's chassis guard
+        from learning.arm_guard import ArmGuardConfig
         from learning.policy import PolicyController, default_checkpoint
 
-        return PolicyController.load(checkpoint or default_checkpoint())
+        guard = ArmGuardConfig() if name == "policy" else None
+        return PolicyController.load(checkpoint or default_checkpoint(), arm_guard=guard)
     if name == "hybrid":
         from hybrid.supervisor import build_hybrid
 

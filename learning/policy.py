@@ -4,10 +4,11 @@
 network sizes read from its stored config) or the TorchScript export (`export_policy`, raw
 observation -> normalised action). Per step it runs the deterministic (mean) action, maps it to
 physical units with the `ActionScaling` stored beside the weights (torques [Nm], arm joint
-targets [rad]), clips torques to the motor limits and arm targets to the joint ranges, and replaces
-any row that is not finite (a NaN observation or output) by a safe action: zero wheel-leg torque
-and the arm held where it is (ready pose if even the observation is unusable). Such rows are
-counted in `stats()`.
+targets [rad]), clips torques to the motor limits and arm targets to the joint ranges, keeps the
+arm targets clear of the chassis (`learning.arm_guard`, on by default), and replaces any row that
+is not finite (a NaN observation or output) by a safe action: zero wheel-leg torque and the arm
+held where it is (ready pose if even the observation is unusable). Such rows are counted in
+`stats()`.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS
 
 from .checkpoint import CheckpointMismatchError, DeployedPolicy, checkpoint_problems, read_checkpoint
 from .action_scaling import ActionScaling
+from .arm_guard import ArmChassisGuard, ArmGuardConfig
 from .networks import ActorCritic, NetworkConfig
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -82,10 +84,12 @@ class PolicyController:
     """
 
     def __init__(self, policy: torch.nn.Module, scaling: ActionScaling | None = None,
-                 source: str = ""):
+                 source: str = "", arm_guard: ArmGuardConfig | None = ArmGuardConfig()):
         self.policy = policy.eval()
         self.scaling = scaling or ActionScaling()
         self.source = source
+        self.arm_guard = (ArmChassisGuard(arm_guard) if arm_guard is not None and
+                          arm_guard.enabled else None)
         self.torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         lo, hi = DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints)
         self.arm_lo, self.arm_hi = np.array(lo), np.array(hi)
@@ -96,9 +100,12 @@ class PolicyController:
 
     @classmethod
     def load(cls, path: str | os.PathLike, spec_hash: str | None = None,
-             torch_threads: int | None = 1) -> PolicyController:
+             torch_threads: int | None = 1,
+             arm_guard: ArmGuardConfig | None = ArmGuardConfig()) -> PolicyController:
         """From a checkpoint or a TorchScript file. torch_threads: sets torch's intra-op threads
-        (1: the network is tiny and MuJoCo's rollout threads share the cores; None: leave it)."""
+        (1: the network is tiny and MuJoCo's rollout threads share the cores; None: leave it).
+        arm_guard: the chassis guard on the arm targets (None: the network's targets as they
+        are, clipped to the joint ranges only)."""
         if torch_threads:
             torch.set_num_threads(torch_threads)
         path = Path(path)
@@ -118,16 +125,18 @@ class PolicyController:
             if problems:
                 raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
             scaling = ActionScaling.from_saved(meta.get("action_scaling"))
-            return cls(module, scaling, str(path))
+            return cls(module, scaling, str(path), arm_guard)
         model, configs = model_from_checkpoint(path, spec_hash)
         scaling = ActionScaling.from_saved(configs.get("action"))
-        ctrl = cls(DeployedPolicy(model), scaling, str(path))
+        ctrl = cls(DeployedPolicy(model), scaling, str(path), arm_guard)
         ctrl.command_ranges = trained_command_ranges(configs)
         return ctrl
 
     # ---- Controller protocol -------------------------------------------------------------------
     def reset(self, env_ids: np.ndarray, state: Any = None) -> None:
-        """Stateless policy: nothing to reset."""
+        """The network is stateless; the arm guard forgets these worlds' last targets."""
+        if self.arm_guard is not None:
+            self.arm_guard.reset(env_ids)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, state: Any = None, commands: np.ndarray | None = None
@@ -153,8 +162,15 @@ class PolicyController:
         action[:, TORQUE_SLICE] = np.clip(action[:, TORQUE_SLICE], -self.torque_limit,
                                           self.torque_limit)
         action[:, ARM_SLICE] = np.clip(action[:, ARM_SLICE], self.arm_lo, self.arm_hi)
+        if self.arm_guard is not None:
+            measured = np.where(np.isfinite(obs[:, OBS_SLICES["arm_q"]]),
+                                obs[:, OBS_SLICES["arm_q"]], action[:, ARM_SLICE])
+            action[:, ARM_SLICE] = self.arm_guard(action[:, ARM_SLICE], measured)
         self.counters["steps"] += len(obs)
         return action
 
     def stats(self) -> dict[str, int]:
-        return dict(self.counters)
+        out = dict(self.counters)
+        if self.arm_guard is not None:
+            out["arm_guard_trips"] = self.arm_guard.trips
+        return out

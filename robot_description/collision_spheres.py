@@ -71,3 +71,88 @@ def sphere_links(spec: RobotSpec) -> list[str]:
     """The links that carry arm spheres, in the spec's order."""
     carrying = {sp.frame for sp in arm_spheres(spec)}
     return [name for name in spec.arm_links if name in carrying]
+
+
+class ArmSphereKinematics:
+    """`clearance(arm_q [B, 6]) -> [B]` [m]: the smallest distance of any arm sphere to the
+    chassis box (negative inside) for arm joint angles alone, e.g. a controller's arm targets.
+
+    The spheres and the box both ride on the base, so the figure depends on the six arm joints
+    only. The chain is Pinocchio's model of the arm with every other joint locked (the base at
+    the origin, so its world frame is the base frame), composed for the whole batch at once in
+    numpy. It equals the simulator's `Signals.arm_clearance` at the same arm angles.
+    """
+
+    def __init__(self, spec: RobotSpec, model: pin.Model | None = None):
+        from .loaders import load_pinocchio
+
+        full = model if model is not None else load_pinocchio(spec=spec)
+        keep = {full.getJointId(n) for n in spec.arm_joints}
+        locked = [j for j in range(1, full.njoints) if j not in keep]
+        self.model = pin.buildReducedModel(full, locked, pin.neutral(full))
+        if self.model.nq != len(spec.arm_joints):
+            raise ValueError(f"the arm joints {spec.arm_joints} must be revolute (one coordinate "
+                             f"each); the reduced model has nq = {self.model.nq}")
+        m = self.model
+        self._joints = []
+        for j in range(1, m.njoints):
+            axis = _revolute_axis(m.joints[j])
+            place = m.jointPlacements[j]
+            self._joints.append((m.parents[j], place.rotation.copy(), place.translation.copy(),
+                                 axis))
+        spheres = arm_spheres(spec)
+        self._links = []
+        for name in sphere_links(spec):
+            frame = m.frames[m.getFrameId(name)]
+            self._links.append((frame.parentJoint, frame.placement.rotation.copy(),
+                                frame.placement.translation.copy(),
+                                np.array([sp.centre for sp in spheres if sp.frame == name]),
+                                np.array([sp.radius for sp in spheres if sp.frame == name])))
+        self._radii = np.concatenate([link[4] for link in self._links])
+        self.box = (np.asarray(spec.params.base_box_center, float),
+                    np.asarray(spec.params.base_half_size, float))
+
+    def centres(self, arm_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(sphere centres [B, K, 3] in the base frame [m], radii [K] [m]) at arm_q [B, 6]."""
+        q = np.atleast_2d(np.asarray(arm_q, float))
+        rot, pos = self._joint_poses(q)
+        out = []
+        for joint, frame_rot, frame_pos, centres, _ in self._links:
+            r = rot[joint] @ frame_rot  # [B, 3, 3] link frame in the base frame
+            p = pos[joint] + rot[joint] @ frame_pos
+            out.append(p[:, None, :] + np.einsum("bij,kj->bki", r, centres))
+        return np.concatenate(out, axis=1), self._radii
+
+    def _joint_poses(self, q: np.ndarray) -> tuple[list, list]:
+        """Every joint's frame (rotation [B, 3, 3], origin [B, 3]) in the base frame: the chain
+        composed for the whole batch at once (one Pinocchio call per world costs ~25 us)."""
+        B = len(q)
+        rot, pos = [np.broadcast_to(np.eye(3), (B, 3, 3))], [np.zeros((B, 3))]
+        for j, (parent, place_rot, place_pos, axis) in enumerate(self._joints, start=1):
+            fixed = rot[parent] @ place_rot
+            pos.append(pos[parent] + rot[parent] @ place_pos)
+            rot.append(fixed @ _axis_rotation(axis, q[:, j - 1]))
+        return rot, pos
+
+    def clearance(self, arm_q: np.ndarray) -> np.ndarray:
+        """[B] [m] smallest sphere-to-chassis distance at arm_q [B, 6]."""
+        p, radii = self.centres(arm_q)
+        return (box_distance(p, *self.box)[0] - radii).min(axis=1)
+
+
+def _revolute_axis(joint) -> np.ndarray:
+    """The unit axis [3] of a Pinocchio revolute joint model, in its own frame."""
+    name = joint.shortname()
+    fixed = {"JointModelRX": (1.0, 0, 0), "JointModelRY": (0, 1.0, 0), "JointModelRZ": (0, 0, 1.0)}
+    if name in fixed:
+        return np.array(fixed[name])
+    if name == "JointModelRevoluteUnaligned":
+        return np.asarray(joint.axis, float) / np.linalg.norm(joint.axis)
+    raise ValueError(f"an arm joint is a {name}; the arm sphere model handles revolute joints")
+
+
+def _axis_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations [B, 3, 3] by angle [B] [rad] about the unit axis [3] (Rodrigues)."""
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)

@@ -1,0 +1,102 @@
+"""`ArmChassisGuard`: the learned policy's arm targets kept clear of the robot's own chassis.
+
+The WBC's arm IK keeps its targets `WbcConfig.chassis_clearance` off the chassis; the cloned
+network copies where the WBC's arm goes but not that bound, and under a payload it is not told of
+the arm's PD sags a few cm below its target, so a target low and close in front folds the palm
+onto the chassis (more than 50 N there counts as a fall). The guard is the same kind of limit as
+the joint-range clip the policy controller already applies to its arm targets: a kinematic bound
+on the commanded pose, from the arm's sphere model (robot_description.collision_spheres).
+
+Each step, per world, with c(q) the sphere-to-chassis clearance [m] of arm angles q:
+
+- droop = c(last target) - c(measured arm), clipped to [0, droop_max]: how far the arm hangs
+  below what it was told (a payload shows up here within a step or two);
+- floor = margin + droop: the clearance a target must keep so that the arm itself keeps margin;
+- bound = floor + (1 - approach) * max(c(measured) - floor, 0): a target may close only a
+  fraction `approach` of the arm's remaining gap to the floor per step, so the arm comes in
+  slowly instead of swinging its payload onto the chassis;
+- a proposal below the bound is moved back along the segment from the last target to it, to
+  the furthest point that keeps the bound (bisection); the last target itself if none does.
+
+Measured on the shipped policy, 144 episodes per case over seeds 1-3 (docs/design.md has the
+table): falls under an untold 1.5 kg 9 -> 1 (the WBC's count), nominal tracking unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_description import DEFAULT_SPEC, RobotSpec
+from robot_description.collision_spheres import ArmSphereKinematics
+
+from .config import FromDict
+
+
+@dataclass(frozen=True)
+class ArmGuardConfig(FromDict):
+    enabled: bool = True
+    margin: float = 0.04  # [m] clearance the measured arm keeps off the chassis
+    approach: float = 0.15  # fraction of the gap to the floor a target may close per step
+    droop_max: float = 0.05  # [m] largest sag added to the margin
+    bisection_steps: int = 5  # halvings of the segment last target -> proposal
+
+    def __post_init__(self) -> None:
+        if self.margin < 0 or self.droop_max < 0:
+            raise ValueError(f"arm guard margin and droop_max must be >= 0 [m], got "
+                             f"{self.margin} and {self.droop_max}")
+        if not 0.0 < self.approach <= 1.0:
+            raise ValueError(f"arm guard approach must be in (0, 1], got {self.approach}")
+        if self.bisection_steps < 1:
+            raise ValueError(f"arm guard bisection_steps must be >= 1, got {self.bisection_steps}")
+
+
+class ArmChassisGuard:
+    """`guard(targets [B, 6], measured [B, 6]) -> targets [B, 6]` [rad], batched over worlds.
+
+    Keeps each world's last target (rows of `reset` worlds start from their measured arm);
+    `trips` counts the world-steps whose target it moved.
+    """
+
+    def __init__(self, cfg: ArmGuardConfig = ArmGuardConfig(), spec: RobotSpec = DEFAULT_SPEC,
+                 kinematics: ArmSphereKinematics | None = None):
+        self.cfg = cfg
+        self.kin = kinematics or ArmSphereKinematics(spec)
+        self.last: np.ndarray | None = None  # [B, 6] last commanded targets (NaN: none yet)
+        self.trips = 0
+
+    def reset(self, env_ids: np.ndarray | None = None) -> None:
+        if self.last is None or env_ids is None:
+            self.last = None
+        else:
+            self.last[np.asarray(env_ids)] = np.nan
+
+    def bound(self, measured: np.ndarray, last: np.ndarray) -> np.ndarray:
+        """[B] [m] the clearance a target must keep this step."""
+        cfg = self.cfg
+        c_arm = self.kin.clearance(measured)
+        droop = np.clip(self.kin.clearance(last) - c_arm, 0.0, cfg.droop_max)
+        floor = cfg.margin + droop
+        return floor + (1.0 - cfg.approach) * np.maximum(c_arm - floor, 0.0)
+
+    def __call__(self, targets: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        targets = np.array(targets, dtype=float)
+        measured = np.asarray(measured, dtype=float)
+        if self.last is None or len(self.last) != len(targets):
+            self.last = np.full_like(targets, np.nan)
+        fresh = np.isnan(self.last).any(axis=1)
+        self.last[fresh] = measured[fresh]
+        bound = self.bound(measured, self.last)
+        bad = np.flatnonzero(self.kin.clearance(targets) < bound)
+        if len(bad):
+            self.trips += len(bad)
+            start, step = self.last[bad], targets[bad] - self.last[bad]
+            lo, hi = np.zeros(len(bad)), np.ones(len(bad))
+            for _ in range(self.cfg.bisection_steps):
+                mid = 0.5 * (lo + hi)
+                ok = self.kin.clearance(start + mid[:, None] * step) >= bound[bad]
+                lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+            targets[bad] = start + lo[:, None] * step
+        self.last = targets.copy()
+        return targets
