@@ -156,17 +156,20 @@ class PPO:
                                       model.action_dim, num_costs, model.num_costs, self.device)
         self.learning_rate = self.cfg.learning_rate
         if self.cfg.critic_learning_rate is None:
-            self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.learning_rate)
+            self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.learning_rate,
+                                              foreach=True)
         else:
             critic = {id(p) for p in self.model.critic_parameters()}
             rest = [p for p in self.model.parameters() if id(p) not in critic]
             self.optimizer = torch.optim.Adam(
                 [{"params": rest, "lr": self.learning_rate},
-                 {"params": self.model.critic_parameters(), "lr": self.cfg.critic_learning_rate}])
+                 {"params": self.model.critic_parameters(), "lr": self.cfg.critic_learning_rate}],
+                foreach=True)  # one fused pass over the tensors, not a loop: same arithmetic
         self.iteration = 0  # completed updates
         self._pending: dict[str, torch.Tensor] | None = None
         self._bootstrap_obs: list[tuple[int, torch.Tensor, torch.Tensor]] = []  # (t, rows, obs)
         self.anchor: nn.Module | None = None  # frozen copy of the actor (anchor_coef > 0)
+        self._anchor_mean: torch.Tensor | None = None  # its actions at this update's batch
 
     # ---- rollout -------------------------------------------------------------------------
     @torch.no_grad()
@@ -257,13 +260,24 @@ class PPO:
         trainable update when anchor_coef > 0)."""
         self.anchor = copy.deepcopy(self.model.actor).requires_grad_(False)
 
-    def anchor_loss(self, obs: torch.Tensor, dist) -> torch.Tensor:
-        """mean over the batch of KL(pi_anchor(.|s) || pi_theta(.|s)) at raw obs (M, D)."""
+    def anchor_loss(self, obs: torch.Tensor, dist, anchor_mean: torch.Tensor | None = None
+                    ) -> torch.Tensor:
+        """mean over the batch of KL(pi_anchor(.|s) || pi_theta(.|s)) at raw obs (M, D);
+        anchor_mean (M, A): the anchor's mean action there, if already known."""
         with torch.no_grad():
-            obs_n = self.model.normalizer(obs)
-            mu0 = self.anchor(obs_n)
+            mu0 = (self.anchor(self.model.normalizer(obs)) if anchor_mean is None
+                   else anchor_mean)
             std0 = self.anchor.std.expand_as(mu0)
         return gaussian_kl(mu0, std0, dist.mean, dist.stddev)
+
+    @torch.no_grad()
+    def _anchor_means(self) -> torch.Tensor | None:
+        """The frozen anchor's mean action at every stored observation (T*N, A), once per
+        update rather than once per minibatch and epoch (the normaliser is fixed meanwhile)."""
+        if self.anchor is None or self.actor_frozen:
+            return None
+        st = self.storage
+        return self.anchor(self.model.normalizer(st.obs.reshape(-1, st.obs.shape[-1])))
 
     def _prepare_constraint(self) -> dict[str, float]:
         """Hook: per-update constraint statistics (whole batch); returns log entries."""
@@ -281,6 +295,7 @@ class PPO:
             raise RuntimeError("update() before the rollout storage is full")
         self._adv_mean = st.advantages.mean()
         self._adv_std = st.advantages.std() + 1e-8
+        self._anchor_mean = self._anchor_means()
         stats = self._rollout_stats()
         stats.update(self._prepare_constraint())
         return stats
@@ -321,7 +336,9 @@ class PPO:
             entry.update(extra_stats)
             if self.anchor is not None:
                 coef = self.anchor_coef()
-                a_loss = self.anchor_loss(batch.obs, dist)
+                known = (self._anchor_mean[batch.index] if self._anchor_mean is not None
+                         and batch.index is not None else None)
+                a_loss = self.anchor_loss(batch.obs, dist, known)
                 entry["loss/anchor_kl"] = a_loss.item()
                 if coef > 0:
                     actor_loss = actor_loss + coef * a_loss

@@ -57,7 +57,8 @@ class MiniBatch:
     """A flat minibatch of M transitions; cost fields are None when the model has no cost critic.
 
     obs (M, D), actions (M, A), old_log_probs (M,), old_mean (M, A), old_std (M, A),
-    values / returns / advantages (M,), cost_values / cost_returns / cost_advantages (M, K).
+    values / returns / advantages (M,), cost_values / cost_returns / cost_advantages (M, K),
+    index (M,): the transitions' flat positions T*N in the rollout (for per-update tables).
     """
 
     obs: torch.Tensor
@@ -71,6 +72,7 @@ class MiniBatch:
     cost_values: torch.Tensor | None
     cost_returns: torch.Tensor | None
     cost_advantages: torch.Tensor | None
+    index: torch.Tensor | None = None
 
 
 class RolloutStorage:
@@ -201,4 +203,5 @@ class RolloutStorage:
                     cval[idx] if self.has_cost_values else None,
                     cret[idx] if self.has_cost_values else None,
                     cadv[idx] if self.has_cost_values else None,
+                    idx,
                 )
