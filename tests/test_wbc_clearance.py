@@ -113,12 +113,14 @@ def test_ik_reaching_low_and_close_keeps_the_palm_off_the_chassis(pitch):
 
 @pytest.mark.parametrize("pitch", [0.0, 0.15])
 def test_placo_ik_keeps_the_palm_off_the_chassis_as_well(pitch):
-    """placo's self-collision constraint (the URDF's arm link boxes against the base box) does
-    what the QP's clearance rows do; it stops within 1 cm of this target close to the chassis
-    (the QP, keeping spheres round the arm 3 cm off, 20 mm level and 9 mm pitched)."""
-    worst, err = _reach_low_and_close(WbcConfig(ik_solver="placo"), pitch)
+    """placo's self-collision constraint (the URDF's arm link boxes against the base box, kept
+    `chassis_clearance` apart as the QP's spheres are) does what the QP's clearance rows do; it
+    stops the gripper no farther from this target than that clearance and 1 cm (level 32 mm;
+    the QP 20 mm level and 9 mm pitched)."""
+    cfg = WbcConfig(ik_solver="placo")
+    worst, err = _reach_low_and_close(cfg, pitch)
     assert worst == 0.0
-    assert err < 0.01
+    assert err < cfg.chassis_clearance + 0.01
 
 
 def test_placo_ik_reaches_reachable_targets():

@@ -7,6 +7,13 @@ regularisation task, joint and velocity limits, and placo's self-collision const
 URDF's collision geometry (which keeps the arm off the chassis). As in `ArmIK`, each step moves
 from the previous joint target towards `ik_gain` of the (clipped) error, with the base at its
 measured pose, so the two are interchangeable behind `WbcConfig.ik_solver`.
+
+The self-collision margin is `WbcConfig.chassis_clearance` (3 cm, as the QP's spheres keep;
+placo's own default is 5 mm, with which the palm struck the chassis under payloads). With it,
+`wlm eval -c wbc_placo -n 16 --seed 1` (48 episodes): nominal vx RMSE 0.0373 m/s, gripper
+median 0.64 cm (the QP IK 0.0376, 0.64); 1 kg 0 falls; 1.5 kg 2 falls (the QP IK 1). The
+default stays the QP IK: no better where it counts, and its 0.1 ms saved per step leaves the
+controller far from half a millisecond.
 """
 
 from __future__ import annotations
@@ -62,7 +69,10 @@ class PlacoArmIK:
         self.posture.set_joints(dict(zip(rm.spec.arm_joints, map(float, self.q_posture))))
         self.posture.configure("posture", "soft", cfg.ik_posture_weight)
         s.add_regularization_task(cfg.ik_damping)
-        s.add_avoid_self_collisions_constraint()
+        # the same clearance as the QP IK's spheres keep (placo's default margin is 5 mm)
+        collisions = s.add_avoid_self_collisions_constraint()
+        collisions.self_collisions_margin = cfg.chassis_clearance
+        collisions.self_collisions_trigger = cfg.chassis_clearance + cfg.chassis_activation
         self.position_error = np.zeros(3)
         self.orientation_error = np.zeros(3)
         self.failures = 0
