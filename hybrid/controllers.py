@@ -30,16 +30,18 @@ def wbc_command_ranges() -> dict[str, tuple[float, float]]:
     return {"vx": (-vx_max, vx_max)}
 
 
-def load_policy(n_envs: int, checkpoint: Path | None = None):
-    """The learned policy as a Controller, or PolicyUnavailable saying why not."""
+def load_policy(n_envs: int, checkpoint: Path | None = None, guarded: bool = True):
+    """The learned policy as a Controller, or PolicyUnavailable saying why not. guarded: with
+    its chassis guard on the arm targets (learning.arm_guard), else the network's targets."""
     try:
+        from learning.arm_guard import ArmGuardConfig
         from learning.policy import PolicyController, default_checkpoint
     except ImportError as exc:
         raise PolicyUnavailable(f"no learned policy yet (learning.policy: {exc})") from exc
     path = Path(checkpoint) if checkpoint is not None else default_checkpoint()
     if path is None or not Path(path).is_file():
         raise PolicyUnavailable(f"no policy checkpoint at {path}")
-    return PolicyController.load(path)
+    return PolicyController.load(path, arm_guard=ArmGuardConfig() if guarded else None)
 
 
 def load_critic(checkpoint: Path | None = None):

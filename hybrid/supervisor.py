@@ -32,7 +32,8 @@ from typing import Callable
 import numpy as np
 
 from sim.config import CONTROL_DT
-from sim.layout import ACTION_DIM, ARM_SLICE, TORQUE_SLICE
+from learning.arm_guard import ArmChassisGuard, ArmGuardConfig
+from sim.layout import ACTION_DIM, ARM_SLICE, OBS_SLICES, TORQUE_SLICE
 from sim.protocol import Controller
 from sim.state_probe import ProbeReadings, StateProbe
 from sim.world import WorldState
@@ -62,6 +63,9 @@ class SupervisorConfig:
     # keeps balancing) or "whole" (the whole action)
     arm_handover: str = "arm"
     track_inactive_fallback: bool = True  # reset the idle fallback from the state every step
+    # the chassis guard on whatever arm targets go out (the policy's or the WBC's: the WBC's IK
+    # keeps its targets clear but not the droop of an arm under a load); None: off
+    arm_guard: ArmGuardConfig | None = ArmGuardConfig()
 
     def __post_init__(self):
         if self.hold_time < 0 or self.control_dt <= 0:
@@ -141,6 +145,9 @@ class Supervisor:
         self.cfg = config or SupervisorConfig()
         self.probe = probe
         self.n_envs = n_envs
+        self.arm_guard = (ArmChassisGuard(self.cfg.arm_guard)
+                          if self.cfg.arm_guard is not None and self.cfg.arm_guard.enabled
+                          else None)
         self.events: list[SwitchEvent] = []
         self.counters: dict[str, int] = {"to_fallback": 0, "to_primary": 0, "forced": 0,
                                          "to_whole": 0, "steps": 0,
@@ -190,6 +197,8 @@ class Supervisor:
         self.arm_only[env_ids] = False
         self.source[env_ids] = self.cfg.start_on == FALLBACK
         self.blender.reset(env_ids)
+        if self.arm_guard is not None:
+            self.arm_guard.reset(env_ids)
 
     def force(self, env_ids, to: int) -> None:
         """Request a switch of the given worlds to `to` (PRIMARY/FALLBACK) at the next act().
@@ -277,6 +286,11 @@ class Supervisor:
         # by now; this guards a custom monitor set without the sanity monitor)
         raw = np.where(np.isfinite(raw), raw, a_fallback)
         out = self.blender(raw)
+        if self.arm_guard is not None:
+            measured = obs[:, OBS_SLICES["arm_q"]]
+            out[:, ARM_SLICE] = self.arm_guard(
+                out[:, ARM_SLICE], np.where(np.isfinite(measured), measured, out[:, ARM_SLICE]))
+            self.blender.last = out.copy()  # a later switch starts from what went out
         self.counters["steps"] += 1
         self.counters["world_steps"] += B
         self.counters["world_steps_on_fallback"] += int((self.active == FALLBACK).sum())
@@ -309,6 +323,7 @@ class Supervisor:
             # share of world-steps with any part of the action from the fallback / the arm only
             "fallback_fraction": self.counters["world_steps_on_fallback"] / ws,
             "arm_only_fraction": self.counters["world_steps_arm_only"] / ws,
+            "arm_guard_trips": self.arm_guard.trips if self.arm_guard is not None else 0,
             "trips": dict(self.trip_counts),
             "events": [asdict(e) for e in self.events],
         }
@@ -331,7 +346,8 @@ def build_hybrid(n_envs: int, checkpoint: Path | None = None,
     from .controllers import load_critic, load_policy, make_wbc
 
     monitors = monitors or MonitorConfig()
-    policy = load_policy(n_envs, checkpoint)
+    # the supervisor guards the arm targets it sends out, whoever made them
+    policy = load_policy(n_envs, checkpoint, guarded=False)
     critic = load_critic(checkpoint) if monitors.critic.enabled else None
     mons = build_monitors(n_envs, monitors, critic=critic, obs_stats=policy_obs_stats(policy))
     return Supervisor(policy, make_wbc(n_envs), mons, config, n_envs=n_envs)

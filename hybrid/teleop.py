@@ -148,9 +148,9 @@ class TeleopSession:
         self.reset()
 
     # ---- controllers -------------------------------------------------------------------------
-    def _policy(self):
+    def _policy(self, guarded: bool = True):
         try:
-            policy = load_policy(1, self.cfg.checkpoint)
+            policy = load_policy(1, self.cfg.checkpoint, guarded)
             self.policy_real = True
             self.policy_ranges = getattr(policy, "command_ranges", None)
             return policy
@@ -161,7 +161,8 @@ class TeleopSession:
     def _build(self, mode: str):
         if mode == "wbc":
             return make_wbc(1)
-        policy = self._policy()
+        # in the hybrid the supervisor guards the arm targets, whoever made them
+        policy = self._policy(guarded=mode == "policy")
         if mode == "policy":
             if isinstance(policy, PolicyUnavailable):
                 self.notes["policy"] = f"{policy}; mode 'policy' runs the WBC instead"

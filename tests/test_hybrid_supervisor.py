@@ -55,6 +55,7 @@ def make_sup(hold_time=0.1, **kw):
     mon = ScriptedMonitor()
     p, f = ConstantController(1.0), ConstantController(-1.0)
     kw.setdefault("start_on", PRIMARY)  # these tests follow switches away from the primary
+    kw.setdefault("arm_guard", None)  # constant arm targets are no pose; the guard has its test
     cfg = SupervisorConfig(control_dt=0.02, hold_time=hold_time, **kw)
     sup = Supervisor(p, f, [mon], cfg, n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
@@ -273,6 +274,7 @@ class ArmScriptedMonitor(ScriptedMonitor):
 def make_arm_sup(**kw):
     arm, whole = ArmScriptedMonitor(), ScriptedMonitor()
     p, f = ConstantController(1.0), ConstantController(-1.0)
+    kw.setdefault("arm_guard", None)
     cfg = SupervisorConfig(control_dt=0.02, hold_time=0.1, start_on=PRIMARY, **kw)
     sup = Supervisor(p, f, [arm, whole], cfg, n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
@@ -324,3 +326,50 @@ def test_arm_only_switch_leaves_the_torques_unblended_and_whole_mode_takes_every
     np.testing.assert_allclose(step(sup, 1)[0], -1.0)
     with pytest.raises(ValueError, match="arm_handover"):
         SupervisorConfig(arm_handover="legs")
+
+
+class ArmController(ConstantController):
+    """Stand-in controller whose arm targets are given joint angles [6]."""
+
+    def __init__(self, arm):
+        super().__init__(0.0)
+        self.arm = np.asarray(arm, float)
+
+    def act(self, obs, state, commands):
+        out = super().act(obs, state, commands)
+        out[:, 6:] = self.arm
+        return out
+
+
+def test_the_arm_guard_keeps_either_controllers_targets_off_the_chassis():
+    """Whoever holds the arm, a target into the chassis leaves the supervisor moved back to
+    the guard's bound; one clear of it leaves unchanged."""
+    from learning.arm_guard import ArmGuardConfig
+    from robot_description import DEFAULT_SPEC
+    from robot_description.collision_spheres import ArmSphereKinematics
+
+    kin = ArmSphereKinematics(DEFAULT_SPEC)
+    lo, hi = (np.array(x) for x in DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints))
+    q = np.random.default_rng(1).uniform(lo, hi, (4000, 6))
+    into = q[kin.clearance(q) < 0][0]
+    ready = np.array([DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints])
+    obs = np.zeros((B, OBS_DIM))
+    obs[:, OBS_SLICES["arm_q"]] = ready
+    for into_from in ("primary", "fallback"):
+        mon = ScriptedMonitor()
+        arms = (into, ready) if into_from == "primary" else (ready, into)
+        sup = Supervisor(ArmController(arms[0]), ArmController(arms[1]), [mon],
+                         SupervisorConfig(arm_guard=ArmGuardConfig(), max_arm_step=100.0),
+                         n_envs=B, probe=zero_readings)
+        sup.reset(np.arange(B), fake_state())
+        mon.trip[:] = into_from == "fallback"  # the fallback takes the arm
+        mon.clear_[:] = not mon.trip[0]
+        out = sup.act(obs, fake_state(), np.zeros((B, 8)))
+        assert (kin.clearance(out[:, 6:]) >= ArmGuardConfig().margin).all()
+        assert sup.stats()["arm_guard_trips"] == B
+        sup2 = Supervisor(ArmController(ready), ArmController(ready), [ScriptedMonitor()],
+                          SupervisorConfig(arm_guard=ArmGuardConfig()), n_envs=B,
+                          probe=zero_readings)
+        sup2.reset(np.arange(B), fake_state())
+        np.testing.assert_allclose(sup2.act(obs, fake_state(), np.zeros((B, 8)))[:, 6:],
+                                   np.tile(ready, (B, 1)))
