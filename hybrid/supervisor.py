@@ -289,7 +289,8 @@ class Supervisor:
         if self.arm_guard is not None:
             measured = obs[:, OBS_SLICES["arm_q"]]
             out[:, ARM_SLICE] = self.arm_guard(
-                out[:, ARM_SLICE], np.where(np.isfinite(measured), measured, out[:, ARM_SLICE]))
+                out[:, ARM_SLICE], np.where(np.isfinite(measured), measured, out[:, ARM_SLICE]),
+                obs[:, OBS_SLICES["arm_qd"]])
             self.blender.last = out.copy()  # a later switch starts from what went out
         self.counters["steps"] += 1
         self.counters["world_steps"] += B

@@ -165,7 +165,8 @@ class PolicyController:
         if self.arm_guard is not None:
             measured = np.where(np.isfinite(obs[:, OBS_SLICES["arm_q"]]),
                                 obs[:, OBS_SLICES["arm_q"]], action[:, ARM_SLICE])
-            action[:, ARM_SLICE] = self.arm_guard(action[:, ARM_SLICE], measured)
+            action[:, ARM_SLICE] = self.arm_guard(action[:, ARM_SLICE], measured,
+                                                  obs[:, OBS_SLICES["arm_qd"]])
         self.counters["steps"] += len(obs)
         return action
 
