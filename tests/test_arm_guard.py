@@ -97,8 +97,22 @@ def test_reset_starts_a_world_from_its_measured_arm(kin):
     np.testing.assert_allclose(guard.last, out)
 
 
+def test_a_joint_running_at_its_limit_gets_its_target_pulled_in(kin):
+    cfg = ArmGuardConfig(joint_margin=0.01, velocity_lead=0.1)
+    guard = ArmChassisGuard(cfg, kinematics=kin)
+    q = np.tile(READY, (2, 1))
+    target = q.copy()
+    target[:, 4] = HI[4] + 0.2  # past the wrist's upper limit
+    speed = np.zeros((2, 6))
+    speed[1, 4] = 2.0  # world 1's wrist runs up at 2 rad/s, world 0's stands
+    out = guard(target, q, speed)
+    np.testing.assert_allclose(out[:, 4], [HI[4] - 0.01, HI[4] - 0.01 - 0.1 * 2.0])
+    np.testing.assert_allclose(np.delete(out, 4, axis=1), np.delete(q, 4, axis=1))
+
+
 @pytest.mark.parametrize("field, value", [("margin", -0.01), ("approach", 0.0),
-                                          ("approach", 1.5), ("bisection_steps", 0)])
+                                          ("approach", 1.5), ("bisection_steps", 0),
+                                          ("joint_margin", -0.1)])
 def test_bad_guard_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         replace(ArmGuardConfig(), **{field: value})
