@@ -117,6 +117,14 @@ class MujocoWorld(BatchedWorld):
         self._control_log: list[np.ndarray] | None = None
         self._log_start: np.ndarray | None = None
         self._nominal_qpos = self._nominal()
+        # what a reset draws around the stance, looked up once: (qpos addresses, lower, upper
+        # limits) of the legs and of the arm, and the hip and knee addresses of each leg
+        self._reset_joints = [
+            (np.array([m.joint(j).qposadr[0] for j in names]),
+             *(np.array(x) for x in spec.limits(names)))
+            for names in (spec.leg_joints, spec.arm_joints)]
+        self._leg_chain = [(m.joint(hip).qposadr[0], m.joint(knee).qposadr[0])
+                           for hip, knee in (("l_hip", "l_knee"), ("r_hip", "r_knee"))]
         self._commands[:] = self.nominal_commands()
         self.reset()
 
@@ -223,11 +231,9 @@ class MujocoWorld(BatchedWorld):
     # ---- BatchedWorld ------------------------------------------------------------------------
     def reset(self, env_ids=None) -> np.ndarray:
         ids = self._ids(env_ids)
-        n, r, m, spec = len(ids), self.cfg.reset, self.model, self.spec
+        n, r, m = len(ids), self.cfg.reset, self.model
         qpos = np.tile(self._nominal_qpos, (n, 1))
-        for names, std in ((spec.leg_joints, r.leg_q_noise), (spec.arm_joints, r.arm_q_noise)):
-            adr = np.array([m.joint(j).qposadr[0] for j in names])
-            lo, hi = (np.array(x) for x in spec.limits(names))
+        for (adr, lo, hi), std in zip(self._reset_joints, (r.leg_q_noise, r.arm_q_noise)):
             qpos[:, adr] = np.clip(qpos[:, adr] + std * self._rng.standard_normal((n, len(adr))), lo, hi)
         yaw = self._rng.uniform(-r.yaw_range, r.yaw_range, n)
         qpos[:, 3], qpos[:, 6] = np.cos(yaw / 2), np.sin(yaw / 2)
@@ -245,10 +251,10 @@ class MujocoWorld(BatchedWorld):
 
     def _standing_height(self, qpos: np.ndarray) -> np.ndarray:
         """Base height [m] that puts the lower wheel on the ground with a level base."""
-        p, m = self.spec.params, self.model
+        p = self.spec.params
         drops = []
-        for hip, knee in (("l_hip", "l_knee"), ("r_hip", "r_knee")):
-            qh, qk = qpos[:, m.joint(hip).qposadr[0]], qpos[:, m.joint(knee).qposadr[0]]
+        for hip, knee in self._leg_chain:
+            qh, qk = qpos[:, hip], qpos[:, knee]
             drops.append(p.thigh_length * np.cos(qh) + p.shank_length * np.cos(qh + qk))
         return np.maximum(*drops) - p.hip_xyz[2] + p.wheel_radius
 
