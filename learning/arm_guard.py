@@ -16,7 +16,9 @@ Each step, per world, with c(q) the sphere-to-chassis clearance [m] of arm angle
   fraction `approach` of the arm's remaining gap to the floor per step, so the arm comes in
   slowly instead of swinging its payload onto the chassis;
 - a proposal below the bound is moved back along the segment from the last target to it, to
-  the furthest point that keeps the bound (bisection); the last target itself if none does.
+  the furthest point that keeps the bound (bisection); if none does, the last target moves a
+  tenth of the way to the ready pose (`retreat`), so that a network proposing the same step
+  again and again does not hold its arm where it is for good.
 
 Before that, targets are clipped to the joint ranges less `joint_margin`, and less
 `velocity_lead` times the speed of a joint running towards its limit.
@@ -44,6 +46,10 @@ class ArmGuardConfig(FromDict):
     approach: float = 0.15  # fraction of the gap to the floor a target may close per step
     droop_max: float = 0.05  # [m] largest sag added to the margin
     bisection_steps: int = 5  # halvings of the segment last target -> proposal
+    # share of the way to the ready pose a held target moves each step that no point of the
+    # proposal's step keeps the bound (the network, not trained with the guard, may keep
+    # proposing the same step; raising the arm changes what it proposes)
+    retreat: float = 0.1
     # [rad] targets kept this far inside the joint ranges: the arm's PD carries a joint a little
     # past a target that sits on its limit
     joint_margin: float = 0.0
@@ -56,6 +62,8 @@ class ArmGuardConfig(FromDict):
         if self.margin < 0 or self.droop_max < 0:
             raise ValueError(f"arm guard margin and droop_max must be >= 0 [m], got "
                              f"{self.margin} and {self.droop_max}")
+        if not 0.0 <= self.retreat <= 1.0:
+            raise ValueError(f"arm guard retreat must be in [0, 1], got {self.retreat}")
         if not 0.0 < self.approach <= 1.0:
             raise ValueError(f"arm guard approach must be in (0, 1], got {self.approach}")
         if self.joint_margin < 0:
@@ -77,6 +85,7 @@ class ArmChassisGuard:
         self.kin = kinematics or ArmSphereKinematics(spec)
         lo, hi = (np.array(x, float) for x in spec.limits(spec.arm_joints))
         self.lo, self.hi = lo + cfg.joint_margin, hi - cfg.joint_margin
+        self.ready = np.clip([spec.nominal[n] for n in spec.arm_joints], self.lo, self.hi)
         if (self.lo > self.hi).any():
             raise ValueError(f"arm guard joint_margin {cfg.joint_margin} rad leaves no range")
         self.last: np.ndarray | None = None  # [B, 6] last commanded targets (NaN: none yet)
@@ -121,5 +130,7 @@ class ArmChassisGuard:
                 ok = self.kin.clearance(start + mid[:, None] * step) >= bound[bad]
                 lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
             targets[bad] = start + lo[:, None] * step
+            held = bad[lo == 0.0]
+            targets[held] += self.cfg.retreat * (self.ready - targets[held])
         self.last = targets.copy()
         return targets

@@ -86,6 +86,24 @@ def test_the_arms_droop_raises_the_bound(kin):
     assert (guard.bound(low, low) < guard.bound(low, last)).all()
 
 
+def test_a_target_held_below_its_bound_retreats_towards_the_ready_pose(kin):
+    """The arm hangs inside the margin under its last target, and the proposal is no better: no
+    point of its step keeps the bound, so the target moves `retreat` of the way to the ready
+    pose instead of staying put (which the same proposal, again and again, would make for good)."""
+    cfg = ArmGuardConfig(velocity_lead=0.0)
+    guard = ArmChassisGuard(cfg, kinematics=kin)
+    q = arm_samples(4000, seed=4)
+    last = q[(kin.clearance(q) > 0.045) & (kin.clearance(q) < 0.05)][:1]
+    near = last + np.random.default_rng(5).normal(0.0, 0.05, (2000, 6))
+    c = kin.clearance(near)
+    low = near[(c > 0.02) & (c < 0.03)][:1]  # the measured arm, 2-3 cm off, close by
+    guard(last, last)  # the guard's last target
+    out = guard(low, low)  # proposal = measured: below the bound, and so is the last target
+    expected = last + cfg.retreat * (guard.ready - last)
+    np.testing.assert_allclose(out, expected)
+    assert kin.clearance(out)[0] > kin.clearance(last)[0]
+
+
 def test_reset_starts_a_world_from_its_measured_arm(kin):
     guard = ArmChassisGuard(kinematics=kin)
     q = np.tile(READY, (3, 1))
@@ -112,7 +130,7 @@ def test_a_joint_running_at_its_limit_gets_its_target_pulled_in(kin):
 
 @pytest.mark.parametrize("field, value", [("margin", -0.01), ("approach", 0.0),
                                           ("approach", 1.5), ("bisection_steps", 0),
-                                          ("joint_margin", -0.1)])
+                                          ("joint_margin", -0.1), ("retreat", 1.5)])
 def test_bad_guard_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         replace(ArmGuardConfig(), **{field: value})
