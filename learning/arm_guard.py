@@ -23,8 +23,9 @@ Each step, per world, with c(q) the sphere-to-chassis clearance [m] of arm angle
 Before that, targets are clipped to the joint ranges less `joint_margin`, and less
 `velocity_lead` times the speed of a joint running towards its limit.
 
-Measured on the shipped policy, 144 episodes per case over seeds 1-3 (docs/design.md has the
-table): falls under an untold 1.5 kg 9 -> 1 (the WBC's count), nominal tracking unchanged.
+Measured on the shipped policy, 144 episodes per case (docs/design.md has the table): falls
+under an untold 1.5 kg 9 -> 0 over seeds 1-3 and 5 -> 1 over seeds 4-6 (the WBC 1 and 2),
+nominal tracking unchanged.
 """
 
 from __future__ import annotations
