@@ -116,10 +116,11 @@ class NoveltyConfig:
 @dataclass(frozen=True)
 class ArmClearanceConfig:
     # the WBC's IK keeps the arm's collision spheres 3 cm off the chassis (wbc.clearance); the
-    # policy knows no such rule, and handed a low, close target it may press the palm on the body
-    # tripping 1 cm before contact (not at it) hands the WBC the arm while its IK can still keep
-    # the palm off: over seeds 1-3 (144 episodes a case) falls at 1 kg 1 -> 0, at 1.5 kg 7 -> 6,
-    # after a 15 N s push 12 -> 9; the WBC then holds the arm in 3-13 % of the steps
+    # network knows no such rule, and handed a low, close target it may press the palm on the
+    # body. Tripping 1 cm before contact (not at it) hands the WBC the arm while its IK can still
+    # keep the palm off: before the arm guard (learning.arm_guard), over seeds 1-3 (144 episodes
+    # a case) falls at 1 kg 1 -> 0, at 1.5 kg 7 -> 6, after a 15 N s push 12 -> 9. With the guard
+    # the arm rarely comes that close (the WBC holds it in 0-3.7 % of the suite's steps)
     trip_clearance: float = 0.01  # [m] smallest sphere-to-chassis distance, trip below
     release_clearance: float = 0.03  # [m]
 

@@ -145,8 +145,7 @@ class Supervisor:
         self.cfg = config or SupervisorConfig()
         self.probe = probe
         self.n_envs = n_envs
-        self.arm_guard = (ArmChassisGuard(self.cfg.arm_guard)
-                          if self.cfg.arm_guard is not None and self.cfg.arm_guard.enabled
+        self.arm_guard = (ArmChassisGuard(self.cfg.arm_guard) if self.cfg.arm_guard is not None
                           else None)
         self.events: list[SwitchEvent] = []
         self.counters: dict[str, int] = {"to_fallback": 0, "to_primary": 0, "forced": 0,

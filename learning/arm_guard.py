@@ -20,8 +20,9 @@ Each step, per world, with c(q) the sphere-to-chassis clearance [m] of arm angle
   tenth of the way to the ready pose (`retreat`), so that a network proposing the same step
   again and again does not hold its arm where it is for good.
 
-Before that, targets are clipped to the joint ranges less `joint_margin`, and less
-`velocity_lead` times the speed of a joint running towards its limit.
+Before that, targets are clipped to the joint ranges less `velocity_lead` times the speed of a
+joint running towards its limit (a margin alone did not stop the PD carrying the wrist past its
+limit: 3 cm of it still left 13 mrad of overrun).
 
 Measured on the shipped policy, 144 episodes per case (docs/design.md has the table): falls
 under an untold 1.5 kg 9 -> 0 over seeds 1-3 and 5 -> 1 over seeds 4-6 (the WBC 1 and 2),
@@ -42,7 +43,6 @@ from .config import FromDict
 
 @dataclass(frozen=True)
 class ArmGuardConfig(FromDict):
-    enabled: bool = True
     margin: float = 0.04  # [m] clearance the measured arm keeps off the chassis
     approach: float = 0.15  # fraction of the gap to the floor a target may close per step
     droop_max: float = 0.05  # [m] largest sag added to the margin
@@ -51,9 +51,6 @@ class ArmGuardConfig(FromDict):
     # proposal's step keeps the bound (the network, not trained with the guard, may keep
     # proposing the same step; raising the arm changes what it proposes)
     retreat: float = 0.1
-    # [rad] targets kept this far inside the joint ranges: the arm's PD carries a joint a little
-    # past a target that sits on its limit
-    joint_margin: float = 0.0
     # [s] a joint moving towards a limit at qd [rad/s] has its target kept qd * lead further in:
     # without it the wrist (j5) overran its limit by up to 17 mrad in 4 of 384 nominal episodes
     # (seed 0); with it by at most 2.4 mrad in 0-3 (seeds 0-2)
@@ -67,8 +64,6 @@ class ArmGuardConfig(FromDict):
             raise ValueError(f"arm guard retreat must be in [0, 1], got {self.retreat}")
         if not 0.0 < self.approach <= 1.0:
             raise ValueError(f"arm guard approach must be in (0, 1], got {self.approach}")
-        if self.joint_margin < 0:
-            raise ValueError(f"arm guard joint_margin must be >= 0 [rad], got {self.joint_margin}")
         if self.bisection_steps < 1:
             raise ValueError(f"arm guard bisection_steps must be >= 1, got {self.bisection_steps}")
 
@@ -84,11 +79,8 @@ class ArmChassisGuard:
                  kinematics: ArmSphereKinematics | None = None):
         self.cfg = cfg
         self.kin = kinematics or ArmSphereKinematics(spec)
-        lo, hi = (np.array(x, float) for x in spec.limits(spec.arm_joints))
-        self.lo, self.hi = lo + cfg.joint_margin, hi - cfg.joint_margin
-        self.ready = np.clip([spec.nominal[n] for n in spec.arm_joints], self.lo, self.hi)
-        if (self.lo > self.hi).any():
-            raise ValueError(f"arm guard joint_margin {cfg.joint_margin} rad leaves no range")
+        self.lo, self.hi = (np.array(x, float) for x in spec.limits(spec.arm_joints))
+        self.ready = np.array([spec.nominal[n] for n in spec.arm_joints], float)
         self.last: np.ndarray | None = None  # [B, 6] last commanded targets (NaN: none yet)
         self.trips = 0
 

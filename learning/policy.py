@@ -88,8 +88,7 @@ class PolicyController:
         self.policy = policy.eval()
         self.scaling = scaling or ActionScaling()
         self.source = source
-        self.arm_guard = (ArmChassisGuard(arm_guard) if arm_guard is not None and
-                          arm_guard.enabled else None)
+        self.arm_guard = ArmChassisGuard(arm_guard) if arm_guard is not None else None
         self.torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         lo, hi = DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints)
         self.arm_lo, self.arm_hi = np.array(lo), np.array(hi)

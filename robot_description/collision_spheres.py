@@ -73,6 +73,28 @@ def sphere_links(spec: RobotSpec) -> list[str]:
     return [name for name in spec.arm_links if name in carrying]
 
 
+class ArmSpheres:
+    """The arm's spheres grouped by the link that carries them (`links`, in the spec's order)
+    and the chassis box: `clearance(rotations, positions) -> [B]` [m], the smallest sphere-to-box
+    distance (negative inside) for the links' poses in the base frame (one [B, 3, 3] rotation and
+    one [B, 3] origin per link), however those poses were found."""
+
+    def __init__(self, spec: RobotSpec):
+        spheres = arm_spheres(spec)
+        self.links = sphere_links(spec)
+        self.centres = [np.array([sp.centre for sp in spheres if sp.frame == n])
+                        for n in self.links]
+        self.radii = np.array([sp.radius for n in self.links for sp in spheres if sp.frame == n])
+        self.box = (np.asarray(spec.params.base_box_center, float),
+                    np.asarray(spec.params.base_half_size, float))
+
+    def clearance(self, rotations: list[np.ndarray], positions: list[np.ndarray]) -> np.ndarray:
+        p = np.concatenate([pos[:, None, :] + np.einsum("bij,kj->bki", rot, centres)
+                            for rot, pos, centres in zip(rotations, positions, self.centres)],
+                           axis=1)
+        return (box_distance(p, *self.box)[0] - self.radii).min(axis=1)
+
+
 class ArmSphereKinematics:
     """`clearance(arm_q [B, 6]) -> [B]` [m]: the smallest distance of any arm sphere to the
     chassis box (negative inside) for arm joint angles alone, e.g. a controller's arm targets.
@@ -96,32 +118,21 @@ class ArmSphereKinematics:
         m = self.model
         self._joints = []
         for j in range(1, m.njoints):
-            axis = _revolute_axis(m.joints[j])
             place = m.jointPlacements[j]
             self._joints.append((m.parents[j], place.rotation.copy(), place.translation.copy(),
-                                 axis))
-        spheres = arm_spheres(spec)
-        self._links = []
-        for name in sphere_links(spec):
-            frame = m.frames[m.getFrameId(name)]
-            self._links.append((frame.parentJoint, frame.placement.rotation.copy(),
-                                frame.placement.translation.copy(),
-                                np.array([sp.centre for sp in spheres if sp.frame == name]),
-                                np.array([sp.radius for sp in spheres if sp.frame == name])))
-        self._radii = np.concatenate([link[4] for link in self._links])
-        self.box = (np.asarray(spec.params.base_box_center, float),
-                    np.asarray(spec.params.base_half_size, float))
+                                 _revolute_axis(m.joints[j])))
+        self.spheres = ArmSpheres(spec)
+        self._frames = []  # each sphere link: (parent joint, rotation, origin in that joint)
+        for name in self.spheres.links:
+            f = m.frames[m.getFrameId(name)]
+            self._frames.append((f.parentJoint, f.placement.rotation.copy(),
+                                 f.placement.translation.copy()))
 
-    def centres(self, arm_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(sphere centres [B, K, 3] in the base frame [m], radii [K] [m]) at arm_q [B, 6]."""
-        q = np.atleast_2d(np.asarray(arm_q, float))
-        rot, pos = self._joint_poses(q)
-        out = []
-        for joint, frame_rot, frame_pos, centres, _ in self._links:
-            r = rot[joint] @ frame_rot  # [B, 3, 3] link frame in the base frame
-            p = pos[joint] + rot[joint] @ frame_pos
-            out.append(p[:, None, :] + np.einsum("bij,kj->bki", r, centres))
-        return np.concatenate(out, axis=1), self._radii
+    def clearance(self, arm_q: np.ndarray) -> np.ndarray:
+        """[B] [m] smallest sphere-to-chassis distance at arm_q [B, 6]."""
+        rot, pos = self._joint_poses(np.atleast_2d(np.asarray(arm_q, float)))
+        return self.spheres.clearance([rot[j] @ r for j, r, _ in self._frames],
+                                      [pos[j] + rot[j] @ t for j, _, t in self._frames])
 
     def _joint_poses(self, q: np.ndarray) -> tuple[list, list]:
         """Every joint's frame (rotation [B, 3, 3], origin [B, 3]) in the base frame: the chain
@@ -133,11 +144,6 @@ class ArmSphereKinematics:
             pos.append(pos[parent] + rot[parent] @ place_pos)
             rot.append(fixed @ _axis_rotation(axis, q[:, j - 1]))
         return rot, pos
-
-    def clearance(self, arm_q: np.ndarray) -> np.ndarray:
-        """[B] [m] smallest sphere-to-chassis distance at arm_q [B, 6]."""
-        p, radii = self.centres(arm_q)
-        return (box_distance(p, *self.box)[0] - radii).min(axis=1)
 
 
 def _revolute_axis(joint) -> np.ndarray:

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from robot_description import RobotSpec
-from robot_description.collision_spheres import arm_spheres, box_distance, sphere_links
+from robot_description.collision_spheres import ArmSpheres
 from robot_description.state_mapping import quat_wxyz_to_matrix
 
 from .sensors import sensor_slice
@@ -23,20 +23,11 @@ class ArmClearance:
     """`clearance(sensordata [B, nsensordata]) -> [B]` [m]."""
 
     def __init__(self, model: mujoco.MjModel, spec: RobotSpec):
-        spheres = arm_spheres(spec)
-        self.links = [
-            (sensor_slice(model, f"{n}_pos_base"), sensor_slice(model, f"{n}_quat_base"),
-             np.array([sp.centre for sp in spheres if sp.frame == n]),
-             np.array([sp.radius for sp in spheres if sp.frame == n]))
-            for n in sphere_links(spec)]
-        self.box = (np.asarray(spec.params.base_box_center, float),
-                    np.asarray(spec.params.base_half_size, float))
+        self.spheres = ArmSpheres(spec)
+        self.links = [(sensor_slice(model, f"{n}_pos_base"), sensor_slice(model, f"{n}_quat_base"))
+                      for n in self.spheres.links]
 
     def __call__(self, sensordata: np.ndarray) -> np.ndarray:
         sd = np.atleast_2d(sensordata)
-        gaps = []
-        for pos, quat, centres, radii in self.links:
-            rot = quat_wxyz_to_matrix(sd[:, quat])  # [B, 3, 3] link to base
-            p = sd[:, pos][:, None, :] + np.einsum("bij,kj->bki", rot, centres)
-            gaps.append(box_distance(p, *self.box)[0] - radii)
-        return np.concatenate(gaps, axis=1).min(axis=1)
+        return self.spheres.clearance([quat_wxyz_to_matrix(sd[:, q]) for _, q in self.links],
+                                      [sd[:, p] for p, _ in self.links])

@@ -116,7 +116,7 @@ def test_reset_starts_a_world_from_its_measured_arm(kin):
 
 
 def test_a_joint_running_at_its_limit_gets_its_target_pulled_in(kin):
-    cfg = ArmGuardConfig(joint_margin=0.01, velocity_lead=0.1)
+    cfg = ArmGuardConfig(velocity_lead=0.1)
     guard = ArmChassisGuard(cfg, kinematics=kin)
     q = np.tile(READY, (2, 1))
     target = q.copy()
@@ -124,13 +124,13 @@ def test_a_joint_running_at_its_limit_gets_its_target_pulled_in(kin):
     speed = np.zeros((2, 6))
     speed[1, 4] = 2.0  # world 1's wrist runs up at 2 rad/s, world 0's stands
     out = guard(target, q, speed)
-    np.testing.assert_allclose(out[:, 4], [HI[4] - 0.01, HI[4] - 0.01 - 0.1 * 2.0])
+    np.testing.assert_allclose(out[:, 4], [HI[4], HI[4] - 0.1 * 2.0])
     np.testing.assert_allclose(np.delete(out, 4, axis=1), np.delete(q, 4, axis=1))
 
 
 @pytest.mark.parametrize("field, value", [("margin", -0.01), ("approach", 0.0),
                                           ("approach", 1.5), ("bisection_steps", 0),
-                                          ("joint_margin", -0.1), ("retreat", 1.5)])
+                                          ("retreat", 1.5)])
 def test_bad_guard_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         replace(ArmGuardConfig(), **{field: value})
