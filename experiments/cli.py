@@ -217,7 +217,7 @@ def bench_wbc(
 @bench_app.command("shards")
 def bench_shards(
     controller: str = typer.Option("policy", "--controller", "-c",
-                                   help="wbc | wbc_offset | wbc_mpc | wbc_placo | policy | hybrid"),
+                                   help="a `wlm eval -c` name: wbc, policy, hybrid, ..."),
     shards: int = typer.Option(8, "--shards", min=1, max=10_000),
     episodes_per_shard: int = typer.Option(8, "--episodes-per-shard", min=1, max=10_000),
     steps: int = typer.Option(500, "--steps", min=1, max=100_000),
@@ -345,6 +345,7 @@ def _preset(name: str | None) -> str | None:
 
 class ControllerName(str, Enum):
     wbc = "wbc"
+    wbc_no_estimate = "wbc_no_estimate"
     wbc_offset = "wbc_offset"
     wbc_mpc = "wbc_mpc"
     wbc_placo = "wbc_placo"

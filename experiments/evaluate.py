@@ -16,7 +16,8 @@ from .shards import Backend, open_store, run_shards, shard_seed, split
 
 # wbc_<preset>: the WBC with a wbc.config.PRESETS variant of its balance layer
 CONTROLLERS = (
-    "wbc", "wbc_offset", "wbc_mpc", "wbc_placo", "policy", "policy_unguarded", "hybrid")
+    "wbc", "wbc_no_estimate", "wbc_offset", "wbc_mpc", "wbc_placo", "policy",
+    "policy_unguarded", "hybrid")
 WBC_CONTROLLERS = tuple(c for c in CONTROLLERS if c.startswith("wbc"))
 
 

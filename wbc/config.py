@@ -116,6 +116,13 @@ class WbcConfig:
     chassis_gain: float = 0.5  # fraction of the remaining gap the arm may close per IK step
     chassis_push_max: float = 0.01  # [m] largest push-out one IK step is asked for
     arm_pd_kp: tuple[float, ...] = _MJCF.arm_kp  # [Nm/rad] the sim's arm position actuators
+    arm_pd_kd: tuple[float, ...] = _MJCF.arm_kd  # [Nm s/rad] their damping
+    # untold load at the grasp point (wbc.payload), estimated from the arm servos' effort and fed
+    # back into the model: fraction of the one-step least-squares correction taken per step
+    # (0: off)
+    payload_gain: float = 0.1
+    payload_max: float = 3.0  # [kg] bound on the estimate
+    payload_regularization: float = 1.0  # [(N)^2] keeps the step small where g J_z ~ 0
     arm_feedforward: bool = True  # add tau_ff / kp to the targets (gravity and base coupling)
     arm_feedforward_max: float = 0.3  # [rad] cap on that offset
 
@@ -157,7 +164,9 @@ class WbcConfig:
 # the balance layer's variants, compared side by side by `wlm experiment balance`
 PRESETS: dict[str, dict] = {
     "default": {},
-    "offset": {"offset_gain": 0.03},  # the LQR with the pitch-offset estimate
-    "mpc": {"balance": "mpc", "offset_gain": 0.03},  # the casadi MPC with it
+    "no_estimate": {"payload_gain": 0.0},  # blind to an untold load
+    # the LQR with the pitch-offset estimate instead of the load's
+    "offset": {"offset_gain": 0.03, "payload_gain": 0.0},
+    "mpc": {"balance": "mpc"},  # the casadi MPC
     "placo": {"ik_solver": "placo"},  # the arm IK as placo tasks
 }

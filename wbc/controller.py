@@ -29,7 +29,8 @@ from .arm_ik_placo import PlacoArmIK
 from .balance import BalanceController
 from .config import WbcConfig
 from .fallback import (FaultCounters, damped_wheel_torque, safe_leg_torque, sanitize_action)
-from .model import RobotModel
+from .model import LWA, RobotModel
+from .payload import PayloadEstimator
 from .wholebody import WholeBodyQP
 from .workspace import WorkspaceClamp
 
@@ -93,11 +94,16 @@ class WholeBodyController:
         self.leg_target = rm.leg_posture_for_height(cfg.base_height, self.leg_nominal)
         self.balance.maybe_relinearize(kin0)
         self._last_arm_action = self.arm_ready.copy()
+        self.payload = (PayloadEstimator(cfg, rm.arm_effort) if cfg.payload_gain > 0 else None)
+        self._payload_seen = False  # this step's state reached the estimate
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def reset(self, q: np.ndarray | None = None) -> None:
         """Reset internal references (integrators, IK target, traction bound) for a new episode."""
         self.balance.reset()
+        if self.payload is not None:
+            self.payload.reset()
+            self.rm.set_payload(0.0)
         q_arm = None
         if q is not None and np.all(np.isfinite(q)) and len(q) == self.rm.nq:
             q_arm = np.clip(np.asarray(q)[self.rm.arm_q], self.rm.arm_q_lo, self.rm.arm_q_hi)
@@ -109,6 +115,8 @@ class WholeBodyController:
         """Take the measured arm configuration of `q` as the IK's reference (its next step starts
         there), keeping every other internal state: for labelling states that another controller
         drove, where the IK's own previous target is a state the observation does not show."""
+        if self.payload is not None:
+            self.payload.forget()
         if np.all(np.isfinite(q)) and len(q) == self.rm.nq:
             self.ik.q_target = np.clip(np.asarray(q)[self.rm.arm_q], self.rm.arm_q_lo,
                                        self.rm.arm_q_hi)
@@ -122,6 +130,7 @@ class WholeBodyController:
                 gripper_rotvec_yaw: np.ndarray | None = None) -> np.ndarray:
         t0 = time.perf_counter()
         info = StepInfo()
+        self._payload_seen = False
         try:
             action = self._compute(q, v, vx, wz, gripper_pos_arm, gripper_rotvec_yaw, info)
         except Exception as exc:  # never let a numerical surprise leave the controller
@@ -133,6 +142,8 @@ class WholeBodyController:
         if changed and info.mode == "nominal":
             self.counters.output_sanitised += 1
         self._last_arm_action = action[6:].copy()
+        if self.payload is not None:
+            self._apply_payload(action[6:])
         info.compute_time = time.perf_counter() - t0
         self.compute_times.append(info.compute_time)
         self.info = info
@@ -182,6 +193,11 @@ class WholeBodyController:
                else pin.exp3(np.asarray(rv_target, float)))
         # 2. whole-body QP
         terms = self.wbqp.terms(q, v, kin)
+        if self.payload is not None:
+            av = rm.arm_v
+            jz = pin.getFrameJacobian(rm.model, rm.data, rm.grasp_frame, LWA)[2, av]
+            self.payload.update(q[rm.arm_q], v[av], v, terms.M[av], terms.h[av], jz)
+            self._payload_seen = True
         wb = self.wbqp.solve(terms, kin, bal.wheel_torque, self.leg_target)
         info.qp_status, info.qp_iterations = wb.qp.status, wb.qp.iterations
         info.task_errors = {task.name: task.error() for task in self.wbqp.tasks}
@@ -204,6 +220,15 @@ class WholeBodyController:
             arm += np.clip(tau_arm_ff / self.arm_pd_kp, -cfg.arm_feedforward_max,
                            cfg.arm_feedforward_max)
         return np.r_[tau_leg, bal.wheel_torque, arm]
+
+    def _apply_payload(self, arm_targets: np.ndarray) -> None:
+        """The estimate into the model for the next step; the targets sent for its next update
+        (none after a step whose state it did not see)."""
+        if self._payload_seen:
+            self.payload.applied(arm_targets)
+            self.rm.set_payload(self.payload.mass)
+        else:
+            self.payload.forget()
 
     # ---- fallbacks -------------------------------------------------------------------------------
     def _support_leg_torque(self, q, v, terms) -> np.ndarray:

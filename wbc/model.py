@@ -109,6 +109,22 @@ class RobotModel:
         self.arm_effort = np.array(spec.efforts(spec.arm_joints))
         self.arm_velocity = np.array([spec.joint(n).velocity for n in spec.arm_joints])
         self.leg_velocity = np.array([spec.joint(n).velocity for n in spec.leg_joints])
+        grasp = m.frames[self.grasp_frame]
+        self._payload_joint = grasp.parentJoint
+        self._payload_lever = grasp.placement.translation.copy()  # in that joint's frame
+        self._payload_link = m.inertias[self._payload_joint].copy()
+        self._bare_mass = self.total_mass
+        self.payload = 0.0  # [kg]
+
+    def set_payload(self, mass: float) -> None:
+        """Carry a point mass [kg] at the grasp point (0: the bare robot); the next `update`
+        sees it in the centre of mass, inertias and dynamics."""
+        if not np.isfinite(mass) or mass < 0:
+            raise ValueError(f"payload mass must be finite and >= 0, got {mass}")
+        point = pin.Inertia(float(mass), self._payload_lever, np.zeros((3, 3)))
+        self.model.inertias[self._payload_joint] = self._payload_link + point
+        self.total_mass = self._bare_mass + float(mass)
+        self.payload = float(mass)
 
     # ---- configuration helpers --------------------------------------------------------------
     def neutral_stance(self, base_height: float | None = None) -> np.ndarray:
