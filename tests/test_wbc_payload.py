@@ -61,7 +61,7 @@ def test_the_estimate_recovers_a_load_from_the_servo_torques(rm):
     q = rm.neutral_stance()
     loaded = RobotModel()
     loaded.set_payload(0.8)
-    for k in range(40):
+    for k in range(200):  # 4 s at 50 Hz
         _static_step(rm, est, q, loaded)
         if k == 0:
             assert est.mass == 0.0  # the first step has no applied targets yet

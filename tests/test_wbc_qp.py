@@ -75,7 +75,7 @@ def test_rolling_contact_does_not_slip(ctl):
     """Predicted contact-point accelerations (forward, vertical, mean lateral) are zero, and the
     ground forces carry the robot's weight."""
     rm = ctl.rm
-    q = rm.neutral_stance()
+    q = ctl.target_stance()
     v = np.zeros(rm.nv)
     v[rm.wheel_v] = 5.0  # rolling forwards at 0.4 m/s
     v[0] = 5.0 * rm.wheel_radius

@@ -47,9 +47,9 @@ def _falls_on(friction: float, cfg: WbcConfig, steps: int = 150):
 
 
 @pytest.mark.filterwarnings("ignore:a gripper target")
-def test_wbc_stays_up_on_friction_0_3_only_with_traction_control():
-    fallen, stats = _falls_on(0.3, WbcConfig())
+def test_wbc_stays_up_on_friction_0_2_only_with_traction_control():
+    fallen, stats = _falls_on(0.2, WbcConfig())
     assert not fallen.any(), fallen
     assert stats["wheel_slip"] > 0  # the bound did back off
-    fixed_budget, _ = _falls_on(0.3, WbcConfig(slip_threshold=np.inf))
+    fixed_budget, _ = _falls_on(0.2, WbcConfig(slip_threshold=np.inf))
     assert fixed_budget.any()  # the same runs with the fixed 5 Nm budget fall

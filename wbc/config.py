@@ -7,7 +7,7 @@ figure that is not either here or read from the robot model / spec.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 from robot_description import DEFAULT_SPEC
 from robot_description.mjcf import MjcfOptions
@@ -68,13 +68,16 @@ class WbcConfig:
     traction_recovery: float = 20.0
 
     # ---- whole-body QP (task-space inverse dynamics, proxsuite) -------------------------------
-    base_height: float = field(default_factory=DEFAULT_SPEC.stance_base_height)  # [m] target
+    # [m] target: 3.5 cm below the spec's stance (0.295 m), where the wheels' contact line sits
+    # further from the tipping point of a sideways push (15 N s: 31 % falls at the stance, 4.9 %
+    # here over three seeds, with roll_weight 1; docs/design.md)
+    base_height: float = 0.26
     height_kp: float = 100.0  # [1/s^2]
     height_kd: float = 16.0  # [1/s]
     height_weight: float = 10.0
     roll_kp: float = 100.0
     roll_kd: float = 16.0
-    roll_weight: float = 10.0
+    roll_weight: float = 1.0  # soft: levelling the base hard pressed the lifted wheel's leg down
     leg_kp: float = 200.0  # [1/s^2] leg joint posture
     leg_kd: float = 25.0  # [1/s]
     leg_weight: float = 1.0
@@ -120,11 +123,16 @@ class WbcConfig:
     # untold load at the grasp point (wbc.payload), estimated from the arm servos' effort and fed
     # back into the model: fraction of the one-step least-squares correction taken per step
     # (0: off)
-    payload_gain: float = 0.1
+    payload_gain: float = 0.03  # 0.1 converges in 1 s but reads latency and noise as load
     payload_max: float = 3.0  # [kg] bound on the estimate
     payload_regularization: float = 1.0  # [(N)^2] keeps the step small where g J_z ~ 0
     arm_feedforward: bool = True  # add tau_ff / kp to the targets (gravity and base coupling)
     arm_feedforward_max: float = 0.3  # [rad] cap on that offset
+    # [Nm] of the feed-forward beyond the arm's gravity torque (base coupling, inertia) at most
+    # this much: taken in full it swung the arm's targets after pushes and under a late state
+    # (an untold 1 kg, a 10 N s push and 20 ms latency: 37.5 % falls, 8.3 % with 1 Nm, 6.2 %
+    # with gravity alone, whose arm then rang with the yaw loop under 1.5 kg: wz RMSE 0.29)
+    arm_feedforward_dynamic_max: float = 1.0
 
     # ---- reachable workspace (arm frame: yaw frame, origin at base + arm mount) --------------
     shoulder_height: float = _P.j1_height  # [m] j2 above the arm frame origin

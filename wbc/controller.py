@@ -97,6 +97,13 @@ class WholeBodyController:
         self.payload = (PayloadEstimator(cfg, rm.arm_effort) if cfg.payload_gain > 0 else None)
         self._payload_seen = False  # this step's state reached the estimate
 
+    def target_stance(self) -> np.ndarray:
+        """The configuration the controller stands in: level, at `cfg.base_height` on its
+        leg posture for it, arm at the ready pose."""
+        q = self.rm.neutral_stance(self.cfg.base_height)
+        q[self.rm.leg_q] = self.leg_target
+        return q
+
     # ---- lifecycle ---------------------------------------------------------------------------
     def reset(self, q: np.ndarray | None = None) -> None:
         """Reset internal references (integrators, IK target, traction bound) for a new episode."""
@@ -203,6 +210,11 @@ class WholeBodyController:
         info.task_errors = {task.name: task.error() for task in self.wbqp.tasks}
         if wb.ok:
             tau_leg, tau_arm_ff = wb.leg_torque, wb.arm_torque
+            # gravity in full; the rest (base coupling, inertia) only up to a bound: a push or
+            # a late state swings it, and the arm's targets with it
+            g = rm.data.g[rm.arm_v]
+            d = cfg.arm_feedforward_dynamic_max
+            tau_arm_ff = g + np.clip(tau_arm_ff - g, -d, d)
         else:
             if wb.qp.status in ("max_iter", "timeout"):
                 self.counters.qp_timeout += 1
