@@ -145,8 +145,10 @@ def test_scripted_grasp_holds_a_block_against_gravity(closed):
             world.step(ctl.act(world.observe(), world.state(), cmd))
         block = world.object_qpos("block_free")[0, :3]
         grip = world.signals().gripper_pos_world[0]
+        # the WBC crouches from the reset stance to its own; the held block goes down with it
+        crouch = DEFAULT_SPEC.stance_base_height() - ctl.cfg.base_height
         if closed:
-            assert abs(block[2] - z0) < 0.02 and np.linalg.norm(block - grip) < 0.02
+            assert abs(block[2] - (z0 - crouch)) < 0.02 and np.linalg.norm(block - grip) < 0.02
         else:
             assert block[2] < z0 - 0.1  # no grasp: it falls
 

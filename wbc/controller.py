@@ -8,8 +8,11 @@ Layers, top to bottom, each step (50 Hz):
    for base height, roll and leg posture, plus the arm's feed-forward torque;
 3. arm IK QP (`wbc.arm_ik`): gripper position/orientation in the arm frame -> arm joint targets,
    kept clear of the chassis (`wbc.clearance`), offset by tau_ff / kp of the sim's arm PD so the
-   arm does not sag;
-4. faults (`wbc.fallback`): counted, safe damped action, output sanitised.
+   arm does not sag (tau_ff: gravity, plus the rest of the QP's arm torque up to
+   `cfg.arm_feedforward_dynamic_max`);
+4. faults (`wbc.fallback`): counted, safe damped action, output sanitised;
+5. load (`wbc.payload`): the mass in the gripper from the arm servos' effort, carried in the
+   Pinocchio model from the next step on (centre of mass, inertia, gravity, feed-forward).
 
 Action (sim/layout.py): [l_hip, l_knee, r_hip, r_knee, l_wheel, r_wheel] torques [Nm], then
 arm_j1..arm_j6 position targets [rad].
