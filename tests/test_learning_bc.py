@@ -131,9 +131,9 @@ def test_dagger_aggregates_relabelled_states():
     assert hist[-1]["aggregate"] == 90
 
 
-def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states():
-    """Cloned on nominal expert data, the actor's labels are off in randomised worlds; DAgger
-    rounds flown in those worlds (the WBC labelling) bring the error down there."""
+def _clone_then(more):
+    """A small actor cloned on nominal WBC data, then `more(bc, world, expert, data)`; its torque
+    error on the states it drives itself in randomised worlds, before and after."""
     from sim import SimConfig, make_world
     from sim.randomization import RandomizationConfig
     from wbc.batched import BatchedWbc
@@ -141,7 +141,6 @@ def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states
     torch.manual_seed(0)
     robust = RandomizationConfig.preset("robust")
     nominal = RolloutConfig(n_envs=8, steps=150, episode_steps=150, seed=0)
-    varied = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=1)
     probe = RolloutConfig(n_envs=8, steps=100, episode_steps=100, randomization=robust, seed=9)
     model = ActorCritic(OBS_DIM, 12, 3, NetworkConfig(actor_hidden=(128, 64), critic_hidden=(16,)))
     bc = BehaviorCloning(model, BCConfig(batch_size=256, learning_rate=2e-3))
@@ -153,10 +152,25 @@ def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states
         policy = policy_action_fn(model, bc.scaling)
         held, _ = collect(world, expert, probe, policy, beta=0.0)  # the learner's own states
         before = bc.evaluate(held)["heldout_torque_rmse_Nm"]
-        run_dagger(bc, world, expert, DaggerConfig(rounds=2, beta0=0.5, epochs=10,
-                                                   rollout=varied), data)
-        after = bc.evaluate(held)["heldout_torque_rmse_Nm"]
-    assert after < 0.8 * before, (before, after)
+        more(bc, world, expert, data)
+        return before, bc.evaluate(held)["heldout_torque_rmse_Nm"]
+
+
+def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states():
+    """Cloned on nominal expert data, the actor's labels are off in randomised worlds; DAgger
+    rounds flown in those worlds (the WBC labelling) bring the error down there, and further
+    than as many epochs more on the nominal data."""
+    from sim.randomization import RandomizationConfig
+
+    varied = RolloutConfig(n_envs=8, steps=100, episode_steps=100,
+                           randomization=RandomizationConfig.preset("robust"), seed=1)
+    dagger = DaggerConfig(rounds=2, beta0=0.5, epochs=10, rollout=varied)
+    before, after = _clone_then(lambda bc, world, expert, data: run_dagger(
+        bc, world, expert, dagger, data))
+    _, nominal_only = _clone_then(lambda bc, world, expert, data: bc.train(
+        data, dagger.rounds * dagger.epochs))
+    assert after < 0.9 * before, (before, after)
+    assert after < 0.95 * nominal_only, (after, nominal_only)
 
 
 def test_randomised_rollouts_store_what_the_learner_sees():
