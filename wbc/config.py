@@ -72,6 +72,7 @@ class WbcConfig:
     # further from the tipping point of a sideways push (15 N s: 31 % falls at the stance, 4.9 %
     # here over three seeds, with roll_weight 1; docs/design.md)
     base_height: float = 0.26
+    height_rate_max: float = 0.05  # [m/s] the height target moves to base_height at this rate
     height_kp: float = 100.0  # [1/s^2]
     height_kd: float = 16.0  # [1/s]
     height_weight: float = 10.0

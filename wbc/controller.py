@@ -94,7 +94,9 @@ class WholeBodyController:
         _, R0 = rm.gripper_in_arm_frame(kin0)
         self.default_gripper_rotation = R0.copy()
         self.default_gripper_position = rm.gripper_in_arm_frame(kin0)[0].copy()
-        self.leg_target = rm.leg_posture_for_height(cfg.base_height, self.leg_nominal)
+        self.leg_stance = rm.leg_posture_for_height(cfg.base_height, self.leg_nominal)
+        self.leg_target = self.leg_stance.copy()  # follows height_ref
+        self.height_ref = cfg.base_height  # [m] moves to cfg.base_height at cfg.height_rate_max
         self.balance.maybe_relinearize(kin0)
         self._last_arm_action = self.arm_ready.copy()
         self.payload = (PayloadEstimator(cfg, rm.arm_effort) if cfg.payload_gain > 0 else None)
@@ -104,7 +106,7 @@ class WholeBodyController:
         """The configuration the controller stands in: level, at `cfg.base_height` on its
         leg posture for it, arm at the ready pose."""
         q = self.rm.neutral_stance(self.cfg.base_height)
-        q[self.rm.leg_q] = self.leg_target
+        q[self.rm.leg_q] = self.leg_stance
         return q
 
     # ---- lifecycle ---------------------------------------------------------------------------
@@ -115,8 +117,13 @@ class WholeBodyController:
             self.payload.reset()
             self.rm.set_payload(0.0)
         q_arm = None
+        self._set_height_ref(self.cfg.base_height)
         if q is not None and np.all(np.isfinite(q)) and len(q) == self.rm.nq:
             q_arm = np.clip(np.asarray(q)[self.rm.arm_q], self.rm.arm_q_lo, self.rm.arm_q_hi)
+            # from the height it stands at: a crouch in one step slipped the wheels on ice
+            kin = self.rm.update(np.asarray(q, float), np.zeros(self.rm.nv))
+            if np.isfinite(kin.base_height):
+                self._set_height_ref(kin.base_height)
         self.ik.reset(q_arm)
         self.wbqp.solver.reset()
         self._last_arm_action = self.ik.q_target.copy()
@@ -208,7 +215,11 @@ class WholeBodyController:
             jz = pin.getFrameJacobian(rm.model, rm.data, rm.grasp_frame, LWA)[2, av]
             self.payload.update(q[rm.arm_q], v[av], v, terms.M[av], terms.h[av], jz)
             self._payload_seen = True
-        wb = self.wbqp.solve(terms, kin, bal.wheel_torque, self.leg_target)
+        step = cfg.height_rate_max * cfg.control_dt
+        if self.height_ref != cfg.base_height:
+            self._set_height_ref(self.height_ref
+                                 + np.clip(cfg.base_height - self.height_ref, -step, step))
+        wb = self.wbqp.solve(terms, kin, bal.wheel_torque, self.leg_target, self.height_ref)
         info.qp_status, info.qp_iterations = wb.qp.status, wb.qp.iterations
         info.task_errors = {task.name: task.error() for task in self.wbqp.tasks}
         if wb.ok:
@@ -235,6 +246,11 @@ class WholeBodyController:
             arm += np.clip(tau_arm_ff / self.arm_pd_kp, -cfg.arm_feedforward_max,
                            cfg.arm_feedforward_max)
         return np.r_[tau_leg, bal.wheel_torque, arm]
+
+    def _set_height_ref(self, height: float) -> None:
+        self.height_ref = float(height)
+        self.leg_target = (self.leg_stance.copy() if height == self.cfg.base_height else
+                           self.rm.leg_posture_for_height(height, self.leg_nominal))
 
     def _apply_payload(self, arm_targets: np.ndarray) -> None:
         """The estimate into the model for the next step; the targets sent for its next update

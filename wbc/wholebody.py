@@ -91,9 +91,10 @@ class WholeBodyQP:
 
     # ---- solve ---------------------------------------------------------------------------------
     def solve(self, t: DynamicsTerms, kin: Kinematics, wheel_torque: np.ndarray,
-              leg_target: np.ndarray) -> WholeBodyOutput:
+              leg_target: np.ndarray, height: float | None = None) -> WholeBodyOutput:
+        """`height` [m] the base height target (None: cfg.base_height)."""
         cfg = self.cfg
-        self.height.set_target(cfg.base_height)
+        self.height.set_target(cfg.base_height if height is None else height)
         self.legs.set_target(leg_target)
         self.arm.set_target(t.q[self.arm.q_idx])  # with kp = 0: zero relative acceleration
         self.wheel_dyn.set_torque(wheel_torque)
