@@ -40,3 +40,22 @@ def test_the_wbc_stays_up_after_sideways_pushes_that_felled_the_stiff_stance():
     # the spec's stance and the roll weight the WBC had
     stiff = WbcConfig(base_height=DEFAULT_SPEC.stance_base_height(), roll_weight=10.0)
     assert _falls_after_a_push(stiff).sum() >= 2
+
+
+def test_the_height_target_starts_where_the_robot_stands_and_ramps_to_the_crouch():
+    from wbc.controller import WholeBodyController
+
+    ctl = WholeBodyController()
+    rm, cfg = ctl.rm, ctl.cfg
+    q = rm.neutral_stance()  # the spec's stance, above the controller's crouch
+    q[rm.leg_q] += 0.05
+    ctl.reset(q)
+    assert ctl.height_ref == pytest.approx(rm.update(q, np.zeros(rm.nv)).base_height, abs=1e-12)
+    start, refs = ctl.height_ref, []
+    for _ in range(60):
+        ctl.compute(q, np.zeros(rm.nv))
+        refs.append(ctl.height_ref)
+    steps = np.diff([start, *refs])
+    assert np.all(np.abs(steps) <= cfg.height_rate_max * cfg.control_dt + 1e-12)
+    assert refs[-1] == pytest.approx(cfg.base_height)
+    np.testing.assert_allclose(ctl.leg_target, ctl.leg_stance)

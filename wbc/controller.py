@@ -121,9 +121,9 @@ class WholeBodyController:
         if q is not None and np.all(np.isfinite(q)) and len(q) == self.rm.nq:
             q_arm = np.clip(np.asarray(q)[self.rm.arm_q], self.rm.arm_q_lo, self.rm.arm_q_hi)
             # from the height it stands at: a crouch in one step slipped the wheels on ice
-            kin = self.rm.update(np.asarray(q, float), np.zeros(self.rm.nv))
-            if np.isfinite(kin.base_height):
-                self._set_height_ref(kin.base_height)
+            height = self.rm.base_height_of(np.asarray(q, float))
+            if np.isfinite(height):
+                self._set_height_ref(height)
         self.ik.reset(q_arm)
         self.wbqp.solver.reset()
         self._last_arm_action = self.ik.q_target.copy()

@@ -161,6 +161,14 @@ class RobotModel:
         leg = np.array([hip, knee, hip, knee])
         return np.clip(leg, self.leg_q_lo, self.leg_q_hi)
 
+    def base_height_of(self, q: np.ndarray) -> float:
+        """[m] base origin above the axle line's ground points for configuration q (forward
+        kinematics only; `update` gives the same as Kinematics.base_height)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        jl, jr = self.wheel_joint_ids
+        mid = 0.5 * (self.data.oMi[jl].translation[2] + self.data.oMi[jr].translation[2])
+        return float(self.data.oMi[1].translation[2] - mid + self.wheel_radius)
+
     # ---- per-step kinematics ------------------------------------------------------------------
     def update(self, q: np.ndarray, v: np.ndarray) -> Kinematics:
         """Run the kinematics and dynamics terms for (q, v); fills self.data.
