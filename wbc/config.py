@@ -68,9 +68,9 @@ class WbcConfig:
     traction_recovery: float = 20.0
 
     # ---- whole-body QP (task-space inverse dynamics, proxsuite) -------------------------------
-    # [m] target: 3.5 cm below the spec's stance (0.295 m), where the wheels' contact line sits
-    # further from the tipping point of a sideways push (15 N s: 31 % falls at the stance, 4.9 %
-    # here over three seeds, with roll_weight 1; docs/design.md)
+    # [m] target: 3.5 cm below the spec's stance (0.295 m), the centre of mass lower over the
+    # wheels' contact line when a sideways push lifts a wheel (15 N s, seeds 1-3: 27 % falls at
+    # the stance with roll_weight 10, 6.2 % here with roll_weight 1; docs/design.md)
     base_height: float = 0.26
     height_rate_max: float = 0.05  # [m/s] the height target moves to base_height at this rate
     height_kp: float = 100.0  # [1/s^2]
@@ -78,7 +78,9 @@ class WbcConfig:
     height_weight: float = 10.0
     roll_kp: float = 100.0
     roll_kd: float = 16.0
-    roll_weight: float = 1.0  # soft: levelling the base hard pressed the lifted wheel's leg down
+    # soft: levelling the base hard, on the two contacts the QP assumes, extended the grounded
+    # leg and drew a lifted wheel further up after a sideways push
+    roll_weight: float = 1.0
     leg_kp: float = 200.0  # [1/s^2] leg joint posture
     leg_kd: float = 25.0  # [1/s]
     leg_weight: float = 1.0

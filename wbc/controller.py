@@ -100,7 +100,6 @@ class WholeBodyController:
         self.balance.maybe_relinearize(kin0)
         self._last_arm_action = self.arm_ready.copy()
         self.payload = (PayloadEstimator(cfg, rm.arm_effort) if cfg.payload_gain > 0 else None)
-        self._payload_seen = False  # this step's state reached the estimate
 
     def target_stance(self) -> np.ndarray:
         """The configuration the controller stands in: level, at `cfg.base_height` on its
@@ -147,7 +146,6 @@ class WholeBodyController:
                 gripper_rotvec_yaw: np.ndarray | None = None) -> np.ndarray:
         t0 = time.perf_counter()
         info = StepInfo()
-        self._payload_seen = False
         try:
             action = self._compute(q, v, vx, wz, gripper_pos_arm, gripper_rotvec_yaw, info)
         except Exception as exc:  # never let a numerical surprise leave the controller
@@ -159,8 +157,9 @@ class WholeBodyController:
         if changed and info.mode == "nominal":
             self.counters.output_sanitised += 1
         self._last_arm_action = action[6:].copy()
-        if self.payload is not None:
-            self._apply_payload(action[6:])
+        if self.payload is not None:  # the estimate into the model for the next step
+            self.payload.applied(action[6:])
+            self.rm.set_payload(self.payload.mass)
         info.compute_time = time.perf_counter() - t0
         self.compute_times.append(info.compute_time)
         self.info = info
@@ -214,7 +213,6 @@ class WholeBodyController:
             av = rm.arm_v
             jz = pin.getFrameJacobian(rm.model, rm.data, rm.grasp_frame, LWA)[2, av]
             self.payload.update(q[rm.arm_q], v[av], v, terms.M[av], terms.h[av], jz)
-            self._payload_seen = True
         step = cfg.height_rate_max * cfg.control_dt
         if self.height_ref != cfg.base_height:
             self._set_height_ref(self.height_ref
@@ -251,15 +249,6 @@ class WholeBodyController:
         self.height_ref = float(height)
         self.leg_target = (self.leg_stance.copy() if height == self.cfg.base_height else
                            self.rm.leg_posture_for_height(height, self.leg_nominal))
-
-    def _apply_payload(self, arm_targets: np.ndarray) -> None:
-        """The estimate into the model for the next step; the targets sent for its next update
-        (none after a step whose state it did not see)."""
-        if self._payload_seen:
-            self.payload.applied(arm_targets)
-            self.rm.set_payload(self.payload.mass)
-        else:
-            self.payload.forget()
 
     # ---- fallbacks -------------------------------------------------------------------------------
     def _support_leg_torque(self, q, v, terms) -> np.ndarray:

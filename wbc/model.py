@@ -121,6 +121,8 @@ class RobotModel:
         sees it in the centre of mass, inertias and dynamics."""
         if not np.isfinite(mass) or mass < 0:
             raise ValueError(f"payload mass must be finite and >= 0, got {mass}")
+        if mass == self.payload:
+            return
         point = pin.Inertia(float(mass), self._payload_lever, np.zeros((3, 3)))
         self.model.inertias[self._payload_joint] = self._payload_link + point
         self.total_mass = self._bare_mass + float(mass)

@@ -40,6 +40,7 @@ class PayloadEstimator:
         """The next step's arm targets are not the ones `applied` saw (another controller drove
         the arm): skip one update instead of reading the difference as a load."""
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def servo_torque(self, target: np.ndarray, q0: np.ndarray, q1: np.ndarray,
                      qd0: np.ndarray, qd1: np.ndarray) -> np.ndarray:
@@ -72,6 +73,11 @@ class PayloadEstimator:
         return self.mass
 
     def applied(self, target: np.ndarray) -> None:
-        """The arm targets [rad] sent after this step's update (as the servos clamp them)."""
+        """The arm targets [rad] sent after this step's update (as the servos clamp them); after
+        a step without an update (a fault path) the next one is skipped."""
+        if self._state is None:
+            self._prev = None
+            return
         q, qd, v = self._state
         self._prev = (np.asarray(target, float).copy(), q, qd, v)
+        self._state = None
