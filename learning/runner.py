@@ -52,7 +52,11 @@ def _tensor(x: Any, device: torch.device, dtype: torch.dtype | None = None) -> t
 
 
 def _mean(v: Any) -> float:
-    return float(v.float().mean()) if isinstance(v, torch.Tensor) else float(np.mean(v))
+    if isinstance(v, torch.Tensor):
+        return float(v.float().mean())
+    if isinstance(v, np.ndarray) and v.size:  # the method skips np.mean's wrappers (27 a step)
+        return float(v.mean())
+    return float(np.mean(v))
 
 
 class OnPolicyRunner:

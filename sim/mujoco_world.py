@@ -32,12 +32,12 @@ from .config import SimConfig
 from .layout import CMD_DIM, OBS_SLICES, TORQUE_JOINTS
 from .observation import (CommandErrorIntegral, StateIndex, compute_observation, rotvec_of,
                           velocity_in_yaw_frame, world_to_arm_frame, yaw_of)
+from .row_cache import RowCache
 from .sensors import sensor_slice
 from .wheel_slip import wheel_slip
 from .world import BatchedWorld, Signals, WorldState
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-_NO_ROWS = np.zeros(0, dtype=np.int64)
 _DOFS = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3}  # else 1
 _OBS_COMMANDS = slice(OBS_SLICES["cmd_vx"].start, OBS_SLICES["cmd_gripper_rotvec_yaw"].stop)
 
@@ -60,6 +60,7 @@ class MujocoWorld(BatchedWorld):
         self._datas = [mujoco.MjData(self.model) for _ in range(max(1, self.n_threads))]
         self._models = [self.model] * self.n_envs  # a world gets its own copy once varied
         self._own_model = np.zeros(self.n_envs, dtype=bool)
+        self._const_stale: set[int] = set()  # worlds whose model awaits mj_setConst
         self._scratch = self._datas[0]
         self.mapping = StateMapping(self.model, load_pinocchio(spec=spec))
         self._index = StateIndex.from_model(self.model, spec)
@@ -109,9 +110,13 @@ class MujocoWorld(BatchedWorld):
         self._error_integral = CommandErrorIntegral(B, self.cfg.error_integral_limits)
         self._opening = np.full(B, self.cfg.reset.gripper_opening)
         self._rng = np.random.default_rng(self.cfg.seed)
-        self._signals: Signals | None = None
-        self._obs: np.ndarray | None = None  # observation cache, cleared when state or commands change
-        self._obs_stale = _NO_ROWS  # rows of the cache to recompute (worlds reset since)
+        # derived from the state, kept until it changes (rows of the worlds reset recomputed):
+        # the base and gripper rotation matrices, the observation and the signals
+        self._rotations = RowCache(self._compute_rotations)
+        self._obs = RowCache(self._compute_observation)
+        self._signals = RowCache(self._compute_signals, copy_on_write=True)
+        self._derived = (self._rotations, self._obs, self._signals)
+        self._signals_view: tuple[dict, Signals] | None = None
         self._view: WorldState | None = None  # state() cache, cleared when the state changes
         self.physics_seconds = 0.0  # wall time spent inside mujoco.rollout (benchmarks read it)
         self._control_log: list[np.ndarray] | None = None
@@ -259,10 +264,7 @@ class MujocoWorld(BatchedWorld):
         return np.maximum(*drops) - p.hip_xyz[2] + p.wheel_radius
 
     def _write_state(self, ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        # the cached observation keeps the other worlds' rows; these are recomputed on demand
-        self._signals = self._view = None
-        if self._obs is not None:
-            self._obs_stale = np.union1d(self._obs_stale, ids)
+        self._changed(ids)
         self._state[ids, 0] = 0.0
         self._state[ids, self._qpos_slice] = qpos
         self._state[ids, self._qvel_slice] = qvel
@@ -291,6 +293,7 @@ class MujocoWorld(BatchedWorld):
         self._ctrl[:, :, self._act_torque] = tau[:, None, :]
         self._ctrl[:, :, self._act_arm] = self._mapper.arm_targets(action)[:, None, :]
         self._ctrl[:, :, self._act_finger] = (self._opening * self.spec.params.finger_stroke)[:, None, None]
+        self._refresh_constants()
         t0 = time.perf_counter()
         self._rollout.rollout(self._models, self._datas, self._state, self._ctrl,
                               control_spec=mujoco.mjtState.mjSTATE_CTRL, skip_checks=True,
@@ -299,28 +302,35 @@ class MujocoWorld(BatchedWorld):
         self.physics_seconds += time.perf_counter() - t0
         if self._control_log is not None:
             self._control_log.append(self._ctrl[:, 0].copy())
-        self._signals = self._obs = self._view = None
+        self._changed()
         self._state[:] = self._state_out[:, -1]
         self._sensordata[:] = self._sens_out[:, -1]
         self._applied_torque[:] = tau
-        vel_yaw, yaw_rate = velocity_in_yaw_frame(self.qpos, self.qvel)
+        vel_yaw, yaw_rate = velocity_in_yaw_frame(self.qpos, self.qvel,
+                                                  self._rotations.get()["base"])
         self._error_integral.update(vel_yaw[:, 0], yaw_rate, self._commands, self.control_dt)
         return self.observe()
 
-    def observe(self) -> np.ndarray:
-        if self._obs is None:
-            self._obs = self._compute_observation(slice(None))
-            self._obs_stale = _NO_ROWS
-        elif len(self._obs_stale):  # worlds reset or set since the cache was filled
-            self._obs[self._obs_stale] = self._compute_observation(self._obs_stale)
-            self._obs_stale = _NO_ROWS
-        return self._obs.copy()
+    def _changed(self, ids: np.ndarray | None = None) -> None:
+        """The state of worlds `ids` (None: all) changed: what is derived from it is stale."""
+        self._view = None
+        for cache in self._derived:
+            cache.clear() if ids is None else cache.mark(ids)
 
-    def _compute_observation(self, rows) -> np.ndarray:
-        sd = self._sensordata[rows]
-        return compute_observation(self.qpos[rows], self.qvel[rows], sd[:, self._sens["gripper_pos"]],
-                                   sd[:, self._sens["gripper_quat"]], self._commands[rows],
-                                   self._index, self._mount, self._error_integral.value[rows])
+    def observe(self) -> np.ndarray:
+        return self._obs.get()["obs"].copy()
+
+    def _compute_rotations(self, rows) -> dict[str, np.ndarray]:
+        return {"base": quat_wxyz_to_matrix(self.qpos[rows, 3:7]),
+                "gripper": quat_wxyz_to_matrix(self._sensordata[rows, self._sens["gripper_quat"]])}
+
+    def _compute_observation(self, rows) -> dict[str, np.ndarray]:
+        sd, rot = self._sensordata[rows], self._rotations.get()
+        return {"obs": compute_observation(
+            self.qpos[rows], self.qvel[rows], sd[:, self._sens["gripper_pos"]],
+            sd[:, self._sens["gripper_quat"]], self._commands[rows], self._index, self._mount,
+            self._error_integral.value[rows], base_rot=rot["base"][rows],
+            gripper_rot=rot["gripper"][rows])}
 
     def state(self) -> WorldState:
         """Both views of the state (cached until it changes; its arrays are read-only)."""
@@ -335,35 +345,40 @@ class MujocoWorld(BatchedWorld):
 
     def signals(self) -> Signals:
         """Physical signals of the current state (cached until the state changes; read-only)."""
-        if self._signals is None:
-            self._signals = self._compute_signals()
-        return self._signals
+        fields = self._signals.get()
+        if self._signals_view is None or self._signals_view[0] is not fields:
+            sd = fields["_sensordata"]
+            view = Signals(**{k: v for k, v in fields.items() if k != "_sensordata"},
+                           clearance_of=partial(self._arm_clearance, sd))
+            self._signals_view = (fields, view)  # one object per state: arm_clearance once
+        return self._signals_view[1]
 
-    def _compute_signals(self) -> Signals:
-        sd, qpos = self._sensordata, self.qpos
-        rot = quat_wxyz_to_matrix(qpos[:, 3:7])
-        yaw = yaw_of(rot)
-        grip = sd[:, self._sens["gripper_pos"]].copy()
-        vel_yaw, yaw_rate = velocity_in_yaw_frame(qpos, self.qvel)
-        return Signals(
+    def _compute_signals(self, rows) -> dict[str, np.ndarray]:
+        sd, qpos = self._sensordata[rows], self.qpos[rows]
+        rot = self._rotations.get()
+        base_rot = rot["base"][rows]
+        yaw = yaw_of(base_rot)
+        grip = sd[:, self._sens["gripper_pos"]]
+        vel_yaw, yaw_rate = velocity_in_yaw_frame(qpos, self.qvel[rows], base_rot)
+        fields = dict(
             base_pos_world=qpos[:, 0:3].copy(),
-            base_rot_world=rot,
+            base_rot_world=base_rot,
             base_yaw=yaw,
             base_vel_yaw=vel_yaw,
             yaw_rate=yaw_rate,
             gripper_pos_world=grip,
             gripper_pos_arm=world_to_arm_frame(grip, qpos[:, 0:3], yaw, self._mount),
-            gripper_rot_world=quat_wxyz_to_matrix(sd[:, self._sens["gripper_quat"]]),
-            base_com_world=sd[:, self._sens["base_com"]].copy(),
-            arm_com_world=sd[:, self._sens["arm_com"]].copy(),
+            gripper_rot_world=rot["gripper"][rows],
+            base_com_world=sd[:, self._sens["base_com"]],
+            arm_com_world=sd[:, self._sens["arm_com"]],
             arm_contact_force=np.stack([sd[:, s] for s in self._sens_contact], axis=1),
-            applied_torque=self._applied_torque.copy(),
+            applied_torque=self._applied_torque[rows].copy(),
             arm_torque=np.stack([sd[:, s][:, 0] for s in self._sens_arm_torque], axis=1),
             wheel_slip=np.stack([wheel_slip(sd[:, v], sd[:, w], sd[:, a],
                                             self.spec.params.wheel_radius)
                                  for v, w, a in self._sens_wheel], axis=1),
-            clearance_of=partial(self._arm_clearance, sd.copy()),
-        )
+            _sensordata=sd.copy())
+        return fields
 
     def set_commands(self, commands, env_ids=None) -> None:
         ids = self._ids(env_ids)
@@ -374,8 +389,8 @@ class MujocoWorld(BatchedWorld):
         if not np.isfinite(commands).all():
             raise ValueError("commands contain NaN or inf")
         self._commands[ids] = commands
-        if self._obs is not None:  # commands enter the observation only through their slice
-            self._obs[ids, _OBS_COMMANDS] = commands
+        if self._obs.filled:  # commands enter the observation only through their slice
+            self._obs.peek()["obs"][ids, _OBS_COMMANDS] = commands
 
     @property
     def commands(self) -> np.ndarray:
@@ -399,7 +414,15 @@ class MujocoWorld(BatchedWorld):
     def physics_models(self) -> list[mujoco.MjModel]:
         """The model each world steps (a world's own copy once friction, payload or mass vary);
         what a raw `mujoco.rollout` of these worlds takes."""
+        self._refresh_constants()
         return list(self._models)
+
+    def _refresh_constants(self) -> None:
+        """`mj_setConst` once for each world whose masses changed since its last step (a reset
+        draws a payload and a mass scale: one call instead of two)."""
+        for i in self._const_stale:
+            mujoco.mj_setConst(self._models[i], self._scratch)
+        self._const_stale.clear()
 
     def _per_env(self, value, env_ids, name: str) -> tuple[np.ndarray, np.ndarray]:
         ids = self._ids(env_ids)
@@ -431,7 +454,7 @@ class MujocoWorld(BatchedWorld):
             inertia = (i0 + m0 * (d_link @ d_link - d_link ** 2)
                        + extra * (d_load @ d_load - d_load ** 2))
             mi.body_mass[b], mi.body_ipos[b], mi.body_inertia[b] = total, com, inertia
-            mujoco.mj_setConst(mi, self._scratch)  # derived constants follow the new mass
+        self._const_stale.update(ids.tolist())  # derived constants follow the new mass
         self._payload[ids] = mass
 
     def set_mass_scale(self, scale, env_ids=None) -> None:
@@ -443,7 +466,7 @@ class MujocoWorld(BatchedWorld):
             mi = self._model_of(i)
             mi.body_mass[b] = self.model.body_mass[b] * s
             mi.body_inertia[b] = self.model.body_inertia[b] * s
-            mujoco.mj_setConst(mi, self._scratch)
+        self._const_stale.update(ids.tolist())
         self._mass_scale[ids] = scale
 
     def set_motor_strength(self, scale, env_ids=None) -> None:
@@ -460,7 +483,7 @@ class MujocoWorld(BatchedWorld):
         if not np.isfinite(dv).all():
             raise ValueError("push velocity contains NaN or inf")
         self._state[ids, self._qvel_slice.start:self._qvel_slice.start + 3] += dv
-        self._signals = self._obs = self._view = None
+        self._changed(ids)
 
     # ---- control log (benchmarks replay what a run applied) ------------------------------------
     def start_control_log(self) -> None:
@@ -502,7 +525,7 @@ class MujocoWorld(BatchedWorld):
             self.set_friction(self._friction[varied], varied)
             self.set_payload(self._payload[varied], varied)
             self.set_mass_scale(self._mass_scale[varied], varied)
-        self._signals = self._obs = self._view = None
+        self._changed()
 
     def close(self) -> None:
         if self._rollout is not None:

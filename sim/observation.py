@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from robot_description import DEFAULT_SPEC, RobotSpec
 from robot_description.state_mapping import quat_wxyz_to_matrix
@@ -28,7 +27,41 @@ def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
 
 
 def rotvec_of(rot: np.ndarray) -> np.ndarray:
-    return Rotation.from_matrix(rot).as_rotvec()
+    """Rotation vectors [B, 3] (axis times angle, angle in [0, pi]) of rotation matrices
+    [B, 3, 3]. The skew part gives 2 sin(angle) times the axis, precise up to about 2.6 rad;
+    beyond, where sin(angle) fades, the rows go through the unit quaternion (`_rotvec_far`).
+    A fraction of scipy's per-call cost at a training batch; the observation needs it each step."""
+    r = np.asarray(rot, dtype=float)
+    skew = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], -1)
+    cos = 0.5 * (r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2] - 1.0)
+    sin2 = np.linalg.norm(skew, axis=-1)  # 2 sin(angle)
+    angle = np.arctan2(0.5 * sin2, cos)
+    out = skew * np.where(sin2 > 1e-12, angle / np.maximum(sin2, 1e-12), 0.5)[:, None]
+    far = np.flatnonzero(cos < -0.85)
+    if far.size:
+        out[far] = _rotvec_far(r[far])
+    return out
+
+
+def _rotvec_far(r: np.ndarray) -> np.ndarray:
+    """rotvec_of through the quaternion, dividing by its largest component (Shepperd)."""
+    n = r.shape[0]
+    trace = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    pick = np.stack([trace, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], -1).argmax(-1)
+    diag = np.where(pick == 0, trace, r[:, [0, 0, 1, 2], [0, 0, 1, 2]][np.arange(n), pick])
+    big = 0.5 * np.sqrt(np.maximum(1.0 + 2.0 * diag - trace, 0.0))  # >= 0.5: safe to divide
+    a, b, c = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    p, q, s = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
+    zero = np.zeros(n)
+    # row k: 4 * big * (w, x, y, z) when component k (w, x, y, z) is the largest
+    rows = np.stack([np.stack([zero, a, b, c], -1), np.stack([a, zero, p, q], -1),
+                     np.stack([b, p, zero, s], -1), np.stack([c, q, s, zero], -1)], 1)
+    quat = rows[np.arange(n), pick] / (4.0 * big[:, None])
+    quat[np.arange(n), pick] = big
+    quat *= np.where(quat[:, 0] < 0.0, -1.0, 1.0)[:, None]  # w >= 0: angle in [0, pi]
+    w, v = quat[:, 0], quat[:, 1:]
+    sin_half = np.linalg.norm(v, axis=-1)
+    return v * (2.0 * np.arctan2(sin_half, w) / np.maximum(sin_half, 1e-12))[:, None]
 
 
 def world_to_arm_frame(p_world: np.ndarray, base_pos: np.ndarray, yaw: np.ndarray,
@@ -42,10 +75,12 @@ def arm_frame_to_world(p_arm: np.ndarray, base_pos: np.ndarray, yaw: np.ndarray,
     return base_pos + np.einsum("bij,bj->bi", yaw_matrix(yaw), p_arm + mount_offset)
 
 
-def velocity_in_yaw_frame(qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def velocity_in_yaw_frame(qpos: np.ndarray, qvel: np.ndarray, base_rot: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
     """(base linear velocity in the yaw frame [B, 3] [m/s], world-z yaw rate [B] [rad/s]) from
-    MuJoCo's free-joint qpos/qvel (linear velocity in the world, angular in the body frame)."""
-    rot = quat_wxyz_to_matrix(qpos[:, 3:7])
+    MuJoCo's free-joint qpos/qvel (linear velocity in the world, angular in the body frame);
+    base_rot [B, 3, 3]: the base orientation of qpos, if already known."""
+    rot = quat_wxyz_to_matrix(qpos[:, 3:7]) if base_rot is None else base_rot
     yaw = yaw_of(rot)
     c, s = np.cos(yaw), np.sin(yaw)
     vel_yaw = np.stack([c * qvel[:, 0] + s * qvel[:, 1], -s * qvel[:, 0] + c * qvel[:, 1],
@@ -104,12 +139,14 @@ class CommandErrorIntegral:
 def compute_observation(qpos: np.ndarray, qvel: np.ndarray, gripper_pos_world: np.ndarray,
                         gripper_quat_world: np.ndarray, commands: np.ndarray, index: StateIndex,
                         mount_offset: np.ndarray, error_integral: np.ndarray,
-                        out: np.ndarray | None = None) -> np.ndarray:
+                        out: np.ndarray | None = None, base_rot: np.ndarray | None = None,
+                        gripper_rot: np.ndarray | None = None) -> np.ndarray:
     """[B, OBS_DIM] observation; commands [B, 8] as in BatchedWorld.set_commands,
-    error_integral [B, 2] from CommandErrorIntegral."""
+    error_integral [B, 2] from CommandErrorIntegral. base_rot and gripper_rot [B, 3, 3]: the
+    rotation matrices of the base and gripper quaternions, if the caller holds them already."""
     n = qpos.shape[0]
     obs = np.empty((n, OBS_DIM)) if out is None else out
-    rot = quat_wxyz_to_matrix(qpos[:, 3:7])
+    rot = quat_wxyz_to_matrix(qpos[:, 3:7]) if base_rot is None else base_rot
     yaw = yaw_of(rot)
     s = OBS_SLICES
     obs[:, s["base_height"]] = qpos[:, 2:3]
@@ -123,7 +160,7 @@ def compute_observation(qpos: np.ndarray, qvel: np.ndarray, gripper_pos_world: n
     obs[:, s["arm_qd"]] = qvel[:, index.arm_v]
     obs[:, s["gripper_pos_arm"]] = world_to_arm_frame(gripper_pos_world, qpos[:, 0:3], yaw,
                                                       mount_offset)
-    grip_rot = quat_wxyz_to_matrix(gripper_quat_world)
+    grip_rot = quat_wxyz_to_matrix(gripper_quat_world) if gripper_rot is None else gripper_rot
     obs[:, s["gripper_rotvec_yaw"]] = rotvec_of(np.einsum("bji,bjk->bik", yaw_matrix(yaw), grip_rot))
     obs[:, s["cmd_vx"].start:s["cmd_gripper_rotvec_yaw"].stop] = commands
     obs[:, s["vx_error_integral"]] = error_integral[:, 0:1]

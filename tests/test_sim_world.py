@@ -257,6 +257,12 @@ def test_command_error_integrals_accumulate_clip_and_reset():
     np.testing.assert_allclose(integral.value, [[0.5, 0.1]])
 
 
+def _fresh(world):
+    """The world's observation and signals computed afresh, its caches emptied."""
+    world._changed()
+    return world.observe(), world.signals()
+
+
 def test_cached_observation_follows_commands_and_resets():
     with make_world(SimConfig(n_envs=3, n_threads=1, seed=0)) as w:
         hold = np.c_[np.zeros((3, 6)), w.qpos[:, w.state_index.arm_q]]
@@ -266,9 +272,33 @@ def test_cached_observation_follows_commands_and_resets():
         cmd[1, 0], cmd[2, 4] = 0.7, 0.2
         w.set_commands(cmd[1:], np.array([1, 2]))
         cached = w.observe()
-        w._obs = None  # a fresh computation to compare with
-        np.testing.assert_array_equal(cached, w.observe())
-        w.reset(np.array([0]))
-        cached = w.observe()
-        w._obs = None
-        np.testing.assert_array_equal(cached, w.observe())
+        np.testing.assert_array_equal(cached, _fresh(w)[0])
+        w.step(hold)
+        before = w.signals()
+        kept = before.base_pos_world.copy()
+        w.reset(np.array([0]))  # only world 0's rows are recomputed
+        cached, cached_sig = w.observe(), w.signals()
+        assert cached_sig is w.signals()  # one object per state
+        np.testing.assert_array_equal(before.base_pos_world, kept)  # handed out, left alone
+        obs, sig = _fresh(w)
+        np.testing.assert_array_equal(cached, obs)
+        for name in ("base_rot_world", "base_vel_yaw", "gripper_pos_arm", "gripper_rot_world",
+                     "applied_torque", "arm_torque", "wheel_slip", "arm_clearance"):
+            np.testing.assert_array_equal(getattr(cached_sig, name), getattr(sig, name), name)
+        assert not np.allclose(cached_sig.base_pos_world[0], kept[0])
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.7, 2.55, 2.7, np.pi - 1e-7, np.pi])
+def test_rotvec_of_matches_scipy_over_every_angle(angle):
+    from sim.observation import rotvec_of
+
+    axes = np.random.default_rng(3).normal(size=(64, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    rot = Rotation.from_rotvec(axes * angle)
+    got = rotvec_of(rot.as_matrix())
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), angle, atol=1e-12)
+    # the same rotation (at pi the axis sign is free): R(got)^T R = identity
+    err = (Rotation.from_rotvec(got).inv() * rot).magnitude()
+    assert err.max() < 1e-12
+    if angle < 3.0:
+        np.testing.assert_allclose(got, rot.as_rotvec(), atol=1e-12)
