@@ -302,3 +302,32 @@ def test_rotvec_of_matches_scipy_over_every_angle(angle):
     assert err.max() < 1e-12
     if angle < 3.0:
         np.testing.assert_allclose(got, rot.as_rotvec(), atol=1e-12)
+
+
+def test_row_cache_recomputes_only_marked_rows():
+    from sim.row_cache import RowCache
+
+    source = np.arange(6.0)
+    asked = []
+
+    def compute(rows):
+        asked.append(np.arange(6)[rows].tolist())
+        return {"x": source[rows] * 2}
+
+    for cow in (False, True):
+        asked.clear()
+        cache = RowCache(compute, copy_on_write=cow)
+        cache.mark([1])  # nothing held yet: nothing to mark
+        first = cache.get()["x"]
+        source[[1, 4]] = [10.0, 20.0]
+        cache.mark([4])
+        cache.mark([1])
+        again = cache.get()["x"]
+        np.testing.assert_array_equal(again, source * 2)
+        assert asked == [[0, 1, 2, 3, 4, 5], [1, 4]]
+        assert (first is again) != cow  # copy on write leaves the value handed out alone
+        assert cache.get()["x"] is again  # nothing stale: no recomputation
+        cache.clear()
+        cache.get()
+        assert asked[-1] == [0, 1, 2, 3, 4, 5]
+        source[:] = np.arange(6.0)
