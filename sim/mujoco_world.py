@@ -354,9 +354,11 @@ class MujocoWorld(BatchedWorld):
         return self._signals_view[1]
 
     def _compute_signals(self, rows) -> dict[str, np.ndarray]:
-        sd, qpos = self._sensordata[rows], self.qpos[rows]
+        # copies, never views of the live arrays: a Signals handed out keeps its values after
+        # the next step or reset
+        sd, qpos = np.array(self._sensordata[rows]), self.qpos[rows]
         rot = self._rotations.get()
-        base_rot = rot["base"][rows]
+        base_rot = np.array(rot["base"][rows])
         yaw = yaw_of(base_rot)
         grip = sd[:, self._sens["gripper_pos"]]
         vel_yaw, yaw_rate = velocity_in_yaw_frame(qpos, self.qvel[rows], base_rot)
@@ -368,7 +370,7 @@ class MujocoWorld(BatchedWorld):
             yaw_rate=yaw_rate,
             gripper_pos_world=grip,
             gripper_pos_arm=world_to_arm_frame(grip, qpos[:, 0:3], yaw, self._mount),
-            gripper_rot_world=rot["gripper"][rows],
+            gripper_rot_world=np.array(rot["gripper"][rows]),
             base_com_world=sd[:, self._sens["base_com"]],
             arm_com_world=sd[:, self._sens["arm_com"]],
             arm_contact_force=np.stack([sd[:, s] for s in self._sens_contact], axis=1),
@@ -377,7 +379,7 @@ class MujocoWorld(BatchedWorld):
             wheel_slip=np.stack([wheel_slip(sd[:, v], sd[:, w], sd[:, a],
                                             self.spec.params.wheel_radius)
                                  for v, w, a in self._sens_wheel], axis=1),
-            _sensordata=sd.copy())
+            _sensordata=sd)
         return fields
 
     def set_commands(self, commands, env_ids=None) -> None:

@@ -1,5 +1,7 @@
 """The batched world: observation layout, action layout, determinism, state export, bad input."""
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -275,17 +277,23 @@ def test_cached_observation_follows_commands_and_resets():
         np.testing.assert_array_equal(cached, _fresh(w)[0])
         w.step(hold)
         before = w.signals()
-        kept = before.base_pos_world.copy()
+        names = [f.name for f in dataclasses.fields(before) if f.name != "clearance_of"]
+        kept = {k: getattr(before, k).copy() for k in names}
         w.reset(np.array([0]))  # only world 0's rows are recomputed
         cached, cached_sig = w.observe(), w.signals()
         assert cached_sig is w.signals()  # one object per state
-        np.testing.assert_array_equal(before.base_pos_world, kept)  # handed out, left alone
+        w.step(hold)
+        w.signals()
+        for k in names:  # a Signals handed out keeps its values after a reset and a step
+            np.testing.assert_array_equal(getattr(before, k), kept[k], k)
+        w.reset(np.array([0]))
+        cached, cached_sig = w.observe(), w.signals()
         obs, sig = _fresh(w)
         np.testing.assert_array_equal(cached, obs)
         for name in ("base_rot_world", "base_vel_yaw", "gripper_pos_arm", "gripper_rot_world",
                      "applied_torque", "arm_torque", "wheel_slip", "arm_clearance"):
             np.testing.assert_array_equal(getattr(cached_sig, name), getattr(sig, name), name)
-        assert not np.allclose(cached_sig.base_pos_world[0], kept[0])
+        assert not np.allclose(cached_sig.base_pos_world[0], kept["base_pos_world"][0])
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.7, 2.55, 2.7, np.pi - 1e-7, np.pi])
