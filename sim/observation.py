@@ -47,9 +47,10 @@ def _rotvec_far(r: np.ndarray) -> np.ndarray:
     """rotvec_of through the quaternion, dividing by its largest component (Shepperd)."""
     n = r.shape[0]
     trace = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
-    pick = np.stack([trace, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], -1).argmax(-1)
-    diag = np.where(pick == 0, trace, r[:, [0, 0, 1, 2], [0, 0, 1, 2]][np.arange(n), pick])
-    big = 0.5 * np.sqrt(np.maximum(1.0 + 2.0 * diag - trace, 0.0))  # >= 0.5: safe to divide
+    # 4 w^2 = 1 + trace, 4 x^2 = 1 + 2 r00 - trace, ...: the largest candidate, the largest part
+    cand = np.stack([trace, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], -1)
+    pick = cand.argmax(-1)
+    big = 0.5 * np.sqrt(np.maximum(1.0 + 2.0 * cand[np.arange(n), pick] - trace, 0.0))  # >= 0.5
     a, b, c = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
     p, q, s = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
     zero = np.zeros(n)

@@ -59,6 +59,14 @@ def test_actor_critic_shapes():
     assert step.actions.shape == (10, ACTION_DIM) and step.log_prob.shape == (10,)
     assert m.value(obs).shape == (10,) and m.cost_value(obs).shape == (10, 3)
     assert torch.equal(m.act(obs, deterministic=True).actions, m.act_inference(obs))
+    # act writes out the sampling and density that the update takes from distribution()
+    torch.manual_seed(3)
+    step = m.act(obs * 3)
+    torch.manual_seed(3)
+    dist = m.distribution(obs * 3)
+    drawn = dist.sample()
+    assert torch.equal(step.actions, drawn)
+    torch.testing.assert_close(step.log_prob, dist.log_prob(drawn).sum(-1), rtol=0, atol=1e-6)
     assert ActorCritic(OBS_DIM, ACTION_DIM, 0).cost_value(obs) is None
     # the actor starts near zero mean (small output gain) with the configured std
     assert m.act_inference(obs).abs().max() < 0.5

@@ -280,8 +280,7 @@ def test_cached_observation_follows_commands_and_resets():
         names = [f.name for f in dataclasses.fields(before) if f.name != "clearance_of"]
         kept = {k: getattr(before, k).copy() for k in names}
         w.reset(np.array([0]))  # only world 0's rows are recomputed
-        cached, cached_sig = w.observe(), w.signals()
-        assert cached_sig is w.signals()  # one object per state
+        assert w.signals() is w.signals()  # one object per state
         w.step(hold)
         w.signals()
         for k in names:  # a Signals handed out keeps its values after a reset and a step

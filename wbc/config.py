@@ -128,7 +128,7 @@ class WbcConfig:
     # (0: off)
     payload_gain: float = 0.03  # 0.1 converges in 1 s but reads latency and noise as load
     payload_max: float = 3.0  # [kg] bound on the estimate
-    payload_regularization: float = 1.0  # [(N)^2] keeps the step small where g J_z ~ 0
+    payload_regularization: float = 1.0  # [(N m/kg)^2] keeps the step small where g J_z ~ 0
     arm_feedforward: bool = True  # add tau_ff / kp to the targets (gravity and base coupling)
     arm_feedforward_max: float = 0.3  # [rad] cap on that offset
     # [Nm] of the feed-forward beyond the arm's gravity torque (base coupling, inertia) at most
