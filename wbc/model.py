@@ -13,6 +13,7 @@ Frames used here:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,6 +97,8 @@ class RobotModel:
         wheel_inertias = [m.inertias[j] for j in self.wheel_joint_ids]
         self.wheel_mass = float(sum(i.mass for i in wheel_inertias))
         self.wheel_inertias = wheel_inertias
+        self._wheel_inertia_local = [i.inertia.copy() for i in wheel_inertias]  # joint frame
+        self._wheel_masses = [float(i.mass) for i in wheel_inertias]
         self.wheel_spin_inertia = float(sum(i.inertia[2, 2] for i in wheel_inertias))  # joint z
         self.wheel_armature = float(sum(m.armature[v] for v in self.wheel_v))
         # passive joint damping of the MJCF (the spec is the source of both model files)
@@ -177,58 +180,64 @@ class RobotModel:
 
         One `computeAllTerms` pass gives M (upper triangle), nle, joint Jacobians, the
         zero-acceleration (drift) joint accelerations, the CoM and the centroidal inertia.
+        Scalars go through `math` and 3-vectors are few: at this size each numpy call costs
+        more than its arithmetic, and this runs once per world and control step.
         """
         m, d = self.model, self.data
         pin.computeAllTerms(m, d, q, v)
-        c = d.com[0]
-        vcom = d.hg.linear / self.total_mass
-        R = d.oMi[1].rotation  # the free flyer's joint frame is the base frame
-        cy, sy = R[0, 0], R[1, 0]
-        n = np.sqrt(cy * cy + sy * sy)
+        base = d.oMi[1]  # the free flyer's joint frame is the base frame
+        R, p_base = base.rotation, base.translation
+        cy, sy = float(R[0, 0]), float(R[1, 0])
+        n = math.hypot(cy, sy)
         cy, sy = (cy / n, sy / n) if n > 1e-9 else (1.0, 0.0)
         R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         omega_world = R @ v[3:6]
         jl, jr = self.wheel_joint_ids
         Ml, Mr = d.oMi[jl], d.oMi[jr]
+        Rl, Rr = Ml.rotation, Mr.rotation
         axle = np.array([Ml.translation, Mr.translation])
         vl, vr = pin.getVelocity(m, d, jl, LWA), pin.getVelocity(m, d, jr, LWA)
-        Rl, Rr = Ml.rotation, Mr.rotation
-        rim = self.wheel_radius * np.array([vl.angular @ Rl[:, 2], vr.angular @ Rr[:, 2]])
+        v_lin = np.array([vl.linear, vr.linear])  # [2, 3] wheel centres, world
+        spin = np.array([vl.angular @ Rl[:, 2], vr.angular @ Rr[:, 2]])
+        rim = self.wheel_radius * spin
         mid = 0.5 * (axle[0] + axle[1])
-        vmid = 0.5 * (vl.linear + vr.linear)
-        hub = np.array([R_yaw[:, 0] @ vl.linear, R_yaw[:, 0] @ vr.linear])
+        vmid = 0.5 * (v_lin[0] + v_lin[1])
+        hub = v_lin[:, :2] @ np.array([cy, sy])
         mw, mt = self.wheel_mass, self.total_mass
         Mb = mt - mw
+        c = d.com[0]
         cb = (mt * c - mw * mid) / Mb  # wheel masses sit on the axles (equal masses)
-        vcb = (mt * vcom - mw * vmid) / Mb
-        rel = R_yaw.T @ (cb - mid)
-        vrel = R_yaw.T @ (vcb - vmid)
-        dx, dz = rel[0], rel[2]
+        vcb = (d.hg.linear - mw * vmid) / Mb
+        rel = cb - mid  # world; its yaw-frame x is along the heading
+        vrel = vcb - vmid
+        dx, dz = cy * rel[0] + sy * rel[1], float(rel[2])
+        vdx, vdz = cy * vrel[0] + sy * vrel[1], float(vrel[2])
         r2 = dx * dx + dz * dz
-        lean = float(np.arctan2(dx, dz))
-        lean_rate = float((dz * vrel[0] - dx * vrel[2]) / r2)
         # pitch inertia of the body (all but the wheels) about its CoM, yaw-frame y axis
         Ig = d.Ig.inertia  # world axes, about the total CoM
         e = R_yaw[:, 1]
-        I_yy = e @ Ig @ e
-        for inert, Rw, p in ((self.wheel_inertias[0], Rl, axle[0]),
-                             (self.wheel_inertias[1], Rr, axle[1])):
+        I_yy = float(e @ Ig @ e)
+        for I_w, m_w, Rw, p in ((self._wheel_inertia_local[0], self._wheel_masses[0], Rl, axle[0]),
+                                (self._wheel_inertia_local[1], self._wheel_masses[1], Rr, axle[1])):
             r = p - c
-            ew = Rw.T @ e
-            I_yy -= ew @ inert.inertia @ ew + inert.mass * (r @ r - (r @ e) ** 2)
+            ew = e @ Rw
+            re = float(r @ e)
+            I_yy -= float(ew @ I_w @ ew) + m_w * (float(r @ r) - re * re)
         s_ = cb - c
-        I_yy -= Mb * (s_ @ s_ - (s_ @ e) ** 2)  # now about the body CoM (parallel axis)
-        Ry = R_yaw.T @ R
-        p_base = d.oMi[1].translation.copy()
-        vbase_z = R[2] @ v[0:3]
+        se = float(s_ @ e)
+        I_yy -= Mb * (float(s_ @ s_) - se * se)  # now about the body CoM (parallel axis)
+        ex = R_yaw[:, 0]
         return Kinematics(
             R=R, R_yaw=R_yaw, p_base=p_base, omega_world=omega_world,
-            roll=float(np.arctan2(Ry[2, 1], Ry[2, 2])), roll_rate=float(R_yaw[:, 0] @ omega_world),
+            # roll about the heading: R_yaw^T R has R's last row, the yaw turns only x and y
+            roll=math.atan2(float(R[2, 1]), float(R[2, 2])),
+            roll_rate=float(ex @ omega_world),
             base_height=float(p_base[2] - mid[2] + self.wheel_radius),
-            height_rate=float(vbase_z - vmid[2]), axle=axle, lean=lean, lean_rate=lean_rate,
-            forward_speed=float(R_yaw[:, 0] @ vmid), rim_speed=rim, hub_speed=hub,
+            height_rate=float(R[2] @ v[0:3] - vmid[2]), axle=axle, lean=math.atan2(dx, dz),
+            lean_rate=float((dz * vdx - dx * vdz) / r2),
+            forward_speed=float(ex @ vmid), rim_speed=rim, hub_speed=hub,
             yaw_rate=float(omega_world[2]),
-            body_mass=Mb, body_com_height=float(np.sqrt(r2)), body_pitch_inertia=float(I_yy),
+            body_mass=Mb, body_com_height=math.sqrt(r2), body_pitch_inertia=I_yy,
             yaw_inertia=float(Ig[2, 2]), track=float(np.linalg.norm(axle[0] - axle[1])))
 
     def gripper_in_arm_frame(self, kin: Kinematics, data: pin.Data | None = None):

@@ -9,6 +9,7 @@ is the arm joint step dq [6] [rad].
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,11 @@ class DynamicsTerms:
     height_rate: float = 0.0  # [m/s]
     roll: float = 0.0  # [rad] about the heading axis
     roll_rate: float = 0.0  # [rad/s]
+    D: np.ndarray | None = None  # [nv, nz] = [M, -Jc^T]: M vdot - Jc^T f = S^T tau - h
+
+    def __post_init__(self):
+        if self.D is None:
+            self.D = np.hstack([self.M, -self.Jc.T])
 
     @property
     def nz(self) -> int:
@@ -39,18 +45,32 @@ class DynamicsTerms:
 
 # ---- base class -----------------------------------------------------------------------------
 class Task:
-    """A weighted least-squares objective; subclasses fill `rows`. A task reads the measured
-    state from the `DynamicsTerms` it is given; only its target is set on it (`set_target`)."""
+    """A weighted least-squares objective w ||A z - b||^2 of `n_rows` rows. A task reads the
+    measured state from the `DynamicsTerms` it is given; only its target is set on it
+    (`set_target`).
+
+    `fill` writes the rows into a matrix the QP keeps from step to step (zero where the rows
+    have no entries: each task owns its rows of it), so that the QP forms H and g from all
+    tasks in one product: at these sizes each numpy call costs more than its arithmetic.
+    """
+
+    n_rows: int = 1
 
     def __init__(self, name: str, weight: float):
         self.name, self.weight = name, weight
-        self._err = 0.0  # set by `rows`: the error the task asks the step to remove
+        self._err = 0.0  # set by `fill`: the error the task asks the step to remove
 
-    def rows(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
+    def fill(self, A: np.ndarray, b: np.ndarray, t: DynamicsTerms) -> None:
         raise NotImplementedError
 
+    def rows(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b), freshly allocated."""
+        A, b = np.zeros((self.n_rows, t.nz)), np.empty(self.n_rows)
+        self.fill(A, b, t)
+        return A, b
+
     def error(self) -> float:
-        """The last `rows` call's error (signed for scalar tasks, a norm otherwise)."""
+        """The last `fill` call's error (signed for scalar tasks, a norm otherwise)."""
         return float(self._err)
 
 
@@ -65,16 +85,14 @@ class BaseHeightTask(Task):
     def set_target(self, height: float) -> None:
         self.target = float(height)
 
-    def rows(self, t):
-        A = np.zeros((1, t.nz))
-        A[0, 0:3] = t.R[2, :]
-        w, u = t.v[3:6], t.v[0:3]
-        wxu = np.array([w[1] * u[2] - w[2] * u[1], w[2] * u[0] - w[0] * u[2],
-                        w[0] * u[1] - w[1] * u[0]])
-        drift = t.R[2, :] @ wxu
+    def fill(self, A, b, t):
+        a = t.R[2]
+        A[0, 0:3] = a  # base linear acceleration (body frame) along world z
+        (w0, w1, w2), (u0, u1, u2) = t.v[3:6].tolist(), t.v[0:3].tolist()
+        a0, a1, a2 = a.tolist()
+        drift = a0 * (w1 * u2 - w2 * u1) + a1 * (w2 * u0 - w0 * u2) + a2 * (w0 * u1 - w1 * u0)
         self._err = self.target - t.base_height
-        b = np.array([self.kp * self._err - self.kd * t.height_rate - drift])
-        return A, b
+        b[0] = self.kp * self._err - self.kd * t.height_rate - drift
 
 
 class BaseRollTask(Task):
@@ -84,11 +102,10 @@ class BaseRollTask(Task):
         super().__init__("base_roll", weight)
         self.kp, self.kd = kp, kd
 
-    def rows(self, t):
-        A = np.zeros((1, t.nz))
-        A[0, 3:6] = t.R_yaw[:, 0] @ t.R
+    def fill(self, A, b, t):
+        A[0, 3:6] = t.R_yaw[:, 0] @ t.R  # base angular acceleration (body frame)
         self._err = -t.roll
-        return A, np.array([self.kp * self._err - self.kd * t.roll_rate])
+        b[0] = self.kp * self._err - self.kd * t.roll_rate
 
 
 class JointPostureTask(Task):
@@ -98,36 +115,54 @@ class JointPostureTask(Task):
         super().__init__(name, weight)
         self.v_idx, self.q_idx = np.asarray(v_idx), np.asarray(q_idx)
         self.kp, self.kd = kp, kd
-        self.target = np.zeros(len(self.v_idx))
-        self._A = None
+        self.n_rows = len(self.v_idx)
+        self.target = np.zeros(self.n_rows)
+        self._rows = np.arange(self.n_rows)
 
     def set_target(self, q: np.ndarray) -> None:
         self.target = np.asarray(q, dtype=float)
 
-    def rows(self, t):
-        if self._A is None or self._A.shape[1] != t.nz:
-            self._A = np.zeros((len(self.v_idx), t.nz))
-            self._A[np.arange(len(self.v_idx)), self.v_idx] = 1.0
+    def fill(self, A, b, t):
+        A[self._rows, self.v_idx] = 1.0
         e = self.target - t.q[self.q_idx]
-        self._err = float(np.linalg.norm(e))
-        return self._A, self.kp * e - self.kd * t.v[self.v_idx]
+        self._err = math.sqrt(float(e @ e))
+        np.subtract(self.kp * e, self.kd * t.v[self.v_idx], out=b)
 
 
-class Regularization(Task):
+class Regularization:
     """Tikhonov term on accelerations and contact forces (makes the coaxial wheels well posed)."""
 
     def __init__(self, accel_weight, force_weight):
-        super().__init__("regularisation", 1.0)
         self.accel_weight, self.force_weight = accel_weight, force_weight
 
-    def diag(self, t):
-        d = np.full(t.nz, self.accel_weight)
-        d[t.nv:] = self.force_weight
+    def diag(self, nv: int) -> np.ndarray:
+        """The Hessian's diagonal over z = (vdot [nv], f [6])."""
+        d = np.full(nv + 6, self.accel_weight)
+        d[nv:] = self.force_weight
         return d
 
 
 # ---- limits ------------------------------------------------------------------------------------
-class FloatingBaseDynamics:
+class Limit:
+    """Rows of a QP constraint; subclasses write them with `fill` into a kept matrix (zero where
+    the rows have no entries: each limit owns its rows of it, which nothing else writes)."""
+
+    n_rows: int
+
+    def equality(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b) of A z = b, freshly allocated."""
+        A, b = np.zeros((self.n_rows, t.nz)), np.empty(self.n_rows)
+        self.fill(A, b, t)
+        return A, b
+
+    def inequality(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(C, l, u) of l <= C z <= u, freshly allocated."""
+        C, lo, hi = np.zeros((self.n_rows, t.nz)), np.empty(self.n_rows), np.empty(self.n_rows)
+        self.fill(C, lo, hi, t)
+        return C, lo, hi
+
+
+class FloatingBaseDynamics(Limit):
     """Equality: rows `rows` of M vdot + h = S^T tau + Jc^T f, with tau given on those rows."""
 
     def __init__(self, rows_idx):
@@ -139,13 +174,13 @@ class FloatingBaseDynamics:
         """The generalised forces given on these rows (zero on the floating base) [N, Nm]."""
         self.tau = np.asarray(tau, dtype=float)
 
-    def equality(self, t):
+    def fill(self, A, b, t):
         r = self.rows_idx
-        A = np.hstack([t.M[r], -t.Jc[:, r].T])
-        return A, self.tau - t.h[r]
+        A[:] = t.D[r]
+        np.subtract(self.tau, t.h[r], out=b)
 
 
-class RollingContact:
+class RollingContact(Limit):
     """Equality: wheel contact points do not accelerate (rolling without slip, flat ground).
 
     Hard rows: forward and vertical per wheel and the *mean* lateral row. The two wheels are
@@ -154,12 +189,14 @@ class RollingContact:
     """
 
     n_rows = 5
+    _HARD = np.array([0, 2, 3, 5])  # forward and vertical rows of each wheel
 
-    def equality(self, t):
+    def fill(self, A, b, t):
         Jc, dr = t.Jc, t.contact_drift
-        J = np.vstack([Jc[0], Jc[2], Jc[3], Jc[5], 0.5 * (Jc[1] + Jc[4])])
-        b = -np.array([dr[0], dr[2], dr[3], dr[5], 0.5 * (dr[1] + dr[4])])
-        return np.hstack([J, np.zeros((5, 6))]), b
+        A[:4, :t.nv] = Jc[self._HARD]
+        A[4, :t.nv] = 0.5 * (Jc[1] + Jc[4])
+        b[:4] = -dr[self._HARD]
+        b[4] = -0.5 * (dr[1] + dr[4])
 
 
 class ContactLateralTask(Task):
@@ -168,27 +205,28 @@ class ContactLateralTask(Task):
     def __init__(self, weight):
         super().__init__("contact_lateral", weight)
 
-    def rows(self, t):
-        A = np.zeros((1, t.nz))
-        A[0, :t.nv] = t.Jc[1] - t.Jc[4]
+    def fill(self, A, b, t):
+        np.subtract(t.Jc[1], t.Jc[4], out=A[0, :t.nv])  # accelerations only
         self._err = float(t.contact_drift[1] - t.contact_drift[4])  # [m/s^2]
-        return A, -np.array([self._err])
+        b[0] = -self._err
 
 
-class JointTorqueLimit:
+class JointTorqueLimit(Limit):
     """Inequality: |tau_j| <= limit on the actuated rows, tau = M vdot + h - Jc^T f."""
 
     def __init__(self, rows_idx, limit):
         self.rows_idx, self.limit = np.asarray(rows_idx), np.asarray(limit, dtype=float)
         self.n_rows = len(self.rows_idx)
 
-    def inequality(self, t):
+    def fill(self, C, lo, hi, t):
         r = self.rows_idx
-        C = np.hstack([t.M[r], -t.Jc[:, r].T])
-        return C, -self.limit - t.h[r], self.limit - t.h[r]
+        C[:] = t.D[r]
+        h = t.h[r]
+        np.subtract(-self.limit, h, out=lo)
+        np.subtract(self.limit, h, out=hi)
 
 
-class JointLimit:
+class JointLimit(Limit):
     """Inequality on accelerations so that one control period ends inside position and speed
     limits: q + v dt + a dt^2 / 2 in [lo, hi], |v + a dt| <= vmax."""
 
@@ -197,34 +235,31 @@ class JointLimit:
         self.lower, self.upper = np.asarray(lower) + margin, np.asarray(upper) - margin
         self.vmax, self.dt = np.asarray(vmax), dt
         self.n_rows = len(self.v_idx)
+        self._rows = np.arange(self.n_rows)
 
-    def inequality(self, t):
+    def fill(self, C, lo, hi, t):
         q, v, dt = t.q[self.q_idx], t.v[self.v_idx], self.dt
-        lo = np.maximum(2 * (self.lower - q - v * dt) / dt**2, (-self.vmax - v) / dt)
-        hi = np.minimum(2 * (self.upper - q - v * dt) / dt**2, (self.vmax - v) / dt)
-        lo = np.minimum(lo, hi)  # already past a limit: allow only motion back inside
-        C = np.zeros((len(self.v_idx), t.nz))
-        C[np.arange(len(self.v_idx)), self.v_idx] = 1.0
-        return C, lo, hi
+        low = np.maximum(2 * (self.lower - q - v * dt) / dt**2, (-self.vmax - v) / dt)
+        np.minimum(2 * (self.upper - q - v * dt) / dt**2, (self.vmax - v) / dt, out=hi)
+        np.minimum(low, hi, out=lo)  # already past a limit: allow only motion back inside
+        C[self._rows, self.v_idx] = 1.0
 
 
-class FrictionPyramid:
+class FrictionPyramid(Limit):
     """Inequality per wheel: f_z >= f_min and |f_lat| <= mu f_z (forward force is set by the
     wheel torque, which the balance layer keeps under the traction limit)."""
 
     n_rows = 6  # per wheel: f_z >= f_min, and the two faces of |f_lat| <= mu f_z
+    _BIG = 1e5  # [N] "unbounded" (huge bounds upset the infeasibility test)
 
     def __init__(self, mu, f_min):
         self.mu, self.f_min = mu, f_min
+        # rows over the forces (f_fwd, f_lat, f_z) of both wheels
+        face = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, -mu], [0.0, -1.0, -mu]])
+        self._C_force = np.kron(np.eye(2), face)
+        self._lo = np.array([f_min, -self._BIG, -self._BIG] * 2)
+        self._hi = np.array([self._BIG, 0.0, 0.0] * 2)
 
-    def inequality(self, t):
-        C = np.zeros((self.n_rows, t.nz))
-        for k in range(2):
-            o = t.nv + 3 * k
-            C[3 * k, o + 2] = 1.0
-            C[3 * k + 1, o + 1], C[3 * k + 1, o + 2] = 1.0, -self.mu
-            C[3 * k + 2, o + 1], C[3 * k + 2, o + 2] = -1.0, -self.mu
-        big = 1e5  # [N] "unbounded" (huge bounds upset the infeasibility test)
-        lo = np.array([self.f_min, -big, -big] * 2)
-        hi = np.array([big, 0.0, 0.0] * 2)
-        return C, lo, hi
+    def fill(self, C, lo, hi, t):
+        C[:, t.nv:] = self._C_force
+        lo[:], hi[:] = self._lo, self._hi

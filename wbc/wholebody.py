@@ -60,34 +60,58 @@ class WholeBodyQP:
         self.equalities = [self.base_dyn, self.wheel_dyn, self.contact]
         self.inequalities = [self.leg_torque, self.arm_torque, self.leg_limits, self.friction]
         self.nz = nv + 6
-        # every equality and inequality declares its rows (n_rows); the QP is sized from them
-        n_eq = sum(c.n_rows for c in self.equalities)
-        n_in = sum(c.n_rows for c in self.inequalities)
+        # every equality and inequality declares its rows (n_rows); the QP is sized from them,
+        # and each fills its own rows of matrices kept from step to step
+        self._eq_rows = self._row_slices(self.equalities)
+        self._in_rows = self._row_slices(self.inequalities)
+        n_eq, n_in = self._eq_rows[-1].stop, self._in_rows[-1].stop
+        self._Aeq, self._beq = np.zeros((n_eq, self.nz)), np.zeros(n_eq)
+        self._C, self._lo, self._hi = np.zeros((n_in, self.nz)), np.zeros(n_in), np.zeros(n_in)
+        self._H_reg = np.diag(self.reg.diag(nv))
+        self._task_rows = self._row_slices(self.tasks)
+        n_task = self._task_rows[-1].stop
+        self._A_task, self._b_task = np.zeros((n_task, self.nz)), np.zeros(n_task)
+        self._w_task = np.concatenate([np.full(task.n_rows, task.weight) for task in self.tasks])
+        self._leg_torque_rows = self._in_rows[self.inequalities.index(self.leg_torque)]
+        self._arm_torque_rows = self._in_rows[self.inequalities.index(self.arm_torque)]
+        # M is symmetric; Pinocchio fills its upper triangle
+        self._lower = np.tril_indices(nv, -1)
+        r = rm.wheel_radius
+        self._ground_point = np.hstack([np.eye(3), [[0.0, -r, 0.0], [r, 0.0, 0.0], [0.0] * 3]])
         self.solver = DenseQP(self.nz, n_eq, n_in, cfg.qp_max_iter, cfg.qp_eps_abs,
                               cfg.qp_time_limit, cfg.qp_warm_start)
+
+    @staticmethod
+    def _row_slices(limits) -> list[slice]:
+        out, start = [], 0
+        for c in limits:
+            out.append(slice(start, start + c.n_rows))
+            start += c.n_rows
+        return out
 
     # ---- model terms -------------------------------------------------------------------------
     def terms(self, q: np.ndarray, v: np.ndarray, kin: Kinematics) -> DynamicsTerms:
         """Dynamics and contact terms from `rm.data` (filled by `RobotModel.update`)."""
         rm, m, d = self.rm, self.rm.model, self.rm.data
-        M = np.triu(d.M) + np.triu(d.M, 1).T
+        nv = rm.nv
+        D = np.empty((nv, self.nz))  # [M, -Jc^T], M's lower triangle from its upper
+        M = D[:, :nv]
+        M[:] = d.M
+        li, lj = self._lower
+        M[li, lj] = M[lj, li]
         h = d.nle + rm.damping * v
-        Jc = np.empty((6, rm.nv))
+        # a wheel's ground point moves as its axle plus omega x (0, 0, -r) (world), i.e.
+        # (I | r S) (v_axle, omega) with S omega = (-w_y, w_x, 0); rows in the yaw frame
+        P = kin.R_yaw.T @ self._ground_point
+        Jc = np.empty((6, nv))
         drift = np.empty(6)
-        r = rm.wheel_radius  # axle -> ground point is (0, 0, -r) in the world
-        RyT = kin.R_yaw.T
         for k, jid in enumerate(rm.wheel_joint_ids):
-            J = pin.getJointJacobian(m, d, jid, LWA)
-            # v_point = v_axle + omega x (0, 0, -r) = v_axle + r (-w_y, w_x, 0)
-            Jp = J[:3].copy()
-            Jp[0] -= r * J[4]
-            Jp[1] += r * J[3]
-            a_lin = pin.getClassicalAcceleration(m, d, jid, LWA).linear
-            alpha = pin.getAcceleration(m, d, jid, LWA).angular
-            Jc[3 * k:3 * k + 3] = RyT @ Jp
-            drift[3 * k:3 * k + 3] = RyT @ (a_lin + r * np.array([-alpha[1], alpha[0], 0.0]))
-        return DynamicsTerms(rm.nv, M, h, Jc, drift, q, v, kin.R, kin.R_yaw, kin.base_height,
-                             kin.height_rate, kin.roll, kin.roll_rate)
+            Jc[3 * k:3 * k + 3] = P @ pin.getJointJacobian(m, d, jid, LWA)
+            # the classical acceleration's angular part is the spatial one
+            drift[3 * k:3 * k + 3] = P @ pin.getClassicalAcceleration(m, d, jid, LWA).vector
+        D[:, nv:] = -Jc.T
+        return DynamicsTerms(nv, M, h, Jc, drift, q, v, kin.R, kin.R_yaw, kin.base_height,
+                             kin.height_rate, kin.roll, kin.roll_rate, D)
 
     # ---- solve ---------------------------------------------------------------------------------
     def solve(self, t: DynamicsTerms, kin: Kinematics, wheel_torque: np.ndarray,
@@ -99,24 +123,21 @@ class WholeBodyQP:
         self.arm.set_target(t.q[self.arm.q_idx])  # with kp = 0: zero relative acceleration
         self.wheel_dyn.set_torque(wheel_torque)
 
-        H = np.diag(self.reg.diag(t))
-        g = np.zeros(self.nz)
-        for task in self.tasks:
-            A, b = task.rows(t)
-            H += task.weight * (A.T @ A)
-            g -= task.weight * (A.T @ b)
-        eqs = [c.equality(t) for c in self.equalities]
-        Aeq = np.vstack([e[0] for e in eqs])
-        beq = np.concatenate([e[1] for e in eqs])
-        ins = [c.inequality(t) for c in self.inequalities]
-        C = np.vstack([i[0] for i in ins])
-        lo = np.concatenate([i[1] for i in ins])
-        hi = np.concatenate([i[2] for i in ins])
-        res = self.solver.solve(H, g, Aeq, beq, C, lo, hi)
+        A, b = self._A_task, self._b_task
+        for task, rows in zip(self.tasks, self._task_rows):
+            task.fill(A[rows], b[rows], t)
+        wA = self._w_task[:, None] * A
+        H = self._H_reg + wA.T @ A
+        g = -(wA.T @ b)
+        for c, rows in zip(self.equalities, self._eq_rows):
+            c.fill(self._Aeq[rows], self._beq[rows], t)
+        for c, rows in zip(self.inequalities, self._in_rows):
+            c.fill(self._C[rows], self._lo[rows], self._hi[rows], t)
+        res = self.solver.solve(H, g, self._Aeq, self._beq, self._C, self._lo, self._hi)
         z = res.z
         vdot, f = z[:t.nv], z[t.nv:]
-        lv, av = self.rm.leg_v, self.rm.arm_v
-        tau_leg = t.M[lv] @ vdot + t.h[lv] - t.Jc[:, lv].T @ f
-        tau_arm = t.M[av] @ vdot + t.h[av] - t.Jc[:, av].T @ f
-        ok = res.ok and bool(np.all(np.isfinite(tau_leg)) and np.all(np.isfinite(tau_arm)))
+        # the torque-limit rows are tau - h: M vdot - Jc^T f on those joints
+        tau_leg = self._C[self._leg_torque_rows] @ z + t.h[self.rm.leg_v]
+        tau_arm = self._C[self._arm_torque_rows] @ z + t.h[self.rm.arm_v]
+        ok = res.ok and bool(np.isfinite(tau_leg).all() and np.isfinite(tau_arm).all())
         return WholeBodyOutput(ok, tau_leg, tau_arm, f.reshape(2, 3), vdot, res)
