@@ -52,19 +52,23 @@ def arm_spheres(spec: RobotSpec, spacing: float = 0.05) -> list[Sphere]:
     return out
 
 
+_AXES = np.eye(3)
+
+
 def box_distance(p: np.ndarray, centre: np.ndarray, half: np.ndarray):
     """Signed distance [m] from points p [..., 3] to an axis-aligned box (negative inside) and
     the unit direction [..., 3] in which it grows fastest."""
     rel = np.asarray(p, float) - centre
+    side = np.where(rel >= 0, 1.0, -1.0)
     q = np.abs(rel) - half
     outside = np.maximum(q, 0.0)
-    d_out = np.linalg.norm(outside, axis=-1)
-    k = np.argmax(q, axis=-1)
-    n_in = np.where(np.arange(3) == k[..., None], np.where(rel >= 0, 1.0, -1.0), 0.0)
-    n_out = np.sign(rel) * outside / np.maximum(d_out, 1e-12)[..., None]
+    d_out = np.sqrt(np.einsum("...i,...i->...", outside, outside))
     is_out = d_out > 0
-    d = np.where(is_out, d_out, np.take_along_axis(q, k[..., None], -1)[..., 0])
-    return d, np.where(is_out[..., None], n_out, n_in)
+    # inside: the face nearest (largest q); outside: towards the point from its nearest
+    d = np.where(is_out, d_out, q.max(axis=-1))
+    direction = np.where(is_out[..., None], outside / np.maximum(d_out, 1e-12)[..., None],
+                         _AXES[q.argmax(axis=-1)])
+    return d, side * direction
 
 
 def sphere_links(spec: RobotSpec) -> list[str]:

@@ -14,6 +14,8 @@ last step. Errors: e_p [m] (clipped to `ik_step_max`), e_o = log(R* R^T) [rad].
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -41,6 +43,12 @@ class ArmIK:
         self.solver_clear = DenseQP(n, 0, n + k, cfg.qp_max_iter, cfg.qp_eps_abs,
                                     cfg.qp_time_limit, cfg.qp_warm_start)
         self._I = np.eye(n)
+        # per IK step: the joints' speed limits over the control period [rad]
+        self.dq_max = rm.arm_velocity * cfg.ik_velocity_scale * cfg.control_dt / cfg.ik_iterations
+        # position rows, then orientation rows; posture and damping on the diagonal
+        self._task_weights = np.repeat([cfg.ik_position_weight, cfg.ik_orientation_weight],
+                                       3)[:, None]
+        self._H_diag = (cfg.ik_posture_weight + cfg.ik_damping) * np.eye(n)
         self._C = np.vstack([self._I, np.zeros((k, n))])
         self.position_error = np.zeros(3)
         self.orientation_error = np.zeros(3)
@@ -52,48 +60,53 @@ class ArmIK:
         self.solver_clear.reset()
 
     def _fk(self, q_full: np.ndarray, kin: Kinematics):
+        """(grasp point [3], rotation, Jacobian [6, n_arm] linear over angular) in the arm
+        frame's axes (the yaw frame) at arm configuration q_full."""
         rm, m, d = self.rm, self.rm.model, self.data
         pin.computeJointJacobians(m, d, q_full)  # also the forward kinematics
         pin.updateFramePlacements(m, d)
         J = pin.getFrameJacobian(m, d, rm.grasp_frame, LWA)[:, rm.arm_v]
         p, R = rm.gripper_in_arm_frame(kin, d)
-        RyT = kin.R_yaw.T
-        return p, R, RyT @ J[:3], RyT @ J[3:]
+        n = J.shape[1]
+        return p, R, (kin.R_yaw.T @ J.reshape(2, 3, n)).reshape(6, n)
 
     def step(self, q: np.ndarray, kin: Kinematics, p_target: np.ndarray,
              R_target: np.ndarray) -> bool:
         """Update `q_target` towards the gripper target; False if the IK QP failed."""
         cfg, rm = self.cfg, self.rm
         q_full = q.copy()
-        dq_max = rm.arm_velocity * cfg.ik_velocity_scale * cfg.control_dt / cfg.ik_iterations
+        n = len(self.q_target)
+        k, step_max = cfg.ik_gain, cfg.ik_step_max
         ok = True
         for _ in range(cfg.ik_iterations):
             q_full[rm.arm_q] = self.q_target
-            p, R, Jp, Jo = self._fk(q_full, kin)
+            p, R, J = self._fk(q_full, kin)
             e_p = p_target - p
             e_o = pin.log3(R_target @ R.T)
             self.position_error, self.orientation_error = e_p, e_o  # before this step
-            n = np.sqrt(e_p @ e_p)
-            if n > cfg.ik_step_max:
-                e_p = e_p * (cfg.ik_step_max / n)
-            k = cfg.ik_gain
-            wp, wo, wr = cfg.ik_position_weight, cfg.ik_orientation_weight, cfg.ik_posture_weight
-            H = wp * Jp.T @ Jp + wo * Jo.T @ Jo + (wr + cfg.ik_damping) * np.eye(len(dq_max))
-            g = -(wp * Jp.T @ (k * e_p) + wo * Jo.T @ (k * e_o)
-                  + wr * k * (self.q_posture - self.q_target))
-            lo = np.maximum(rm.arm_q_lo - self.q_target, -dq_max)
-            hi = np.minimum(rm.arm_q_hi - self.q_target, dq_max)
-            lo = np.minimum(lo, hi)
+            norm = math.sqrt(float(e_p @ e_p))
+            if norm > step_max:
+                e_p = e_p * (step_max / norm)
+            wJ = self._task_weights * J
+            H = J.T @ wJ + self._H_diag
+            g = -(wJ.T @ np.concatenate((k * e_p, k * e_o))) \
+                - (cfg.ik_posture_weight * k) * (self.q_posture - self.q_target)
+            lo = np.maximum(rm.arm_q_lo - self.q_target, -self.dq_max)
+            hi = np.minimum(rm.arm_q_hi - self.q_target, self.dq_max)
+            np.minimum(lo, hi, out=lo)
             C_clear, lo_clear, hi_clear = self.clearance.rows(self.data)
             if self.clearance.live.any():
-                self._C[len(dq_max):] = C_clear
-                res = self.solver_clear.solve(H, g, None, None, self._C, np.r_[lo, lo_clear],
-                                              np.r_[hi, hi_clear])
+                self._C[n:] = C_clear
+                res = self.solver_clear.solve(H, g, None, None, self._C,
+                                              np.concatenate((lo, lo_clear)),
+                                              np.concatenate((hi, hi_clear)))
             else:
                 res = self.solver.solve(H, g, None, None, self._I, lo, hi)
             if not res.ok:
                 ok = False
                 self.failures += 1
                 break
-            self.q_target = np.clip(self.q_target + res.z, rm.arm_q_lo, rm.arm_q_hi)
+            q_new = self.q_target + res.z
+            self.q_target = np.minimum(np.maximum(q_new, rm.arm_q_lo, out=q_new), rm.arm_q_hi,
+                                       out=q_new)
         return ok

@@ -41,8 +41,9 @@ class PendulumParams:
     yaw_inertia: float  # [kg m^2] whole robot about the vertical
     track: float  # [m]
 
-    def as_vector(self) -> np.ndarray:
-        return np.array([self.body_mass, self.com_height, self.pitch_inertia, self.yaw_inertia])
+    def as_vector(self) -> tuple[float, float, float, float]:
+        """The figures that drift with the configuration (the gains are re-solved on them)."""
+        return (self.body_mass, self.com_height, self.pitch_inertia, self.yaw_inertia)
 
 
 def params_from_kinematics(kin: Kinematics, wheel_mass: float, wheel_inertia: float,
@@ -245,8 +246,9 @@ class BalanceController:
             return
         if self._since_update < self.cfg.lqr_min_period:
             return
-        old = self.params.as_vector()
-        if np.max(np.abs(p.as_vector() - old) / np.abs(old)) > self.cfg.lqr_relinearize_tol:
+        drift = max(abs(new - old) / abs(old)
+                    for new, old in zip(p.as_vector(), self.params.as_vector()))
+        if drift > self.cfg.lqr_relinearize_tol:
             self.relinearize(p)
 
     def closed_loop_eigenvalues(self) -> np.ndarray:
@@ -256,12 +258,12 @@ class BalanceController:
         """Advance the speed reference and the offset estimate; the LQR state (integrated speed
         error [m], lean from the offset's upright [rad], speed error [m/s], lean rate [rad/s])."""
         cfg, dt = self.cfg, self.cfg.control_dt
-        vx_cmd = float(np.clip(vx_cmd, -cfg.vx_max, cfg.vx_max))
-        dv = np.clip(vx_cmd - self.vx_ref, -cfg.vx_accel_max * dt, cfg.vx_accel_max * dt)
-        self.vx_ref += dv
+        vx_cmd = min(max(float(vx_cmd), -cfg.vx_max), cfg.vx_max)
+        dv_max = cfg.vx_accel_max * dt
+        self.vx_ref += min(max(vx_cmd - self.vx_ref, -dv_max), dv_max)
         ev = kin.forward_speed - self.vx_ref
-        self.pos_err = float(np.clip(self.pos_err + ev * dt, -cfg.position_error_max,
-                                     cfg.position_error_max))
+        self.pos_err = min(max(self.pos_err + ev * dt, -cfg.position_error_max),
+                           cfg.position_error_max)
         lean_eq = 0.0
         if cfg.offset_gain > 0:  # off (the default): nothing of it on the control path
             # the estimator sees speed, not speed error: a moving reference is no disturbance
@@ -279,18 +281,22 @@ class BalanceController:
         cfg, dt = self.cfg, self.cfg.control_dt
         self.maybe_relinearize(kin)
         x = self.sagittal_state(kin, vx_cmd)
-        dw = np.clip(wz_cmd - self.wz_ref, -cfg.wz_accel_max * dt, cfg.wz_accel_max * dt)
-        self.wz_ref += dw
+        dw_max = cfg.wz_accel_max * dt
+        self.wz_ref += min(max(float(wz_cmd) - self.wz_ref, -dw_max), dw_max)
         lim = self.traction.update(kin.rim_speed - kin.hub_speed, self.last_wheel_torque)
         tau = self.sagittal_torque(x, lim)
         ew = kin.yaw_rate - self.wz_ref
-        self.yaw_int = float(np.clip(self.yaw_int + ew * dt, -cfg.yaw_integral_max,
-                                     cfg.yaw_integral_max))
-        d = float(-(self.K_yaw @ np.array([self.yaw_int, ew]))[0])
-        half = np.clip(0.5 * tau, -lim, lim)  # [2] balance first, then yaw in what is left
-        room = float(np.min(lim - np.abs(half)))
-        d = float(np.clip(d, -room, room))
-        wheel = half + np.array([-d, d])
+        self.yaw_int = min(max(self.yaw_int + ew * dt, -cfg.yaw_integral_max),
+                           cfg.yaw_integral_max)
+        k_int, k_rate = self.K_yaw[0].tolist()
+        d = -(k_int * self.yaw_int + k_rate * ew)
+        # [2] balance first, then yaw in what is left
+        (lim_l, lim_r), half_tau = lim.tolist(), 0.5 * tau
+        half_l, half_r = min(max(half_tau, -lim_l), lim_l), min(max(half_tau, -lim_r), lim_r)
+        room = min(lim_l - abs(half_l), lim_r - abs(half_r))
+        d = min(max(d, -room), room)
+        half = np.array([half_l, half_r])
+        wheel = np.array([half_l - d, half_r + d])
         self.last_wheel_torque = wheel
         if cfg.offset_gain > 0:
             free = not self.traction.slipping.any() and bool(np.all(np.abs(half) < lim - 1e-9))

@@ -28,6 +28,13 @@ from .model import RobotModel
 SLACK_BOUND = 1.0
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """Consecutive indices as a slice (a view where numpy would copy)."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[-1] + 1)):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
 class ChassisClearance:
     """Linear rows `C dq >= l` that keep the arm's spheres clear of the chassis box."""
 
@@ -40,13 +47,20 @@ class ChassisClearance:
         m = rm.model
         # spheres grouped by the frame that carries them (a few frames, many spheres)
         frames = sorted({s.frame for s in self.spheres})
-        self._groups = [(m.getFrameId(f), np.flatnonzero([s.frame == f for s in self.spheres]),
+        self._groups = [(m.getFrameId(f), _as_slice(np.flatnonzero([s.frame == f
+                                                                     for s in self.spheres])),
                          np.array([s.centre for s in self.spheres if s.frame == f]))
                         for f in frames]
         self.radius = np.array([s.radius for s in self.spheres])
         self.base_joint = 1  # the free flyer: the chassis box lives in its frame
         self.distance = np.full(len(self.spheres), np.inf)  # [m] surface to box, last call
         self.live = np.zeros(len(self.spheres), dtype=bool)  # rows that constrain, last call
+        K, n_arm = len(self.spheres), len(rm.arm_v)
+        # rows while nothing is near: each a slack bound on one joint (read only: handed out)
+        self._C_slack = np.eye(n_arm)[np.arange(K) % n_arm]
+        self._lo_slack, self._hi_slack = np.full(K, -SLACK_BOUND), np.full(K, SLACK_BOUND)
+        for a in (self._C_slack, self._lo_slack, self._hi_slack):
+            a.flags.writeable = False
 
     @property
     def n_rows(self) -> int:
@@ -61,10 +75,10 @@ class ChassisClearance:
         K = self.n_rows
         offsets = np.empty((K, 3))  # sphere centre - frame origin, world axes
         p_base = np.empty((K, 3))
-        for fid, idx, centres in self._groups:
+        for fid, rows, centres in self._groups:
             oMf = data.oMf[fid]
-            offsets[idx] = centres @ oMf.rotation.T
-            p_base[idx] = (oMf.translation + offsets[idx] - pb) @ Rb
+            off = offsets[rows] = centres @ oMf.rotation.T
+            p_base[rows] = (off + (oMf.translation - pb)) @ Rb
         d, n = box_distance(p_base, self.box_centre, self.box_half)
         return d - self.radius, n, offsets
 
@@ -74,17 +88,15 @@ class ChassisClearance:
         slack bounds on single joints."""
         cfg, rm = self.cfg, self.rm
         Rb = data.oMi[self.base_joint].rotation
+        K = self.n_rows
         d, n, offsets = self.distances(data)
         self.distance = d
-        K = self.n_rows
-        n_arm = len(rm.arm_v)
-        C = np.eye(n_arm)[np.arange(K) % n_arm]
-        lo, hi = np.full(K, -SLACK_BOUND), np.full(K, SLACK_BOUND)
         live = self.live = d < cfg.chassis_clearance + cfg.chassis_activation
         if not live.any():
-            return C, lo, hi
-        for fid, idx, _ in self._groups:
-            idx = idx[live[idx]]
+            return self._C_slack, self._lo_slack, self._hi_slack
+        C, lo, hi = self._C_slack.copy(), self._lo_slack.copy(), self._hi_slack.copy()
+        for fid, rows, _ in self._groups:
+            idx = np.arange(K)[rows][live[rows]]
             if len(idx) == 0:
                 continue
             J = pin.getFrameJacobian(rm.model, data, fid, pin.LOCAL_WORLD_ALIGNED)

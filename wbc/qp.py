@@ -25,6 +25,15 @@ class QpResult:
     solve_time: float  # [s] wall clock of update + solve
 
 
+_STATUS = {
+    proxqp.QPSolverOutput.PROXQP_SOLVED: "solved",
+    proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: "max_iter",
+    proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: "infeasible",
+    proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: "infeasible",
+    proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: "infeasible",
+}
+
+
 class DenseQP:
     def __init__(self, n: int, n_eq: int, n_in: int, max_iter: int, eps_abs: float,
                  time_limit: float | None, warm_start: bool = True):
@@ -71,20 +80,12 @@ class DenseQP:
                                  time.perf_counter() - t0)
             return self.last
         dt = time.perf_counter() - t0
-        st = qp.results.info.status
-        z = np.array(qp.results.x)
-        it = int(qp.results.info.iter)
-        if st == proxqp.QPSolverOutput.PROXQP_SOLVED:
-            status = "solved"
-        elif st == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED:
-            status = "max_iter"
-        elif st in (proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
-                    proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE,
-                    proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE):
-            status = "infeasible"
-        else:
-            status = str(st)
-        if status == "solved" and not np.all(np.isfinite(z)):
+        results = qp.results
+        info = results.info
+        status = _STATUS.get(info.status) or str(info.status)
+        z = np.array(results.x)
+        it = int(info.iter)
+        if status == "solved" and not np.isfinite(z).all():
             status = "nonfinite"
         if status == "solved" and self.time_limit is not None and dt > self.time_limit:
             status = "timeout"

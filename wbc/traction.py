@@ -35,12 +35,16 @@ class TractionLimit:
         """slip [2] [m/s] per wheel, last_torque [2] [Nm] the torques that produced it;
         returns the bounds [2] [Nm] for this step."""
         cfg = self.cfg
-        slip, tau = np.asarray(slip, float), np.asarray(last_torque, float)
-        # only slip the torque drives counts: a wheel spun ahead of the ground or braked behind
-        # it; a push that drags the wheels along is no sign of too much torque
-        self.slipping = (slip * tau > 0) & (np.abs(slip) > cfg.slip_threshold)
-        backed_off = cfg.traction_backoff * np.minimum(self.limit, np.abs(tau))
-        regrown = self.limit + cfg.traction_recovery * cfg.control_dt
-        self.limit = np.clip(np.where(self.slipping, backed_off, regrown),
-                             cfg.traction_torque_min, cfg.wheel_torque_limit)
+        limits, slipping = [], []
+        for s, tau, limit in zip(np.asarray(slip, float).tolist(),
+                                 np.asarray(last_torque, float).tolist(), self.limit.tolist()):
+            # only slip the torque drives counts: a wheel spun ahead of the ground or braked
+            # behind it; a push that drags the wheels along is no sign of too much torque
+            slips = s * tau > 0 and abs(s) > cfg.slip_threshold
+            new = (cfg.traction_backoff * min(limit, abs(tau)) if slips
+                   else limit + cfg.traction_recovery * cfg.control_dt)
+            limits.append(min(max(new, cfg.traction_torque_min), cfg.wheel_torque_limit))
+            slipping.append(slips)
+        self.slipping = np.array(slipping)
+        self.limit = np.array(limits)
         return self.limit.copy()
