@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from wbc.balance import (BalanceController, dlqr, discretise, expm_small, params_from_kinematics,
-                         pendulum_continuous, solve_dare, yaw_continuous)
+from wbc.balance import (BalanceController, _dare_by_doubling, _dare_by_eigenvectors, dlqr,
+                         discretise, expm_small, params_from_kinematics, pendulum_continuous,
+                         solve_dare, yaw_continuous)
 from wbc.config import WbcConfig
 from wbc.model import RobotModel
 
@@ -48,7 +49,24 @@ def test_small_solvers_match_scipy():
         Q, R = np.diag(rng.uniform(0.1, 2, 4)), np.array([[rng.uniform(0.05, 2)]])
         P = sla.solve_discrete_are(A, B, Q, R)
         assert np.allclose(solve_dare(A, B, Q, R), P, rtol=1e-8, atol=1e-8)
+        # both of its methods, each on its own
+        assert np.allclose(_dare_by_eigenvectors(A, B, Q, R), P, rtol=1e-8, atol=1e-8)
+        assert np.allclose(_dare_by_doubling(A, B, Q, R, 1e-10, 60), P, rtol=1e-8, atol=1e-8)
         assert np.allclose(expm_small(A), sla.expm(A), rtol=1e-10, atol=1e-10)
+
+
+def test_riccati_of_a_singular_or_marginal_system():
+    # a singular A has no symplectic matrix: the doubling answers; the yaw loop's double
+    # integrator has its open-loop poles on the unit circle
+    A = np.diag([0.0, 1.2, 0.5])
+    B = np.array([[1.0], [1.0], [0.0]])
+    Q, R = np.eye(3), np.array([[0.5]])
+    assert _dare_by_eigenvectors(A, B, Q, R) is None
+    assert np.allclose(solve_dare(A, B, Q, R), sla.solve_discrete_are(A, B, Q, R), rtol=1e-8)
+    dt = 0.02
+    A, B = np.array([[1.0, dt], [0.0, 1.0]]), np.array([[0.5 * dt * dt], [dt]])
+    Q, R = np.diag([10.0, 5.0]), np.array([[0.1]])
+    assert np.allclose(solve_dare(A, B, Q, R), sla.solve_discrete_are(A, B, Q, R), rtol=1e-8)
 
 
 @pytest.mark.parametrize("arm", [(None, None), (-0.3, 0.3), (-2.9, 0.2)])

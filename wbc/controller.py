@@ -20,6 +20,7 @@ arm_j1..arm_j6 position targets [rad].
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -166,6 +167,20 @@ class WholeBodyController:
         return action
 
     def _valid(self, q, v, vx, wz, p, rv) -> bool:
+        def vector(x, n):
+            return type(x) is np.ndarray and x.shape == (n,)
+
+        if (vector(q, self.rm.nq) and vector(v, self.rm.nv) and (p is None or vector(p, 3))
+                and (rv is None or vector(rv, 3))):
+            # the usual call, arrays of the right sizes: finite, and a usable quaternion
+            try:
+                scalars = math.isfinite(float(vx)) and math.isfinite(float(wz))
+            except (TypeError, ValueError):
+                return False
+            return (scalars and bool(np.isfinite(q).all() and np.isfinite(v).all())
+                    and (p is None or bool(np.isfinite(p).all()))
+                    and (rv is None or bool(np.isfinite(rv).all()))
+                    and float(q[3:7] @ q[3:7]) > 0.25)
         try:
             q, v = np.asarray(q, float), np.asarray(v, float)
             if q.shape != (self.rm.nq,) or v.shape != (self.rm.nv,):
@@ -187,7 +202,7 @@ class WholeBodyController:
             return self._safe_action(q, v)
         q = np.asarray(q, float).copy()
         v = np.asarray(v, float)
-        q[3:7] /= np.linalg.norm(q[3:7])
+        q[3:7] /= math.sqrt(float(q[3:7] @ q[3:7]))
         kin = rm.update(q, v)
         info.lean, info.forward_speed, info.yaw_rate = kin.lean, kin.forward_speed, kin.yaw_rate
         if (abs(kin.lean) > cfg.lean_max or abs(kin.lean_rate) > cfg.lean_rate_max
@@ -226,7 +241,7 @@ class WholeBodyController:
             # a late state swings it, and the arm's targets with it
             g = rm.data.g[rm.arm_v]
             d = cfg.arm_feedforward_dynamic_max
-            tau_arm_ff = g + np.clip(tau_arm_ff - g, -d, d)
+            tau_arm_ff = g + np.minimum(np.maximum(tau_arm_ff - g, -d), d)
         else:
             if wb.qp.status in ("max_iter", "timeout"):
                 self.counters.qp_timeout += 1
@@ -238,12 +253,13 @@ class WholeBodyController:
         # 3. arm IK -> position targets (+ feed-forward against the PD's sag)
         if not self.ik.step(q, kin, p_c, R_t):
             self.counters.ik_failed += 1
-        info.gripper_error = float(np.linalg.norm(self.ik.position_error))
+        e = self.ik.position_error
+        info.gripper_error = math.sqrt(float(e @ e))
         arm = self.ik.q_target.copy()
         if cfg.arm_feedforward and tau_arm_ff is not None:
-            arm += np.clip(tau_arm_ff / self.arm_pd_kp, -cfg.arm_feedforward_max,
-                           cfg.arm_feedforward_max)
-        return np.r_[tau_leg, bal.wheel_torque, arm]
+            ff_max = cfg.arm_feedforward_max
+            arm += np.minimum(np.maximum(tau_arm_ff / self.arm_pd_kp, -ff_max), ff_max)
+        return np.concatenate((tau_leg, bal.wheel_torque, arm))
 
     def _set_height_ref(self, height: float) -> None:
         self.height_ref = float(height)

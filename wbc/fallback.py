@@ -60,6 +60,9 @@ def sanitize_action(action: np.ndarray, torque_limit: np.ndarray, arm_lo: np.nda
     """Replace non-finite entries and clip to limits; returns (action, changed)."""
     a = np.asarray(action, float).copy()
     n_t = len(torque_limit)
+    if (np.isfinite(a).all() and (np.abs(a[:n_t]) <= torque_limit).all()
+            and (a[n_t:] >= arm_lo).all() and (a[n_t:] <= arm_hi).all()):
+        return a, False  # the usual case: nothing to fix
     bad = ~np.isfinite(a)
     a[:n_t][bad[:n_t]] = 0.0
     a[n_t:][bad[n_t:]] = arm_default[bad[n_t:]]

@@ -59,7 +59,7 @@ class PayloadEstimator:
         if self._prev is not None:
             target, q0, qd0, v0 = self._prev
             tau = self.servo_torque(target, q0, q_arm, qd0, qd_arm)
-            if np.all(np.abs(tau) < self.effort):  # a saturated servo says nothing of its load
+            if (np.abs(tau) < self.effort).all():  # a saturated servo says nothing of its load
                 residual = tau - (M_arm @ ((v - v0) / cfg.control_dt) + h_arm)
                 phi = cfg.gravity * jz_arm
                 pe, pp = float(phi @ residual), float(phi @ phi)
@@ -67,8 +67,7 @@ class PayloadEstimator:
                 # a load explains the residual along phi only: weight by how much of it lies
                 # there, so arm swings and delays (residuals in every direction) teach little
                 step *= pe * pe / (pp * float(residual @ residual) + 1e-12)
-                self.mass = float(np.clip(self.mass + cfg.payload_gain * step, 0.0,
-                                          cfg.payload_max))
+                self.mass = min(max(self.mass + cfg.payload_gain * step, 0.0), cfg.payload_max)
         self._state = (q_arm.copy(), qd_arm.copy(), v.copy())
         return self.mass
 

@@ -8,6 +8,7 @@ to the nearest point of that set; the first clamp warns once per controller.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -27,17 +28,21 @@ class WorkspaceClamp:
         p = np.asarray(p, dtype=float)
         out = p.copy()
         for _ in range(3):  # the shell and the planes: alternate projections settle fast
+            before = out.copy()
             out[2] = max(out[2], cfg.target_z_min)
             out[0] = max(out[0], cfg.target_x_min)
             r = out - self.shoulder
-            n = np.linalg.norm(r)
+            n = math.sqrt(float(r @ r))
             if n > cfg.reach_max:
                 out = self.shoulder + r * (cfg.reach_max / n)
             elif n < cfg.reach_min:
                 if n < 1e-9:
                     r, n = np.array([1.0, 0.0, 0.0]), 1.0
                 out = self.shoulder + r * (cfg.reach_min / n)
-        moved = np.linalg.norm(out - p) > 1e-9
+            if np.array_equal(out, before):  # inside the set: later passes change nothing
+                break
+        diff = out - p
+        moved = math.sqrt(float(diff @ diff)) > 1e-9
         if moved:
             self.clamped += 1
             if not self.warned:
