@@ -55,20 +55,24 @@ def arm_spheres(spec: RobotSpec, spacing: float = 0.05) -> list[Sphere]:
 _AXES = np.eye(3)
 
 
-def box_distance(p: np.ndarray, centre: np.ndarray, half: np.ndarray):
-    """Signed distance [m] from points p [..., 3] to an axis-aligned box (negative inside) and
-    the unit direction [..., 3] in which it grows fastest."""
+def box_distance(p: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Signed distance [m] from points p [..., 3] to an axis-aligned box (negative inside)."""
+    q = np.abs(np.asarray(p, float) - centre) - half
+    outside = np.maximum(q, 0.0)
+    d_out = np.sqrt(np.einsum("...i,...i->...", outside, outside))
+    return np.where(d_out > 0, d_out, q.max(axis=-1))
+
+
+def box_normal(p: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """The unit direction [..., 3] in which `box_distance` grows fastest at points p: outside,
+    from the box's nearest point towards p; inside, out of the nearest face."""
     rel = np.asarray(p, float) - centre
-    side = np.where(rel >= 0, 1.0, -1.0)
     q = np.abs(rel) - half
     outside = np.maximum(q, 0.0)
     d_out = np.sqrt(np.einsum("...i,...i->...", outside, outside))
-    is_out = d_out > 0
-    # inside: the face nearest (largest q); outside: towards the point from its nearest
-    d = np.where(is_out, d_out, q.max(axis=-1))
-    direction = np.where(is_out[..., None], outside / np.maximum(d_out, 1e-12)[..., None],
+    direction = np.where((d_out > 0)[..., None], outside / np.maximum(d_out, 1e-12)[..., None],
                          _AXES[q.argmax(axis=-1)])
-    return d, side * direction
+    return np.where(rel >= 0, 1.0, -1.0) * direction
 
 
 def sphere_links(spec: RobotSpec) -> list[str]:
@@ -96,7 +100,7 @@ class ArmSpheres:
         p = np.concatenate([pos[:, None, :] + np.einsum("bij,kj->bki", rot, centres)
                             for rot, pos, centres in zip(rotations, positions, self.centres)],
                            axis=1)
-        return (box_distance(p, *self.box)[0] - self.radii).min(axis=1)
+        return (box_distance(p, *self.box) - self.radii).min(axis=1)
 
 
 class ArmSphereKinematics:

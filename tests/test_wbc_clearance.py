@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from robot_description import DEFAULT_SPEC
-from robot_description.collision_spheres import arm_spheres, box_distance
+from robot_description.collision_spheres import arm_spheres, box_distance, box_normal
 from wbc import WbcConfig
 from wbc.controller import WholeBodyController
 
@@ -17,9 +17,20 @@ def test_box_distance_outside_inside_and_direction():
     p = np.array([[0.4, 0.0, 0.0],  # in front
                   [0.13, 0.24, 0.0],  # past a vertical edge
                   [0.0, 0.0, -0.25]])  # inside, nearest the bottom face
-    d, n = box_distance(p, c, h)
+    d, n = box_distance(p, c, h), box_normal(p, c, h)
     np.testing.assert_allclose(d, [0.3, 0.05, -0.05])
     np.testing.assert_allclose(n, [[1, 0, 0], [0.6, 0.8, 0], [0, 0, -1]])
+
+
+def test_box_normal_is_the_gradient_of_box_distance():
+    c, h = np.array([0.05, -0.02, 0.1]), np.array([0.1, 0.2, 0.3])
+    p = np.random.default_rng(1).uniform(-0.6, 0.6, size=(200, 3))
+    n = box_normal(p, c, h)
+    eps = 1e-7
+    grad = np.stack([(box_distance(p + eps * e, c, h) - box_distance(p - eps * e, c, h))
+                     / (2 * eps) for e in np.eye(3)], axis=-1)
+    np.testing.assert_allclose(n, grad, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0)
 
 
 def test_spheres_cover_the_arm_geoms():

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from robot_description.collision_spheres import arm_spheres, box_distance
+from robot_description.collision_spheres import arm_spheres, box_distance, box_normal
 
 from .config import WbcConfig
 from .model import RobotModel
@@ -67,8 +67,8 @@ class ChassisClearance:
         return len(self.spheres)
 
     def distances(self, data: pin.Data):
-        """(d [K] [m] from each sphere's surface to the chassis box, outward normals [K, 3] in the
-        base frame, sphere offsets from their frames [K, 3] in world axes) for the configuration
+        """(d [K] [m] from each sphere's surface to the chassis box, centres [K, 3] in the base
+        frame, sphere offsets from their frames [K, 3] in world axes) for the configuration
         whose frame placements `data` holds."""
         oMb = data.oMi[self.base_joint]
         Rb, pb = oMb.rotation, oMb.translation
@@ -79,8 +79,8 @@ class ChassisClearance:
             oMf = data.oMf[fid]
             off = offsets[rows] = centres @ oMf.rotation.T
             p_base[rows] = (off + (oMf.translation - pb)) @ Rb
-        d, n = box_distance(p_base, self.box_centre, self.box_half)
-        return d - self.radius, n, offsets
+        d = box_distance(p_base, self.box_centre, self.box_half)
+        return d - self.radius, p_base, offsets
 
     def rows(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(C [K, n_arm], l [K], u [K]) for the configuration whose frames and joint Jacobians
@@ -89,11 +89,12 @@ class ChassisClearance:
         cfg, rm = self.cfg, self.rm
         Rb = data.oMi[self.base_joint].rotation
         K = self.n_rows
-        d, n, offsets = self.distances(data)
+        d, p_base, offsets = self.distances(data)
         self.distance = d
         live = self.live = d < cfg.chassis_clearance + cfg.chassis_activation
         if not live.any():
             return self._C_slack, self._lo_slack, self._hi_slack
+        n = box_normal(p_base, self.box_centre, self.box_half)  # outward, base frame
         C, lo, hi = self._C_slack.copy(), self._lo_slack.copy(), self._hi_slack.copy()
         for fid, rows, _ in self._groups:
             idx = np.arange(K)[rows][live[rows]]

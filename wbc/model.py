@@ -187,58 +187,64 @@ class RobotModel:
         pin.computeAllTerms(m, d, q, v)
         base = d.oMi[1]  # the free flyer's joint frame is the base frame
         R, p_base = base.rotation, base.translation
-        cy, sy = float(R[0, 0]), float(R[1, 0])
-        n = math.hypot(cy, sy)
-        cy, sy = (cy / n, sy / n) if n > 1e-9 else (1.0, 0.0)
+        (r00, _, _), (r10, _, _), (r20, r21, r22) = R.tolist()
+        n = math.hypot(r00, r10)
+        cy, sy = (r00 / n, r10 / n) if n > 1e-9 else (1.0, 0.0)
         R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         omega_world = R @ v[3:6]
         jl, jr = self.wheel_joint_ids
         Ml, Mr = d.oMi[jl], d.oMi[jr]
         Rl, Rr = Ml.rotation, Mr.rotation
-        axle = np.array([Ml.translation, Mr.translation])
+        axle = np.array([Ml.translation, Mr.translation])  # [2, 3] wheel centres, world
         vl, vr = pin.getVelocity(m, d, jl, LWA), pin.getVelocity(m, d, jr, LWA)
-        v_lin = np.array([vl.linear, vr.linear])  # [2, 3] wheel centres, world
-        spin = np.array([vl.angular @ Rl[:, 2], vr.angular @ Rr[:, 2]])
-        rim = self.wheel_radius * spin
-        mid = 0.5 * (axle[0] + axle[1])
-        vmid = 0.5 * (v_lin[0] + v_lin[1])
-        hub = v_lin[:, :2] @ np.array([cy, sy])
+        rw = self.wheel_radius
+        rim = np.array([rw * float(vl.angular @ Rl[:, 2]), rw * float(vr.angular @ Rr[:, 2])])
+        (lx, ly, lz), (rx, ry, rz) = axle.tolist()
+        (vlx, vly, vlz), (vrx, vry, vrz) = vl.linear.tolist(), vr.linear.tolist()
+        hub = np.array([cy * vlx + sy * vly, cy * vrx + sy * vry])
+        mid = (0.5 * (lx + rx), 0.5 * (ly + ry), 0.5 * (lz + rz))
+        vmid = (0.5 * (vlx + vrx), 0.5 * (vly + vry), 0.5 * (vlz + vrz))
         mw, mt = self.wheel_mass, self.total_mass
         Mb = mt - mw
-        c = d.com[0]
-        cb = (mt * c - mw * mid) / Mb  # wheel masses sit on the axles (equal masses)
-        vcb = (d.hg.linear - mw * vmid) / Mb
-        rel = cb - mid  # world; its yaw-frame x is along the heading
-        vrel = vcb - vmid
-        dx, dz = cy * rel[0] + sy * rel[1], float(rel[2])
-        vdx, vdz = cy * vrel[0] + sy * vrel[1], float(vrel[2])
+        c = d.com[0].tolist()
+        # body CoM (wheel masses sit on the axles, equal masses) and its velocity
+        cb = [(mt * ci - mw * mi) / Mb for ci, mi in zip(c, mid)]
+        vcb = [(hi - mw * vi) / Mb for hi, vi in zip(d.hg.linear.tolist(), vmid)]
+        rel = [a - b for a, b in zip(cb, mid)]  # world; its yaw-frame x is along the heading
+        vrel = [a - b for a, b in zip(vcb, vmid)]
+        dx, dz = cy * rel[0] + sy * rel[1], rel[2]
+        vdx, vdz = cy * vrel[0] + sy * vrel[1], vrel[2]
         r2 = dx * dx + dz * dz
         # pitch inertia of the body (all but the wheels) about its CoM, yaw-frame y axis
+        # e = (-sy, cy, 0)
         Ig = d.Ig.inertia  # world axes, about the total CoM
+        (g00, g01, _), (_, g11, _), (_, _, g22) = Ig.tolist()
+        I_yy = sy * sy * g00 - 2.0 * sy * cy * g01 + cy * cy * g11
         e = R_yaw[:, 1]
-        I_yy = float(e @ Ig @ e)
-        for I_w, m_w, Rw, p in ((self._wheel_inertia_local[0], self._wheel_masses[0], Rl, axle[0]),
-                                (self._wheel_inertia_local[1], self._wheel_masses[1], Rr, axle[1])):
-            r = p - c
+        for I_w, m_w, Rw, (px, py, pz) in ((self._wheel_inertia_local[0], self._wheel_masses[0],
+                                             Rl, (lx, ly, lz)),
+                                            (self._wheel_inertia_local[1], self._wheel_masses[1],
+                                             Rr, (rx, ry, rz))):
             ew = e @ Rw
-            re = float(r @ e)
-            I_yy -= float(ew @ I_w @ ew) + m_w * (float(r @ r) - re * re)
-        s_ = cb - c
-        se = float(s_ @ e)
-        I_yy -= Mb * (float(s_ @ s_) - se * se)  # now about the body CoM (parallel axis)
-        ex = R_yaw[:, 0]
+            ex_, ey_, ez_ = px - c[0], py - c[1], pz - c[2]
+            re = -sy * ex_ + cy * ey_
+            I_yy -= float(ew @ I_w @ ew) + m_w * (ex_ * ex_ + ey_ * ey_ + ez_ * ez_ - re * re)
+        sx_, sy_, sz_ = cb[0] - c[0], cb[1] - c[1], cb[2] - c[2]
+        se = -sy * sx_ + cy * sy_
+        I_yy -= Mb * (sx_ * sx_ + sy_ * sy_ + sz_ * sz_ - se * se)  # about the body CoM
+        ow = omega_world.tolist()
+        vz_base = float(R[2] @ v[0:3])
         return Kinematics(
             R=R, R_yaw=R_yaw, p_base=p_base, omega_world=omega_world,
             # roll about the heading: R_yaw^T R has R's last row, the yaw turns only x and y
-            roll=math.atan2(float(R[2, 1]), float(R[2, 2])),
-            roll_rate=float(ex @ omega_world),
-            base_height=float(p_base[2] - mid[2] + self.wheel_radius),
-            height_rate=float(R[2] @ v[0:3] - vmid[2]), axle=axle, lean=math.atan2(dx, dz),
-            lean_rate=float((dz * vdx - dx * vdz) / r2),
-            forward_speed=float(ex @ vmid), rim_speed=rim, hub_speed=hub,
-            yaw_rate=float(omega_world[2]),
+            roll=math.atan2(r21, r22), roll_rate=cy * ow[0] + sy * ow[1],
+            base_height=float(p_base[2]) - mid[2] + rw,
+            height_rate=vz_base - vmid[2], axle=axle, lean=math.atan2(dx, dz),
+            lean_rate=(dz * vdx - dx * vdz) / r2,
+            forward_speed=cy * vmid[0] + sy * vmid[1], rim_speed=rim, hub_speed=hub,
+            yaw_rate=ow[2],
             body_mass=Mb, body_com_height=math.sqrt(r2), body_pitch_inertia=I_yy,
-            yaw_inertia=float(Ig[2, 2]), track=float(np.linalg.norm(axle[0] - axle[1])))
+            yaw_inertia=g22, track=math.sqrt((lx - rx) ** 2 + (ly - ry) ** 2 + (lz - rz) ** 2))
 
     def gripper_in_arm_frame(self, kin: Kinematics, data: pin.Data | None = None):
         """Grasp point [m] and rotation in the arm frame (needs frame placements in `data`)."""
