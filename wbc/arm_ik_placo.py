@@ -95,7 +95,8 @@ class PlacoArmIK:
         cfg, rm, robot = self.cfg, self.rm, self.robot
         q_full = np.asarray(q, float).copy()
         q_full[rm.arm_q] = self.q_target
-        q_full[self._frozen_q] = np.clip(q_full[self._frozen_q], self._frozen_lo, self._frozen_hi)
+        q_full[self._frozen_q] = np.minimum(np.maximum(q_full[self._frozen_q], self._frozen_lo),
+                                            self._frozen_hi)
         robot.state.q = q_full
         robot.update_kinematics()
         T = robot.get_T_world_frame(rm.spec.gripper_frame)
@@ -116,10 +117,10 @@ class PlacoArmIK:
             self.failures += 1
             return False
         q_new = np.asarray(robot.state.q)[rm.arm_q]
-        if not np.all(np.isfinite(q_new)):
+        if not np.isfinite(q_new).all():
             self.failures += 1
             return False
-        self.q_target = np.clip(q_new, rm.arm_q_lo, rm.arm_q_hi)
+        self.q_target = np.minimum(np.maximum(q_new, rm.arm_q_lo), rm.arm_q_hi)
         return True
 
 

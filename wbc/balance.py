@@ -201,7 +201,7 @@ class PitchOffsetEstimator:
             E = Ed[1:]
             lim = self.cfg.offset_max
             step = self.cfg.offset_gain * float(E @ e / (E @ E))
-            self.offset = float(np.clip(self.offset + step, -lim, lim))
+            self.offset = min(max(self.offset + step, -lim), lim)
         self._state = np.asarray(state, float)
         return self.offset
 

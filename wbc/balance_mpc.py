@@ -109,6 +109,7 @@ class BalanceMPC(BalanceController):
     def __init__(self, cfg: WbcConfig, wheel_mass: float, wheel_inertia: float,
                  wheel_armature: float, wheel_radius: float):
         self.horizon = cfg.mpc_horizon
+        self._ones = np.ones(cfg.mpc_horizon)
         self._condense = condensed_qp(cfg.control_dt, self.horizon, np.array(cfg.lqr_q),
                                       cfg.lqr_r)
         self._lin = discrete_linearization(cfg.control_dt)
@@ -161,19 +162,21 @@ class BalanceMPC(BalanceController):
         free = self._S_Phi @ x  # the constrained rows with zero input
         speed_hi = cfg.mpc_wheel_speed_max - self.vx_ref / self.params.wheel_radius
         speed_lo = -cfg.mpc_wheel_speed_max - self.vx_ref / self.params.wheel_radius
-        hi = np.r_[np.full(n, speed_hi), np.full(n, cfg.mpc_lean_max - lean_eq)] - free
-        lo = np.r_[np.full(n, speed_lo), np.full(n, -cfg.mpc_lean_max - lean_eq)] - free
+        ones = self._ones
+        hi = np.concatenate((speed_hi * ones, (cfg.mpc_lean_max - lean_eq) * ones)) - free
+        lo = np.concatenate((speed_lo * ones, (-cfg.mpc_lean_max - lean_eq) * ones)) - free
         # the traction bound regrows while the wheels roll (wbc.traction): planning with today's
         # bound throughout made the MPC give up on a catch the LQR, clipped, still made
         full = 2.0 * cfg.wheel_torque_limit
         bound = np.minimum(max(full, tau_max), tau_max + 2.0 * cfg.traction_recovery * cfg.control_dt
                            * np.arange(n))
         inf = 1e20
-        l = np.r_[-bound, np.full(2 * n, -inf), lo, 0.0]
-        u = np.r_[bound, hi, np.full(2 * n, inf), inf]
+        free_rows = np.full(2 * n, inf)
+        l = np.concatenate((-bound, -free_rows, lo, (0.0,)))
+        u = np.concatenate((bound, hi, free_rows, (inf,)))
         res = self.qp.solve(self._H, g, None, None, self._C, l, u)
         self.stats.solves += 1
         if not res.ok:
             self.stats.fallbacks += 1
-            return float(np.clip(-(self.K @ x)[0], -tau_max, tau_max))
-        return float(np.clip(res.z[0], -tau_max, tau_max))
+            return min(max(float(-(self.K @ x)[0]), -tau_max), tau_max)
+        return min(max(float(res.z[0]), -tau_max), tau_max)
