@@ -10,6 +10,11 @@ matter: the target is given in the yaw-aligned arm frame), minimise
 
 with J in the yaw frame. `position_error` / `orientation_error` hold the errors before the
 last step. Errors: e_p [m] (clipped to `ik_step_max`), e_o = log(R* R^T) [rad].
+
+Written here rather than on placo (`wbc.arm_ik_placo`, the `placo` preset, interchangeable): the
+two track alike (nominal vx RMSE 0.0376 against 0.0373 m/s, gripper median 0.64 cm both), this
+one lost one 1.5 kg episode of 48 where placo lost two, and placo's is 0.05 ms faster per step
+(`wlm bench wbc`: 0.11 against 0.16 ms).
 """
 
 from __future__ import annotations
