@@ -150,3 +150,46 @@ def test_step_info_reports_each_soft_tasks_error():
     assert errors["base_height"] == pytest.approx(ctl.cfg.base_height - kin.base_height, abs=1e-9)
     assert errors["base_height"] == pytest.approx(0.02, abs=2e-3)
     assert abs(errors["base_roll"]) < 1e-6
+
+
+def test_kept_qp_matrices_equal_each_rows_definition(ctl):
+    # H and g come from one product over the tasks' rows written into a kept matrix; the
+    # equality and inequality rows are written by each limit into its own block
+    wb = ctl.wbqp
+    for q, v in _random_states(ctl, 3, seed=4):
+        t, _ = _solve(ctl, q, v, np.array([0.4, -0.2]))
+        H = np.diag(wb.reg.diag(t.nv))
+        g = np.zeros(t.nz)
+        for task in wb.tasks:
+            A, b = task.rows(t)
+            H += task.weight * A.T @ A
+            g -= task.weight * A.T @ b
+        solver = wb.solver._qp
+        # proxsuite keeps the matrices it was handed (no preconditioning on update)
+        np.testing.assert_allclose(solver.model.H, H, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(solver.model.g, g, rtol=1e-12, atol=1e-9)
+        Aeq = np.vstack([c.equality(t)[0] for c in wb.equalities])
+        C = np.vstack([c.inequality(t)[0] for c in wb.inequalities])
+        np.testing.assert_array_equal(wb._Aeq, Aeq)
+        np.testing.assert_array_equal(wb._C, C)
+
+
+def test_dynamics_rows_are_pinocchios_terms(ctl):
+    import pinocchio as pin
+
+    rm = ctl.rm
+    for q, v in _random_states(ctl, 3, seed=5):
+        t, _ = _solve(ctl, q, v, np.zeros(2))
+        M = pin.crba(rm.model, rm.model.createData(), q)
+        M = np.triu(M) + np.triu(M, 1).T
+        np.testing.assert_allclose(t.M, M, atol=1e-12)
+        np.testing.assert_allclose(t.D, np.hstack([M, -t.Jc.T]), atol=1e-12)
+        # each wheel's ground point (axle minus r along world z): its velocity in the yaw
+        # frame is Jc v
+        d = rm.model.createData()
+        pin.forwardKinematics(rm.model, d, q, v)
+        for k, jid in enumerate(rm.wheel_joint_ids):
+            vel = pin.getVelocity(rm.model, d, jid, pin.LOCAL_WORLD_ALIGNED)
+            ground = vel.linear + np.cross(vel.angular, [0.0, 0.0, -rm.wheel_radius])
+            np.testing.assert_allclose(t.Jc[3 * k:3 * k + 3] @ v, t.R_yaw.T @ ground,
+                                       atol=1e-12)
