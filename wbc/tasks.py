@@ -1,7 +1,9 @@
 """Tasks (weighted least-squares rows) and limits (constraint rows) of the two QPs.
 
-Every task returns (A, b) with the cost w ||A z - b||^2; every limit returns rows of an equality
-(A z = b) or an inequality (l <= C z <= u). The whole-body QP's decision vector is
+Every task writes rows (A, b) with the cost w ||A z - b||^2; every limit writes rows of an
+equality (A z = b) or an inequality (l <= C z <= u), each into its own block of matrices the QP
+keeps (`fill`; `rows`, `equality` and `inequality` hand out a fresh copy). The whole-body QP's
+decision vector is
 z = (vdot [nv], f [6]): generalised accelerations in Pinocchio's convention and the two wheel
 contact forces in the yaw frame (forward, lateral, vertical) [N]. The arm IK's decision vector
 is the arm joint step dq [6] [rad].
