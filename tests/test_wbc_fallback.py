@@ -96,7 +96,7 @@ def test_exception_inside_is_caught(state, monkeypatch):
     def boom(*args, **kwargs):
         raise FloatingPointError("forced")
 
-    monkeypatch.setattr(ctl.wbqp, "solve", boom)
+    monkeypatch.setattr(ctl.wbqp, "solve_batch", boom)
     a = ctl.compute(q, v, 0.0, 0.0, TARGET)
     _in_limits(ctl, a)
     assert ctl.counters.qp_failed == 1 and ctl.info.mode == "safe"

@@ -170,8 +170,9 @@ def test_kept_qp_matrices_equal_each_rows_definition(ctl):
         np.testing.assert_allclose(solver.model.g, g, rtol=1e-12, atol=1e-9)
         Aeq = np.vstack([c.equality(t)[0] for c in wb.equalities])
         C = np.vstack([c.inequality(t)[0] for c in wb.inequalities])
-        np.testing.assert_array_equal(wb._Aeq, Aeq)
-        np.testing.assert_array_equal(wb._C, C)
+        _, _, kept_Aeq, _, kept_C, _, _ = wb._kept(1)
+        np.testing.assert_array_equal(kept_Aeq[0], Aeq)
+        np.testing.assert_array_equal(kept_C[0], C)
 
 
 def test_dynamics_rows_are_pinocchios_terms(ctl):

@@ -13,8 +13,8 @@ last step. Errors: e_p [m] (clipped to `ik_step_max`), e_o = log(R* R^T) [rad].
 
 Written here rather than on placo (`wbc.arm_ik_placo`, the `placo` preset, interchangeable): the
 two track alike (nominal vx RMSE 0.0376 against 0.0373 m/s, gripper median 0.64 cm both), this
-one lost one 1.5 kg episode of 48 where placo lost two, and placo's is 0.05 ms faster per step
-(`wlm bench wbc`: 0.11 against 0.16 ms).
+one lost one 1.5 kg episode of 48 where placo lost two, and placo's is 0.01-0.03 ms faster per
+world-step (`wlm bench wbc`, 16 worlds together: 0.05-0.07 against 0.07-0.09 ms).
 """
 
 from __future__ import annotations
@@ -64,54 +64,79 @@ class ArmIK:
         self.solver.reset()
         self.solver_clear.reset()
 
-    def _fk(self, q_full: np.ndarray, kin: Kinematics):
-        """(grasp point [3], rotation, Jacobian [6, n_arm] linear over angular) in the arm
-        frame's axes (the yaw frame) at arm configuration q_full."""
-        rm, m, d = self.rm, self.rm.model, self.data
-        pin.computeJointJacobians(m, d, q_full)  # also the forward kinematics
-        pin.updateFramePlacements(m, d)
-        J = pin.getFrameJacobian(m, d, rm.grasp_frame, LWA)[:, rm.arm_v]
-        p, R = rm.gripper_in_arm_frame(kin, d)
-        n = J.shape[1]
-        return p, R, (kin.R_yaw.T @ J.reshape(2, 3, n)).reshape(6, n)
-
     def step(self, q: np.ndarray, kin: Kinematics, p_target: np.ndarray,
              R_target: np.ndarray) -> bool:
         """Update `q_target` towards the gripper target; False if the IK QP failed."""
-        cfg, rm = self.cfg, self.rm
-        q_full = q.copy()
-        n = len(self.q_target)
+        return bool(ArmIK.step_batch([self], np.asarray(q)[None], kin.R_yaw[None],
+                                     np.asarray(kin.p_base)[None], np.asarray(p_target)[None],
+                                     np.asarray(R_target)[None])[0])
+
+    @staticmethod
+    def step_batch(iks: list["ArmIK"], q: np.ndarray, R_yaw: np.ndarray, p_base: np.ndarray,
+                   p_target: np.ndarray, R_target: np.ndarray) -> np.ndarray:
+        """`step` for a batch of worlds, each IK from its own target and kept solvers: q [B, nq],
+        R_yaw [B, 3, 3] and p_base [B, 3] of the measured base, p_target [B, 3] (arm frame),
+        R_target [B, 3, 3]; returns ok [B]."""
+        first = iks[0]
+        cfg, rm = first.cfg, first.rm
+        B, n = len(iks), len(first.q_target)
         k, step_max = cfg.ik_gain, cfg.ik_step_max
-        ok = True
+        m, arm_q, arm_v, grasp = rm.model, rm.arm_q, rm.arm_v, rm.grasp_frame
+        ok = np.ones(B, dtype=bool)
+        q_full = np.array(q, dtype=float)
+        RyT = np.swapaxes(R_yaw, -1, -2)
         for _ in range(cfg.ik_iterations):
-            q_full[rm.arm_q] = self.q_target
-            p, R, J = self._fk(q_full, kin)
+            # forward kinematics at each world's arm target (its IK's own Pinocchio data)
+            J = np.empty((B, 6, n))
+            p_grasp, R_grasp = np.empty((B, 3)), np.empty((B, 3, 3))
+            G = len(first.clearance._groups)
+            Rf, tf = np.empty((B, G, 3, 3)), np.empty((B, G, 3))
+            Rb, pb = np.empty((B, 3, 3)), np.empty((B, 3))
+            for i, ik in enumerate(iks):
+                q_full[i, arm_q] = ik.q_target
+                d = ik.data
+                pin.computeJointJacobians(m, d, q_full[i])  # also the forward kinematics
+                pin.updateFramePlacements(m, d)
+                J[i] = pin.getFrameJacobian(m, d, grasp, LWA)[:, arm_v]
+                oMg = d.oMf[grasp]
+                p_grasp[i], R_grasp[i] = oMg.translation, oMg.rotation
+                Rf[i], tf[i], Rb[i], pb[i] = ik.clearance.placements(d)
+            # grasp point and rotation in the arm frame, the Jacobian's rows in the yaw frame
+            p = (RyT @ (p_grasp - p_base)[..., None])[..., 0] - rm.arm_mount
+            R = RyT @ R_grasp
+            J = (RyT[:, None] @ J.reshape(B, 2, 3, n)).reshape(B, 6, n)
             e_p = p_target - p
-            e_o = pin.log3(R_target @ R.T)
-            self.position_error, self.orientation_error = e_p, e_o  # before this step
-            norm = math.sqrt(float(e_p @ e_p))
-            if norm > step_max:
-                e_p = e_p * (step_max / norm)
-            wJ = self._task_weights * J
-            H = J.T @ wJ + self._H_diag
-            g = -(wJ.T @ np.concatenate((k * e_p, k * e_o))) \
-                - (cfg.ik_posture_weight * k) * (self.q_posture - self.q_target)
-            lo = np.maximum(rm.arm_q_lo - self.q_target, -self.dq_max)
-            hi = np.minimum(rm.arm_q_hi - self.q_target, self.dq_max)
+            e_o = np.array([pin.log3(R_target[i] @ R[i].T) for i in range(B)])
+            norm = np.sqrt((e_p * e_p).sum(axis=1))
+            e_step = e_p * np.minimum(1.0, step_max / np.maximum(norm, 1e-300))[:, None]
+            wJ = first._task_weights * J
+            JT = np.swapaxes(J, 1, 2)
+            H = JT @ wJ + first._H_diag
+            q_t = np.array([ik.q_target for ik in iks])
+            e = np.concatenate((k * e_step, k * e_o), axis=1)
+            g = (-(np.swapaxes(wJ, 1, 2) @ e[..., None])[..., 0]
+                 - (cfg.ik_posture_weight * k) * (first.q_posture - q_t))
+            lo = np.maximum(rm.arm_q_lo - q_t, -first.dq_max)
+            hi = np.minimum(rm.arm_q_hi - q_t, first.dq_max)
             np.minimum(lo, hi, out=lo)
-            C_clear, lo_clear, hi_clear = self.clearance.rows(self.data)
-            if self.clearance.live.any():
-                self._C[n:] = C_clear
-                res = self.solver_clear.solve(H, g, None, None, self._C,
-                                              np.concatenate((lo, lo_clear)),
-                                              np.concatenate((hi, hi_clear)))
-            else:
-                res = self.solver.solve(H, g, None, None, self._I, lo, hi)
-            if not res.ok:
-                ok = False
-                self.failures += 1
-                break
-            q_new = self.q_target + res.z
-            self.q_target = np.minimum(np.maximum(q_new, rm.arm_q_lo, out=q_new), rm.arm_q_hi,
-                                       out=q_new)
+            dist, p_sph, offsets = first.clearance.distances_batch(Rf, tf, Rb, pb)
+            for i, ik in enumerate(iks):
+                if not ok[i]:  # failed in an earlier iteration: keeps that one's errors
+                    continue
+                ik.position_error, ik.orientation_error = e_p[i], e_o[i]  # before this step
+                C_clear, lo_clear, hi_clear = ik.clearance.rows_from(ik.data, dist[i], p_sph[i],
+                                                                     offsets[i])
+                if ik.clearance.live.any():
+                    ik._C[n:] = C_clear
+                    res = ik.solver_clear.solve(H[i], g[i], None, None, ik._C,
+                                                np.concatenate((lo[i], lo_clear)),
+                                                np.concatenate((hi[i], hi_clear)))
+                else:
+                    res = ik.solver.solve(H[i], g[i], None, None, ik._I, lo[i], hi[i])
+                if not res.ok:
+                    ok[i] = False
+                    ik.failures += 1
+                    continue
+                ik.q_target = np.minimum(np.maximum(ik.q_target + res.z, rm.arm_q_lo),
+                                         rm.arm_q_hi)
         return ok

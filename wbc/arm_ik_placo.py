@@ -12,9 +12,9 @@ The self-collision margin is `WbcConfig.chassis_clearance` (3 cm, as the QP's sp
 placo's own default is 5 mm, with which the palm struck the chassis under payloads). With it,
 `wlm eval -c wbc_placo -n 16 --seed 1` (48 episodes): nominal vx RMSE 0.0373 m/s, gripper
 median 0.64 cm (the QP IK 0.0376, 0.64); 1 kg 0 falls; 1.5 kg 2 falls (the QP IK 1). The
-default stays the QP IK: no better where it counts, and the 0.05 ms it saves per step (`wlm
-bench wbc`: IK 0.11 against 0.16 ms, the controller 0.53-0.60 against 0.57-0.66) does not bring
-the controller to half a millisecond.
+default stays the QP IK: no better where it counts, and the 0.01-0.03 ms it saves per
+world-step (`wlm bench wbc`, 16 worlds together: 0.05-0.07 against 0.07-0.09 ms) is within the
+machine's spread of the whole step (0.28-0.34 ms).
 """
 
 from __future__ import annotations

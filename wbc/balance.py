@@ -268,7 +268,9 @@ class BalanceController:
         self._since_update = 0
 
     def maybe_relinearize(self, kin: Kinematics) -> None:
-        p = params_from_kinematics(kin, *self._wheel)
+        self.relinearize_if_drifted(params_from_kinematics(kin, *self._wheel))
+
+    def relinearize_if_drifted(self, p: PendulumParams) -> None:
         self._since_update += 1
         if self.params is None:
             self.relinearize(p)
@@ -283,51 +285,77 @@ class BalanceController:
     def closed_loop_eigenvalues(self) -> np.ndarray:
         return np.linalg.eigvals(self.Ad - self.Bd @ self.K)
 
-    def sagittal_state(self, kin: Kinematics, vx_cmd: float) -> np.ndarray:
-        """Advance the speed reference and the offset estimate; the LQR state (integrated speed
-        error [m], lean from the offset's upright [rad], speed error [m/s], lean rate [rad/s])."""
-        cfg, dt = self.cfg, self.cfg.control_dt
-        vx_cmd = min(max(float(vx_cmd), -cfg.vx_max), cfg.vx_max)
-        dv_max = cfg.vx_accel_max * dt
-        self.vx_ref += min(max(vx_cmd - self.vx_ref, -dv_max), dv_max)
-        ev = kin.forward_speed - self.vx_ref
-        self.pos_err = min(max(self.pos_err + ev * dt, -cfg.position_error_max),
-                           cfg.position_error_max)
-        lean_eq = 0.0
-        if cfg.offset_gain > 0:  # off (the default): nothing of it on the control path
-            # the estimator sees speed, not speed error: a moving reference is no disturbance
-            physical = np.array([0.0, kin.lean, kin.forward_speed, kin.lean_rate])
-            self.estimator.update(self.Ad, self.Bd.ravel(), self.Ed, physical,
-                                  self.estimator.trusted(kin.lean_rate, ev))
-            lean_eq = self.estimator.lean_equilibrium(self.params, cfg.gravity)
-        return np.array([self.pos_err, kin.lean - lean_eq, ev, kin.lean_rate])
-
     def sagittal_torque(self, x: np.ndarray, bound: np.ndarray) -> float:
         """[Nm] total wheel torque for state x; `bound` [2] the wheels' traction bounds."""
         return float(-(self.K @ x)[0])
 
     def compute(self, kin: Kinematics, vx_cmd: float, wz_cmd: float) -> BalanceOutput:
-        cfg, dt = self.cfg, self.cfg.control_dt
-        self.maybe_relinearize(kin)
-        x = self.sagittal_state(kin, vx_cmd)
+        return type(self).compute_batch([self], kin.as_batch(), np.array([vx_cmd], float),
+                                        np.array([wz_cmd], float))[0]
+
+    @staticmethod
+    def compute_batch(balances: list["BalanceController"], kin: Kinematics, vx_cmd: np.ndarray,
+                      wz_cmd: np.ndarray) -> list[BalanceOutput]:
+        """`compute` for a batch of worlds, each balance keeping its own references, gains and
+        traction bounds; kin with a leading world axis, vx_cmd [B] [m/s], wz_cmd [B] [rad/s]."""
+        first = balances[0]
+        cfg, dt, B = first.cfg, first.cfg.control_dt, len(balances)
+        # gains: re-solved per world where its pendulum drifted
+        mw, Jw, Ja, r = first._wheel
+        yaw_inertia = kin.yaw_inertia + (Jw + Ja) * (kin.track / (2 * r)) ** 2
+        for i, bal in enumerate(balances):
+            bal.relinearize_if_drifted(PendulumParams(
+                float(kin.body_mass[i]), float(kin.body_com_height[i]),
+                float(kin.body_pitch_inertia[i]), mw, Jw, Ja, r, float(yaw_inertia[i]),
+                float(kin.track[i])))
+        # the speed reference moves towards the command within the acceleration bound
+        vx_ref = np.array([bal.vx_ref for bal in balances])
+        dv_max = cfg.vx_accel_max * dt
+        vx_cmd = np.minimum(np.maximum(vx_cmd, -cfg.vx_max), cfg.vx_max)
+        vx_ref += np.minimum(np.maximum(vx_cmd - vx_ref, -dv_max), dv_max)
+        ev = kin.forward_speed - vx_ref
+        pos_err = np.minimum(np.maximum(np.array([bal.pos_err for bal in balances]) + ev * dt,
+                                        -cfg.position_error_max), cfg.position_error_max)
+        lean_eq = np.zeros(B)
+        if cfg.offset_gain > 0:  # off (the default): nothing of it on the control path
+            for i, bal in enumerate(balances):
+                # the estimator sees speed, not speed error: a moving reference is no disturbance
+                physical = np.array([0.0, kin.lean[i], kin.forward_speed[i], kin.lean_rate[i]])
+                bal.estimator.update(bal.Ad, bal.Bd.ravel(), bal.Ed, physical,
+                                     bal.estimator.trusted(kin.lean_rate[i], ev[i]))
+                lean_eq[i] = bal.estimator.lean_equilibrium(bal.params, cfg.gravity)
+        # the LQR state (integrated speed error [m], lean from the offset's upright [rad],
+        # speed error [m/s], lean rate [rad/s])
+        x = np.stack([pos_err, kin.lean - lean_eq, ev, kin.lean_rate], axis=1)
         dw_max = cfg.wz_accel_max * dt
-        self.wz_ref += min(max(float(wz_cmd) - self.wz_ref, -dw_max), dw_max)
-        lim = self.traction.update(kin.rim_speed - kin.hub_speed, self.last_wheel_torque)
-        tau = self.sagittal_torque(x, lim)
-        ew = kin.yaw_rate - self.wz_ref
-        self.yaw_int = min(max(self.yaw_int + ew * dt, -cfg.yaw_integral_max),
-                           cfg.yaw_integral_max)
-        k_int, k_rate = self.K_yaw[0].tolist()
-        d = -(k_int * self.yaw_int + k_rate * ew)
-        # [2] balance first, then yaw in what is left
-        (lim_l, lim_r), half_tau = lim.tolist(), 0.5 * tau
-        half_l, half_r = min(max(half_tau, -lim_l), lim_l), min(max(half_tau, -lim_r), lim_r)
-        room = min(lim_l - abs(half_l), lim_r - abs(half_r))
-        d = min(max(d, -room), room)
-        half = np.array([half_l, half_r])
-        wheel = np.array([half_l - d, half_r + d])
-        self.last_wheel_torque = wheel
-        if cfg.offset_gain > 0:
-            free = not self.traction.slipping.any() and bool(np.all(np.abs(half) < lim - 1e-9))
-            self.estimator.applied(float(wheel.sum()), free)
-        return BalanceOutput(wheel, tau, d, x)
+        wz_ref = np.array([bal.wz_ref for bal in balances])
+        wz_ref += np.minimum(np.maximum(wz_cmd - wz_ref, -dw_max), dw_max)
+        lim = TractionLimit.update_batch([bal.traction for bal in balances],
+                                         kin.rim_speed - kin.hub_speed,
+                                         np.array([bal.last_wheel_torque for bal in balances]))
+        for i, bal in enumerate(balances):
+            bal.vx_ref, bal.pos_err, bal.wz_ref = float(vx_ref[i]), float(pos_err[i]), float(wz_ref[i])
+        if type(first).sagittal_torque is BalanceController.sagittal_torque:
+            tau = -(np.array([bal.K[0] for bal in balances]) * x).sum(axis=1)
+        else:  # a balance law of its own (the MPC), world by world
+            tau = np.array([bal.sagittal_torque(x[i], lim[i]) for i, bal in enumerate(balances)])
+        ew = kin.yaw_rate - wz_ref
+        yaw_int = np.minimum(np.maximum(np.array([bal.yaw_int for bal in balances]) + ew * dt,
+                                        -cfg.yaw_integral_max), cfg.yaw_integral_max)
+        K_yaw = np.array([bal.K_yaw[0] for bal in balances])
+        d = -(K_yaw[:, 0] * yaw_int + K_yaw[:, 1] * ew)
+        # [B, 2] balance first, then yaw in what is left
+        half = np.minimum(np.maximum(0.5 * tau[:, None], -lim), lim)
+        room = (lim - np.abs(half)).min(axis=1)
+        d = np.minimum(np.maximum(d, -room), room)
+        wheel = half + np.stack([-d, d], axis=1)
+        out = []
+        for i, bal in enumerate(balances):
+            bal.yaw_int = float(yaw_int[i])
+            bal.last_wheel_torque = wheel[i]
+            if cfg.offset_gain > 0:
+                free = (not bal.traction.slipping.any()
+                        and bool(np.all(np.abs(half[i]) < lim[i] - 1e-9)))
+                bal.estimator.applied(float(wheel[i].sum()), free)
+            out.append(BalanceOutput(wheel[i], float(tau[i]), float(d[i]), x[i]))
+        return out

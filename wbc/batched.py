@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict
 
 import numpy as np
+import pinocchio as pin
 
 from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 
@@ -13,7 +14,8 @@ from .controller import WholeBodyController
 
 
 class BatchedWbc:
-    """One `WholeBodyController` per world; `act` steps each on its own world's state."""
+    """One `WholeBodyController` per world, each keeping its world's state; `act` steps them
+    together (`WholeBodyController.compute_batch`)."""
 
     def __init__(self, n_envs: int, cfg: WbcConfig | None = None):
         self.cfg = cfg or WbcConfig()
@@ -35,12 +37,13 @@ class BatchedWbc:
 
     def act(self, obs: np.ndarray, state, commands: np.ndarray) -> np.ndarray:
         """commands [B, 8]: vx, wz, gripper target (arm frame), target rotvec (yaw frame)."""
-        out = np.empty((len(self.controllers), 12))
-        for i, ctl in enumerate(self.controllers):
-            c = commands[i]
-            out[i] = ctl.compute(state.q[i], state.v[i], c[CMD_VX], c[CMD_WZ], c[CMD_GRIPPER_POS],
-                                 c[CMD_GRIPPER_ROTVEC])
-        return out
+        commands = np.asarray(commands, float)
+        rotvec = commands[:, CMD_GRIPPER_ROTVEC]
+        R = np.array([pin.exp3(r) if np.isfinite(r).all() else np.full((3, 3), np.nan)
+                      for r in rotvec])
+        return WholeBodyController.compute_batch(
+            self.controllers, np.asarray(state.q, float), np.asarray(state.v, float),
+            commands[:, CMD_VX], commands[:, CMD_WZ], commands[:, CMD_GRIPPER_POS], R)
 
     def modes(self) -> list[str]:
         """Per world, the mode of the last step: nominal, qp_fallback or safe."""

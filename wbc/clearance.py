@@ -66,19 +66,32 @@ class ChassisClearance:
     def n_rows(self) -> int:
         return len(self.spheres)
 
+    def placements(self, data: pin.Data):
+        """(rotations [G, 3, 3] and origins [G, 3] of the sphere-carrying frames, base rotation
+        and origin), world, from the frame placements `data` holds."""
+        Rf = np.array([data.oMf[fid].rotation for fid, _, _ in self._groups])
+        tf = np.array([data.oMf[fid].translation for fid, _, _ in self._groups])
+        oMb = data.oMi[self.base_joint]
+        return Rf, tf, oMb.rotation, oMb.translation
+
     def distances(self, data: pin.Data):
         """(d [K] [m] from each sphere's surface to the chassis box, centres [K, 3] in the base
         frame, sphere offsets from their frames [K, 3] in world axes) for the configuration
         whose frame placements `data` holds."""
-        oMb = data.oMi[self.base_joint]
-        Rb, pb = oMb.rotation, oMb.translation
-        K = self.n_rows
-        offsets = np.empty((K, 3))  # sphere centre - frame origin, world axes
-        p_base = np.empty((K, 3))
-        for fid, rows, centres in self._groups:
-            oMf = data.oMf[fid]
-            off = offsets[rows] = centres @ oMf.rotation.T
-            p_base[rows] = (off + (oMf.translation - pb)) @ Rb
+        d, p_base, offsets = self.distances_batch(*(np.asarray(a)[None]
+                                                    for a in self.placements(data)))
+        return d[0], p_base[0], offsets[0]
+
+    def distances_batch(self, Rf, tf, Rb, pb):
+        """`distances` of a batch of worlds from their `placements` (each with a leading world
+        axis): d [B, K], centres [B, K, 3] (base frame), offsets [B, K, 3] (world axes)."""
+        B, K = len(Rb), self.n_rows
+        offsets = np.empty((B, K, 3))  # sphere centre - frame origin, world axes
+        origin = np.empty((B, K, 3))  # the carrying frame's origin - the base's, world axes
+        for g, (_, rows, centres) in enumerate(self._groups):
+            offsets[:, rows] = centres @ np.swapaxes(Rf[:, g], 1, 2)
+            origin[:, rows] = (tf[:, g] - pb)[:, None]
+        p_base = (offsets + origin) @ Rb
         d = box_distance(p_base, self.box_centre, self.box_half)
         return d - self.radius, p_base, offsets
 
@@ -86,10 +99,14 @@ class ChassisClearance:
         """(C [K, n_arm], l [K], u [K]) for the configuration whose frames and joint Jacobians
         `data` holds (after computeJointJacobians and updateFramePlacements); inactive rows are
         slack bounds on single joints."""
+        return self.rows_from(data, *self.distances(data))
+
+    def rows_from(self, data: pin.Data, d: np.ndarray, p_base: np.ndarray,
+                  offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`rows` from the `distances` of the configuration `data` holds."""
         cfg, rm = self.cfg, self.rm
         Rb = data.oMi[self.base_joint].rotation
         K = self.n_rows
-        d, p_base, offsets = self.distances(data)
         self.distance = d
         live = self.live = d < cfg.chassis_clearance + cfg.chassis_activation
         if not live.any():

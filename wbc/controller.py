@@ -16,6 +16,13 @@ Layers, top to bottom, each step (50 Hz):
 
 Action (sim/layout.py): [l_hip, l_knee, r_hip, r_knee, l_wheel, r_wheel] torques [Nm], then
 arm_j1..arm_j6 position targets [rad].
+
+Worlds are stepped together (`WholeBodyController.compute_batch`, behind `wbc.batched.BatchedWbc`):
+each layer's arithmetic runs once for the batch with a leading world axis, the Pinocchio terms
+and the QP solves once per world, and every controller keeps its own world's state (references,
+traction bounds, IK targets, warm starts, load estimate). Per world, the compiled work
+(Pinocchio, proxsuite) is about 0.15 ms of a step; the rest is numpy's per-call cost, which a
+batch pays once (docs/design.md, "The WBC's control step"). `compute` is the batch of one.
 """
 
 from __future__ import annotations
@@ -145,26 +152,22 @@ class WholeBodyController:
     def compute(self, q: np.ndarray, v: np.ndarray, vx: float = 0.0, wz: float = 0.0,
                 gripper_pos_arm: np.ndarray | None = None,
                 gripper_rotvec_yaw: np.ndarray | None = None) -> np.ndarray:
-        t0 = time.perf_counter()
-        info = StepInfo()
-        try:
-            action = self._compute(q, v, vx, wz, gripper_pos_arm, gripper_rotvec_yaw, info)
-        except Exception as exc:  # never let a numerical surprise leave the controller
-            self.counters.qp_failed += 1
-            info.mode, info.reason = "safe", f"exception: {type(exc).__name__}: {exc}"
-            action = self._safe_action(q, v)
-        action, changed = sanitize_action(action, self.torque_limit, self.rm.arm_q_lo,
-                                          self.rm.arm_q_hi, self.arm_ready)
-        if changed and info.mode == "nominal":
-            self.counters.output_sanitised += 1
-        self._last_arm_action = action[6:].copy()
-        if self.payload is not None:  # the estimate into the model for the next step
-            self.payload.applied(action[6:])
-            self.rm.set_payload(self.payload.mass)
-        info.compute_time = time.perf_counter() - t0
-        self.compute_times.append(info.compute_time)
-        self.info = info
-        return action
+        """One world's step: `compute_batch` of one, after checking inputs of any kind."""
+        if not self._valid(q, v, vx, wz, gripper_pos_arm, gripper_rotvec_yaw):
+            t0 = time.perf_counter()
+            self.counters.invalid_input += 1
+            info = StepInfo(mode="safe", reason="invalid input")
+            action, _ = sanitize_action(self._safe_action(q, v), self.torque_limit,
+                                        self.rm.arm_q_lo, self.rm.arm_q_hi, self.arm_ready)
+            self._finish(action, info, time.perf_counter() - t0)
+            return action
+        p = (self.default_gripper_position if gripper_pos_arm is None
+             else np.asarray(gripper_pos_arm, float))
+        R = (self.default_gripper_rotation if gripper_rotvec_yaw is None
+             else pin.exp3(np.asarray(gripper_rotvec_yaw, float)))
+        return WholeBodyController.compute_batch(
+            [self], np.asarray(q, float)[None], np.asarray(v, float)[None],
+            np.array([vx], float), np.array([wz], float), p[None], R[None])[0]
 
     def _valid(self, q, v, vx, wz, p, rv) -> bool:
         def vector(x, n):
@@ -194,72 +197,165 @@ class WholeBodyController:
             return False
         return all(np.all(np.isfinite(x)) for x in vals) and np.linalg.norm(q[3:7]) > 0.5
 
-    def _compute(self, q, v, vx, wz, p_target, rv_target, info: StepInfo) -> np.ndarray:
-        cfg, rm = self.cfg, self.rm
-        if not self._valid(q, v, vx, wz, p_target, rv_target):
-            self.counters.invalid_input += 1
-            info.mode, info.reason = "safe", "invalid input"
-            return self._safe_action(q, v)
-        q = np.asarray(q, float).copy()
-        v = np.asarray(v, float)
-        q[3:7] /= math.sqrt(float(q[3:7] @ q[3:7]))
-        kin = rm.update(q, v)
-        info.lean, info.forward_speed, info.yaw_rate = kin.lean, kin.forward_speed, kin.yaw_rate
-        if (abs(kin.lean) > cfg.lean_max or abs(kin.lean_rate) > cfg.lean_rate_max
-                or abs(kin.forward_speed) > cfg.speed_max):
-            self.counters.balance_diverged += 1
-            info.mode, info.reason = "safe", "balance diverged"
-            self.balance.reset()
-            return self._safe_action(q, v)
+    @staticmethod
+    def compute_batch(ctls: list["WholeBodyController"], q: np.ndarray, v: np.ndarray,
+                      vx: np.ndarray, wz: np.ndarray, gripper_pos_arm: np.ndarray,
+                      gripper_rot_yaw: np.ndarray) -> np.ndarray:
+        """One step of a batch of worlds, each controller on its row: q [B, nq], v [B, nv],
+        vx [B] [m/s], wz [B] [rad/s], gripper_pos_arm [B, 3] [m] (arm frame),
+        gripper_rot_yaw [B, 3, 3] (yaw frame); returns the actions [B, 12].
 
-        # 1. balance layer
-        bal = self.balance.compute(kin, float(vx), float(wz))
-        self.counters.wheel_slip += int(self.balance.traction.slipping.any())
-        # 3. (targets first: cheap) gripper target in the reachable workspace
-        p_t = self.default_gripper_position if p_target is None else np.asarray(p_target, float)
-        p_c = self.workspace(p_t)
-        if self.workspace.clamped != self.counters.target_clamped:
-            self.counters.target_clamped = self.workspace.clamped
-        R_t = (self.default_gripper_rotation if rv_target is None
-               else pin.exp3(np.asarray(rv_target, float)))
-        # 2. whole-body QP
-        terms = self.wbqp.terms(q, v, kin)
+        The layers run once for the batch (their arithmetic with a leading world axis), the
+        Pinocchio terms and the QP solves once per world, each controller keeping its own state.
+        A world whose input is not finite, or whose balance diverged, gets the safe action; an
+        exception anywhere gives the safe action to every world of the step."""
+        t0 = time.perf_counter()
+        B = len(ctls)
+        infos = [StepInfo() for _ in ctls]
+        actions = np.empty((B, 12))
+        quat2 = (q[:, 3:7] * q[:, 3:7]).sum(axis=1)
+        valid = (np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(vx)
+                 & np.isfinite(wz) & np.isfinite(gripper_pos_arm).all(axis=1)
+                 & np.isfinite(gripper_rot_yaw.reshape(B, 9)).all(axis=1) & (quat2 > 0.25))
+        for i in np.flatnonzero(~valid):
+            ctls[i].counters.invalid_input += 1
+            infos[i].mode, infos[i].reason = "safe", "invalid input"
+            actions[i] = ctls[i]._safe_action(q[i], v[i])
+        live = np.flatnonzero(valid)
+        if len(live):
+            try:
+                actions[live] = WholeBodyController._compute_batch(
+                    [ctls[i] for i in live], q[live], v[live], vx[live], wz[live],
+                    gripper_pos_arm[live], gripper_rot_yaw[live], [infos[i] for i in live])
+            except Exception as exc:  # never let a numerical surprise leave the controller
+                for i in live:
+                    ctls[i].counters.qp_failed += 1
+                    infos[i].mode = "safe"
+                    infos[i].reason = f"exception: {type(exc).__name__}: {exc}"
+                    actions[i] = ctls[i]._safe_action(q[i], v[i])
+        first = ctls[0]
+        for i, ctl in enumerate(ctls):
+            actions[i], changed = sanitize_action(actions[i], first.torque_limit,
+                                                  first.rm.arm_q_lo, first.rm.arm_q_hi,
+                                                  first.arm_ready)
+            if changed and infos[i].mode == "nominal":
+                ctl.counters.output_sanitised += 1
+        per_world = (time.perf_counter() - t0) / B
+        for i, ctl in enumerate(ctls):
+            ctl._finish(actions[i], infos[i], per_world)
+        return actions
+
+    def _finish(self, action: np.ndarray, info: StepInfo, seconds: float) -> None:
+        """After a step: the arm targets sent, the load estimate into the model for the next
+        step, the step's diagnostics."""
+        self._last_arm_action = action[6:].copy()
         if self.payload is not None:
-            av = rm.arm_v
-            jz = pin.getFrameJacobian(rm.model, rm.data, rm.grasp_frame, LWA)[2, av]
-            self.payload.update(q[rm.arm_q], v[av], v, terms.M[av], terms.h[av], jz)
+            self.payload.applied(action[6:])
+            self.rm.set_payload(self.payload.mass)
+        info.compute_time = seconds
+        self.compute_times.append(seconds)
+        self.info = info
+
+    @staticmethod
+    def _compute_batch(ctls, q, v, vx, wz, p_target, R_target, infos) -> np.ndarray:
+        first = ctls[0]
+        cfg, rm = first.cfg, first.rm
+        B = len(ctls)
+        actions = np.empty((B, 12))
+        q = q.copy()
+        q[:, 3:7] /= np.sqrt((q[:, 3:7] * q[:, 3:7]).sum(axis=1))[:, None]
+        kin = RobotModel.update_batch([c.rm for c in ctls], q, v)
+        diverged = ((np.abs(kin.lean) > cfg.lean_max) | (np.abs(kin.lean_rate) > cfg.lean_rate_max)
+                    | (np.abs(kin.forward_speed) > cfg.speed_max))
+        for i, info in enumerate(infos):
+            info.lean, info.forward_speed = float(kin.lean[i]), float(kin.forward_speed[i])
+            info.yaw_rate = float(kin.yaw_rate[i])
+        for i in np.flatnonzero(diverged):
+            ctls[i].counters.balance_diverged += 1
+            infos[i].mode, infos[i].reason = "safe", "balance diverged"
+            ctls[i].balance.reset()
+            actions[i] = ctls[i]._safe_action(q[i], v[i])
+        keep = np.flatnonzero(~diverged)
+        if len(keep) == 0:
+            return actions
+        if len(keep) < B:
+            ctls = [ctls[i] for i in keep]
+            infos = [infos[i] for i in keep]
+            q, v, vx, wz = q[keep], v[keep], vx[keep], wz[keep]
+            p_target, R_target, kin = p_target[keep], R_target[keep], kin.take(keep)
+        actions[keep] = WholeBodyController._nominal_batch(ctls, q, v, vx, wz, p_target,
+                                                           R_target, kin, infos)
+        return actions
+
+    @staticmethod
+    def _nominal_batch(ctls, q, v, vx, wz, p_target, R_target, kin, infos) -> np.ndarray:
+        first = ctls[0]
+        cfg, rm = first.cfg, first.rm
+        B = len(ctls)
+        # 1. balance layer
+        bal = type(first.balance).compute_batch([c.balance for c in ctls], kin, vx, wz)
+        # 3. (targets first: cheap) gripper targets in the reachable workspace
+        p_c = np.empty((B, 3))
+        for i, ctl in enumerate(ctls):
+            ctl.counters.wheel_slip += int(ctl.balance.traction.slipping.any())
+            p_c[i] = ctl.workspace(p_target[i])
+            if ctl.workspace.clamped != ctl.counters.target_clamped:
+                ctl.counters.target_clamped = ctl.workspace.clamped
+        # 2. whole-body QP
+        terms = first.wbqp.terms_batch([c.rm for c in ctls], q, v, kin.R_yaw, kin.R,
+                                       kin.base_height, kin.height_rate, kin.roll, kin.roll_rate)
+        av = rm.arm_v
         step = cfg.height_rate_max * cfg.control_dt
-        if self.height_ref != cfg.base_height:
-            self._set_height_ref(self.height_ref
-                                 + np.clip(cfg.base_height - self.height_ref, -step, step))
-        wb = self.wbqp.solve(terms, kin, bal.wheel_torque, self.leg_target, self.height_ref)
-        info.qp_status, info.qp_iterations = wb.qp.status, wb.qp.iterations
-        info.task_errors = {task.name: task.error() for task in self.wbqp.tasks}
-        if wb.ok:
-            tau_leg, tau_arm_ff = wb.leg_torque, wb.arm_torque
-            # gravity in full; the rest (base coupling, inertia) only up to a bound: a push or
-            # a late state swings it, and the arm's targets with it
-            g = rm.data.g[rm.arm_v]
-            d = cfg.arm_feedforward_dynamic_max
-            tau_arm_ff = g + np.minimum(np.maximum(tau_arm_ff - g, -d), d)
-        else:
-            if wb.qp.status in ("max_iter", "timeout"):
-                self.counters.qp_timeout += 1
+        for i, ctl in enumerate(ctls):
+            if ctl.payload is not None:
+                jz = pin.getFrameJacobian(ctl.rm.model, ctl.rm.data, rm.grasp_frame, LWA)[2, av]
+                ctl.payload.update(q[i, rm.arm_q], v[i, av], v[i], terms.M[i, av],
+                                   terms.h[i, av], jz)
+            if ctl.height_ref != cfg.base_height:
+                ctl._set_height_ref(ctl.height_ref
+                                    + np.clip(cfg.base_height - ctl.height_ref, -step, step))
+        wheel = np.array([b.wheel_torque for b in bal])
+        wbs = first.wbqp.solve_batch([c.wbqp.solver for c in ctls], terms, wheel,
+                                     np.array([c.leg_target for c in ctls]),
+                                     np.array([c.height_ref for c in ctls]))
+        errors = {task.name: task.errors() for task in first.wbqp.tasks}
+        tau_leg, tau_arm_ff = np.empty((B, 4)), np.zeros((B, len(av)))
+        ff = np.zeros(B, dtype=bool)
+        for i, (ctl, wb, info) in enumerate(zip(ctls, wbs, infos)):
+            info.qp_status, info.qp_iterations = wb.qp.status, wb.qp.iterations
+            info.task_errors = {name: float(err[i]) for name, err in errors.items()}
+            if wb.ok:
+                # gravity in full; the rest (base coupling, inertia) only up to a bound: a push
+                # or a late state swings it, and the arm's targets with it
+                tau_leg[i], tau_arm_ff[i], ff[i] = wb.leg_torque, wb.arm_torque, True
             else:
-                self.counters.qp_failed += 1
-            info.mode, info.reason = "qp_fallback", f"whole-body QP: {wb.qp.status}"
-            tau_leg = self._support_leg_torque(q, v, terms)
-            tau_arm_ff = None
+                if wb.qp.status in ("max_iter", "timeout"):
+                    ctl.counters.qp_timeout += 1
+                else:
+                    ctl.counters.qp_failed += 1
+                info.mode, info.reason = "qp_fallback", f"whole-body QP: {wb.qp.status}"
+                tau_leg[i] = ctl._support_leg_torque(q[i], v[i], terms.world(i))
+        g = np.array([c.rm.data.g[av] for c in ctls])
+        d = cfg.arm_feedforward_dynamic_max
+        tau_arm_ff = g + np.minimum(np.maximum(tau_arm_ff - g, -d), d)
         # 3. arm IK -> position targets (+ feed-forward against the PD's sag)
-        if not self.ik.step(q, kin, p_c, R_t):
-            self.counters.ik_failed += 1
-        e = self.ik.position_error
-        info.gripper_error = math.sqrt(float(e @ e))
-        arm = self.ik.q_target.copy()
-        if cfg.arm_feedforward and tau_arm_ff is not None:
+        if type(first.ik) is ArmIK:
+            ik_ok = ArmIK.step_batch([c.ik for c in ctls], q, kin.R_yaw, kin.p_base, p_c,
+                                     R_target)
+        else:  # an IK of its own (placo's), world by world
+            ik_ok = [c.ik.step(q[i], kin.world(i), p_c[i], R_target[i])
+                     for i, c in enumerate(ctls)]
+        arm = np.empty((B, len(av)))
+        for i, (ctl, info) in enumerate(zip(ctls, infos)):
+            if not ik_ok[i]:
+                ctl.counters.ik_failed += 1
+            e = ctl.ik.position_error
+            info.gripper_error = math.sqrt(float(e @ e))
+            arm[i] = ctl.ik.q_target
+        if cfg.arm_feedforward:
             ff_max = cfg.arm_feedforward_max
-            arm += np.minimum(np.maximum(tau_arm_ff / self.arm_pd_kp, -ff_max), ff_max)
-        return np.concatenate((tau_leg, bal.wheel_torque, arm))
+            arm[ff] += np.minimum(np.maximum(tau_arm_ff[ff] / first.arm_pd_kp, -ff_max), ff_max)
+        return np.concatenate((tau_leg, wheel, arm), axis=1)
 
     def _set_height_ref(self, height: float) -> None:
         self.height_ref = float(height)

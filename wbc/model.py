@@ -14,7 +14,7 @@ Frames used here:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import pinocchio as pin
@@ -37,7 +37,8 @@ def rot_z(yaw: float) -> np.ndarray:
 
 @dataclass
 class Kinematics:
-    """Quantities of one state, in the frames named (all numpy, SI units)."""
+    """Quantities of one state, in the frames named (all numpy, SI units); for a batch of worlds
+    (`RobotModel.update_batch`) every field has a leading world axis."""
 
     R: np.ndarray  # base rotation, world <- body
     R_yaw: np.ndarray  # world <- yaw frame
@@ -60,6 +61,18 @@ class Kinematics:
     body_pitch_inertia: float  # [kg m^2] about the body CoM, yaw-frame y axis
     yaw_inertia: float  # [kg m^2] whole robot about the vertical through its CoM
     track: float  # [m] distance between the wheel centres
+
+    def world(self, i: int) -> "Kinematics":
+        """World i of a batch (fields with a leading world axis)."""
+        return Kinematics(*(getattr(self, f.name)[i] for f in fields(self)))
+
+    def take(self, idx: np.ndarray) -> "Kinematics":
+        """The worlds idx of a batch."""
+        return Kinematics(*(getattr(self, f.name)[idx] for f in fields(self)))
+
+    def as_batch(self) -> "Kinematics":
+        """The same state as a batch of one world."""
+        return Kinematics(*(np.asarray(getattr(self, f.name))[None] for f in fields(self)))
 
 
 class RobotModel:
@@ -97,8 +110,8 @@ class RobotModel:
         wheel_inertias = [m.inertias[j] for j in self.wheel_joint_ids]
         self.wheel_mass = float(sum(i.mass for i in wheel_inertias))
         self.wheel_inertias = wheel_inertias
-        self._wheel_inertia_local = [i.inertia.copy() for i in wheel_inertias]  # joint frame
-        self._wheel_masses = [float(i.mass) for i in wheel_inertias]
+        self._wheel_inertia_local = np.array([i.inertia for i in wheel_inertias])  # joint frames
+        self._wheel_masses = np.array([float(i.mass) for i in wheel_inertias])
         self.wheel_spin_inertia = float(sum(i.inertia[2, 2] for i in wheel_inertias))  # joint z
         self.wheel_armature = float(sum(m.armature[v] for v in self.wheel_v))
         # passive joint damping of the MJCF (the spec is the source of both model files)
@@ -176,75 +189,82 @@ class RobotModel:
 
     # ---- per-step kinematics ------------------------------------------------------------------
     def update(self, q: np.ndarray, v: np.ndarray) -> Kinematics:
-        """Run the kinematics and dynamics terms for (q, v); fills self.data.
+        """Run the kinematics and dynamics terms for (q, v); fills self.data."""
+        return RobotModel.update_batch([self], np.asarray(q)[None], np.asarray(v)[None]).world(0)
 
-        One `computeAllTerms` pass gives M (upper triangle), nle, joint Jacobians, the
-        zero-acceleration (drift) joint accelerations, the CoM and the centroidal inertia.
-        Scalars go through `math` and 3-vectors are few: at this size each numpy call costs
-        more than its arithmetic, and this runs once per world and control step.
+    @staticmethod
+    def update_batch(models: list["RobotModel"], q: np.ndarray, v: np.ndarray) -> Kinematics:
+        """`update` of a batch of worlds, each model (its own payload) on its row of q [B, nq],
+        v [B, nv]; the Kinematics' fields get a leading world axis.
+
+        One `computeAllTerms` pass per world gives M (upper triangle), nle, joint Jacobians,
+        the zero-acceleration (drift) joint accelerations, the CoM and the centroidal inertia;
+        the pendulum figures are then formed for the whole batch at once.
         """
-        m, d = self.model, self.data
-        pin.computeAllTerms(m, d, q, v)
-        base = d.oMi[1]  # the free flyer's joint frame is the base frame
-        R, p_base = base.rotation, base.translation
-        (r00, _, _), (r10, _, _), (r20, r21, r22) = R.tolist()
-        n = math.hypot(r00, r10)
-        cy, sy = (r00 / n, r10 / n) if n > 1e-9 else (1.0, 0.0)
-        R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        omega_world = R @ v[3:6]
-        jl, jr = self.wheel_joint_ids
-        Ml, Mr = d.oMi[jl], d.oMi[jr]
-        Rl, Rr = Ml.rotation, Mr.rotation
-        axle = np.array([Ml.translation, Mr.translation])  # [2, 3] wheel centres, world
-        vl, vr = pin.getVelocity(m, d, jl, LWA), pin.getVelocity(m, d, jr, LWA)
-        rw = self.wheel_radius
-        rim = np.array([rw * float(vl.angular @ Rl[:, 2]), rw * float(vr.angular @ Rr[:, 2])])
-        (lx, ly, lz), (rx, ry, rz) = axle.tolist()
-        (vlx, vly, vlz), (vrx, vry, vrz) = vl.linear.tolist(), vr.linear.tolist()
-        hub = np.array([cy * vlx + sy * vly, cy * vrx + sy * vry])
-        mid = (0.5 * (lx + rx), 0.5 * (ly + ry), 0.5 * (lz + rz))
-        vmid = (0.5 * (vlx + vrx), 0.5 * (vly + vry), 0.5 * (vlz + vrz))
-        mw, mt = self.wheel_mass, self.total_mass
+        rm, B = models[0], len(models)
+        jl, jr = rm.wheel_joint_ids
+        R, p_base = np.empty((B, 3, 3)), np.empty((B, 3))
+        R_wheel, axle = np.empty((B, 2, 3, 3)), np.empty((B, 2, 3))
+        v_lin, v_ang = np.empty((B, 2, 3)), np.empty((B, 2, 3))  # wheel centres, world
+        c, hg, Ig = np.empty((B, 3)), np.empty((B, 3)), np.empty((B, 3, 3))
+        mt = np.empty(B)
+        for i, model in enumerate(models):
+            m, d = model.model, model.data
+            pin.computeAllTerms(m, d, q[i], v[i])
+            base = d.oMi[1]  # the free flyer's joint frame is the base frame
+            R[i], p_base[i] = base.rotation, base.translation
+            for k, jid in enumerate((jl, jr)):
+                M_k = d.oMi[jid]
+                R_wheel[i, k], axle[i, k] = M_k.rotation, M_k.translation
+                vel = pin.getVelocity(m, d, jid, LWA)
+                v_lin[i, k], v_ang[i, k] = vel.linear, vel.angular
+            c[i], hg[i], Ig[i] = d.com[0], d.hg.linear, d.Ig.inertia
+            mt[i] = model.total_mass
+        n = np.hypot(R[:, 0, 0], R[:, 1, 0])
+        level = n > 1e-9
+        cy = np.where(level, R[:, 0, 0] / np.where(level, n, 1.0), 1.0)
+        sy = np.where(level, R[:, 1, 0] / np.where(level, n, 1.0), 0.0)
+        R_yaw = np.zeros((B, 3, 3))
+        R_yaw[:, 0, 0], R_yaw[:, 0, 1], R_yaw[:, 1, 0], R_yaw[:, 1, 1] = cy, -sy, sy, cy
+        R_yaw[:, 2, 2] = 1.0
+        omega_world = (R @ v[:, 3:6, None])[..., 0]
+        rw = rm.wheel_radius
+        rim = rw * (v_ang * R_wheel[..., 2]).sum(axis=2)
+        hub = v_lin[..., 0] * cy[:, None] + v_lin[..., 1] * sy[:, None]
+        mid, vmid = axle.mean(axis=1), v_lin.mean(axis=1)
+        mw = rm.wheel_mass
         Mb = mt - mw
-        c = d.com[0].tolist()
         # body CoM (wheel masses sit on the axles, equal masses) and its velocity
-        cb = [(mt * ci - mw * mi) / Mb for ci, mi in zip(c, mid)]
-        vcb = [(hi - mw * vi) / Mb for hi, vi in zip(d.hg.linear.tolist(), vmid)]
-        rel = [a - b for a, b in zip(cb, mid)]  # world; its yaw-frame x is along the heading
-        vrel = [a - b for a, b in zip(vcb, vmid)]
-        dx, dz = cy * rel[0] + sy * rel[1], rel[2]
-        vdx, vdz = cy * vrel[0] + sy * vrel[1], vrel[2]
+        cb = (mt[:, None] * c - mw * mid) / Mb[:, None]
+        rel = cb - mid  # world; its yaw-frame x is along the heading
+        vrel = (hg - mw * vmid) / Mb[:, None] - vmid
+        dx, dz = cy * rel[:, 0] + sy * rel[:, 1], rel[:, 2]
+        vdx, vdz = cy * vrel[:, 0] + sy * vrel[:, 1], vrel[:, 2]
         r2 = dx * dx + dz * dz
         # pitch inertia of the body (all but the wheels) about its CoM, yaw-frame y axis
-        # e = (-sy, cy, 0)
-        Ig = d.Ig.inertia  # world axes, about the total CoM
-        (g00, g01, _), (_, g11, _), (_, _, g22) = Ig.tolist()
-        I_yy = sy * sy * g00 - 2.0 * sy * cy * g01 + cy * cy * g11
-        e = R_yaw[:, 1]
-        for I_w, m_w, Rw, (px, py, pz) in ((self._wheel_inertia_local[0], self._wheel_masses[0],
-                                             Rl, (lx, ly, lz)),
-                                            (self._wheel_inertia_local[1], self._wheel_masses[1],
-                                             Rr, (rx, ry, rz))):
-            ew = e @ Rw
-            ex_, ey_, ez_ = px - c[0], py - c[1], pz - c[2]
-            re = -sy * ex_ + cy * ey_
-            I_yy -= float(ew @ I_w @ ew) + m_w * (ex_ * ex_ + ey_ * ey_ + ez_ * ez_ - re * re)
-        sx_, sy_, sz_ = cb[0] - c[0], cb[1] - c[1], cb[2] - c[2]
-        se = -sy * sx_ + cy * sy_
-        I_yy -= Mb * (sx_ * sx_ + sy_ * sy_ + sz_ * sz_ - se * se)  # about the body CoM
-        ow = omega_world.tolist()
-        vz_base = float(R[2] @ v[0:3])
+        e = R_yaw[:, :, 1]
+        I_yy = (e[:, None] @ Ig @ e[..., None])[:, 0, 0]
+        ew = (e[:, None, None] @ R_wheel)[:, :, 0]
+        r = axle - c[:, None]
+        re = (r * e[:, None]).sum(axis=2)
+        I_yy -= (((ew[..., None, :] @ rm._wheel_inertia_local)[..., 0, :] * ew).sum(axis=(1, 2))
+                 + (rm._wheel_masses * ((r * r).sum(axis=2) - re * re)).sum(axis=1))
+        s_ = cb - c
+        se = (s_ * e).sum(axis=1)
+        I_yy -= Mb * ((s_ * s_).sum(axis=1) - se * se)  # about the body CoM
+        track = axle[:, 0] - axle[:, 1]
         return Kinematics(
             R=R, R_yaw=R_yaw, p_base=p_base, omega_world=omega_world,
             # roll about the heading: R_yaw^T R has R's last row, the yaw turns only x and y
-            roll=math.atan2(r21, r22), roll_rate=cy * ow[0] + sy * ow[1],
-            base_height=float(p_base[2]) - mid[2] + rw,
-            height_rate=vz_base - vmid[2], axle=axle, lean=math.atan2(dx, dz),
-            lean_rate=(dz * vdx - dx * vdz) / r2,
-            forward_speed=cy * vmid[0] + sy * vmid[1], rim_speed=rim, hub_speed=hub,
-            yaw_rate=ow[2],
-            body_mass=Mb, body_com_height=math.sqrt(r2), body_pitch_inertia=I_yy,
-            yaw_inertia=g22, track=math.sqrt((lx - rx) ** 2 + (ly - ry) ** 2 + (lz - rz) ** 2))
+            roll=np.arctan2(R[:, 2, 1], R[:, 2, 2]),
+            roll_rate=cy * omega_world[:, 0] + sy * omega_world[:, 1],
+            base_height=p_base[:, 2] - mid[:, 2] + rw,
+            height_rate=(R[:, 2] * v[:, 0:3]).sum(axis=1) - vmid[:, 2], axle=axle,
+            lean=np.arctan2(dx, dz), lean_rate=(dz * vdx - dx * vdz) / r2,
+            forward_speed=cy * vmid[:, 0] + sy * vmid[:, 1], rim_speed=rim, hub_speed=hub,
+            yaw_rate=omega_world[:, 2], body_mass=Mb, body_com_height=np.sqrt(r2),
+            body_pitch_inertia=I_yy, yaw_inertia=Ig[:, 2, 2],
+            track=np.sqrt((track * track).sum(axis=1)))
 
     def gripper_in_arm_frame(self, kin: Kinematics, data: pin.Data | None = None):
         """Grasp point [m] and rotation in the arm frame (needs frame placements in `data`)."""

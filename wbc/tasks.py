@@ -19,7 +19,8 @@ import numpy as np
 
 @dataclass
 class DynamicsTerms:
-    """Everything the whole-body tasks and limits read, for one state."""
+    """Everything the whole-body tasks and limits read, for one state or, with a leading axis
+    on every field, for a batch of worlds (the tasks and limits read both alike)."""
 
     nv: int
     M: np.ndarray  # [nv, nv] joint-space inertia (with armature)
@@ -30,50 +31,69 @@ class DynamicsTerms:
     v: np.ndarray
     R: np.ndarray  # base rotation (world <- body)
     R_yaw: np.ndarray  # world <- yaw
-    base_height: float = 0.0  # [m] base origin above the ground
-    height_rate: float = 0.0  # [m/s]
-    roll: float = 0.0  # [rad] about the heading axis
-    roll_rate: float = 0.0  # [rad/s]
+    base_height: float | np.ndarray = 0.0  # [m] base origin above the ground
+    height_rate: float | np.ndarray = 0.0  # [m/s]
+    roll: float | np.ndarray = 0.0  # [rad] about the heading axis
+    roll_rate: float | np.ndarray = 0.0  # [rad/s]
     D: np.ndarray | None = None  # [nv, nz] = [M, -Jc^T]: M vdot - Jc^T f = S^T tau - h
 
     def __post_init__(self):
         if self.D is None:
-            self.D = np.hstack([self.M, -self.Jc.T])
+            self.D = np.concatenate([self.M, -np.swapaxes(self.Jc, -1, -2)], axis=-1)
 
     @property
     def nz(self) -> int:
         return self.nv + 6
+
+    _FIELDS = ("M", "h", "Jc", "contact_drift", "q", "v", "R", "R_yaw", "base_height",
+               "height_rate", "roll", "roll_rate", "D")
+
+    def world(self, i: int) -> "DynamicsTerms":
+        """World i of a batch."""
+        return DynamicsTerms(self.nv, *(getattr(self, name)[i] for name in self._FIELDS))
+
+    def as_batch(self) -> "DynamicsTerms":
+        """The same state as a batch of one world."""
+        return DynamicsTerms(self.nv, *(np.asarray(getattr(self, name))[None]
+                                        for name in self._FIELDS))
+
+
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # cyclic index shifts: a cross product
 
 
 # ---- base class -----------------------------------------------------------------------------
 class Task:
     """A weighted least-squares objective w ||A z - b||^2 of `n_rows` rows. A task reads the
     measured state from the `DynamicsTerms` it is given; only its target is set on it
-    (`set_target`).
+    (`set_target`, one per world for a batch).
 
     `fill` writes the rows into a matrix the QP keeps from step to step (zero where the rows
     have no entries: each task owns its rows of it), so that the QP forms H and g from all
-    tasks in one product: at these sizes each numpy call costs more than its arithmetic.
+    tasks in one product; for a batch, A [B, rows, nz] and b [B, rows].
     """
 
     n_rows: int = 1
 
     def __init__(self, name: str, weight: float):
         self.name, self.weight = name, weight
-        self._err = 0.0  # set by `fill`: the error the task asks the step to remove
+        self._err = 0.0  # set by `fill`: the error the task asks the step to remove, per world
 
     def fill(self, A: np.ndarray, b: np.ndarray, t: DynamicsTerms) -> None:
         raise NotImplementedError
 
     def rows(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
-        """(A, b), freshly allocated."""
-        A, b = np.zeros((self.n_rows, t.nz)), np.empty(self.n_rows)
-        self.fill(A, b, t)
-        return A, b
+        """(A, b) of one state, freshly allocated (with the targets last set)."""
+        A, b = np.zeros((1, self.n_rows, t.nz)), np.empty((1, self.n_rows))
+        self.fill(A, b, t.as_batch())
+        return A[0], b[0]
+
+    def errors(self) -> np.ndarray:
+        """The last `fill` call's error per world (signed for scalar tasks, a norm otherwise)."""
+        return np.atleast_1d(self._err)
 
     def error(self) -> float:
-        """The last `fill` call's error (signed for scalar tasks, a norm otherwise)."""
-        return float(self._err)
+        """The last `fill` call's error (of its first world)."""
+        return float(self.errors()[0])
 
 
 class BaseHeightTask(Task):
@@ -84,17 +104,17 @@ class BaseHeightTask(Task):
         self.kp, self.kd = kp, kd
         self.target = 0.0  # [m]
 
-    def set_target(self, height: float) -> None:
-        self.target = float(height)
+    def set_target(self, height) -> None:
+        self.target = np.asarray(height, dtype=float)
 
     def fill(self, A, b, t):
-        a = t.R[2]
-        A[0, 0:3] = a  # base linear acceleration (body frame) along world z
-        (w0, w1, w2), (u0, u1, u2) = t.v[3:6].tolist(), t.v[0:3].tolist()
-        a0, a1, a2 = a.tolist()
-        drift = a0 * (w1 * u2 - w2 * u1) + a1 * (w2 * u0 - w0 * u2) + a2 * (w0 * u1 - w1 * u0)
+        a = t.R[..., 2, :]
+        A[..., 0, 0:3] = a  # base linear acceleration (body frame) along world z
+        w, u = t.v[..., 3:6], t.v[..., 0:3]
+        wxu = w[..., _NEXT] * u[..., _AFTER] - w[..., _AFTER] * u[..., _NEXT]  # w x u
+        drift = (a * wxu).sum(axis=-1)
         self._err = self.target - t.base_height
-        b[0] = self.kp * self._err - self.kd * t.height_rate - drift
+        b[..., 0] = self.kp * self._err - self.kd * t.height_rate - drift
 
 
 class BaseRollTask(Task):
@@ -105,9 +125,10 @@ class BaseRollTask(Task):
         self.kp, self.kd = kp, kd
 
     def fill(self, A, b, t):
-        A[0, 3:6] = t.R_yaw[:, 0] @ t.R  # base angular acceleration (body frame)
-        self._err = -t.roll
-        b[0] = self.kp * self._err - self.kd * t.roll_rate
+        # base angular acceleration (body frame) about the heading axis
+        A[..., 0, 3:6] = (t.R_yaw[..., None, :, 0] @ t.R)[..., 0, :]
+        self._err = -np.asarray(t.roll)
+        b[..., 0] = self.kp * self._err - self.kd * t.roll_rate
 
 
 class JointPostureTask(Task):
@@ -125,10 +146,10 @@ class JointPostureTask(Task):
         self.target = np.asarray(q, dtype=float)
 
     def fill(self, A, b, t):
-        A[self._rows, self.v_idx] = 1.0
-        e = self.target - t.q[self.q_idx]
-        self._err = math.sqrt(float(e @ e))
-        np.subtract(self.kp * e, self.kd * t.v[self.v_idx], out=b)
+        A[..., self._rows, self.v_idx] = 1.0
+        e = self.target - t.q[..., self.q_idx]
+        self._err = np.sqrt((e * e).sum(axis=-1))
+        np.subtract(self.kp * e, self.kd * t.v[..., self.v_idx], out=b)
 
 
 class Regularization:
@@ -147,21 +168,23 @@ class Regularization:
 # ---- limits ------------------------------------------------------------------------------------
 class Limit:
     """Rows of a QP constraint; subclasses write them with `fill` into a kept matrix (zero where
-    the rows have no entries: each limit owns its rows of it, which nothing else writes)."""
+    the rows have no entries: each limit owns its rows of it, which nothing else writes), with
+    a leading world axis for a batch."""
 
     n_rows: int
 
     def equality(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
-        """(A, b) of A z = b, freshly allocated."""
-        A, b = np.zeros((self.n_rows, t.nz)), np.empty(self.n_rows)
-        self.fill(A, b, t)
-        return A, b
+        """(A, b) of A z = b for one state, freshly allocated."""
+        A, b = np.zeros((1, self.n_rows, t.nz)), np.empty((1, self.n_rows))
+        self.fill(A, b, t.as_batch())
+        return A[0], b[0]
 
     def inequality(self, t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(C, l, u) of l <= C z <= u, freshly allocated."""
-        C, lo, hi = np.zeros((self.n_rows, t.nz)), np.empty(self.n_rows), np.empty(self.n_rows)
-        self.fill(C, lo, hi, t)
-        return C, lo, hi
+        """(C, l, u) of l <= C z <= u for one state, freshly allocated."""
+        C = np.zeros((1, self.n_rows, t.nz))
+        lo, hi = np.empty((1, self.n_rows)), np.empty((1, self.n_rows))
+        self.fill(C, lo, hi, t.as_batch())
+        return C[0], lo[0], hi[0]
 
 
 class FloatingBaseDynamics(Limit):
@@ -178,8 +201,8 @@ class FloatingBaseDynamics(Limit):
 
     def fill(self, A, b, t):
         r = self.rows_idx
-        A[:] = t.D[r]
-        np.subtract(self.tau, t.h[r], out=b)
+        A[...] = t.D[..., r, :]
+        np.subtract(self.tau, t.h[..., r], out=b)
 
 
 class RollingContact(Limit):
@@ -195,10 +218,10 @@ class RollingContact(Limit):
 
     def fill(self, A, b, t):
         Jc, dr = t.Jc, t.contact_drift
-        A[:4, :t.nv] = Jc[self._HARD]
-        A[4, :t.nv] = 0.5 * (Jc[1] + Jc[4])
-        b[:4] = -dr[self._HARD]
-        b[4] = -0.5 * (dr[1] + dr[4])
+        A[..., :4, :t.nv] = Jc[..., self._HARD, :]
+        A[..., 4, :t.nv] = 0.5 * (Jc[..., 1, :] + Jc[..., 4, :])
+        b[..., :4] = -dr[..., self._HARD]
+        b[..., 4] = -0.5 * (dr[..., 1] + dr[..., 4])
 
 
 class ContactLateralTask(Task):
@@ -208,9 +231,9 @@ class ContactLateralTask(Task):
         super().__init__("contact_lateral", weight)
 
     def fill(self, A, b, t):
-        np.subtract(t.Jc[1], t.Jc[4], out=A[0, :t.nv])  # accelerations only
-        self._err = float(t.contact_drift[1] - t.contact_drift[4])  # [m/s^2]
-        b[0] = -self._err
+        np.subtract(t.Jc[..., 1, :], t.Jc[..., 4, :], out=A[..., 0, :t.nv])  # accelerations
+        self._err = t.contact_drift[..., 1] - t.contact_drift[..., 4]  # [m/s^2]
+        b[..., 0] = -self._err
 
 
 class JointTorqueLimit(Limit):
@@ -222,8 +245,8 @@ class JointTorqueLimit(Limit):
 
     def fill(self, C, lo, hi, t):
         r = self.rows_idx
-        C[:] = t.D[r]
-        h = t.h[r]
+        C[...] = t.D[..., r, :]
+        h = t.h[..., r]
         np.subtract(-self.limit, h, out=lo)
         np.subtract(self.limit, h, out=hi)
 
@@ -240,11 +263,11 @@ class JointLimit(Limit):
         self._rows = np.arange(self.n_rows)
 
     def fill(self, C, lo, hi, t):
-        q, v, dt = t.q[self.q_idx], t.v[self.v_idx], self.dt
+        q, v, dt = t.q[..., self.q_idx], t.v[..., self.v_idx], self.dt
         low = np.maximum(2 * (self.lower - q - v * dt) / dt**2, (-self.vmax - v) / dt)
         np.minimum(2 * (self.upper - q - v * dt) / dt**2, (self.vmax - v) / dt, out=hi)
         np.minimum(low, hi, out=lo)  # already past a limit: allow only motion back inside
-        C[self._rows, self.v_idx] = 1.0
+        C[..., self._rows, self.v_idx] = 1.0
 
 
 class FrictionPyramid(Limit):
@@ -263,5 +286,5 @@ class FrictionPyramid(Limit):
         self._hi = np.array([self._BIG, 0.0, 0.0] * 2)
 
     def fill(self, C, lo, hi, t):
-        C[:, t.nv:] = self._C_force
-        lo[:], hi[:] = self._lo, self._hi
+        C[..., :, t.nv:] = self._C_force
+        lo[...], hi[...] = self._lo, self._hi

@@ -34,17 +34,22 @@ class TractionLimit:
     def update(self, slip: np.ndarray, last_torque: np.ndarray) -> np.ndarray:
         """slip [2] [m/s] per wheel, last_torque [2] [Nm] the torques that produced it;
         returns the bounds [2] [Nm] for this step."""
-        cfg = self.cfg
-        limits, slipping = [], []
-        for s, tau, limit in zip(np.asarray(slip, float).tolist(),
-                                 np.asarray(last_torque, float).tolist(), self.limit.tolist()):
-            # only slip the torque drives counts: a wheel spun ahead of the ground or braked
-            # behind it; a push that drags the wheels along is no sign of too much torque
-            slips = s * tau > 0 and abs(s) > cfg.slip_threshold
-            new = (cfg.traction_backoff * min(limit, abs(tau)) if slips
-                   else limit + cfg.traction_recovery * cfg.control_dt)
-            limits.append(min(max(new, cfg.traction_torque_min), cfg.wheel_torque_limit))
-            slipping.append(slips)
-        self.slipping = np.array(slipping)
-        self.limit = np.array(limits)
-        return self.limit.copy()
+        return TractionLimit.update_batch([self], np.asarray(slip, float)[None],
+                                          np.asarray(last_torque, float)[None])[0]
+
+    @staticmethod
+    def update_batch(limits: list["TractionLimit"], slip: np.ndarray,
+                     last_torque: np.ndarray) -> np.ndarray:
+        """`update` of a batch of worlds: slip and last_torque [B, 2]; returns [B, 2]."""
+        cfg = limits[0].cfg
+        limit = np.array([lim.limit for lim in limits])
+        # only slip the torque drives counts: a wheel spun ahead of the ground or braked behind
+        # it; a push that drags the wheels along is no sign of too much torque
+        slipping = (slip * last_torque > 0) & (np.abs(slip) > cfg.slip_threshold)
+        backed_off = cfg.traction_backoff * np.minimum(limit, np.abs(last_torque))
+        regrown = limit + cfg.traction_recovery * cfg.control_dt
+        new = np.minimum(np.maximum(np.where(slipping, backed_off, regrown),
+                                    cfg.traction_torque_min), cfg.wheel_torque_limit)
+        for i, lim in enumerate(limits):
+            lim.limit, lim.slipping = new[i], slipping[i]
+        return new.copy()

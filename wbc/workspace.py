@@ -51,5 +51,5 @@ class WorkspaceClamp:
                 warnings.warn("a gripper target lies outside the reachable workspace and was "
                               "clamped to the nearest reachable point (counted as "
                               "target_clamped in the controller's counters)", RuntimeWarning,
-                              stacklevel=3)
+                              stacklevel=2)
         return out
