@@ -192,6 +192,8 @@ def bench_wbc(
     steps: int = typer.Option(300, "--steps", min=10, max=100_000, help="control steps per preset"),
     preset: list[str] = typer.Option(None, "--preset",
                                      help="WBC preset(s) of wbc.config.PRESETS (default: all)"),
+    worlds: int = typer.Option(16, "--worlds", min=1, max=4096,
+                               help="worlds stepped together (figures per world-step)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Per-stage time of a WBC control step (Pinocchio, balance, QP, proxsuite, IK), per preset."""
@@ -203,15 +205,17 @@ def bench_wbc(
     if unknown:
         raise typer.BadParameter(f"no preset {unknown[0]!r}; choose from {', '.join(PRESETS)}",
                                  param_hint="--preset")
-    result = run(chosen, steps=steps)
+    result = run(chosen, steps=steps, worlds=worlds)
     if as_json:
         typer.echo(json.dumps(result))
         return
     for name, r in result.items():
         stages = ", ".join(f"{k} {v:.3f}" for k, v in r["stages_median_ms"].items())
-        typer.echo(f"{name:8s} total {r['total_median_ms']:.3f} ms median ({stages}; proxsuite "
-                   f"whole-body solve {r['proxsuite_wholebody_solve_median_ms']:.3f}; other "
-                   f"{r['other_mean_ms']:.3f} mean)")
+        typer.echo(f"{name:11s} {r['total_median_ms']:.3f} ms median per world-step, {worlds} "
+                   f"worlds together ({stages}; proxsuite whole-body solve "
+                   f"{r['proxsuite_wholebody_solve_median_ms']:.3f}; other "
+                   f"{r['other_mean_ms']:.3f} mean); one world alone "
+                   f"{r['single_world_median_ms']:.3f}")
 
 
 @bench_app.command("shards")
