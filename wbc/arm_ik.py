@@ -19,8 +19,6 @@ world-step (`wlm bench wbc`, 16 worlds together: 0.05-0.07 against 0.07-0.09 ms)
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pinocchio as pin
 

@@ -258,8 +258,9 @@ class WholeBodyController:
 
     @staticmethod
     def _compute_batch(ctls, q, v, vx, wz, p_target, R_target, infos) -> np.ndarray:
-        first = ctls[0]
-        cfg, rm = first.cfg, first.rm
+        """Worlds with valid inputs: kinematics, then the safe action where the balance
+        diverged and the nominal layers for the rest."""
+        cfg = ctls[0].cfg
         B = len(ctls)
         actions = np.empty((B, 12))
         q = q.copy()
@@ -289,6 +290,8 @@ class WholeBodyController:
 
     @staticmethod
     def _nominal_batch(ctls, q, v, vx, wz, p_target, R_target, kin, infos) -> np.ndarray:
+        """Balance, whole-body QP and arm IK of worlds that stand (the layers in the order of
+        this module's docstring); a world whose QP failed gets the support leg torque."""
         first = ctls[0]
         cfg, rm = first.cfg, first.rm
         B = len(ctls)

@@ -13,7 +13,6 @@ Frames used here:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 import numpy as np

@@ -11,7 +11,6 @@ is the arm joint step dq [6] [rad].
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
