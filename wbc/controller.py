@@ -152,8 +152,10 @@ class WholeBodyController:
     def compute(self, q: np.ndarray, v: np.ndarray, vx: float = 0.0, wz: float = 0.0,
                 gripper_pos_arm: np.ndarray | None = None,
                 gripper_rotvec_yaw: np.ndarray | None = None) -> np.ndarray:
-        """One world's step: `compute_batch` of one, after checking inputs of any kind."""
-        if not self._valid(q, v, vx, wz, gripper_pos_arm, gripper_rotvec_yaw):
+        """One world's step: `compute_batch` of one (which checks the values); inputs that are
+        not numbers of the right sizes get the safe action here."""
+        inputs = self._as_inputs(q, v, vx, wz, gripper_pos_arm, gripper_rotvec_yaw)
+        if inputs is None:
             t0 = time.perf_counter()
             self.counters.invalid_input += 1
             info = StepInfo(mode="safe", reason="invalid input")
@@ -161,41 +163,25 @@ class WholeBodyController:
                                         self.rm.arm_q_lo, self.rm.arm_q_hi, self.arm_ready)
             self._finish(action, info, time.perf_counter() - t0)
             return action
-        p = (self.default_gripper_position if gripper_pos_arm is None
-             else np.asarray(gripper_pos_arm, float))
-        R = (self.default_gripper_rotation if gripper_rotvec_yaw is None
-             else pin.exp3(np.asarray(gripper_rotvec_yaw, float)))
-        return WholeBodyController.compute_batch(
-            [self], np.asarray(q, float)[None], np.asarray(v, float)[None],
-            np.array([vx], float), np.array([wz], float), p[None], R[None])[0]
+        q, v, vx, wz, p, R = inputs
+        return WholeBodyController.compute_batch([self], q[None], v[None], vx[None], wz[None],
+                                                 p[None], R[None])[0]
 
-    def _valid(self, q, v, vx, wz, p, rv) -> bool:
-        def vector(x, n):
-            return type(x) is np.ndarray and x.shape == (n,)
-
-        if (vector(q, self.rm.nq) and vector(v, self.rm.nv) and (p is None or vector(p, 3))
-                and (rv is None or vector(rv, 3))):
-            # the usual call, arrays of the right sizes: finite, and a usable quaternion
-            try:
-                scalars = math.isfinite(float(vx)) and math.isfinite(float(wz))
-            except (TypeError, ValueError):
-                return False
-            return (scalars and bool(np.isfinite(q).all() and np.isfinite(v).all())
-                    and (p is None or bool(np.isfinite(p).all()))
-                    and (rv is None or bool(np.isfinite(rv).all()))
-                    and float(q[3:7] @ q[3:7]) > 0.25)
+    def _as_inputs(self, q, v, vx, wz, p, rv):
+        """(q, v, vx, wz, gripper position, gripper rotation) as float arrays of their sizes
+        (the defaults where p or rv is None), or None where one is not."""
         try:
             q, v = np.asarray(q, float), np.asarray(v, float)
             if q.shape != (self.rm.nq,) or v.shape != (self.rm.nv,):
-                return False
-            vals = [q, v, np.atleast_1d(np.asarray(vx, float)), np.atleast_1d(np.asarray(wz, float))]
-            if p is not None:
-                vals.append(np.asarray(p, float).reshape(3))
-            if rv is not None:
-                vals.append(np.asarray(rv, float).reshape(3))
+                return None
+            vx, wz = np.asarray(vx, float).reshape(()), np.asarray(wz, float).reshape(())
+            p = (self.default_gripper_position if p is None
+                 else np.asarray(p, float).reshape(3))
+            R = (self.default_gripper_rotation if rv is None
+                 else pin.exp3(np.asarray(rv, float).reshape(3)))  # NaN in, NaN out
         except (TypeError, ValueError):
-            return False
-        return all(np.all(np.isfinite(x)) for x in vals) and np.linalg.norm(q[3:7]) > 0.5
+            return None
+        return q, v, vx, wz, p, R
 
     @staticmethod
     def compute_batch(ctls: list["WholeBodyController"], q: np.ndarray, v: np.ndarray,

@@ -108,7 +108,6 @@ class RobotModel:
         self.total_mass = float(sum(i.mass for i in m.inertias))
         wheel_inertias = [m.inertias[j] for j in self.wheel_joint_ids]
         self.wheel_mass = float(sum(i.mass for i in wheel_inertias))
-        self.wheel_inertias = wheel_inertias
         self._wheel_inertia_local = np.array([i.inertia for i in wheel_inertias])  # joint frames
         self._wheel_masses = np.array([float(i.mass) for i in wheel_inertias])
         self.wheel_spin_inertia = float(sum(i.inertia[2, 2] for i in wheel_inertias))  # joint z

@@ -34,9 +34,6 @@ _STATUS = {
 }
 
 
-_SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
-
-
 class DenseQP:
     def __init__(self, n: int, n_eq: int, n_in: int, max_iter: int, eps_abs: float,
                  time_limit: float | None, warm_start: bool = True):
@@ -85,8 +82,7 @@ class DenseQP:
         dt = time.perf_counter() - t0
         results = qp.results
         info = results.info
-        st = info.status
-        status = "solved" if st == _SOLVED else (_STATUS.get(st) or str(st))
+        status = _STATUS.get(info.status) or str(info.status)
         z = np.array(results.x)
         it = int(info.iter)
         if status == "solved" and not np.isfinite(z).all():

@@ -30,15 +30,11 @@ class DynamicsTerms:
     v: np.ndarray
     R: np.ndarray  # base rotation (world <- body)
     R_yaw: np.ndarray  # world <- yaw
-    base_height: float | np.ndarray = 0.0  # [m] base origin above the ground
-    height_rate: float | np.ndarray = 0.0  # [m/s]
-    roll: float | np.ndarray = 0.0  # [rad] about the heading axis
-    roll_rate: float | np.ndarray = 0.0  # [rad/s]
-    D: np.ndarray | None = None  # [nv, nz] = [M, -Jc^T]: M vdot - Jc^T f = S^T tau - h
-
-    def __post_init__(self):
-        if self.D is None:
-            self.D = np.concatenate([self.M, -np.swapaxes(self.Jc, -1, -2)], axis=-1)
+    base_height: float | np.ndarray  # [m] base origin above the ground
+    height_rate: float | np.ndarray  # [m/s]
+    roll: float | np.ndarray  # [rad] about the heading axis
+    roll_rate: float | np.ndarray  # [rad/s]
+    D: np.ndarray  # [nv, nz] = [M, -Jc^T]: M vdot - Jc^T f = S^T tau - h
 
     @property
     def nz(self) -> int:

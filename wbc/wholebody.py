@@ -69,7 +69,7 @@ class WholeBodyQP:
         self._w_task = np.concatenate([np.full(task.n_rows, task.weight) for task in self.tasks])
         self._leg_torque_rows = self._in_rows[self.inequalities.index(self.leg_torque)]
         self._arm_torque_rows = self._in_rows[self.inequalities.index(self.arm_torque)]
-        self._buffers: dict[int, tuple] = {}  # batch size -> kept matrices
+        self._buffers: tuple | None = None  # kept matrices, for the largest batch so far
         # M is symmetric; Pinocchio fills its upper triangle
         self._lower = np.tril_indices(nv, -1)
         r = rm.wheel_radius
@@ -87,15 +87,16 @@ class WholeBodyQP:
         return out
 
     def _kept(self, B: int) -> tuple:
-        """The kept task, equality and inequality matrices of a batch of B worlds."""
-        if B not in self._buffers:
+        """The kept task, equality and inequality matrices of a batch of B worlds (the first B
+        of those of the largest batch so far: a batch shrinks where worlds fall out of it)."""
+        if self._buffers is None or len(self._buffers[0]) < B:
             n_task, n_eq = self._task_rows[-1].stop, self._eq_rows[-1].stop
             n_in = self._in_rows[-1].stop
-            self._buffers[B] = (np.zeros((B, n_task, self.nz)), np.zeros((B, n_task)),
-                                np.zeros((B, n_eq, self.nz)), np.zeros((B, n_eq)),
-                                np.zeros((B, n_in, self.nz)), np.zeros((B, n_in)),
-                                np.zeros((B, n_in)))
-        return self._buffers[B]
+            self._buffers = (np.zeros((B, n_task, self.nz)), np.zeros((B, n_task)),
+                             np.zeros((B, n_eq, self.nz)), np.zeros((B, n_eq)),
+                             np.zeros((B, n_in, self.nz)), np.zeros((B, n_in)),
+                             np.zeros((B, n_in)))
+        return tuple(a[:B] for a in self._buffers)
 
     # ---- model terms -------------------------------------------------------------------------
     def terms(self, q: np.ndarray, v: np.ndarray, kin: Kinematics) -> DynamicsTerms:
