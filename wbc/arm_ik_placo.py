@@ -14,7 +14,7 @@ placo's own default is 5 mm, with which the palm struck the chassis under payloa
 median 0.64 cm (the QP IK 0.0376, 0.64); 1 kg 0 falls; 1.5 kg 2 falls (the QP IK 1). The
 default stays the QP IK: no better where it counts, and the 0.01-0.03 ms it saves per
 world-step (`wlm bench wbc`, 16 worlds together: 0.05-0.07 against 0.07-0.09 ms) is within the
-machine's spread of the whole step (0.28-0.34 ms).
+machine's spread of the whole step (0.28-0.36 ms).
 """
 
 from __future__ import annotations
