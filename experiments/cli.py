@@ -258,6 +258,9 @@ def bench_train(
     threads: int = typer.Option(0, "--threads", min=0, max=256,
                                 help="physics and update threads (0: every core)"),
     repeats: int = typer.Option(5, "--repeats", min=1, help="timed iterations (after 1 warm-up)"),
+    bound: bool = typer.Option(False, "--bound",
+                               help="also time each iteration on one core: the ratio no schedule "
+                                    "of the same work on these threads could beat"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Env-steps/s of whole training iterations next to raw mujoco.rollout of the same steps."""
@@ -267,7 +270,7 @@ def bench_train(
     if not config.is_file():
         raise typer.BadParameter(f"no config file at {config}", param_hint="--config")
     try:
-        result = run(config, repeats=repeats, n_envs=envs, n_threads=threads or None)
+        result = run(config, repeats=repeats, n_envs=envs, n_threads=threads or None, bound=bound)
     except (ConfigError, *_config_read_errors()) as exc:
         typer.echo(f"error: {error_line(exc, config)}", err=True)
         raise typer.Exit(2) from exc
@@ -282,6 +285,11 @@ def bench_train(
     typer.echo(f"ratio    : {result.ratio:.2f} (min {result.ratio_min:.2f}, max "
                f"{result.ratio_max:.2f} over {result.repeats} repeats)")
     typer.echo("split    : " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in result.split.items()))
+    if result.ratio_bound is not None:
+        typer.echo(f"bound    : {result.ratio_bound:.2f} (one core takes "
+                   f"{result.single_core_iteration_s:.2f} s per iteration; no schedule of that "
+                   f"work on {result.n_threads} threads finishes in under 1/{result.n_threads} "
+                   "of it)")
 
 
 @app.command()

@@ -10,6 +10,12 @@ and storage (the rest of collect) and update.
 
 The replay is open-loop: worlds that fell and were reset during the iteration roll on from where
 they were instead, which costs about the same physics.
+
+With `bound`, a second trainer of the same config on one core (one physics and one torch thread)
+runs an iteration after each repeat. Splitting the work over more cores does not make it smaller,
+so no schedule on `threads` cores can finish an iteration in less than 1/threads of that
+single-core time: `ratio_bound` = threads x raw replay / single-core iteration is the most any
+arrangement of this recipe's work (overlapped, pipelined, multi-process) could read.
 """
 
 from __future__ import annotations
@@ -41,37 +47,54 @@ class TrainBenchmark:
     ratio_max: float
     split: dict[str, float]  # median share of an iteration: physics, env_python, inference, update
     iteration_s: float  # median wall time of one iteration
+    # with bound=True (else None): the same iteration on one core, and the ratio no schedule of
+    # that work on n_threads cores can beat
+    single_core_iteration_s: float | None = None
+    ratio_bound: float | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
 def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | None = None,
-        init_from: str | Path | None = None, n_threads: int | None = None) -> TrainBenchmark:
+        init_from: str | Path | None = None, n_threads: int | None = None,
+        bound: bool = False) -> TrainBenchmark:
     """Benchmark the training config at `config` (a `wlm train` YAML/JSON) with `n_threads`
     physics threads and the update on as many (None: every core, whatever the config says: a
-    recipe pinned to one thread to share the machine would otherwise time one core)."""
-    cfg = TrainConfig.from_dict(read_config_file(config))
+    recipe pinned to one thread to share the machine would otherwise time one core); `bound`
+    also times it on one core (module docstring)."""
+    base = TrainConfig.from_dict(read_config_file(config))
     threads = n_threads or os.cpu_count() or 1
+    with tempfile.TemporaryDirectory() as tmp:
+        trainers = [Trainer(_timed_config(base, threads, n_envs, init_from), Path(tmp) / "bench",
+                            progress=False)]
+        try:
+            if bound:
+                trainers.append(Trainer(_timed_config(base, 1, n_envs, init_from),
+                                        Path(tmp) / "single_core", progress=False))
+            return _measure(*trainers, name=str(config), repeats=repeats, warmup=warmup)
+        finally:
+            for trainer in trainers:
+                trainer.close()
+
+
+def _timed_config(cfg: TrainConfig, threads: int, n_envs: int | None,
+                  init_from: str | Path | None) -> TrainConfig:
     run_changes = {"init_from": str(init_from) if init_from else None, "iterations": 10**9,
-                   "update_threads": threads}
+                   "torch_threads": 1, "update_threads": threads}
     env_changes = {"n_threads": threads, **({"n_envs": n_envs} if n_envs else {})}
     cfg = cfg.replace(run=run_changes, env=env_changes)
     if cfg.ppo.freeze_actor_iterations:  # an update of the whole learner, as in steady state
         cfg = replace(cfg, ppo=replace(cfg.ppo, freeze_actor_iterations=0))
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(cfg, Path(tmp) / "bench", progress=False)
-        try:
-            return _measure(trainer, str(config), repeats, warmup)
-        finally:
-            trainer.close()
+    return cfg
 
 
-def _measure(trainer: Trainer, name: str, repeats: int, warmup: int) -> TrainBenchmark:
+def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str, repeats: int,
+             warmup: int) -> TrainBenchmark:
     env, alg = trainer.env, trainer.alg
     world = env.env.world
     steps = env.num_envs * alg.cfg.num_steps_per_env
-    rows = []
+    rows, single = [], []
     for r in range(warmup + repeats):
         world.start_control_log()
         phys0, sim0 = world.physics_seconds, env.sim_seconds
@@ -79,8 +102,13 @@ def _measure(trainer: Trainer, name: str, repeats: int, warmup: int) -> TrainBen
         collect, update = stats["perf/collect_s"], stats["perf/update_s"]
         start, controls = world.stop_control_log()
         raw = replay_seconds(world, start, controls)
+        if single_core is not None:  # right after, so that machine drift hits both alike
+            one = single_core.iteration()
+            one_s = one["perf/collect_s"] + one["perf/update_s"]
         if r < warmup:
             continue
+        if single_core is not None:
+            single.append({"iteration_s": one_s, "bound": world.n_threads * raw / one_s})
         physics = world.physics_seconds - phys0
         env_s = env.sim_seconds - sim0
         total = collect + update
@@ -96,4 +124,7 @@ def _measure(trainer: Trainer, name: str, repeats: int, warmup: int) -> TrainBen
         ratio_min=float(min(row["ratio"] for row in rows)),
         ratio_max=float(max(row["ratio"] for row in rows)),
         split={k: med[k] for k in ("physics", "env_python", "inference", "update")},
-        iteration_s=med["iteration_s"])
+        iteration_s=med["iteration_s"],
+        single_core_iteration_s=(float(np.median([s["iteration_s"] for s in single]))
+                                 if single else None),
+        ratio_bound=float(np.median([s["bound"] for s in single])) if single else None)

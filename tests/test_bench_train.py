@@ -30,6 +30,20 @@ def test_bench_train_json_has_its_fields(tmp_path):
     assert 0 < r["split"]["physics"] < 1
 
 
+def test_bench_train_bound_times_one_core(tmp_path):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "2",
+                                   "--threads", "2", "--bound", "--json"])
+    assert out.exit_code == 0, out.output
+    r = json.loads(out.output.strip().splitlines()[-1])
+    assert r["n_threads"] == 2 and r["single_core_iteration_s"] > 0
+    assert r["ratio_bound"] > 0  # threads x raw replay / one-core iteration
+    plain = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
+                                     "--json"])
+    assert json.loads(plain.output.strip().splitlines()[-1])["ratio_bound"] is None
+
+
 def test_bench_train_names_a_missing_config(tmp_path):
     out = CliRunner().invoke(app, ["bench", "train", "--config", str(tmp_path / "no.yaml")])
     assert out.exit_code == 2 and "no config file" in out.output
