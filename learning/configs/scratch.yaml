@@ -3,7 +3,9 @@
 # nominal worlds (no cloning phase), 256 worlds x 24 steps per iteration (6144 env steps).
 # Measured here (experiments/results/scratch/README.md): 1850 iterations (11.4M env steps) in
 # 59 minutes with a second run beside it on the 2 cores; the policy passes the paper's test
-# (0 falls in 384 episodes, vx RMSE 0.068 m/s, gripper median 3.8 cm).
+# (0 falls in 384 episodes, vx RMSE 0.068 m/s, gripper median 3.8 cm). Alone on both cores
+# (n_threads: null, update_threads: 0) the same 1850 iterations took 22 minutes and passed too
+# (vx RMSE 0.089 m/s, gripper 3.2 cm).
 # Choices that differ from the finetune recipe, and why:
 # - arm targets around the ready pose (action.arm_reference: ready): from random weights a zero
 #   action then holds a sensible arm; around the measured arm the 0.3 rad exploration noise
