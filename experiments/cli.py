@@ -579,6 +579,10 @@ def train_cmd(
     seed: int = typer.Option(None, "--seed", min=0),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", min=1),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
+    threads: int = typer.Option(None, "--threads", min=0, max=256,
+                                help="MuJoCo's and the update's threads, overriding the config's "
+                                     "(0: every core; the shipped recipes take one, to share the "
+                                     "machine with a second run)"),
     resume: bool = typer.Option(False, "--resume", help="continue runs/<name>/ identically"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
     export_to: Path = typer.Option(None, "--out", "-o", "--export-to", help="also copy final.pt "
@@ -595,7 +599,8 @@ def train_cmd(
 
     if init_from is not None and not init_from.is_file():
         raise typer.BadParameter(f"no checkpoint at {init_from}", param_hint="--init-from")
-    if resume and (config or algo or init_from or envs or randomization or seed is not None):
+    if resume and (config or algo or init_from or envs or randomization or seed is not None
+                   or threads is not None):
         raise typer.BadParameter("--resume continues the saved config; only --iterations may "
                                  "change", param_hint="--resume")
     check_writable(runs_dir / name, "--runs-dir", folder=True)
@@ -605,7 +610,8 @@ def train_cmd(
                       config=config,
                       algo=algo.value if algo else None, iterations=iterations,
                       seed=seed, init_from=init_from, envs=envs,
-                      checkpoint_every=checkpoint_every, randomization=_preset(randomization))
+                      checkpoint_every=checkpoint_every, randomization=_preset(randomization),
+                      threads=threads)
     except TrainingDiverged as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from exc

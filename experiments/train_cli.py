@@ -11,10 +11,11 @@ from learning.trainer import TrainConfig, Trainer, finetune_config
 def build_config(config: Path | None, algo: str | None = None, iterations: int | None = None,
                  seed: int | None = None, init_from: Path | None = None, envs: int | None = None,
                  checkpoint_every: int | None = None,
-                 randomization: str | None = None) -> TrainConfig:
+                 randomization: str | None = None, threads: int | None = None) -> TrainConfig:
     """The config file (strict: unknown keys are errors) or, without one, the finetune preset
     (`learning.trainer.finetune_config`) for a cloned actor and the plain defaults otherwise;
-    the flags override it."""
+    the flags override it. `threads`: MuJoCo's and the update's threads (0: every core), for
+    recipes pinned to one thread so that two runs could share the machine."""
     if config is not None:
         cfg = TrainConfig.from_dict(read_config_file(config))
     elif init_from is not None:
@@ -25,6 +26,9 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
                              ("checkpoint_every", checkpoint_every),
                              ("init_from", str(init_from) if init_from else None)) if v is not None}
     env = {k: v for k, v in (("n_envs", envs), ("randomization", randomization)) if v}
+    if threads is not None:
+        run["update_threads"] = threads
+        env["n_threads"] = threads or None  # None: every core
     return cfg.replace(run=run, env=env or None)
 
 

@@ -103,3 +103,22 @@ def test_a_bare_ray_flag_means_a_local_ray():
                                                                    "-n", "2"]
     assert optional_ray_address(["eval", "--ray", "10.0.0.1:6379"]) == ["eval", "--ray",
                                                                         "10.0.0.1:6379"]
+
+
+def test_train_threads_overrides_a_recipe_pinned_to_one_thread(tmp_path):
+    from pathlib import Path
+
+    from experiments.train_cli import build_config
+
+    scratch = Path("learning/configs/scratch.yaml")
+    pinned = build_config(scratch)
+    assert pinned.env.n_threads == 1 and pinned.run.update_threads == 1
+    every = build_config(scratch, threads=0)
+    assert every.env.n_threads is None and every.run.update_threads == 0  # every core
+    two = build_config(scratch, threads=2)
+    assert two.env.n_threads == 2 and two.run.update_threads == 2
+    assert two.ppo == pinned.ppo and two.env.n_envs == pinned.env.n_envs  # nothing else moves
+    # a resumed run keeps its threads: torch's update rounds differently on more of them
+    r = runner.invoke(app, ["train", "--name", "x", "--runs-dir", str(tmp_path), "--resume",
+                            "--threads", "2"])
+    assert r.exit_code == 2 and "only --iterations may change" in r.output

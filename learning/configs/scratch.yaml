@@ -5,7 +5,8 @@
 # 59 minutes with a second run beside it on the 2 cores; the policy passes the paper's test
 # (0 falls in 384 episodes, vx RMSE 0.068 m/s, gripper median 3.8 cm). Alone on both cores
 # (n_threads: null, update_threads: 0) the same 1850 iterations took 22 minutes and passed too
-# (vx RMSE 0.089 m/s, gripper 3.2 cm).
+# (vx RMSE 0.089 m/s, gripper 3.2 cm): `wlm train --config learning/configs/scratch.yaml
+# --name scratch --threads 0`.
 # Choices that differ from the finetune recipe, and why:
 # - arm targets around the ready pose (action.arm_reference: ready): from random weights a zero
 #   action then holds a sensible arm; around the measured arm the 0.3 rad exploration noise
@@ -13,7 +14,8 @@
 # - kernels sharper than Table I's widths (lin_vel_k 7.5, ang_vel_k 1.25, gripper_pos_k 5):
 #   with those, exp(-5 e^2) is 0.99 at 5 cm and the gripper stalled at 7.2 cm (table1/ run);
 # - one MuJoCo and one torch thread: two runs shared the two cores (a lone run may take
-#   n_threads: null, which changes nothing but the speed).
+#   every core with `--threads 0`; torch's two-threaded update rounds differently, so the run
+#   takes another path from the same seed).
 run:
   algo: acppo
   iterations: 1850
