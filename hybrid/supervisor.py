@@ -154,7 +154,8 @@ class Supervisor:
                                          "world_steps_arm_only": 0, "world_steps": 0}
         self.trip_counts: dict[str, int] = {m.name: 0 for m in self.monitors}
         self.last_results: list[MonitorResult] = []
-        self.last_primary = self.last_fallback = None  # [B, 12] both proposals of the last step
+        # [B, 12] both proposals of the last step (a lazy fallback's: NaN in worlds it did not drive)
+        self.last_primary = self.last_fallback = None
         self._forced: dict[int, int] = {}
         self._alloc(n_envs or 0)
 
@@ -211,15 +212,21 @@ class Supervisor:
         if self.n_envs != B:
             self._alloc(B)
         a_primary = np.asarray(self.primary.act(obs, state, commands), dtype=float)
-        if self.cfg.track_inactive_fallback:
-            # the WBC's integrators (position error, yaw integral) and IK target would wind up
-            # while the policy drives; re-initialising them from the measured state each step
-            # hands over a fallback that starts from where the robot is
-            idle = np.flatnonzero(self.active == PRIMARY)
-            if len(idle):
-                self.fallback.reset(idle, state)
-        a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
-        self.last_primary, self.last_fallback = a_primary, a_fallback
+        # the WBC's integrators (position error, yaw integral) and IK target would wind up while
+        # the policy drives; re-initialising them from the measured state hands over a fallback
+        # that starts from where the robot is. A fallback that can take over and step some
+        # worlds alone (`take_over`, `act_rows`) does so only in the worlds it drives once the
+        # monitors have spoken: the same actions as taking over every idle world each step and
+        # stepping every world, without computing proposals nobody takes
+        lazy = (self.cfg.track_inactive_fallback and hasattr(self.fallback, "act_rows")
+                and hasattr(self.fallback, "take_over"))
+        a_fallback = None
+        if not lazy:
+            if self.cfg.track_inactive_fallback:
+                idle = np.flatnonzero(self.active == PRIMARY)
+                if len(idle):
+                    self.fallback.reset(idle, state)
+            a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
         readings = (self.probe or self._default_probe())(state)
         inp = MonitorInput(obs, state, readings, a_primary)
         results = [m.check(inp) for m in self.monitors]
@@ -272,6 +279,9 @@ class Supervisor:
                                       for i in back_ids], time)
         self.since_return += 1
         self.since_return[back_ids] = 0
+        if lazy:
+            a_fallback = self._lazy_fallback(obs, state, commands, a_primary, prev)
+        self.last_primary, self.last_fallback = a_primary, a_fallback
 
         source = np.repeat((self.active == FALLBACK)[:, None], ACTION_DIM, axis=1)
         source[self.arm_only, TORQUE_SLICE] = False
@@ -295,6 +305,18 @@ class Supervisor:
         self.counters["world_steps"] += B
         self.counters["world_steps_on_fallback"] += int((self.active == FALLBACK).sum())
         self.counters["world_steps_arm_only"] += int(self.arm_only.sum())
+        return out
+
+    def _lazy_fallback(self, obs, state, commands, a_primary, prev) -> np.ndarray:
+        """The fallback's actions [B, 12] in the worlds it drives now (and where the primary's
+        are not finite), NaN elsewhere; worlds idle until this step start from the state."""
+        need = np.flatnonzero((self.active == FALLBACK) | ~np.isfinite(a_primary).all(axis=1))
+        out = np.full_like(a_primary, np.nan)
+        if len(need):
+            fresh = need[prev[need] == PRIMARY]
+            if len(fresh):
+                self.fallback.take_over(fresh, state)
+            out[need] = self.fallback.act_rows(need, obs, state, commands)
         return out
 
     def _default_probe(self) -> Callable[[WorldState], ProbeReadings]:

@@ -169,6 +169,21 @@ def test_config_validation():
 
 
 # ---- in the simulation ---------------------------------------------------------------------------
+class EveryWorld:
+    """A WBC stepped in every world each step: `act` and `reset` only (no `act_rows`), so the
+    supervisor resets it in every idle world and keeps its proposal there. With `taking_over`
+    its resets are the WBC's `take_over`."""
+
+    def __init__(self, inner, taking_over=False):
+        self.inner, self.taking_over = inner, taking_over
+
+    def reset(self, env_ids, state):
+        (self.inner.take_over if self.taking_over else self.inner.reset)(env_ids, state)
+
+    def act(self, obs, state, commands):
+        return self.inner.act(obs, state, commands)
+
+
 class BiasedController:
     """A deliberately different primary: the fallback's action plus a constant torque bias."""
 
@@ -201,7 +216,7 @@ def test_forced_switch_mid_motion_bounded_and_upright():
         # the real WBC, offset; without traction control, which would fight its own wheel bias
         # (the bias spins the wheels, and a WBC that backs off leaves the bias in charge)
         primary = BiasedController(BatchedWbc(2, WbcConfig(slip_threshold=np.inf)), 0.0)
-        fallback = make_wbc(2)
+        fallback = EveryWorld(make_wbc(2))  # its own change is wanted before the switch too
         # the biased primary drifts off the speed command and spins its wheels (9 Nm) by design:
         # no tracking or wheel-slip monitor here, the switch under test is the forced one
         no_tracking = MonitorConfig()
@@ -373,3 +388,51 @@ def test_the_arm_guard_keeps_either_controllers_targets_off_the_chassis():
         sup2.reset(np.arange(B), fake_state())
         np.testing.assert_allclose(sup2.act(obs, fake_state(), np.zeros((B, 8)))[:, 6:],
                                    np.tile(ready, (B, 1)))
+
+
+def test_a_fallback_stepped_only_where_it_drives_acts_as_one_stepped_everywhere():
+    """The WBC takes over and is stepped only in the worlds it drives (`take_over`,
+    `act_rows`): over two forced handovers, an arm-only one and back, the actions equal those of
+    the same WBC taking over every idle world and stepped in every world each step (up to the
+    ~1e-9 by which a batch's composition moves the WBC's arithmetic)."""
+    from hybrid.controllers import make_wbc
+    from sim import SimConfig, make_world
+    from wbc import WbcConfig
+    from wbc.batched import BatchedWbc
+
+    bias = np.zeros(12)
+    bias[0:4] = (1.0, -1.0, 1.0, -1.0)
+
+    def supervisor(fallback, world, arm):
+        primary = BiasedController(BatchedWbc(2, WbcConfig(slip_threshold=np.inf)), bias)
+        monitors = build_monitors(2, MonitorConfig()) + [arm]
+        return Supervisor(primary, fallback, monitors, SupervisorConfig(hold_time=0.2,
+                          start_on=PRIMARY), n_envs=2,
+                          probe=lambda s: ProbeReadings.of(world.signals()))
+
+    with make_world(SimConfig(n_envs=2, n_threads=1, seed=4)) as world:
+        arm_lazy, arm_every = ArmScriptedMonitor(), ArmScriptedMonitor()
+        lazy = supervisor(make_wbc(2), world, arm_lazy)
+        every = supervisor(EveryWorld(make_wbc(2), taking_over=True), world, arm_every)
+        cmd = np.tile(world.nominal_commands(), (2, 1))
+        cmd[:, 0] = 0.3
+        world.set_commands(cmd)
+        world.reset()
+        for sup in (lazy, every):
+            sup.reset(np.arange(2), world.state())
+        driven = np.zeros(2, int)
+        for k in range(90):
+            for sup, arm in ((lazy, arm_lazy), (every, arm_every)):
+                if k in (10, 50):  # two handovers: the second finds the first one's gains
+                    sup.force([0], FALLBACK)
+                arm.trip[1], arm.clear_[1] = 30 <= k < 35, not 30 <= k < 45
+            state, obs = world.state(), world.observe()
+            a = lazy.act(obs, state, cmd)
+            b = every.act(obs, state, cmd)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-6, err_msg=f"step {k}")
+            assert lazy.active.tolist() == every.active.tolist()
+            driven += lazy.active == FALLBACK
+            world.step(a)
+        assert driven[0] >= 18 and driven[1] >= 5  # every handover happened (0.2 s holds)
+        assert lazy.counters["world_steps_arm_only"] > 0
+        assert np.isnan(lazy.last_fallback).all()  # nobody on the WBC at the end: not stepped

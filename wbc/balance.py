@@ -267,6 +267,11 @@ class BalanceController:
         self.relinearizations += 1
         self._since_update = 0
 
+    def forget_gains(self) -> None:
+        """The next step re-solves both LQRs at the pendulum it measures (a robot another
+        controller drove may stand at another height than the gains were solved for)."""
+        self.params = None
+
     def maybe_relinearize(self, kin: Kinematics) -> None:
         self.relinearize_if_drifted(params_from_kinematics(kin, *self._wheel))
 

@@ -29,6 +29,13 @@ class BatchedWbc:
         for i in np.atleast_1d(env_ids):
             self.controllers[i].reset(state.q[i])
 
+    def take_over(self, env_ids: np.ndarray, state) -> None:
+        """The given worlds were driven by another controller until now: `reset` from the
+        measured state, and the balance's gains re-solved at its first step there."""
+        self.reset(env_ids, state)
+        for i in np.atleast_1d(env_ids):
+            self.controllers[i].balance.forget_gains()
+
     def follow_arm(self, env_ids: np.ndarray, state) -> None:
         """The given worlds' arms were driven by another controller: each IK restarts from the
         measured arm (`WholeBodyController.follow_arm`)."""
@@ -37,13 +44,26 @@ class BatchedWbc:
 
     def act(self, obs: np.ndarray, state, commands: np.ndarray) -> np.ndarray:
         """commands [B, 8]: vx, wz, gripper target (arm frame), target rotvec (yaw frame)."""
-        commands = np.asarray(commands, float)
+        return self._step(self.controllers, np.asarray(state.q, float),
+                          np.asarray(state.v, float), np.asarray(commands, float))
+
+    def act_rows(self, env_ids: np.ndarray, obs: np.ndarray, state, commands: np.ndarray
+                 ) -> np.ndarray:
+        """`act` for the worlds `env_ids` alone, [len(env_ids), 12]; the other worlds'
+        controllers are not stepped (a supervisor asks only for the worlds it hands over)."""
+        ids = np.atleast_1d(np.asarray(env_ids, dtype=int))
+        return self._step([self.controllers[i] for i in ids], np.asarray(state.q, float)[ids],
+                          np.asarray(state.v, float)[ids], np.asarray(commands, float)[ids])
+
+    @staticmethod
+    def _step(controllers: list[WholeBodyController], q: np.ndarray, v: np.ndarray,
+              commands: np.ndarray) -> np.ndarray:
         rotvec = commands[:, CMD_GRIPPER_ROTVEC]
         R = np.array([pin.exp3(r) if np.isfinite(r).all() else np.full((3, 3), np.nan)
                       for r in rotvec])
         return WholeBodyController.compute_batch(
-            self.controllers, np.asarray(state.q, float), np.asarray(state.v, float),
-            commands[:, CMD_VX], commands[:, CMD_WZ], commands[:, CMD_GRIPPER_POS], R)
+            controllers, q, v, commands[:, CMD_VX], commands[:, CMD_WZ],
+            commands[:, CMD_GRIPPER_POS], R)
 
     def modes(self) -> list[str]:
         """Per world, the mode of the last step: nominal, qp_fallback or safe."""
