@@ -2,8 +2,13 @@
 
 Per world, every control step (50 Hz):
 
-1. both controllers act on the whole batch, so the inactive one stays warm (its integrators,
-   observation history and warm starts follow the real state; a switch never wakes a stale one);
+1. the primary acts on the whole batch; the fallback never wakes stale: a WBC (which can
+   `take_over` and step some worlds alone, `act_rows`) takes over a world from its measured
+   state at the step it is handed it (integrators, IK target, warm starts, balance gains) and
+   is stepped only in the worlds it drives, which gives the actions of one taken over in every
+   idle world and stepped everywhere each step, for much less (0.08-0.11 against
+   0.66-0.87 ms per world-step, 16 worlds); any other fallback is reset in every idle world and
+   stepped everywhere (`track_inactive_fallback`);
 2. every monitor checks the state and the primary's proposal (`hybrid.monitors`);
 3. a world on the primary whose monitors trip goes to the fallback at once; a world on the
    fallback returns to the primary once every monitor has read *clear* (inside its release
@@ -62,7 +67,8 @@ class SupervisorConfig:
     # what the fallback takes when only arm monitors trip: "arm" (its arm targets; the primary
     # keeps balancing) or "whole" (the whole action)
     arm_handover: str = "arm"
-    track_inactive_fallback: bool = True  # reset the idle fallback from the state every step
+    # re-initialise the idle fallback from the state (at its takeover, or every step)
+    track_inactive_fallback: bool = True
     # the chassis guard on whatever arm targets go out (the policy's or the WBC's: the WBC's IK
     # keeps its targets clear but not the droop of an arm under a load); None: off
     arm_guard: ArmGuardConfig | None = ArmGuardConfig()
