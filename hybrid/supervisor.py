@@ -149,6 +149,9 @@ class Supervisor:
         self.primary, self.fallback = primary, fallback
         self.monitors = list(monitors)
         self.cfg = config or SupervisorConfig()
+        # a fallback that can take over and step some worlds alone is asked only where it drives
+        self._lazy = (self.cfg.track_inactive_fallback and hasattr(fallback, "act_rows")
+                      and hasattr(fallback, "take_over"))
         self.probe = probe
         self.n_envs = n_envs
         self.arm_guard = (ArmChassisGuard(self.cfg.arm_guard) if self.cfg.arm_guard is not None
@@ -224,10 +227,8 @@ class Supervisor:
         # worlds alone (`take_over`, `act_rows`) does so only in the worlds it drives once the
         # monitors have spoken: the same actions as taking over every idle world each step and
         # stepping every world, without computing proposals nobody takes
-        lazy = (self.cfg.track_inactive_fallback and hasattr(self.fallback, "act_rows")
-                and hasattr(self.fallback, "take_over"))
         a_fallback = None
-        if not lazy:
+        if not self._lazy:
             if self.cfg.track_inactive_fallback:
                 idle = np.flatnonzero(self.active == PRIMARY)
                 if len(idle):
@@ -285,7 +286,7 @@ class Supervisor:
                                       for i in back_ids], time)
         self.since_return += 1
         self.since_return[back_ids] = 0
-        if lazy:
+        if self._lazy:
             a_fallback = self._lazy_fallback(obs, state, commands, a_primary, prev)
         self.last_primary, self.last_fallback = a_primary, a_fallback
 

@@ -61,8 +61,9 @@ def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | Non
         bound: bool = False) -> TrainBenchmark:
     """Benchmark the training config at `config` (a `wlm train` YAML/JSON) with `n_threads`
     physics threads and the update on as many (None: every core, whatever the config says: a
-    recipe pinned to one thread to share the machine would otherwise time one core); `bound`
-    also times it on one core (module docstring)."""
+    recipe pinned to one thread to share the machine would otherwise time one core; the
+    collect's inference keeps one torch thread, the trainer's default); `bound` also times it on
+    one core (module docstring)."""
     base = TrainConfig.from_dict(read_config_file(config))
     threads = n_threads or os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
