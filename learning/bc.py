@@ -41,9 +41,10 @@ import torch
 from tqdm import tqdm
 
 from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, PAPER_WZ_RANGE, TORQUE_SLICE
+from sim.layout import (ACTION_NAMES, ARM_SLICE, CMD_GRIPPER_ROTVEC, OBS_DIM, PAPER_WZ_RANGE,
+                        TORQUE_SLICE)
 from sim.protocol import ProtocolConfig
-from sim.rollout import CommandSchedule, Rollout, sample_velocity_commands
+from sim.rollout import CommandSchedule, OrientationDraws, Rollout, sample_velocity_commands
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import (FromDict, require_fraction, require_interval, require_non_negative,
@@ -120,7 +121,11 @@ class RolloutConfig(FromDict):
 
     target_box_scale: gripper targets come from the test box scaled by this about its centre
     (sim.protocol.ProtocolConfig.with_box_scaled); above 1 the test box's faces and corners,
-    rare in uniform draws, lie inside the data.
+    rare in uniform draws, lie inside the data. target_box_far_x [m]: the box's far face moved
+    out to this arm-frame x (sim.protocol.ProtocolConfig.with_box_far_x; None: as scaled).
+    gripper_orientations: gripper orientation commands drawn with each fresh target
+    (sim.rollout.OrientationDraws; None: the ready pose's orientation throughout, as in the
+    paper's test).
     """
 
     n_envs: int = 32
@@ -134,6 +139,8 @@ class RolloutConfig(FromDict):
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     expert_follows_arm: bool = False
     target_box_scale: float = 1.0
+    target_box_far_x: float | None = None
+    gripper_orientations: OrientationDraws | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -387,12 +394,16 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     noise = noise * (scaling or ActionScaling()).scale()  # physical units
     rng = np.random.default_rng([config.seed, round_index])
     randomizer = DomainRandomizer(world, config.randomization, rng)
-    box = ProtocolConfig().with_box_scaled(config.target_box_scale)
+    box = ProtocolConfig().with_box_scaled(config.target_box_scale).with_box_far_x(
+        config.target_box_far_x)
+    orientations = config.gripper_orientations
     schedule = CommandSchedule(
         box.targets(B, rng), box.retarget_steps(world.control_dt),
         velocities=lambda ids: sample_velocity_commands(
             rng, len(ids), config.vx_range, config.wz_range, config.zero_command_fraction,
-            config.turn_fraction))
+            config.turn_fraction),
+        orientations=None if orientations is None else orientations.generator(
+            world.nominal_commands()[CMD_GRIPPER_ROTVEC], rng))
     stats = RolloutStats()
 
     def new_episodes(ids: np.ndarray) -> None:

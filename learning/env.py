@@ -50,11 +50,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import (ACTION_DIM, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
+from sim.layout import (ACTION_DIM, CMD_GRIPPER_ROTVEC, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
                         TORQUE_JOINTS, TORQUE_SLICE)
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
-from sim.rollout import CommandSchedule, sample_velocity_commands
+from sim.rollout import CommandSchedule, OrientationDraws, sample_velocity_commands
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
@@ -76,8 +76,12 @@ class EnvConfig(FromDict):
     wz_range: tuple[float, float] = PAPER_WZ_RANGE  # [rad/s]
     still_fraction: float = 0.0  # episodes standing still (sim.rollout.sample_velocity_commands)
     turn_fraction: float = 0.0  # episodes turning on the spot
-    # gripper targets are clipped to the test box scaled by this about its centre
+    # gripper targets are clipped to the test box scaled by this about its centre, its far face
+    # moved out to arm-frame x = target_box_far_x [m] (None: as scaled)
     target_box_scale: float = 1.0
+    target_box_far_x: float | None = None
+    # gripper orientation commands drawn per episode (None: the ready pose's, as in the test)
+    gripper_orientations: OrientationDraws | None = None
     rewards: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     action: ActionScaling = field(default_factory=ActionScaling)
@@ -139,12 +143,16 @@ class LocoManipEnv(VectorEnv):
         self.curriculum = RewardCurriculum(cfg.curriculum)
         self.cost_names = COST_NAMES
         self._rng = np.random.default_rng(cfg.seed + 1)
-        box = ProtocolConfig().with_box_scaled(cfg.target_box_scale)
+        box = ProtocolConfig().with_box_scaled(cfg.target_box_scale).with_box_far_x(
+            cfg.target_box_far_x)
+        orientations = cfg.gripper_orientations
         self.schedule = CommandSchedule(
             CurriculumTargets(self.world, self.curriculum, self._rng, box), retarget_steps=None,
             velocities=lambda ids: sample_velocity_commands(
                 self._rng, len(ids), cfg.vx_range, cfg.wz_range, cfg.still_fraction,
-                cfg.turn_fraction))
+                cfg.turn_fraction),
+            orientations=None if orientations is None else orientations.generator(
+                self.world.nominal_commands()[CMD_GRIPPER_ROTVEC], self._rng))
         self.commands = np.tile(self.world.nominal_commands(), (self.num_envs, 1))  # [B, 8]
         self._scale = cfg.action
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))

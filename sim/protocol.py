@@ -46,6 +46,19 @@ class ProtocolConfig:
             raise ValueError(f"box scale must be > 0, got {scale}")
         return replace(self, box_size=tuple(scale * s for s in self.box_size))
 
+    def with_box_far_x(self, far_x: float | None) -> "ProtocolConfig":
+        """The same protocol with the box's far face moved out to arm-frame x = `far_x` [m], its
+        near face kept (None: unchanged). The tasks grasp up to 0.57 m ahead of the arm mount,
+        beyond the test box's 0.375 m."""
+        if far_x is None:
+            return self
+        lo, hi = self.box_bounds()
+        if not far_x > lo[0]:
+            raise ValueError(f"box far face x = {far_x} m must lie beyond its near face "
+                             f"{lo[0]:.3f} m")
+        hi[0] = far_x
+        return replace(self, box_center=tuple(0.5 * (lo + hi)), box_size=tuple(hi - lo))
+
     def box_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) corners [3] [m] of the target box (arm frame)."""
         half = 0.5 * np.asarray(self.box_size, float)

@@ -23,9 +23,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .falls import FallCriteria
-from .layout import CMD_GRIPPER_POS, CMD_VX, CMD_WZ
+from .layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 from .world import BatchedWorld, Signals
 
 
@@ -78,6 +79,48 @@ class TargetGenerator:
         return np.clip(targets + step, self.center - self.half, self.center + self.half)
 
 
+@dataclass(frozen=True)
+class OrientationDraws:
+    """Gripper orientation commands beyond the ready pose's: the nominal grasp orientation turned
+    in its own frame (z along the approach, y across the fingers) by x-y-z Euler angles [rad]
+    drawn uniform in `low`..`high`; a share `nominal_fraction` of the draws keeps the nominal
+    orientation. The defaults span what the tasks' operators command: the door's grasp rolls
+    the wrist by about 1.55 rad about the approach and pitches it up to 1.1 rad, the fan's twist
+    turns it 0.9 rad, the baton's look pose pitches it -0.7..0.2 rad."""
+
+    low: tuple[float, float, float] = (-0.6, -1.2, -1.7)
+    high: tuple[float, float, float] = (0.3, 0.4, 1.7)
+    nominal_fraction: float = 0.3
+
+    def __post_init__(self) -> None:
+        if len(self.low) != 3 or len(self.high) != 3 or any(
+                lo > hi for lo, hi in zip(self.low, self.high)):
+            raise ValueError(f"OrientationDraws: low and high must be 3 angles each with "
+                             f"low <= high, got {self.low} and {self.high}")
+        if not 0.0 <= self.nominal_fraction <= 1.0:
+            raise ValueError(f"OrientationDraws.nominal_fraction must lie in [0, 1], got "
+                             f"{self.nominal_fraction}")
+
+    def generator(self, nominal_rotvec: np.ndarray, rng: np.random.Generator
+                  ) -> "OrientationGenerator":
+        return OrientationGenerator(self, nominal_rotvec, rng)
+
+
+class OrientationGenerator:
+    """Draws of `OrientationDraws` as the command's yaw-frame rotation vectors [n, 3]."""
+
+    def __init__(self, draws: OrientationDraws, nominal_rotvec: np.ndarray,
+                 rng: np.random.Generator):
+        self.draws, self.rng = draws, rng
+        self.nominal = Rotation.from_rotvec(np.asarray(nominal_rotvec, float))
+
+    def sample(self, n: int) -> np.ndarray:
+        d = self.draws
+        angles = self.rng.uniform(d.low, d.high, (n, 3))
+        angles[self.rng.random(n) < d.nominal_fraction] = 0.0
+        return (self.nominal * Rotation.from_euler("xyz", angles)).as_rotvec()
+
+
 @dataclass
 class CommandSchedule:
     """How each world's commands evolve over its episode.
@@ -85,12 +128,16 @@ class CommandSchedule:
     targets: the gripper targets; `targets.first(ids)` starts an episode, then a fresh one
     every `retarget_steps` steps of it with a random walk in between (None: the first target
     holds for the whole episode). velocities(ids) -> (vx, wz) for worlds starting an episode
-    (and, when `velocity_steps` is set, for every world each `velocity_steps` steps)."""
+    (and, when `velocity_steps` is set, for every world each `velocity_steps` steps).
+    orientations: gripper orientations drawn with each fresh target (None: the orientation
+    commands are left as they are, the ready pose's; nothing is drawn, so the other draws'
+    stream is unchanged)."""
 
     targets: TargetGenerator
     retarget_steps: int | None
     velocities: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     velocity_steps: int | None = None
+    orientations: OrientationGenerator | None = None
 
     def __post_init__(self):
         if any(n is not None and n < 1 for n in (self.retarget_steps, self.velocity_steps)):
@@ -100,6 +147,8 @@ class CommandSchedule:
         """Commands of worlds starting an episode: their velocities, then a first target."""
         commands[ids, CMD_VX], commands[ids, CMD_WZ] = self.velocities(ids)
         commands[ids, CMD_GRIPPER_POS] = self.targets.first(ids)
+        if self.orientations is not None:
+            commands[ids, CMD_GRIPPER_ROTVEC] = self.orientations.sample(len(ids))
 
     def advance(self, commands: np.ndarray, ep_step: np.ndarray) -> np.ndarray:
         """The commands of this step in place; returns [B] bool: a fresh target (step 0 counts,
@@ -113,6 +162,9 @@ class CommandSchedule:
                 p = commands[:, CMD_GRIPPER_POS]
                 moved = np.where(retarget[:, None], self.targets.sample(), self.targets.walk(p))
                 commands[:, CMD_GRIPPER_POS] = np.where(running[:, None], moved, p)
+                turn = np.flatnonzero(running & retarget)
+                if self.orientations is not None and turn.size:
+                    commands[turn, CMD_GRIPPER_ROTVEC] = self.orientations.sample(turn.size)
         if self.velocity_steps is not None:
             redraw = np.flatnonzero(running & (ep_step % self.velocity_steps == 0))
             if redraw.size:

@@ -160,3 +160,21 @@ def test_unknown_config_key_is_rejected():
 
     with pytest.raises(ConfigError, match="episode_lenght_s"):
         EnvConfig.from_dict({"episode_lenght_s": 3})
+
+
+def test_gripper_orientation_draws_reach_the_observed_commands():
+    from learning.config import ConfigError
+
+    cfg = EnvConfig.from_dict({"n_envs": 8, "n_threads": 1, "target_box_far_x": 0.55,
+                               "gripper_orientations": {"nominal_fraction": 0.0}})
+    with closing(LocoManipEnv(cfg)) as e:
+        nominal = e.world.nominal_commands()[5:8]
+        obs, _ = e.reset(seed=2)
+        rotvec = obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]]
+        assert np.all(np.linalg.norm(rotvec - nominal, axis=1) > 1e-3)  # none kept the nominal
+    with closing(LocoManipEnv(EnvConfig(n_envs=4, n_threads=1))) as e:
+        obs, _ = e.reset(seed=2)
+        assert np.allclose(obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]],
+                           e.world.nominal_commands()[5:8], atol=1e-6)  # the default: nominal
+    with pytest.raises(ConfigError, match="low <= high"):
+        EnvConfig.from_dict({"gripper_orientations": {"low": [1, 0, 0], "high": [0, 0, 0]}})

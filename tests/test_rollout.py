@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from sim import SimConfig, make_world
-from sim.layout import CMD_GRIPPER_POS, CMD_VX, CMD_WZ
+from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 from sim.protocol import ProtocolConfig
-from sim.rollout import CommandSchedule, Rollout
+from sim.rollout import CommandSchedule, OrientationDraws, Rollout
 
 
 def schedule(n, retarget_steps=5, velocity_steps=None, seed=0):
@@ -101,3 +101,45 @@ def test_episodes_end_at_a_fall_or_their_length_and_restart():
             push_at_step_two(world, roll, np.array([0]))
             assert len(roll.step(idle).ended) == 0
         assert roll.fallen.tolist() == [True, False, False] and roll.episodes_started == 3
+
+
+def test_orientation_draws_turn_the_nominal_grasp_within_their_angles_and_jump_with_targets():
+    from scipy.spatial.transform import Rotation
+
+    nominal = np.array([0.0, 2.54, 0.0])  # the ready pose's grasp orientation (yaw frame)
+    draws = OrientationDraws(low=(-0.2, -0.5, -1.0), high=(0.1, 0.3, 1.0), nominal_fraction=0.25)
+    rng = np.random.default_rng(3)
+    sched = CommandSchedule(ProtocolConfig().targets(400, rng), 5, lambda ids: (
+        np.zeros(len(ids)), np.zeros(len(ids))), orientations=draws.generator(nominal, rng))
+    cmd = np.zeros((400, 8))
+    sched.start(cmd, np.arange(400))
+    offsets = (Rotation.from_rotvec(nominal).inv()
+               * Rotation.from_rotvec(cmd[:, CMD_GRIPPER_ROTVEC])).as_euler("xyz")
+    assert (offsets >= np.array(draws.low) - 1e-9).all()
+    assert (offsets <= np.array(draws.high) + 1e-9).all()
+    kept = np.all(np.abs(offsets) < 1e-9, axis=1).mean()
+    assert 0.15 < kept < 0.35  # the nominal share
+    assert np.ptp(offsets[:, 2]) > 1.5  # the roll spans its range
+    first = cmd[:, CMD_GRIPPER_ROTVEC].copy()
+    sched.advance(cmd, np.full(400, 4))  # a walk step: orientations hold
+    assert np.array_equal(cmd[:, CMD_GRIPPER_ROTVEC], first)
+    sched.advance(cmd, np.full(400, 5))  # a jump: fresh orientations
+    moved = np.any(cmd[:, CMD_GRIPPER_ROTVEC] != first, axis=1).mean()
+    assert moved > 0.6
+
+
+def test_bad_orientation_draws_are_refused():
+    with pytest.raises(ValueError, match="low <= high"):
+        OrientationDraws(low=(0.5, 0, 0), high=(0.1, 0, 0))
+    with pytest.raises(ValueError, match="nominal_fraction"):
+        OrientationDraws(nominal_fraction=1.5)
+
+
+def test_box_far_face_moves_out_and_the_near_face_stays():
+    box = ProtocolConfig().with_box_scaled(1.3)
+    far = box.with_box_far_x(0.55)
+    (lo, hi), (lo2, hi2) = box.box_bounds(), far.box_bounds()
+    assert np.allclose(lo2, lo) and np.isclose(hi2[0], 0.55) and np.allclose(hi2[1:], hi[1:])
+    assert box.with_box_far_x(None) is box
+    with pytest.raises(ValueError, match="near face"):
+        box.with_box_far_x(lo[0] - 0.01)
