@@ -403,7 +403,7 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
             rng, len(ids), config.vx_range, config.wz_range, config.zero_command_fraction,
             config.turn_fraction),
         orientations=None if orientations is None else orientations.generator(
-            world.nominal_commands()[CMD_GRIPPER_ROTVEC], rng))
+            world.nominal_commands()[CMD_GRIPPER_ROTVEC], B, world.control_dt, rng))
     stats = RolloutStats()
 
     def new_episodes(ids: np.ndarray) -> None:

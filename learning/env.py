@@ -145,14 +145,15 @@ class LocoManipEnv(VectorEnv):
         self._rng = np.random.default_rng(cfg.seed + 1)
         box = ProtocolConfig().with_box_scaled(cfg.target_box_scale).with_box_far_x(
             cfg.target_box_far_x)
-        orientations = cfg.gripper_orientations
+        draws = cfg.gripper_orientations
+        self._orientations = None if draws is None else draws.generator(
+            self.world.nominal_commands()[CMD_GRIPPER_ROTVEC], self.num_envs, self.dt, self._rng)
         self.schedule = CommandSchedule(
             CurriculumTargets(self.world, self.curriculum, self._rng, box), retarget_steps=None,
             velocities=lambda ids: sample_velocity_commands(
                 self._rng, len(ids), cfg.vx_range, cfg.wz_range, cfg.still_fraction,
                 cfg.turn_fraction),
-            orientations=None if orientations is None else orientations.generator(
-                self.world.nominal_commands()[CMD_GRIPPER_ROTVEC], self._rng))
+            orientations=self._orientations)
         self.commands = np.tile(self.world.nominal_commands(), (self.num_envs, 1))  # [B, 8]
         self._scale = cfg.action
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
@@ -180,6 +181,10 @@ class LocoManipEnv(VectorEnv):
         physical[:, TORQUE_SLICE] = np.clip(physical[:, TORQUE_SLICE], -self._torque_limit,
                                             self._torque_limit)
         self.randomizer.before_step(self.episode_step)
+        if self._orientations is not None:  # the hand turns towards its drawn orientation
+            rotvec = self.commands[:, CMD_GRIPPER_ROTVEC]
+            self.commands[:, CMD_GRIPPER_ROTVEC] = self._orientations.command(rotvec)
+            self.world.set_commands(self.commands)
         self.world.step(physical)
         self.episode_step += 1
         obs_raw = self.world.observe()
@@ -229,7 +234,10 @@ class LocoManipEnv(VectorEnv):
         with the generators' states (checkpointed apart) the env continues exactly from it."""
         return {"world": self.world.state_dict(), "episode_step": self.episode_step.copy(),
                 "task": self.task.state_dict(), "randomizer": self.randomizer.state_dict(),
-                "seen_obs": self._seen.copy(), "pending_reset": self._pending.copy()}
+                "seen_obs": self._seen.copy(), "pending_reset": self._pending.copy(),
+                "commands": self.commands.copy(),
+                **({} if self._orientations is None
+                   else {"orientation_goals": self._orientations.goals.copy()})}
 
     def load_state_dict(self, state: dict) -> None:
         self.world.load_state_dict(state["world"])
@@ -240,6 +248,10 @@ class LocoManipEnv(VectorEnv):
             self._seen = np.array(state["seen_obs"], dtype=np.float32)
         if "pending_reset" in state:
             self._pending = np.array(state["pending_reset"], dtype=bool)
+        if "commands" in state:
+            self.commands[:] = state["commands"]
+        if self._orientations is not None and "orientation_goals" in state:
+            self._orientations.goals[:] = state["orientation_goals"]
 
     # ---- internals -------------------------------------------------------------------------
     def _reset_envs(self, ids: np.ndarray) -> None:

@@ -84,13 +84,16 @@ class OrientationDraws:
     """Gripper orientation commands beyond the ready pose's: the nominal grasp orientation turned
     in its own frame (z along the approach, y across the fingers) by x-y-z Euler angles [rad]
     drawn uniform in `low`..`high`; a share `nominal_fraction` of the draws keeps the nominal
-    orientation. The defaults span what the tasks' operators command: the door's grasp rolls
-    the wrist by about 1.55 rad about the approach and pitches it up to 1.1 rad, the fan's twist
-    turns it 0.9 rad, the baton's look pose pitches it -0.7..0.2 rad."""
+    orientation. The command turns towards each draw at `rate` [rad/s] (None: it jumps), as an
+    operator turns the hand; an episode starts from the nominal orientation, where the robot
+    resets. The defaults span what the tasks' operators command: the door's grasp rolls the
+    wrist by about 1.55 rad about the approach and pitches it up to 1.1 rad, the fan's twist
+    turns it 0.9 rad at 1 rad/s, the baton's look pose pitches it -0.7..0.2 rad."""
 
     low: tuple[float, float, float] = (-0.6, -1.2, -1.7)
     high: tuple[float, float, float] = (0.3, 0.4, 1.7)
     nominal_fraction: float = 0.3
+    rate: float | None = 1.0
 
     def __post_init__(self) -> None:
         if len(self.low) != 3 or len(self.high) != 3 or any(
@@ -100,25 +103,49 @@ class OrientationDraws:
         if not 0.0 <= self.nominal_fraction <= 1.0:
             raise ValueError(f"OrientationDraws.nominal_fraction must lie in [0, 1], got "
                              f"{self.nominal_fraction}")
+        if self.rate is not None and not self.rate > 0:
+            raise ValueError(f"OrientationDraws.rate must be > 0 rad/s or None, got {self.rate}")
 
-    def generator(self, nominal_rotvec: np.ndarray, rng: np.random.Generator
-                  ) -> "OrientationGenerator":
-        return OrientationGenerator(self, nominal_rotvec, rng)
+    def generator(self, nominal_rotvec: np.ndarray, n: int, control_dt: float,
+                  rng: np.random.Generator) -> "OrientationGenerator":
+        return OrientationGenerator(self, nominal_rotvec, n, control_dt, rng)
+
+
+def turn_towards(current: Rotation, goal: Rotation, step: float) -> Rotation:
+    """Each of `current` turned towards its `goal` by at most `step` [rad] (batched)."""
+    delta = (goal * current.inv()).as_rotvec()
+    angle = np.linalg.norm(delta, axis=-1, keepdims=True)
+    scale = np.minimum(1.0, step / np.maximum(angle, 1e-12))
+    return Rotation.from_rotvec(delta * scale) * current
 
 
 class OrientationGenerator:
-    """Draws of `OrientationDraws` as the command's yaw-frame rotation vectors [n, 3]."""
+    """Draws of `OrientationDraws` for `n` worlds, as the command's yaw-frame rotation vectors:
+    `goal(ids)` draws fresh goals, `command(rotvec)` turns the commands towards them."""
 
-    def __init__(self, draws: OrientationDraws, nominal_rotvec: np.ndarray,
-                 rng: np.random.Generator):
+    def __init__(self, draws: OrientationDraws, nominal_rotvec: np.ndarray, n: int,
+                 control_dt: float, rng: np.random.Generator):
         self.draws, self.rng = draws, rng
-        self.nominal = Rotation.from_rotvec(np.asarray(nominal_rotvec, float))
+        self.nominal_rotvec = np.asarray(nominal_rotvec, float)
+        self.nominal = Rotation.from_rotvec(self.nominal_rotvec)
+        self.goals = np.tile(self.nominal_rotvec, (n, 1))
+        self.step = None if draws.rate is None else draws.rate * control_dt  # [rad] per step
 
     def sample(self, n: int) -> np.ndarray:
         d = self.draws
         angles = self.rng.uniform(d.low, d.high, (n, 3))
         angles[self.rng.random(n) < d.nominal_fraction] = 0.0
         return (self.nominal * Rotation.from_euler("xyz", angles)).as_rotvec()
+
+    def draw(self, ids: np.ndarray) -> None:
+        self.goals[ids] = self.sample(len(ids))
+
+    def command(self, rotvec: np.ndarray) -> np.ndarray:
+        """[B, 3] the commands `rotvec` one control step nearer their goals."""
+        if self.step is None:
+            return self.goals.copy()
+        return turn_towards(Rotation.from_rotvec(rotvec), Rotation.from_rotvec(self.goals),
+                            self.step).as_rotvec()
 
 
 @dataclass
@@ -147,8 +174,9 @@ class CommandSchedule:
         """Commands of worlds starting an episode: their velocities, then a first target."""
         commands[ids, CMD_VX], commands[ids, CMD_WZ] = self.velocities(ids)
         commands[ids, CMD_GRIPPER_POS] = self.targets.first(ids)
-        if self.orientations is not None:
-            commands[ids, CMD_GRIPPER_ROTVEC] = self.orientations.sample(len(ids))
+        if self.orientations is not None:  # from the orientation the robot resets in
+            self.orientations.draw(ids)
+            commands[ids, CMD_GRIPPER_ROTVEC] = self.orientations.nominal_rotvec
 
     def advance(self, commands: np.ndarray, ep_step: np.ndarray) -> np.ndarray:
         """The commands of this step in place; returns [B] bool: a fresh target (step 0 counts,
@@ -164,7 +192,10 @@ class CommandSchedule:
                 commands[:, CMD_GRIPPER_POS] = np.where(running[:, None], moved, p)
                 turn = np.flatnonzero(running & retarget)
                 if self.orientations is not None and turn.size:
-                    commands[turn, CMD_GRIPPER_ROTVEC] = self.orientations.sample(turn.size)
+                    self.orientations.draw(turn)
+        if self.orientations is not None:
+            commands[:, CMD_GRIPPER_ROTVEC] = self.orientations.command(
+                commands[:, CMD_GRIPPER_ROTVEC])
         if self.velocity_steps is not None:
             redraw = np.flatnonzero(running & (ep_step % self.velocity_steps == 0))
             if redraw.size:

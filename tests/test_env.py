@@ -171,7 +171,16 @@ def test_gripper_orientation_draws_reach_the_observed_commands():
         nominal = e.world.nominal_commands()[5:8]
         obs, _ = e.reset(seed=2)
         rotvec = obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]]
-        assert np.all(np.linalg.norm(rotvec - nominal, axis=1) > 1e-3)  # none kept the nominal
+        assert np.allclose(rotvec, nominal, atol=1e-6)  # as the robot resets, then it turns
+        for _ in range(5):
+            obs = e.step(_hold(e))[0]
+        turned = np.linalg.norm(obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]] - nominal, axis=1)
+        assert np.all(turned > 0.02)  # none kept the nominal
+        state = e.state_dict()
+        after = [e.step(_hold(e))[0] for _ in range(3)]
+        e.load_state_dict(state)  # a checkpoint carries the commands and their goals
+        again = [e.step(_hold(e))[0] for _ in range(3)]
+        assert all(np.array_equal(a[:, 38:46], b[:, 38:46]) for a, b in zip(after, again))
     with closing(LocoManipEnv(EnvConfig(n_envs=4, n_threads=1))) as e:
         obs, _ = e.reset(seed=2)
         assert np.allclose(obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]],

@@ -103,16 +103,24 @@ def test_episodes_end_at_a_fall_or_their_length_and_restart():
         assert roll.fallen.tolist() == [True, False, False] and roll.episodes_started == 3
 
 
+def _orientation_schedule(n, draws, retarget_steps=5, seed=3):
+    nominal = np.array([0.0, 2.54, 0.0])  # the ready pose's grasp orientation (yaw frame)
+    rng = np.random.default_rng(seed)
+    gen = draws.generator(nominal, n, 0.02, rng)
+    return CommandSchedule(ProtocolConfig().targets(n, rng), retarget_steps, lambda ids: (
+        np.zeros(len(ids)), np.zeros(len(ids))), orientations=gen), gen, nominal
+
+
 def test_orientation_draws_turn_the_nominal_grasp_within_their_angles_and_jump_with_targets():
     from scipy.spatial.transform import Rotation
 
-    nominal = np.array([0.0, 2.54, 0.0])  # the ready pose's grasp orientation (yaw frame)
-    draws = OrientationDraws(low=(-0.2, -0.5, -1.0), high=(0.1, 0.3, 1.0), nominal_fraction=0.25)
-    rng = np.random.default_rng(3)
-    sched = CommandSchedule(ProtocolConfig().targets(400, rng), 5, lambda ids: (
-        np.zeros(len(ids)), np.zeros(len(ids))), orientations=draws.generator(nominal, rng))
+    draws = OrientationDraws(low=(-0.2, -0.5, -1.0), high=(0.1, 0.3, 1.0), nominal_fraction=0.25,
+                             rate=None)
+    sched, gen, nominal = _orientation_schedule(400, draws)
     cmd = np.zeros((400, 8))
     sched.start(cmd, np.arange(400))
+    assert np.allclose(cmd[:, CMD_GRIPPER_ROTVEC], nominal)  # an episode starts as it resets
+    sched.advance(cmd, np.zeros(400, int))  # without a rate the command jumps to its draw
     offsets = (Rotation.from_rotvec(nominal).inv()
                * Rotation.from_rotvec(cmd[:, CMD_GRIPPER_ROTVEC])).as_euler("xyz")
     assert (offsets >= np.array(draws.low) - 1e-9).all()
@@ -122,10 +130,30 @@ def test_orientation_draws_turn_the_nominal_grasp_within_their_angles_and_jump_w
     assert np.ptp(offsets[:, 2]) > 1.5  # the roll spans its range
     first = cmd[:, CMD_GRIPPER_ROTVEC].copy()
     sched.advance(cmd, np.full(400, 4))  # a walk step: orientations hold
-    assert np.array_equal(cmd[:, CMD_GRIPPER_ROTVEC], first)
+    assert np.allclose(cmd[:, CMD_GRIPPER_ROTVEC], first)
     sched.advance(cmd, np.full(400, 5))  # a jump: fresh orientations
-    moved = np.any(cmd[:, CMD_GRIPPER_ROTVEC] != first, axis=1).mean()
+    moved = np.any(np.abs(cmd[:, CMD_GRIPPER_ROTVEC] - first) > 1e-9, axis=1).mean()
     assert moved > 0.6
+
+
+def test_orientation_commands_turn_towards_their_draws_at_the_rate():
+    from scipy.spatial.transform import Rotation
+
+    draws = OrientationDraws(nominal_fraction=0.0, rate=1.0)  # 0.02 rad per 20 ms step
+    sched, gen, nominal = _orientation_schedule(50, draws, retarget_steps=None)
+    cmd = np.zeros((50, 8))
+    sched.start(cmd, np.arange(50))
+    goal = Rotation.from_rotvec(gen.goals)
+    left = (goal.inv() * Rotation.from_rotvec(cmd[:, CMD_GRIPPER_ROTVEC])).magnitude()
+    for k in range(200):
+        prev = Rotation.from_rotvec(cmd[:, CMD_GRIPPER_ROTVEC])
+        sched.advance(cmd, np.full(50, k))
+        now = Rotation.from_rotvec(cmd[:, CMD_GRIPPER_ROTVEC])
+        assert ((prev.inv() * now).magnitude() <= 0.02 + 1e-9).all()
+        gap = (goal.inv() * now).magnitude()
+        assert (gap <= np.maximum(left - 0.02, 0.0) + 1e-9).all()  # nearer by a step each
+        left = gap
+    assert np.allclose(cmd[:, CMD_GRIPPER_ROTVEC], gen.goals, atol=1e-9)  # arrived
 
 
 def test_bad_orientation_draws_are_refused():
@@ -133,6 +161,8 @@ def test_bad_orientation_draws_are_refused():
         OrientationDraws(low=(0.5, 0, 0), high=(0.1, 0, 0))
     with pytest.raises(ValueError, match="nominal_fraction"):
         OrientationDraws(nominal_fraction=1.5)
+    with pytest.raises(ValueError, match="rate"):
+        OrientationDraws(rate=0.0)
 
 
 def test_box_far_face_moves_out_and_the_near_face_stays():
