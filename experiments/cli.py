@@ -387,6 +387,9 @@ def eval_cmd(
     disturbance: str = typer.Option("nominal", "--disturbance", "-d",
                                     help="robustness case from sim.disturbances, or key=value pairs "
                                     "such as 'push=11,payload=1.2'"),
+    orientations: bool = typer.Option(False, "--orientations", help="also command gripper "
+                                      "orientations with each fresh target, over the ranges the "
+                                      "tasks need (sim.rollout.OrientationDraws)"),
     episodes_per_shard: int = typer.Option(128, "--episodes-per-shard", min=1, max=10_000,
                                            help="episodes per case in one shard (a run of at "
                                            "most this many is one shard, run here)"),
@@ -415,9 +418,13 @@ def eval_cmd(
     check_writable(out, "--out")
     sharding = ShardingConfig(episodes_per_shard, backend_or_exit(workers, ray))
     parts = out.with_name(out.name + ".parts") if out is not None else None
+    from sim.protocol import ProtocolConfig
+    from sim.rollout import OrientationDraws
+
+    protocol = ProtocolConfig(orientations=OrientationDraws() if orientations else None)
     summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
-                             progress=not as_json, disturbance=case, sharding=sharding,
-                             parts=parts)
+                             progress=not as_json, protocol=protocol, disturbance=case,
+                             sharding=sharding, parts=parts)
     if out is not None:
         import shutil
 

@@ -113,6 +113,8 @@ def evaluate(controller: str = "wbc", repetitions: int = 4, steps: int = 500, se
             scores = Scores.join(run_shards(shard_scores, jobs, store, sharding.backend,
                                             progress, desc=f"{controller} shards"))
     summary = {"controller": controller, "disturbance": disturbance.name, **figures(scores)}
+    if cfg.orientations is not None:
+        summary["gripper_orientations"] = asdict(cfg.orientations)
     return summary, scores.episodes
 
 

@@ -19,7 +19,8 @@ from tqdm import tqdm
 from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
 from .layout import TEST_BOX_CENTER, TEST_BOX_SIZE
-from .rollout import CommandSchedule, Rollout, TargetGenerator, control_steps
+from .layout import CMD_GRIPPER_ROTVEC
+from .rollout import CommandSchedule, OrientationDraws, Rollout, TargetGenerator, control_steps
 from .world import BatchedWorld, WorldState
 
 
@@ -34,6 +35,9 @@ class ProtocolConfig:
     retarget_period: float = 2.5  # [s] a fresh target every this long
     seed: int = 0
     falls: FallCriteria = field(default_factory=FallCriteria)
+    # gripper orientation commands drawn with each fresh target (None: the ready pose's
+    # orientation throughout, the paper's test)
+    orientations: OrientationDraws | None = None
 
     @property
     def n_envs(self) -> int:
@@ -115,8 +119,11 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
     rng = np.random.default_rng(cfg.seed)
     case = np.arange(B) % len(cfg.cases)
     vel = np.array(cfg.cases)[case]
+    orientations = None if cfg.orientations is None else cfg.orientations.generator(
+        world.nominal_commands()[CMD_GRIPPER_ROTVEC], B, world.control_dt, rng)
     schedule = CommandSchedule(cfg.targets(B, rng), cfg.retarget_steps(world.control_dt),
-                               velocities=lambda ids: (vel[ids, 0], vel[ids, 1]))
+                               velocities=lambda ids: (vel[ids, 0], vel[ids, 1]),
+                               orientations=orientations)
     disturbance.setup(world)
     roll = Rollout(world, schedule, cfg.falls)
     roll.start()

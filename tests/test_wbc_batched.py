@@ -81,3 +81,23 @@ def test_a_fault_in_one_world_stays_there():
     np.testing.assert_allclose(together[:, 0], alone[:, 0], rtol=0, atol=1e-9)
     np.testing.assert_allclose(together[:10, 1], alone[:10, 1], rtol=0, atol=1e-9)
     assert np.isfinite(together).all()
+
+
+def test_the_wbc_turns_the_hand_to_drawn_orientations_in_the_test():
+    from scipy.spatial.transform import Rotation
+
+    from sim.rollout import OrientationDraws
+
+    proto = ProtocolConfig(cases=((0.0, 0.0), (0.5, 0.0)), repetitions=2, steps=150,
+                           retarget_period=10.0, seed=4,
+                           orientations=OrientationDraws(nominal_fraction=0.0))
+    with make_world(SimConfig(n_envs=proto.n_envs, seed=4)) as world:
+        trace = run_protocol(world, BatchedWbc(proto.n_envs), proto)
+        nominal = world.nominal_commands()[CMD_GRIPPER_ROTVEC]
+    cmd = Rotation.from_rotvec(trace.commands[-1][:, CMD_GRIPPER_ROTVEC])
+    assert (cmd * Rotation.from_rotvec(nominal).inv()).magnitude().min() > 0.2  # turned away
+    got = Rotation.from_matrix(trace.gripper_rot_world[-1])
+    yaw = Rotation.from_euler("z", trace.base_yaw[-1][:, None])
+    err = ((yaw * cmd).inv() * got).magnitude()  # command (yaw frame) against the hand (world)
+    assert not trace.fallen[-1].any()
+    assert err.max() < 0.15, err
