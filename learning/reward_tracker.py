@@ -56,6 +56,8 @@ class RewardTracker:
             leg_qd=leg_qd, leg_qdd=(leg_qd - self._leg_qd_last) / self.dt,
             p_ee=obs[:, OBS_SLICES["gripper_pos_arm"]],
             p_ee_cmd=obs[:, OBS_SLICES["cmd_gripper_pos_arm"]],
+            rotvec_ee=obs[:, OBS_SLICES["gripper_rotvec_yaw"]],
+            rotvec_ee_cmd=obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]],
             p_base=sig.base_pos_world[:, :2], p_base_cmd=self._p_base_cmd,
             arm_q=obs[:, OBS_SLICES["arm_q"]], arm_centroid=sig.arm_com_world,
             base_centroid=sig.base_com_world, arm_contact_forces=sig.arm_contact_force,

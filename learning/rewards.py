@@ -16,7 +16,9 @@ Readings of the paper (docs/design.md), chosen here:
 - Arm limits: the hard joint limits of the robot spec, optionally shrunk to a soft fraction of
   the range (`soft_limit_fraction`, 1.0 = the paper's hard limits).
 
-Beyond Table I (scale 0 by default): arm_clearance, max(margin - d, 0) [m] with d the smallest
+Beyond Table I (scale 0 by default): gripper_rot_tracking, exp(-k theta^2) with theta [rad] the
+angle between the gripper's orientation and its command (the tasks turn the hand; Table I
+tracks only its position); arm_clearance, max(margin - d, 0) [m] with d the smallest
 distance of the arm's collision spheres to the chassis box (sim `Signals.arm_clearance`): a
 palm that sags onto the body under a payload is penalised before it presses.
 
@@ -117,6 +119,33 @@ def gripper_pos_tracking(p_ee: Array, p_ee_cmd: Array, k: float = 5.0) -> Array:
     return _exp(-k * _sqnorm(p_ee - p_ee_cmd))
 
 
+def rotation_angle_between(rotvec_a: Array, rotvec_b: Array) -> Array:
+    """The angle [rad, 0..pi] of the rotation taking orientation b to orientation a, both given
+    as rotation vectors (N, 3) -> (N,): 2 acos |<q_a, q_b>| of their unit quaternions."""
+    t = _torch_of(rotvec_a)
+    lib = t if t is not None else np
+
+    def quat(v):
+        angle = _sqrt(_sqnorm(v))
+        half = 0.5 * angle
+        # sin(a/2)/a, with its limit 1/2 at a = 0
+        safe = lib.where(angle > 1e-9, angle, lib.ones_like(angle))
+        k = lib.where(angle > 1e-9, lib.sin(half) / safe, 0.5 * lib.ones_like(angle))
+        return lib.cos(half), v * k[..., None]
+
+    wa, xa = quat(rotvec_a)
+    wb, xb = quat(rotvec_b)
+    dot = abs(wa * wb + (xa * xb).sum(-1))
+    dot = dot.clip(max=1.0) if t is not None else np.minimum(dot, 1.0)
+    return 2.0 * lib.arccos(dot)
+
+
+def gripper_rot_tracking(rotvec_ee: Array, rotvec_ee_cmd: Array, k: float = 5.0) -> Array:
+    """exp(-k theta^2), theta [rad] the angle between the gripper's orientation and its command
+    (rotation vectors in the yaw frame, (N, 3) -> (N,))."""
+    return _exp(-k * rotation_angle_between(rotvec_ee, rotvec_ee_cmd) ** 2)
+
+
 def body_pos_tracking(p_base: Array, p_base_cmd: Array, k: float = 0.05) -> Array:
     """exp(-k |p_base - p_base_cmd|^2); world horizontal positions [m], (N, 2) -> (N,)."""
     return _exp(-k * _sqnorm(p_base - p_base_cmd))
@@ -186,7 +215,8 @@ class RewardInputs:
 
     vx, vx_cmd, vx_last [m/s], wz, wz_cmd [rad/s]: (N,). projected_gravity (N, 3).
     torques (N, M) [Nm] motor torques. leg_qd [rad/s], leg_qdd [rad/s^2]: (N, 4).
-    p_ee, p_ee_cmd (N, 3) [m] arm frame. p_base, p_base_cmd (N, 2) [m] world horizontal.
+    p_ee, p_ee_cmd (N, 3) [m] arm frame. rotvec_ee, rotvec_ee_cmd (N, 3) [rad] the gripper's
+    orientation and its command, yaw frame. p_base, p_base_cmd (N, 2) [m] world horizontal.
     arm_q (N, 6) [rad]. arm_centroid, base_centroid (N, 3) [m] world.
     arm_contact_forces (N, L, 3) [N] net contact force on each arm link.
     arm_clearance (N,) [m] smallest distance of the arm's collision spheres to the chassis box.
@@ -203,6 +233,8 @@ class RewardInputs:
     leg_qdd: Array | None = None
     p_ee: Array | None = None
     p_ee_cmd: Array | None = None
+    rotvec_ee: Array | None = None
+    rotvec_ee_cmd: Array | None = None
     p_base: Array | None = None
     p_base_cmd: Array | None = None
     arm_q: Array | None = None
@@ -238,6 +270,7 @@ class RewardScales:
     arm_upper_limit: float = -10.0
     arm_lower_limit: float = -10.0
     arm_clearance: float = 0.0  # not in Table I: the arm kept off the chassis [per m inside]
+    gripper_rot_tracking: float = 0.0  # not in Table I: the hand's orientation to its command
 
 
 @dataclass(frozen=True)
@@ -252,6 +285,7 @@ class RewardConfig(FromDict):
     lin_vel_k: float = 7.5
     ang_vel_k: float = 1.25
     gripper_pos_k: float = 5.0
+    gripper_rot_k: float = 5.0  # [1/rad^2]
     body_pos_k: float = 0.05
     leg_acc_weight: float = 2.5
     arm_lower: tuple[float, ...] = field(default_factory=lambda: _arm_limits()[0])
@@ -289,6 +323,8 @@ class RewardSet:
             "leg_motion": lambda s: leg_motion(*s.need("leg_qd", "leg_qdd"), c.leg_acc_weight),
             "gripper_pos_tracking": lambda s: gripper_pos_tracking(
                 *s.need("p_ee", "p_ee_cmd"), c.gripper_pos_k),
+            "gripper_rot_tracking": lambda s: gripper_rot_tracking(
+                *s.need("rotvec_ee", "rotvec_ee_cmd"), c.gripper_rot_k),
             "body_pos_tracking": lambda s: body_pos_tracking(
                 *s.need("p_base", "p_base_cmd"), c.body_pos_k),
             "arm_upper_limit": lambda s: arm_upper_limit(

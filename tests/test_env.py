@@ -166,14 +166,17 @@ def test_gripper_orientation_draws_reach_the_observed_commands():
     from learning.config import ConfigError
 
     cfg = EnvConfig.from_dict({"n_envs": 8, "n_threads": 1, "target_box_far_x": 0.55,
-                               "gripper_orientations": {"nominal_fraction": 0.0}})
+                               "gripper_orientations": {"nominal_fraction": 0.0},
+                               "rewards": {"scales": {"gripper_rot_tracking": 1.0}}})
     with closing(LocoManipEnv(cfg)) as e:
         nominal = e.world.nominal_commands()[5:8]
         obs, _ = e.reset(seed=2)
         rotvec = obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]]
         assert np.allclose(rotvec, nominal, atol=1e-6)  # as the robot resets, then it turns
         for _ in range(5):
-            obs = e.step(_hold(e))[0]
+            obs, _, _, _, info = e.step(_hold(e))
+        term = info["reward/gripper_rot_tracking"]  # the hand lags its turning command
+        assert np.all((term > 0.3) & (term < 1.0))
         turned = np.linalg.norm(obs[:, OBS_SLICES["cmd_gripper_rotvec_yaw"]] - nominal, axis=1)
         assert np.all(turned > 0.02)  # none kept the nominal
         state = e.state_dict()

@@ -161,3 +161,25 @@ def test_velocity_command_integration():
         pt, yt = integrate_velocity_command(pt, yt, torch.ones(1, dtype=torch.float64),
                                             torch.full((1,), 0.5, dtype=torch.float64), dt)
     assert torch.allclose(pt, torch.zeros(1, 2, dtype=torch.float64), atol=1e-4)
+
+
+@pytest.mark.parametrize("as_torch", [False, True])
+def test_gripper_rotation_tracking_against_scipy(as_torch):
+    from scipy.spatial.transform import Rotation
+
+    from learning.rewards import gripper_rot_tracking, rotation_angle_between
+
+    rng = np.random.default_rng(0)
+    a = Rotation.random(200, random_state=1).as_rotvec()
+    b = (Rotation.from_rotvec(a) * Rotation.from_rotvec(rng.normal(0, 0.7, (200, 3)))).as_rotvec()
+    b[:3] = a[:3]  # identical
+    b[3] = a[3] + 1e-7  # nearly identical
+    a[4], b[4] = 0.0, 0.0  # both the identity (the rotation vector's 0/0)
+    expected = (Rotation.from_rotvec(a).inv() * Rotation.from_rotvec(b)).magnitude()
+    conv = (lambda x: torch.tensor(x, dtype=torch.float64)) if as_torch else np.asarray
+    got = rotation_angle_between(conv(a), conv(b))
+    got = got.numpy() if as_torch else got
+    assert np.allclose(got, expected, atol=1e-6)
+    kernel = gripper_rot_tracking(conv(a), conv(b), k=5.0)
+    kernel = kernel.numpy() if as_torch else kernel
+    assert np.allclose(kernel, np.exp(-5.0 * expected ** 2), atol=1e-6)
