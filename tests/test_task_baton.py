@@ -169,3 +169,30 @@ def test_wlm_task_baton_json():
     cam = out["camera"]
     assert cam["rate_hz"] == 10.0 and cam["frames"] > 0 and cam["render_fps_wall"] > 0
     assert "longest_hold" in out["rows"][0]
+
+
+def test_a_track_lost_while_reaching_sends_the_operator_back_to_the_chase():
+    from sim.tasks.baton import BatonOperator, BatonReading
+
+    with MujocoWorld(SimConfig(n_envs=1, seed=0), model=baton_model(BatonConfig(**STILL))) as world:
+        world.reset()
+        op = BatonOperator(world)
+        sig = world.signals()
+
+        def reading(t, detections=()):
+            return BatonReading(t=t, base_pos=sig.base_pos_world[0].copy(), base_yaw=0.0,
+                                forward_speed=0.0, gripper_pos_arm=sig.gripper_pos_arm[0].copy(),
+                                gripper_rot=sig.gripper_rot_world[0].copy(),
+                                gripper_pos_world=sig.gripper_pos_world[0].copy(),
+                                detections=list(detections))
+
+        op(reading(0.0))  # the chase begins
+        op.phase = op.phases["reach"]  # reaching for a baton seen until t = 2 s
+        op.phase.begin(reading(2.0))
+        for k in range(4):
+            op.tracker.update(1.7 + 0.1 * k, np.array([1.0, 0.0, 0.5]))
+        assert op(reading(2.02)).vector is not None and op.phase_name == "reach"
+        op(reading(2.6))  # no detection for 0.6 s: the track is dropped
+        cmd = op(reading(2.62))
+        assert op.phase_name == "chase"
+        assert np.all(np.isfinite(cmd.vector))

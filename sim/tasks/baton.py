@@ -182,6 +182,9 @@ class Reach(HandPhase):
 
     def step(self, r):
         op, c = self.op, self.op.cfg
+        if op.tracker.t is None:  # the track went stale and was dropped: find the baton again
+            hold = op.command(0.0, 0.0, self.target, op.rotvec(self.rotation.as_matrix(), r), 1.0)
+            return hold, "chase"
         R = op.grasp_frame(r)
         depth = -c.pregrasp_distance if self.stage == 0 else c.grasp_depth
         goal = op.to_arm(op.baton_at(r.t + c.lead) + depth * R[:, 2], r)
