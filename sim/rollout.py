@@ -88,12 +88,17 @@ class OrientationDraws:
     operator turns the hand; an episode starts from the nominal orientation, where the robot
     resets. The defaults span what the tasks' operators command: the door's grasp rolls the
     wrist by about 1.55 rad about the approach and pitches it up to 1.1 rad, the fan's twist
-    turns it 0.9 rad at 1 rad/s, the baton's look pose pitches it -0.7..0.2 rad."""
+    turns it 0.9 rad at 1 rad/s, the baton's look pose pitches it -0.7..0.2 rad.
+    max_angle [rad]: draws whose yaw-frame rotation vector would turn by more are drawn again.
+    The observation carries orientations as rotation vectors, which flip to the opposite side
+    at pi; the nominal grasp already turns by 2.54 rad, so without the bound some 3 % of draws
+    would sit where a hand a few hundredths of a radian off shows the network another input."""
 
     low: tuple[float, float, float] = (-0.6, -1.2, -1.7)
     high: tuple[float, float, float] = (0.3, 0.4, 1.7)
     nominal_fraction: float = 0.3
     rate: float | None = 1.0
+    max_angle: float = 2.95
 
     def __post_init__(self) -> None:
         if len(self.low) != 3 or len(self.high) != 3 or any(
@@ -103,6 +108,9 @@ class OrientationDraws:
         if not 0.0 <= self.nominal_fraction <= 1.0:
             raise ValueError(f"OrientationDraws.nominal_fraction must lie in [0, 1], got "
                              f"{self.nominal_fraction}")
+        if not 0.0 < self.max_angle <= np.pi:
+            raise ValueError(f"OrientationDraws.max_angle must lie in (0, pi], got "
+                             f"{self.max_angle}")
         if self.rate is not None and not self.rate > 0:
             raise ValueError(f"OrientationDraws.rate must be > 0 rad/s or None, got {self.rate}")
 
@@ -133,9 +141,13 @@ class OrientationGenerator:
 
     def sample(self, n: int) -> np.ndarray:
         d = self.draws
-        angles = self.rng.uniform(d.low, d.high, (n, 3))
-        angles[self.rng.random(n) < d.nominal_fraction] = 0.0
-        return (self.nominal * Rotation.from_euler("xyz", angles)).as_rotvec()
+        out = np.tile(self.nominal_rotvec, (n, 1))
+        turned = np.flatnonzero(self.rng.random(n) >= d.nominal_fraction)
+        while turned.size:
+            angles = self.rng.uniform(d.low, d.high, (turned.size, 3))
+            out[turned] = (self.nominal * Rotation.from_euler("xyz", angles)).as_rotvec()
+            turned = turned[np.linalg.norm(out[turned], axis=1) > d.max_angle]
+        return out
 
     def draw(self, ids: np.ndarray) -> None:
         self.goals[ids] = self.sample(len(ids))

@@ -128,6 +128,7 @@ def test_orientation_draws_turn_the_nominal_grasp_within_their_angles_and_jump_w
     kept = np.all(np.abs(offsets) < 1e-9, axis=1).mean()
     assert 0.15 < kept < 0.35  # the nominal share
     assert np.ptp(offsets[:, 2]) > 1.5  # the roll spans its range
+    assert np.linalg.norm(cmd[:, CMD_GRIPPER_ROTVEC], axis=1).max() <= draws.max_angle
     first = cmd[:, CMD_GRIPPER_ROTVEC].copy()
     sched.advance(cmd, np.full(400, 4))  # a walk step: orientations hold
     assert np.allclose(cmd[:, CMD_GRIPPER_ROTVEC], first)
@@ -163,6 +164,8 @@ def test_bad_orientation_draws_are_refused():
         OrientationDraws(nominal_fraction=1.5)
     with pytest.raises(ValueError, match="rate"):
         OrientationDraws(rate=0.0)
+    with pytest.raises(ValueError, match="max_angle"):
+        OrientationDraws(max_angle=4.0)
 
 
 def test_box_far_face_moves_out_and_the_near_face_stays():
