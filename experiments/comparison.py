@@ -7,6 +7,7 @@ Config (TOML, see experiments/configs/):
     steps = 500
     seed = 0
     disturbances = ["nominal"]     # sim.disturbances cases: names or "push=11,payload=1.2"
+    orientations = false           # also command gripper orientations (sim.rollout.OrientationDraws)
     [[controllers]]
     label = "WBC"
     controller = "wbc"             # wbc | policy | hybrid
@@ -33,6 +34,7 @@ from sim.disturbances import disturbance as disturbance_case
 from sim.layout import OBS_SLICES
 from sim.metrics import Scores, figures
 from sim.protocol import ProtocolConfig, Trace
+from sim.rollout import OrientationDraws
 
 from .evaluate import ShardingConfig, checkpoint_id, protocol_shards, run_scored
 from .experiment_paths import repository_path
@@ -139,7 +141,8 @@ def run(config: dict, out: Path, repetitions: int | None = None, steps: int | No
         progress: bool = True, echo=print, backend: Backend = Backend()) -> Path:
     cfg = ProtocolConfig(repetitions=int(repetitions or config.get("repetitions", 2024)),
                          steps=int(steps or config.get("steps", 500)),
-                         seed=int(config.get("seed", 0)))
+                         seed=int(config.get("seed", 0)),
+                         orientations=OrientationDraws() if config.get("orientations") else None)
     sharding = ShardingConfig(int(config.get("episodes_per_shard",
                                              ShardingConfig.episodes_per_shard)), backend)
     effective = {**config, "repetitions": cfg.repetitions, "steps": cfg.steps}

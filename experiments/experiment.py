@@ -16,7 +16,7 @@ from .experiment_paths import CONFIG_DIR, RESULTS_DIR
 _CONTROLLER_KEYS = {"label", "controller", "checkpoint"}
 _KEYS: dict[str, tuple[set[str], str | None, set[str]]] = {  # kind: (keys, list key, its keys)
     "comparison": ({"kind", "repetitions", "steps", "seed", "disturbances", "controllers",
-                    "episodes_per_shard"}, "controllers", _CONTROLLER_KEYS),
+                    "episodes_per_shard", "orientations"}, "controllers", _CONTROLLER_KEYS),
     "robustness": ({"kind", "repetitions", "steps", "seed", "disturbances", "controllers",
                     "episodes_per_shard"}, "controllers", _CONTROLLER_KEYS),
     "tasks": ({"kind", "episodes", "seed", "episodes_per_shard", "tasks", "controllers",

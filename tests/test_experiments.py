@@ -143,3 +143,17 @@ def test_a_misspelt_config_key_is_refused_before_any_work(tmp_path, monkeypatch)
     assert not (tmp_path / "out").exists()
     r = runner.invoke(app, ["experiment", "typo2", "--out", str(tmp_path / "out2")])
     assert r.exit_code == 2 and "controler" in r.output
+
+
+def test_a_comparison_with_orientations_commands_the_hand_to_turn(tmp_path):
+    from experiments import comparison
+
+    base = {"kind": "comparison", "repetitions": 1, "steps": 200, "seed": 0,
+            "controllers": [{"label": "WBC", "controller": "wbc"}]}
+    errors = {}
+    for turn in (False, True):
+        out = comparison.run({**base, "orientations": turn}, tmp_path / str(turn), progress=False,
+                             echo=lambda *a: None)
+        with open(out / "summary.csv") as fh:
+            errors[turn] = float(next(csv.DictReader(fh))["gripper_rot_err_median_rad"])
+    assert errors[True] > 1.5 * errors[False], errors  # the hand lags its turning command
