@@ -26,7 +26,7 @@ from learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
 from robot_description import DEFAULT_SPEC, RobotSpec
 from sim.config import CONTROL_DT
 from sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
-from sim.state_probe import ProbeReadings
+from sim.state_probe import FingerOpening, ProbeReadings
 from sim.world import WorldState
 
 
@@ -70,6 +70,16 @@ class CentroidConfig:
 class ContactForceConfig:
     trip_force: float = 15.0  # [N] sum over arm links of the contact force norm, trip above
     release_force: float = 1.0  # [N]
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    # fingers stopped between closed and open, as a fraction of the stroke clear of both ends
+    trip_held: float = 0.1  # trip above: they close on something
+    release_held: float = 0.03  # [fraction] clear at or under: fully open or closed on nothing
+    # [stroke/s] only fingers slower than this hold: moving ones are opening or closing (after a
+    # reset they open from where they were)
+    max_speed: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -168,6 +178,7 @@ class MonitorConfig:
     joint_limit: JointLimitConfig = field(default_factory=JointLimitConfig)
     centroid: CentroidConfig = field(default_factory=CentroidConfig)
     contact_force: ContactForceConfig = field(default_factory=ContactForceConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
     tilt: TiltConfig = field(default_factory=TiltConfig)
     tilt_rate: TiltRateConfig = field(default_factory=TiltRateConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -186,7 +197,7 @@ class MonitorConfig:
     # trips preceded every hybrid fall under 1.5 kg or a 40 ms latency, 7 of 96 episodes.)
     # Every monitor stays available by name.
     enabled: tuple[str, ...] = ("joint_limit", "centroid", "contact_force", "arm_clearance",
-                                "action_sanity")
+                                "grasp", "action_sanity")
 
 
 # ---- monitors ----------------------------------------------------------------------------------
@@ -296,6 +307,26 @@ class ContactForceMonitor(ThresholdMonitor):
 
     def value(self, inp: MonitorInput) -> np.ndarray:
         return arm_contact_force_cost(inp.readings.arm_contact_force)
+
+
+class GraspMonitor(ThresholdMonitor):
+    """How far the fingers stopped from both ends of their stroke [fraction]: min(opening,
+    1 - opening) of their mean opening, read from the state, and 0 while they move. Fingers that
+    close on nothing run to their end; fingers that stop partway hold an object, and the arm
+    then works against it: the WBC's arm IK, which tracks the grasp in the model, takes the arm
+    while the policy keeps balancing."""
+
+    name, config_type, covers = "grasp", GraspConfig, "arm"
+    levels, label, unit, unit_scale = ("trip_held", "release_held"), "fingers held open", "%", 100.0
+
+    def __init__(self, cfg: GraspConfig = GraspConfig(), spec: RobotSpec = DEFAULT_SPEC):
+        super().__init__(cfg)
+        self.opening = FingerOpening(spec=spec)
+
+    def value(self, inp: MonitorInput) -> np.ndarray:
+        opening = self.opening(inp.state)
+        still = self.opening.speed(inp.state) < self.cfg.max_speed
+        return np.where(still, np.minimum(opening, 1.0 - opening), 0.0)
 
 
 def base_tilt(obs: np.ndarray) -> np.ndarray:
@@ -500,6 +531,7 @@ def build_monitors(n_envs: int, cfg: MonitorConfig = MonitorConfig(),
         "joint_limit": lambda: JointLimitMonitor(cfg.joint_limit, spec),
         "centroid": lambda: CentroidDistanceMonitor(cfg.centroid),
         "contact_force": lambda: ContactForceMonitor(cfg.contact_force),
+        "grasp": lambda: GraspMonitor(cfg.grasp, spec),
         "tilt": lambda: TiltMonitor(cfg.tilt),
         "tilt_rate": lambda: TiltRateMonitor(cfg.tilt_rate),
         "tracking": lambda: TrackingMonitor(n_envs, cfg.tracking),

@@ -45,6 +45,24 @@ class ProbeReadings:
                    sig.arm_clearance)
 
 
+class FingerOpening:
+    """The fingers' mean opening in [0, 1] (0 closed, 1 fully open) of a batch of states, read
+    from the finger joints' positions over their stroke, and their speed [stroke/s]."""
+
+    def __init__(self, model: mujoco.MjModel | None = None, spec: RobotSpec = DEFAULT_SPEC):
+        m = model if model is not None else load_mujoco()
+        self._qpos = np.array([m.joint(n).qposadr[0] for n in spec.gripper_joints])
+        self._qvel = np.array([m.joint(n).dofadr[0] for n in spec.gripper_joints])
+        self._stroke = spec.params.finger_stroke
+
+    def __call__(self, state: WorldState) -> np.ndarray:
+        return np.clip(state.qpos[:, self._qpos].mean(axis=1) / self._stroke, 0.0, 1.0)
+
+    def speed(self, state: WorldState) -> np.ndarray:
+        """[B] the faster finger's speed over the stroke [1/s]."""
+        return np.abs(state.qvel[:, self._qvel]).max(axis=1) / self._stroke
+
+
 class StateProbe:
     """ProbeReadings of a batch of states, by mj_forward on one scratch MjData."""
 

@@ -124,7 +124,8 @@ def test_action_sanity_nan_and_saturation_run():
 
 def test_build_monitors_names_and_unknown():
     names = [m.name for m in build_monitors(B, critic=lambda obs: np.zeros((B, 3)))]
-    assert names == ["joint_limit", "centroid", "contact_force", "arm_clearance", "action_sanity",
+    assert names == ["joint_limit", "centroid", "contact_force", "arm_clearance", "grasp",
+                     "action_sanity",
                      "critic"]
     every = ("joint_limit", "centroid", "contact_force", "tilt", "tilt_rate", "tracking",
              "wheel_slip", "arm_clearance", "action_sanity")
@@ -253,3 +254,31 @@ def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
     assert r.value[0] > 0.1 and r.value[1] < r.value[2] < 0
     assert_result(r, tripped=[False, True, True], clear=[True, False, False])
     assert "chassis" in r.reason
+
+
+def test_grasp_trips_on_fingers_stopped_partway_only():
+    from dataclasses import replace
+
+    from hybrid.monitors import GraspConfig, GraspMonitor
+    from sim import SimConfig, make_world
+    from sim.state_probe import FingerOpening
+
+    with make_world(SimConfig(n_envs=4, seed=0)) as world:
+        world.reset()
+        state = world.state()
+    fingers = FingerOpening()
+    stroke = DEFAULT_SPEC.params.finger_stroke
+    qpos, qvel = state.qpos.copy(), state.qvel.copy()
+    # open, closed on nothing, stopped on an object (40 %), passing 40 % while closing
+    qpos[:, fingers._qpos] = np.array([1.0, 0.0, 0.4, 0.4])[:, None] * stroke
+    qvel[:, fingers._qvel] = 0.0
+    qvel[3, fingers._qvel] = -0.5 * stroke  # [m/s]: half the stroke per second
+    state = replace(state, qpos=qpos, qvel=qvel)
+    np.testing.assert_allclose(fingers(state), [1.0, 0.0, 0.4, 0.4])
+    mon = GraspMonitor(GraspConfig())
+    inp = make_input()
+    r = mon.check(MonitorInput(inp.obs[:1].repeat(4, 0), state, inp.readings, np.zeros((4, 12))))
+    np.testing.assert_allclose(r.value, [0.0, 0.0, 0.4, 0.0])
+    assert r.tripped.tolist() == [False, False, True, False]
+    assert r.clear.tolist() == [True, True, False, True]
+    assert mon.covers == "arm"  # the WBC takes the arm, the policy keeps balancing

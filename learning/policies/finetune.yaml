@@ -1,7 +1,7 @@
 # wlm train --config learning/policies/finetune.yaml --name ship_acppo --init-from runs/ship_bc/bc.pt
 # AC-PPO finetune of the actor cloned under randomisation (bc.yaml), in randomised worlds
 # (sim.randomization preset `robust`, full level: the clone has seen the whole range).
-# 300 iterations of 128 worlds x 48 steps (1.84M env steps; 408 s wall here).
+# 300 iterations of 128 worlds x 48 steps (1.84M env steps; 350 s wall here beside another run).
 # What each setting is for (measured; learning/policies/README.md has the figures):
 # - the reward critic fits the cloned actor's returns before the actor moves: value_bias_init,
 #   an unclipped value loss and 20 critic-only iterations (with the clipped loss the values moved
@@ -13,7 +13,11 @@
 #   it started;
 # - P3O violation in return units with thresholds just above the clone's own cost levels, so
 #   the penalty acts on real violations only;
-# - gripper targets from the test box scaled by 1.3 (as in bc.yaml), one MuJoCo and one torch
+# - gripper targets and orientations drawn as in bc.yaml (the box scaled by 1.3, reaching out to
+#   0.55 m; half the episodes turn the hand), and a reward for the hand's orientation beyond
+#   Table I (gripper_rot_tracking, k = 20: exp(-20 theta^2) is 0.82 at the clone's 0.1 rad under
+#   turning commands); it left the clone's orientation error where it was (0.102 rad against
+#   0.100 in `wlm eval --orientations`); one MuJoCo and one torch
 #   thread (with every core for the update, torch's threads stall whenever another process
 #   shares the cores);
 # - sharper tracking kernels than Table I (k = 7.5 / 1.25 / 5 give exp(-k e^2) > 0.98 at the
@@ -33,11 +37,15 @@ env:
   still_fraction: 0.1
   turn_fraction: 0.15
   target_box_scale: 1.3
+  target_box_far_x: 0.55
+  gripper_orientations: {nominal_fraction: 0.5, max_angle: 3.14159}
   randomization: robust
   rewards:
     lin_vel_k: 50.0
     ang_vel_k: 10.0
     gripper_pos_k: 200.0
+    gripper_rot_k: 20.0
+    scales: {gripper_rot_tracking: 1.0}
 network:
   actor_hidden: [256, 128, 64]
   critic_hidden: [256, 128, 64]
