@@ -3,8 +3,11 @@
 A command is what the controllers are trained for (sim.layout's command vector, plus the gripper
 opening): forward speed vx [m/s] and yaw rate wz [rad/s] in the yaw frame, the gripper target
 position [m] in the arm frame (inside the paper's test box, [0.25 x 0.2 x 0.35] m centred at
-[0.25, 0, 0.15] m), the target orientation as a turn `grip_yaw` [rad] of the ready pose's grasp
-orientation about the yaw frame's z axis, and the gripper opening in [0, 1] (0 closed).
+[0.25, 0, 0.15] m), the target orientation as the ready pose's grasp orientation turned about
+the yaw frame's z axis by `grip_yaw` [rad] and in its own frame by `grip_pitch` (about y, across
+the fingers) and `grip_roll` (about z, the approach) [rad], the ranges the tasks command and the
+policy was trained on (sim.rollout.OrientationDraws), and the gripper opening in [0, 1] (0
+closed).
 
 Range policy for incoming values: a value inside its trained range is taken as is; a value a
 little outside (up to `reject_beyond` of the range's half-width past either end, e.g. a
@@ -14,7 +17,7 @@ unknown key, or a message that is not a JSON object of a known type is rejected 
 
 Messages (page -> server), JSON objects:
     {"type": "command", "vx": 0.5, "wz": 0.0, "target": [x, y, z], "grip_yaw": 0.0,
-     "gripper": 1.0}                       every key but "type" optional
+     "grip_pitch": 0.0, "grip_roll": 0.0, "gripper": 1.0}   every key but "type" optional
     {"type": "mode", "mode": "policy" | "wbc" | "hybrid"}
     {"type": "reset"}
     {"type": "heartbeat"}
@@ -30,6 +33,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sim.layout import PAPER_VX_RANGE, PAPER_WZ_RANGE, TEST_BOX_CENTER, TEST_BOX_SIZE
+from sim.rollout import OrientationDraws
+
+_TRAINED = OrientationDraws()  # the hand's turns the policy was trained on
+NUMBER_KEYS = ("vx", "wz", "grip_yaw", "grip_pitch", "grip_roll", "gripper")
 
 MODES = ("policy", "wbc", "hybrid")
 MAX_MESSAGE_BYTES = 4096
@@ -50,6 +57,8 @@ class CommandLimits:
     box_center: tuple[float, float, float] = TEST_BOX_CENTER  # [m] arm frame
     box_size: tuple[float, float, float] = TEST_BOX_SIZE  # [m] full extents
     grip_yaw: tuple[float, float] = (-math.pi / 2, math.pi / 2)  # [rad]
+    grip_pitch: tuple[float, float] = (_TRAINED.low[1], _TRAINED.high[1])  # [rad]
+    grip_roll: tuple[float, float] = (_TRAINED.low[2], _TRAINED.high[2])  # [rad]
     gripper: tuple[float, float] = (0.0, 1.0)  # opening
     reject_beyond: float = 0.5  # fraction of a range's half-width clamped rather than rejected
 
@@ -75,7 +84,8 @@ class CommandLimits:
         lo, hi = self.target_range()
         return {"vx": list(self.vx), "wz": list(self.wz),
                 "target": [[float(a), float(b)] for a, b in zip(lo, hi)],
-                "grip_yaw": list(self.grip_yaw), "gripper": list(self.gripper)}
+                "grip_yaw": list(self.grip_yaw), "grip_pitch": list(self.grip_pitch),
+                "grip_roll": list(self.grip_roll), "gripper": list(self.gripper)}
 
 
 @dataclass(frozen=True)
@@ -86,16 +96,20 @@ class TeleopCommand:
     wz: float = 0.0
     target: tuple[float, float, float] = TEST_BOX_CENTER
     grip_yaw: float = 0.0
+    grip_pitch: float = 0.0
+    grip_roll: float = 0.0
     gripper: float = 1.0
 
     def vector(self, nominal_rotvec: np.ndarray) -> np.ndarray:
         """The world's [8] command: vx, wz, target (arm frame), target rotvec (yaw frame)."""
-        R = Rotation.from_euler("z", self.grip_yaw) * Rotation.from_rotvec(nominal_rotvec)
+        own = Rotation.from_euler("xyz", [0.0, self.grip_pitch, self.grip_roll])
+        R = Rotation.from_euler("z", self.grip_yaw) * Rotation.from_rotvec(nominal_rotvec) * own
         return np.r_[self.vx, self.wz, self.target, R.as_rotvec()]
 
     def as_dict(self) -> dict:
         return {"vx": self.vx, "wz": self.wz, "target": list(self.target),
-                "grip_yaw": self.grip_yaw, "gripper": self.gripper}
+                "grip_yaw": self.grip_yaw, "grip_pitch": self.grip_pitch,
+                "grip_roll": self.grip_roll, "gripper": self.gripper}
 
 
 @dataclass(frozen=True)
@@ -123,13 +137,13 @@ def _in_range(name: str, value, lo: float, hi: float, beyond: float) -> float:
 
 def check_command_fields(data: dict, limits: CommandLimits) -> dict:
     """Checked and clamped command fields (any subset of the command's keys)."""
-    allowed = {"vx", "wz", "target", "grip_yaw", "gripper"}
+    allowed = {*NUMBER_KEYS, "target"}
     unknown = set(data) - allowed
     if unknown:
         raise MessageError(f"unknown command keys {sorted(unknown)}; allowed: {sorted(allowed)}")
     out: dict = {}
     b = limits.reject_beyond
-    for key in ("vx", "wz", "grip_yaw", "gripper"):
+    for key in NUMBER_KEYS:
         if key in data:
             out[key] = _in_range(key, data[key], *getattr(limits, key), b)
     if "target" in data:

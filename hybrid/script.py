@@ -4,7 +4,8 @@ Two formats, chosen by the file's extension:
 
 - JSON lines (`.jsonl`, `.json`): one object per line, `{"t": 1.5, "vx": 0.5, "target":
   [0.3, 0.0, 0.2], "mode": "hybrid"}`; blank lines and lines starting with `#` are skipped.
-- CSV (`.csv`): a header naming any of `t, vx, wz, x, y, z, grip_yaw, gripper, mode, reset`;
+- CSV (`.csv`): a header naming any of `t, vx, wz, x, y, z, grip_yaw, grip_pitch, grip_roll,
+  gripper, mode, reset`;
   empty cells leave that value unchanged.
 
 `t` [s] is simulated time since the start of the run (a reset does not restart it). Every other key is a command
@@ -21,7 +22,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .commands import MODES, CommandLimits, MessageError, check_command_fields
+from .commands import MODES, NUMBER_KEYS, CommandLimits, MessageError, check_command_fields
 
 
 class ScriptError(ValueError):
@@ -75,7 +76,7 @@ def _jsonl(text: str, path: Path, limits: CommandLimits) -> list[ScriptEvent]:
 def _csv(text: str, path: Path, limits: CommandLimits) -> list[ScriptEvent]:
     rows = csv.DictReader(line for line in text.splitlines()
                           if line.strip() and not line.lstrip().startswith("#"))
-    known = {"t", "vx", "wz", "x", "y", "z", "grip_yaw", "gripper", "mode", "reset"}
+    known = {"t", *NUMBER_KEYS, "x", "y", "z", "mode", "reset"}
     unknown = set(rows.fieldnames or ()) - known
     if unknown or "t" not in (rows.fieldnames or ()):
         raise ScriptError(f"{path}: the CSV header must name t and any of {sorted(known - {'t'})}; "
@@ -85,7 +86,7 @@ def _csv(text: str, path: Path, limits: CommandLimits) -> list[ScriptEvent]:
         where = f"{path}:{n}"
         data: dict = {}
         try:
-            for key in ("t", "vx", "wz", "grip_yaw", "gripper"):
+            for key in ("t", *NUMBER_KEYS):
                 if (row.get(key) or "").strip():
                     data[key] = float(row[key])
             xyz = [(row.get(k) or "").strip() for k in ("x", "y", "z")]

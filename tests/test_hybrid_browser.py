@@ -103,6 +103,11 @@ def test_teleop_page_end_to_end(browser, teleop_server):
     page.keyboard.press("ArrowUp")
     wait_until(lambda: _get(state_url)["command"]["target"][0] > before["command"]["target"][0], 5,
           "the gripper target to move forwards")
+    page.keyboard.press("r")  # pitch the hand up, roll it
+    page.keyboard.press("z")
+    st = wait_until(lambda: (lambda s: s if s["command"]["grip_roll"] > 0.05 else None)(
+        _get(state_url)), 5, "the hand's roll in the command")
+    assert st["command"]["grip_pitch"] == pytest.approx(0.1)
 
     # the robot moves
     def moved():

@@ -64,6 +64,20 @@ def test_command_vector_rotates_the_nominal_grasp_about_z():
     np.testing.assert_allclose(R, Rotation.from_euler("z", math.pi / 2).as_matrix() @ R0, atol=1e-12)
 
 
+def test_pitch_and_roll_turn_the_hand_in_its_own_frame_within_the_trained_ranges():
+    from scipy.spatial.transform import Rotation
+
+    nominal = np.array([0.0, 2.5, 0.0])
+    v = TeleopCommand(grip_pitch=-0.5, grip_roll=1.2).vector(nominal)
+    own = (Rotation.from_rotvec(nominal).inv() * Rotation.from_rotvec(v[5:])).as_euler("xyz")
+    np.testing.assert_allclose(own, [0.0, -0.5, 1.2], atol=1e-12)  # as OrientationDraws draws
+    msg = parse_message(json.dumps({"type": "command", "grip_pitch": 0.5, "grip_roll": -1.9}),
+                        LIM)
+    assert msg.fields == {"grip_pitch": LIM.grip_pitch[1], "grip_roll": LIM.grip_roll[0]}
+    with pytest.raises(MessageError, match="grip_pitch"):
+        parse_message('{"type": "command", "grip_pitch": 3.0}', LIM)
+
+
 # ---- scripts ---------------------------------------------------------------------------------------
 def test_shipped_script_parses():
     events = load_script(SCRIPTS / "door_approach.jsonl")

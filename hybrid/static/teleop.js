@@ -4,13 +4,13 @@
 // the page clamps too, so that what it shows is what it sends.
 "use strict";
 
-const STEP = { vx: 0.25, wz: 0.1, target: 0.01, grip_yaw: 0.1 };  // per key press
+const STEP = { vx: 0.25, wz: 0.1, target: 0.01, grip_yaw: 0.1, grip_pitch: 0.1, grip_roll: 0.1 };  // per key press
 const HEARTBEAT_MS = 250;
 const GAMEPAD_MS = 50;
 
 const teleop = {
   ws: null, limits: null, errors: [], states: 0, last_state: null, hello: null, lastCmdAt: -1e9,
-  cmd: { vx: 0, wz: 0, target: [0.25, 0, 0.15], grip_yaw: 0, gripper: 1 },
+  cmd: { vx: 0, wz: 0, target: [0.25, 0, 0.15], grip_yaw: 0, grip_pitch: 0, grip_roll: 0, gripper: 1 },
   send(obj) { if (this.ws && this.ws.readyState === 1) this.ws.send(JSON.stringify(obj)); },
   sendRaw(text) { if (this.ws && this.ws.readyState === 1) this.ws.send(text); },
 };
@@ -22,6 +22,7 @@ const SLIDERS = {
   vx: () => teleop.limits.vx, wz: () => teleop.limits.wz,
   tx: () => teleop.limits.target[0], ty: () => teleop.limits.target[1],
   tz: () => teleop.limits.target[2], grip_yaw: () => teleop.limits.grip_yaw,
+  grip_pitch: () => teleop.limits.grip_pitch, grip_roll: () => teleop.limits.grip_roll,
   gripper: () => teleop.limits.gripper,
 };
 
@@ -31,6 +32,8 @@ function clampCmd() {
   c.vx = clamp(c.vx, ...L.vx);
   c.wz = clamp(c.wz, ...L.wz);
   c.grip_yaw = clamp(c.grip_yaw, ...L.grip_yaw);
+  c.grip_pitch = clamp(c.grip_pitch, ...L.grip_pitch);
+  c.grip_roll = clamp(c.grip_roll, ...L.grip_roll);
   c.gripper = clamp(c.gripper, ...L.gripper);
   c.target = c.target.map((v, i) => clamp(v, ...L.target[i]));
 }
@@ -38,7 +41,8 @@ function clampCmd() {
 function showCmd() {
   const c = teleop.cmd;
   const vals = { vx: c.vx, wz: c.wz, tx: c.target[0], ty: c.target[1], tz: c.target[2],
-                 grip_yaw: c.grip_yaw, gripper: c.gripper };
+                 grip_yaw: c.grip_yaw, grip_pitch: c.grip_pitch, grip_roll: c.grip_roll,
+                 gripper: c.gripper };
   for (const [id, v] of Object.entries(vals)) {
     $(id).value = v;
     $(id + "_out").textContent = v.toFixed(3);
@@ -51,12 +55,13 @@ function sendCmd() {
   const c = teleop.cmd;
   teleop.lastCmdAt = performance.now();
   teleop.send({ type: "command", vx: c.vx, wz: c.wz, target: c.target, grip_yaw: c.grip_yaw,
-                gripper: c.gripper });
+                grip_pitch: c.grip_pitch, grip_roll: c.grip_roll, gripper: c.gripper });
 }
 
 function adopt(command) {  // take the server's command (after a reset or a safe stop)
   teleop.cmd = { vx: command.vx, wz: command.wz, target: command.target.slice(),
-                 grip_yaw: command.grip_yaw, gripper: command.gripper };
+                 grip_yaw: command.grip_yaw, grip_pitch: command.grip_pitch,
+                 grip_roll: command.grip_roll, gripper: command.gripper };
   showCmd();
 }
 
@@ -68,12 +73,14 @@ const KEYS = {
   ArrowLeft: (c) => { c.target[1] += STEP.target; }, ArrowRight: (c) => { c.target[1] -= STEP.target; },
   PageUp: (c) => { c.target[2] += STEP.target; }, PageDown: (c) => { c.target[2] -= STEP.target; },
   q: (c) => { c.grip_yaw += STEP.grip_yaw; }, e: (c) => { c.grip_yaw -= STEP.grip_yaw; },
+  r: (c) => { c.grip_pitch += STEP.grip_pitch; }, f: (c) => { c.grip_pitch -= STEP.grip_pitch; },
+  z: (c) => { c.grip_roll += STEP.grip_roll; }, c: (c) => { c.grip_roll -= STEP.grip_roll; },
   " ": (c) => { c.gripper = c.gripper > 0.5 ? 0 : 1; },
 };
 window.addEventListener("keydown", (ev) => {
   const key = ev.key.length === 1 ? ev.key.toLowerCase() : ev.key;
   const f = KEYS[key];
-  if (!f || !teleop.limits) return;
+  if (!f || !teleop.limits || ev.ctrlKey || ev.metaKey || ev.altKey) return;  // browser shortcuts
   ev.preventDefault();
   if (ev.repeat && key === " ") return;
   f(teleop.cmd);
@@ -151,7 +158,8 @@ function showState(st) {
     `vx ${m.vx.toFixed(2)} m/s  wz ${m.wz.toFixed(2)} rad/s  (measured)\n` +
     (L ? `limits vx [${L.vx.map((v) => v.toFixed(2)).join(", ")}] m/s  ` +
          `wz [${L.wz.map((v) => v.toFixed(2)).join(", ")}] rad/s (${st.in_charge} in charge)\n` : "") +
-    `target [${c.target.map((v) => v.toFixed(3)).join(", ")}] m  yaw ${c.grip_yaw.toFixed(2)}\n` +
+    `target [${c.target.map((v) => v.toFixed(3)).join(", ")}] m  yaw ${c.grip_yaw.toFixed(2)}  ` +
+    `pitch ${c.grip_pitch.toFixed(2)}  roll ${c.grip_roll.toFixed(2)} rad\n` +
     `gripper ${c.gripper.toFixed(2)}  fallen ${st.fallen}  rejected ${st.rejected}\n` +
     `base [${st.base_pos.map((v) => v.toFixed(2)).join(", ")}] m` +
     (st.switches ? `\nswitches: to WBC ${st.switches.to_fallback}, to policy ${st.switches.to_primary}` : "");
