@@ -16,8 +16,8 @@
 # - gripper targets and orientations drawn as in bc.yaml (the box scaled by 1.3, reaching out to
 #   0.55 m; half the episodes turn the hand), and a reward for the hand's orientation beyond
 #   Table I (gripper_rot_tracking, k = 20: exp(-20 theta^2) is 0.82 at the clone's 0.1 rad under
-#   turning commands); it left the clone's orientation error where it was (0.102 rad against
-#   0.100 in `wlm eval --orientations`); one MuJoCo and one torch
+#   turning commands); it left the clone's orientation error where it was (0.098 rad against
+#   0.097 in `wlm experiment orientations`); one MuJoCo and one torch
 #   thread (with every core for the update, torch's threads stall whenever another process
 #   shares the cores);
 # - sharper tracking kernels than Table I (k = 7.5 / 1.25 / 5 give exp(-k e^2) > 0.98 at the
