@@ -6,8 +6,8 @@
 # there (8 % falls in that corner, none with the wider box). The box's far face reaches out to
 # 0.55 m (target_box_far_x), where the tasks grasp, and half of the fresh targets also turn the
 # hand (gripper_orientations: sim.rollout.OrientationDraws, the ranges the door, fan and baton
-# operators command, at 1 rad/s): a clone of the ready pose's orientation alone fell in half
-# the episodes of `wlm eval --orientations`. Twice the earlier recipe's worlds per round (64):
+# operators command, at 1 rad/s): the policy trained on the ready pose's orientation alone fell
+# in 41 % of the episodes of `wlm eval --orientations -n 64`. Twice the earlier recipe's worlds per round (64):
 # with 32 the clone tracked nominal speed to 0.087 m/s instead of 0.061. max_angle = pi: this
 # clone was made before draws were kept short of the rotation vector's flip.
 bc:
