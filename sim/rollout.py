@@ -129,7 +129,7 @@ def turn_towards(current: Rotation, goal: Rotation, step: float) -> Rotation:
 
 class OrientationGenerator:
     """Draws of `OrientationDraws` for `n` worlds, as the command's yaw-frame rotation vectors:
-    `goal(ids)` draws fresh goals, `command(rotvec)` turns the commands towards them."""
+    `draw(ids)` draws fresh goals, `command(rotvec)` turns the commands towards them."""
 
     def __init__(self, draws: OrientationDraws, nominal_rotvec: np.ndarray, n: int,
                  control_dt: float, rng: np.random.Generator):
