@@ -41,10 +41,10 @@ import torch
 from tqdm import tqdm
 
 from sim.falls import FallCriteria
-from sim.layout import (ACTION_NAMES, ARM_SLICE, CMD_GRIPPER_ROTVEC, OBS_DIM, PAPER_WZ_RANGE,
-                        TORQUE_SLICE)
+from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, PAPER_WZ_RANGE, TORQUE_SLICE
 from sim.protocol import ProtocolConfig
-from sim.rollout import CommandSchedule, OrientationDraws, Rollout, sample_velocity_commands
+from sim.rollout import (CommandSchedule, OrientationDraws, Rollout, orientation_generator,
+                         sample_velocity_commands)
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import (FromDict, require_fraction, require_interval, require_non_negative,
@@ -396,14 +396,12 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
     randomizer = DomainRandomizer(world, config.randomization, rng)
     box = ProtocolConfig().with_box_scaled(config.target_box_scale).with_box_far_x(
         config.target_box_far_x)
-    orientations = config.gripper_orientations
     schedule = CommandSchedule(
         box.targets(B, rng), box.retarget_steps(world.control_dt),
         velocities=lambda ids: sample_velocity_commands(
             rng, len(ids), config.vx_range, config.wz_range, config.zero_command_fraction,
             config.turn_fraction),
-        orientations=None if orientations is None else orientations.generator(
-            world.nominal_commands()[CMD_GRIPPER_ROTVEC], B, world.control_dt, rng))
+        orientations=orientation_generator(config.gripper_orientations, world, rng))
     stats = RolloutStats()
 
     def new_episodes(ids: np.ndarray) -> None:

@@ -50,11 +50,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from robot_description import DEFAULT_SPEC
 from sim import SimConfig, make_world
 from sim.falls import FallCriteria
-from sim.layout import (ACTION_DIM, CMD_GRIPPER_ROTVEC, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
+from sim.layout import (ACTION_DIM, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
                         TORQUE_JOINTS, TORQUE_SLICE)
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
-from sim.rollout import CommandSchedule, OrientationDraws, sample_velocity_commands
+from sim.rollout import (CommandSchedule, OrientationDraws, orientation_generator,
+                         sample_velocity_commands)
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
@@ -145,9 +146,8 @@ class LocoManipEnv(VectorEnv):
         self._rng = np.random.default_rng(cfg.seed + 1)
         box = ProtocolConfig().with_box_scaled(cfg.target_box_scale).with_box_far_x(
             cfg.target_box_far_x)
-        draws = cfg.gripper_orientations
-        self._orientations = None if draws is None else draws.generator(
-            self.world.nominal_commands()[CMD_GRIPPER_ROTVEC], self.num_envs, self.dt, self._rng)
+        self._orientations = orientation_generator(cfg.gripper_orientations, self.world,
+                                                   self._rng)
         self.schedule = CommandSchedule(
             CurriculumTargets(self.world, self.curriculum, self._rng, box), retarget_steps=None,
             velocities=lambda ids: sample_velocity_commands(
@@ -182,8 +182,7 @@ class LocoManipEnv(VectorEnv):
                                             self._torque_limit)
         self.randomizer.before_step(self.episode_step)
         if self._orientations is not None:  # the hand turns towards its drawn orientation
-            rotvec = self.commands[:, CMD_GRIPPER_ROTVEC]
-            self.commands[:, CMD_GRIPPER_ROTVEC] = self._orientations.command(rotvec)
+            self.schedule.advance(self.commands, self.episode_step)  # targets hold: no retargets
             self.world.set_commands(self.commands)
         self.world.step(physical)
         self.episode_step += 1

@@ -19,8 +19,8 @@ from tqdm import tqdm
 from .disturbances import NOMINAL, Disturbance, Perception
 from .falls import FallCriteria
 from .layout import TEST_BOX_CENTER, TEST_BOX_SIZE
-from .layout import CMD_GRIPPER_ROTVEC
-from .rollout import CommandSchedule, OrientationDraws, Rollout, TargetGenerator, control_steps
+from .rollout import (CommandSchedule, OrientationDraws, Rollout, TargetGenerator, control_steps,
+                      orientation_generator)
 from .world import BatchedWorld, WorldState
 
 
@@ -119,11 +119,9 @@ def run_protocol(world: BatchedWorld, controller: Controller, cfg: ProtocolConfi
     rng = np.random.default_rng(cfg.seed)
     case = np.arange(B) % len(cfg.cases)
     vel = np.array(cfg.cases)[case]
-    orientations = None if cfg.orientations is None else cfg.orientations.generator(
-        world.nominal_commands()[CMD_GRIPPER_ROTVEC], B, world.control_dt, rng)
     schedule = CommandSchedule(cfg.targets(B, rng), cfg.retarget_steps(world.control_dt),
                                velocities=lambda ids: (vel[ids, 0], vel[ids, 1]),
-                               orientations=orientations)
+                               orientations=orientation_generator(cfg.orientations, world, rng))
     disturbance.setup(world)
     roll = Rollout(world, schedule, cfg.falls)
     roll.start()

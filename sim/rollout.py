@@ -119,6 +119,16 @@ class OrientationDraws:
         return OrientationGenerator(self, nominal_rotvec, n, control_dt, rng)
 
 
+def orientation_generator(draws: OrientationDraws | None, world: BatchedWorld,
+                          rng: np.random.Generator) -> "OrientationGenerator | None":
+    """The draws' generator for every world of `world`, from its ready pose's grasp orientation
+    (None: no draws)."""
+    if draws is None:
+        return None
+    return draws.generator(world.nominal_commands()[CMD_GRIPPER_ROTVEC], world.n_envs,
+                           world.control_dt, rng)
+
+
 def turn_towards(current: Rotation, goal: Rotation, step: float) -> Rotation:
     """Each of `current` turned towards its `goal` by at most `step` [rad] (batched)."""
     delta = (goal * current.inv()).as_rotvec()
@@ -202,9 +212,10 @@ class CommandSchedule:
                 p = commands[:, CMD_GRIPPER_POS]
                 moved = np.where(retarget[:, None], self.targets.sample(), self.targets.walk(p))
                 commands[:, CMD_GRIPPER_POS] = np.where(running[:, None], moved, p)
-                turn = np.flatnonzero(running & retarget)
-                if self.orientations is not None and turn.size:
-                    self.orientations.draw(turn)
+                if self.orientations is not None:
+                    turn = np.flatnonzero(running & retarget)
+                    if turn.size:
+                        self.orientations.draw(turn)
         if self.orientations is not None:
             commands[:, CMD_GRIPPER_ROTVEC] = self.orientations.command(
                 commands[:, CMD_GRIPPER_ROTVEC])
