@@ -1,7 +1,8 @@
-# wlm train --config learning/policies/finetune.yaml --name ship_acppo --init-from runs/ship_bc/bc.pt
+# wlm train --config learning/policies/finetune.yaml --name ship_acppo --init-from runs/ship_bc/bc.pt --threads 2
 # AC-PPO finetune of the actor cloned under randomisation (bc.yaml), in randomised worlds
 # (sim.randomization preset `robust`, full level: the clone has seen the whole range).
-# 300 iterations of 128 worlds x 48 steps (1.84M env steps; 350 s wall here beside another run).
+# 150 iterations of 512 worlds x 48 steps (3.7M env steps; 297 s wall here, two threads on an
+# idle machine).
 # What each setting is for (measured; learning/policies/README.md has the figures):
 # - the reward critic fits the cloned actor's returns before the actor moves: value_bias_init,
 #   an unclipped value loss and 20 critic-only iterations (with the clipped loss the values moved
@@ -21,16 +22,19 @@
 #   thread (with every core for the update, torch's threads stall whenever another process
 #   shares the cores);
 # - sharper tracking kernels than Table I (k = 7.5 / 1.25 / 5 give exp(-k e^2) > 0.98 at the
-#   clone's errors: no gradient left to improve tracking).
+#   clone's errors: no gradient left to improve tracking);
+# - 512 worlds a rollout and 2 epochs of 4 minibatches (6144 samples each): the update costs half
+#   as much per sample as 4 epochs, and with four times the data per update it tracked as well
+#   as 128 worlds x 4 epochs (which 2 epochs at 128 worlds did not: docs/design.md).
 run:
   algo: acppo
-  iterations: 300
+  iterations: 150
   seed: 0
   checkpoint_every: 10
   update_threads: 1
   init_std: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]
 env:
-  n_envs: 128
+  n_envs: 512
   n_threads: 1
   vx_range: [-1.0, 1.0]
   wz_range: [-0.5, 0.5]
@@ -53,7 +57,7 @@ network:
   max_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.04, 0.04, 0.04, 0.04, 0.04, 0.04]
 ppo:
   num_steps_per_env: 48
-  num_learning_epochs: 4
+  num_learning_epochs: 2
   num_mini_batches: 4
   learning_rate: 0.0001
   schedule: adaptive
@@ -73,4 +77,4 @@ p3o:
   thresholds: [0.001, 0.06, 0.1]
   kappa_start: [0.1]
   kappa_final: [0.5]
-  kappa_ramp_iterations: 250
+  kappa_ramp_iterations: 125
