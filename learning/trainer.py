@@ -39,6 +39,7 @@ import os
 import random
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -449,13 +450,17 @@ class Trainer:
         self.wall_seconds = time.perf_counter() - t_start
         return self.history
 
-    def _update(self) -> dict[str, float]:
+    @contextmanager
+    def _learner_threads(self):
+        """torch's threads for the learner's whole-batch work (the critics' pass over the
+        rollout, the update), while the physics threads are idle."""
         threads = self.cfg.run.update_threads
         if threads is None or not self.cfg.run.torch_threads:
-            return self.alg.update()
+            yield
+            return
         torch.set_num_threads(threads or os.cpu_count() or 1)
         try:
-            return self.alg.update()
+            yield
         finally:
             torch.set_num_threads(self.cfg.run.torch_threads)
 
@@ -464,7 +469,7 @@ class Trainer:
         env, alg = self.env, self.alg
         env.iteration = alg.iteration
         sim0, steps0 = env.sim_seconds, env.steps
-        stats = self.runner.iteration(self._update)  # the reward curriculum steps in there
+        stats = self.runner.iteration(learner_scope=self._learner_threads)  # and the curriculum
         if self.randomization_curriculum is not None:
             stats["randomization/raised"] = float(self.randomization_curriculum.update(stats))
             self.env.env.randomizer.level = self.randomization_curriculum.level
