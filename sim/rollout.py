@@ -129,14 +129,6 @@ def orientation_generator(draws: OrientationDraws | None, world: BatchedWorld,
                            world.control_dt, rng)
 
 
-def turn_towards(current: Rotation, goal: Rotation, step: float) -> Rotation:
-    """Each of `current` turned towards its `goal` by at most `step` [rad] (batched)."""
-    delta = (goal * current.inv()).as_rotvec()
-    angle = np.linalg.norm(delta, axis=-1, keepdims=True)
-    scale = np.minimum(1.0, step / np.maximum(angle, 1e-12))
-    return Rotation.from_rotvec(delta * scale) * current
-
-
 class OrientationGenerator:
     """Draws of `OrientationDraws` for `n` worlds, as the command's yaw-frame rotation vectors:
     `draw(ids)` draws fresh goals, `command(rotvec)` turns the commands towards them."""
@@ -163,11 +155,21 @@ class OrientationGenerator:
         self.goals[ids] = self.sample(len(ids))
 
     def command(self, rotvec: np.ndarray) -> np.ndarray:
-        """[B, 3] the commands `rotvec` one control step nearer their goals."""
+        """[B, 3] the commands `rotvec` one control step nearer their goals; a command within
+        one step of its goal becomes the goal itself, and from then on costs nothing."""
         if self.step is None:
             return self.goals.copy()
-        return turn_towards(Rotation.from_rotvec(rotvec), Rotation.from_rotvec(self.goals),
-                            self.step).as_rotvec()
+        out = self.goals.copy()
+        moving = np.flatnonzero((rotvec != self.goals).any(axis=1))
+        if moving.size:
+            current = Rotation.from_rotvec(rotvec[moving])
+            goal = Rotation.from_rotvec(self.goals[moving])
+            delta = (goal * current.inv()).as_rotvec()
+            angle = np.linalg.norm(delta, axis=1)
+            far = angle > self.step
+            turned = Rotation.from_rotvec(delta[far] * (self.step / angle[far, None]))
+            out[moving[far]] = (turned * current[far]).as_rotvec()
+        return out
 
 
 @dataclass

@@ -154,7 +154,9 @@ def test_orientation_commands_turn_towards_their_draws_at_the_rate():
         gap = (goal.inv() * now).magnitude()
         assert (gap <= np.maximum(left - 0.02, 0.0) + 1e-9).all()  # nearer by a step each
         left = gap
-    assert np.allclose(cmd[:, CMD_GRIPPER_ROTVEC], gen.goals, atol=1e-9)  # arrived
+    assert np.array_equal(cmd[:, CMD_GRIPPER_ROTVEC], gen.goals)  # arrived, exactly
+    sched.advance(cmd, np.full(50, 200))
+    assert np.array_equal(cmd[:, CMD_GRIPPER_ROTVEC], gen.goals)  # and held there
 
 
 def test_bad_orientation_draws_are_refused():
