@@ -1,7 +1,12 @@
-"""Files replaced whole or not at all: a kill while writing leaves the old file in place."""
+"""Files replaced whole or not at all: a kill while writing leaves the old file in place.
+
+The temporary file is named after the target and the writing process (`.<name>.<pid>.*.tmp`),
+so that a later successful write of the same target removes what a killed writer left behind,
+and only that: a temporary file of a process still running is left alone."""
 
 from __future__ import annotations
 
+import glob
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -17,7 +22,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     rename itself survives a power cut); when it fails the temporary file is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp",
+                               dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -27,11 +33,36 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+    remove_orphans(path)
     dfd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(dfd)
     finally:
         os.close(dfd)
+
+
+def remove_orphans(path: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files of `path` that writers no longer running left behind (killed
+    mid-write); returns them."""
+    path = Path(path)
+    stem = f".{path.name}."
+    removed = []
+    for tmp in path.parent.glob(f"{glob.escape(stem)}*.tmp"):
+        pid = tmp.name[len(stem):].split(".", 1)[0]
+        if pid.isdigit() and not _running(int(pid)):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
