@@ -199,8 +199,12 @@ class LocoManipEnv(VectorEnv):
             return self._next_step_autoreset(reward, terminated, truncated, info)
         done = terminated | truncated
         if done.any():
-            # the critic bootstraps from it: sensor noise, no latency (the buffer steps once)
-            info["final_obs"] = self.randomizer.noisy(obs_raw).astype(np.float32)
+            # the critic bootstraps from it: sensor noise, no latency (the buffer steps once);
+            # the rows of running worlds are left at zero
+            ended = np.flatnonzero(done)
+            final = np.zeros(obs_raw.shape, dtype=np.float32)
+            final[ended] = self.randomizer.noisy(obs_raw, ended)
+            info["final_obs"] = final
             info["_final_obs"] = done
             self._reset_envs(np.flatnonzero(done))
         return self._observe(), reward.astype(np.float32), terminated, truncated, info

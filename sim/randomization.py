@@ -20,7 +20,7 @@ stay physical for the 13.7 kg robot, see docs/randomization.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -204,13 +204,21 @@ class DomainRandomizer:
         self._next_push[due] = episode_step[due] + self._push_gap(due.size)
         self.pushes_applied += int(due.size)
 
-    def noisy(self, obs: np.ndarray) -> np.ndarray:
-        """The observation with this episode's sensor noise (no latency)."""
+    def noisy(self, obs: np.ndarray, env_ids: np.ndarray | None = None) -> np.ndarray:
+        """The observation [B, D] with this episode's sensor noise (no latency); with `env_ids`,
+        the rows of those worlds alone [len(env_ids), D] (noise drawn for them only)."""
         d = self.draws
+        if env_ids is not None:
+            obs = obs[env_ids]
         if not self.enabled or not (d.velocity_noise.any() or d.joint_noise.any()):
             return obs
-        return noisy_view(obs, self.world.state(), self.world, self.rng, d.velocity_noise,
-                          d.joint_noise, with_state=False)[0]
+        state = self.world.state()
+        if env_ids is None:
+            vel, joint = d.velocity_noise, d.joint_noise
+        else:
+            state = WorldState(*(getattr(state, f.name)[env_ids] for f in fields(WorldState)))
+            vel, joint = d.velocity_noise[env_ids], d.joint_noise[env_ids]
+        return noisy_view(obs, state, self.world, self.rng, vel, joint, with_state=False)[0]
 
     def perceive(self, obs: np.ndarray, state: WorldState | None = None
                  ) -> tuple[np.ndarray, WorldState | None]:
