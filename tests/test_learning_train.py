@@ -254,3 +254,27 @@ def test_train_survives_kill_9_at_random_moments(tmp_path):
     assert final.returncode == 0, final.stderr[-2000:]
     its = [json.loads(line)["iteration"] for line in metrics.read_text().splitlines()]
     assert its == list(range(1, 13))
+
+
+def test_the_learners_batch_work_runs_on_the_update_threads_and_the_collect_on_one(tmp_path):
+    """The critics' pass over the rollout and the update get `update_threads`; the steps of the
+    collect (the actor beside the physics threads) keep `torch_threads`."""
+    tr = Trainer(tiny(iterations=1, torch_threads=1, update_threads=2), tmp_path / "r",
+                 progress=False)
+    seen = {"act": set(), "returns": set(), "update": set()}
+
+    def spy(name, f):
+        def wrapped(*a, **k):
+            seen[name].add(torch.get_num_threads())
+            return f(*a, **k)
+        return wrapped
+
+    try:
+        tr.alg.act = spy("act", tr.alg.act)
+        tr.alg.compute_returns = spy("returns", tr.alg.compute_returns)
+        tr.alg.update = spy("update", tr.alg.update)
+        tr.iteration()
+        assert seen == {"act": {1}, "returns": {2}, "update": {2}}
+        assert torch.get_num_threads() == 1  # the collect's setting is back afterwards
+    finally:
+        tr.close()
