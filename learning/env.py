@@ -206,7 +206,7 @@ class LocoManipEnv(VectorEnv):
             final[ended] = self.randomizer.noisy(obs_raw, ended)
             info["final_obs"] = final
             info["_final_obs"] = done
-            self._reset_envs(np.flatnonzero(done))
+            self._reset_envs(ended)
         return self._observe(), reward.astype(np.float32), terminated, truncated, info
 
     def _next_step_autoreset(self, reward, terminated, truncated, info):
