@@ -110,13 +110,6 @@ class OnPolicyRunner:
                 _tensor(term, dev, torch.bool).reshape(-1),
                 _tensor(trunc, dev, torch.bool).reshape(-1), final, info)
 
-    def collect(self) -> dict[str, float]:
-        """One rollout into the learner's storage, with its returns; returns episode and logged
-        means."""
-        out = self.rollout()
-        self.alg.compute_returns(self.obs)
-        return out
-
     def rollout(self) -> dict[str, float]:
         """The steps of one rollout into the learner's storage (the returns left to
         `alg.compute_returns`); returns episode and logged means."""
@@ -152,20 +145,19 @@ class OnPolicyRunner:
             out["episode/length"] = torch.cat(finished_lengths).mean().item()
         return out
 
-    def iteration(self, update: Callable[[], dict[str, float]] | None = None,
-                  learner_scope: Callable[[], AbstractContextManager] = nullcontext
+    def iteration(self, learner_scope: Callable[[], AbstractContextManager] = nullcontext
                   ) -> dict[str, float]:
-        """One collect + update (`update`, default the learner's) + curriculum step; the stats
-        carry the collect and update wall-clock (perf/collect_s, perf/update_s; the critics'
-        pass over the rollout counts in the collect). `learner_scope()` is entered around that
-        pass and the update: the learner's whole-batch work, when the physics threads are idle
-        (e.g. more torch threads)."""
+        """One collect + update + curriculum step; the stats carry the collect and update
+        wall-clock (perf/collect_s, perf/update_s; the critics' pass over the rollout counts in
+        the collect). `learner_scope()` is entered around that pass and the update: the
+        learner's whole-batch work, when the physics threads are idle (e.g. more torch
+        threads)."""
         t0 = time.perf_counter()
         stats = self.rollout()
         with learner_scope():
             self.alg.compute_returns(self.obs)
             t1 = time.perf_counter()
-            stats.update((update or self.alg.update)())
+            stats.update(self.alg.update())
         t2 = time.perf_counter()
         if self.curriculum is not None and self.curriculum_signal in stats:
             stats["curriculum/widened"] = float(
