@@ -280,6 +280,7 @@ def bench_train(
     typer.echo(f"training : {result.train_env_steps_per_s:,.0f} env-steps/s (collect + update, "
                f"{result.n_envs} worlds x {result.steps_per_env} steps, {result.iteration_s:.2f} s "
                "per iteration)")
+    typer.echo(f"actor    : {result.init_from or 'random weights'} (the config's starting actor)")
     typer.echo(f"raw      : {result.raw_env_steps_per_s:,.0f} env-steps/s (the same steps "
                f"replayed by mujoco.rollout, {result.n_threads} threads)")
     typer.echo(f"ratio    : {result.ratio:.2f} (min {result.ratio_min:.2f}, max "

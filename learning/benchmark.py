@@ -8,6 +8,10 @@ the ratio is reported per repeat (median, min, max). The iteration's time is spl
 (inside mujoco.rollout), env Python (observation, rewards, randomisation around it), inference
 and storage (the rest of collect) and update.
 
+The iteration runs from the config's own starting actor (`run.init_from`, e.g. the clone a
+finetune starts from): an untrained actor drops the robots, and falling robots make both the
+physics (contacts) and the resets dearer than in the run the config makes, which moves the ratio.
+
 The replay is open-loop: worlds that fell and were reset during the iteration roll on from where
 they were instead, which costs about the same physics.
 
@@ -36,6 +40,7 @@ from .trainer import TrainConfig, Trainer
 @dataclass(frozen=True)
 class TrainBenchmark:
     config: str
+    init_from: str | None  # the actor the iterations start from (None: random weights)
     n_envs: int
     steps_per_env: int
     n_threads: int
@@ -62,9 +67,11 @@ def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | Non
     """Benchmark the training config at `config` (a `wlm train` YAML/JSON) with `n_threads`
     physics threads and the update on as many (None: every core, whatever the config says: a
     recipe pinned to one thread to share the machine would otherwise time one core; the
-    collect's inference keeps one torch thread, the trainer's default); `bound` also times it on
-    one core (module docstring)."""
+    collect's inference keeps one torch thread, the trainer's default), from the actor at
+    `init_from` (None: the config's `run.init_from`); `bound` also times it on one core (module
+    docstring)."""
     base = TrainConfig.from_dict(read_config_file(config))
+    init_from = init_from or base.run.init_from
     threads = n_threads or os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
         trainers = [Trainer(_timed_config(base, threads, n_envs, init_from), Path(tmp) / "bench",
@@ -73,7 +80,8 @@ def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | Non
             if bound:
                 trainers.append(Trainer(_timed_config(base, 1, n_envs, init_from),
                                         Path(tmp) / "single_core", progress=False))
-            return _measure(*trainers, name=str(config), repeats=repeats, warmup=warmup)
+            result = _measure(*trainers, name=str(config), repeats=repeats, warmup=warmup)
+            return replace(result, init_from=str(init_from) if init_from else None)
         finally:
             for trainer in trainers:
                 trainer.close()
@@ -119,7 +127,7 @@ def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str,
                      "inference": (collect - env_s) / total, "update": update / total})
     med = {k: float(np.median([row[k] for row in rows])) for k in rows[0]}
     return TrainBenchmark(
-        config=name, n_envs=env.num_envs, steps_per_env=alg.cfg.num_steps_per_env,
+        config=name, init_from=None, n_envs=env.num_envs, steps_per_env=alg.cfg.num_steps_per_env,
         n_threads=world.n_threads, repeats=repeats, train_env_steps_per_s=med["train"],
         raw_env_steps_per_s=med["raw"], ratio=med["ratio"],
         ratio_min=float(min(row["ratio"] for row in rows)),

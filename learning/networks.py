@@ -22,6 +22,7 @@ from .config import FromDict, require_positive
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU}
+_PRECISIONS: dict[str, torch.dtype] = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,11 @@ class NetworkConfig(FromDict):
     per entry. `max_std` (None: unbounded) caps exploration noise, e.g. to keep a behaviour-cloned
     balancing skill from being drowned in noise during the RL finetune.
     obs_clip: normalised observations are clipped to [-obs_clip, obs_clip] (None: no clip).
+    critic_precision: the arithmetic of the critics' layers, "float32" or "bfloat16" (weights and
+    outputs stay float32; bfloat16 matrix products run about 2.7x faster on CPUs with AMX). The
+    actor always computes in float32: bfloat16 rounding of its mean moves the PPO log-ratio by
+    about 0.2 at the action std of a finetune (0.02-0.05), where the critics' values move by
+    under 1 % of an advantage's spread.
     """
 
     actor_hidden: tuple[int, ...] = (512, 256, 128)
@@ -44,11 +50,15 @@ class NetworkConfig(FromDict):
     normalize_obs: bool = True
     obs_clip: float | None = 5.0
     normalizer_eps: float = 1e-8
+    critic_precision: str = "float32"
 
     def __post_init__(self) -> None:
         if self.activation not in _ACTIVATIONS:
             raise ValueError(f"NetworkConfig.activation must be one of {tuple(_ACTIVATIONS)}, got "
                              f"{self.activation!r}")
+        if self.critic_precision not in _PRECISIONS:
+            raise ValueError(f"NetworkConfig.critic_precision must be one of {tuple(_PRECISIONS)}, "
+                             f"got {self.critic_precision!r}")
         require_positive(self, "actor_hidden", "critic_hidden", "init_std", "max_std", "min_std",
                          "obs_clip", "normalizer_eps")
 
@@ -184,16 +194,27 @@ class GaussianActor(nn.Module):
 
 
 class ValueNet(nn.Module):
-    """MLP critic with `num_heads` linear outputs on a shared trunk: (B, D) -> (B, num_heads)."""
+    """MLP critic with `num_heads` linear outputs on a shared trunk: (B, D) -> (B, num_heads),
+    float32 in and out; `precision` "bfloat16" runs its hidden layers in bfloat16 autocast (the
+    float32 weights are rounded per product, gradients reach them in float32) and the output
+    layer in float32."""
 
     def __init__(self, obs_dim: int, num_heads: int = 1, hidden: Sequence[int] = (512, 256, 128),
-                 activation: str = "elu"):
+                 activation: str = "elu", precision: str = "float32"):
         super().__init__()
+        if precision not in _PRECISIONS:
+            raise ValueError(f"unknown precision {precision!r}; choose from {sorted(_PRECISIONS)}")
         self.num_heads = num_heads
+        self.precision = precision
         self.net = mlp(obs_dim, hidden, num_heads, activation, out_gain=1.0)
 
     def forward(self, obs_n: torch.Tensor) -> torch.Tensor:
-        return self.net(obs_n)
+        if self.precision == "float32":
+            return self.net(obs_n)
+        # the output layer in float32: a bfloat16 value of ~300 would be rounded to steps of 2
+        with torch.autocast(obs_n.device.type, dtype=_PRECISIONS[self.precision]):
+            hidden = self.net[:-1](obs_n)
+        return self.net[-1](hidden.float())
 
 
 @dataclass
@@ -222,9 +243,10 @@ class ActorCritic(nn.Module):
         self.normalizer = ObsNormalizer(obs_dim, cfg.normalizer_eps, cfg.obs_clip, cfg.normalize_obs)
         self.actor = GaussianActor(obs_dim, action_dim, cfg.actor_hidden, cfg.activation,
                                    cfg.init_std, cfg.max_std, cfg.min_std)
-        self.critic = ValueNet(obs_dim, 1, cfg.critic_hidden, cfg.activation)
-        self.cost_critic = (ValueNet(obs_dim, num_costs, cfg.critic_hidden, cfg.activation)
-                            if num_costs > 0 else None)
+        self.critic = ValueNet(obs_dim, 1, cfg.critic_hidden, cfg.activation,
+                               cfg.critic_precision)
+        self.cost_critic = (ValueNet(obs_dim, num_costs, cfg.critic_hidden, cfg.activation,
+                                     cfg.critic_precision) if num_costs > 0 else None)
 
     def distribution(self, obs: torch.Tensor) -> Normal:
         return self.actor.distribution(self.normalizer(obs))

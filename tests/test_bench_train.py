@@ -28,6 +28,19 @@ def test_bench_train_json_has_its_fields(tmp_path):
     assert set(r["split"]) == {"physics", "env_python", "inference", "update"}
     assert abs(sum(r["split"].values()) - 1.0) < 1e-6
     assert 0 < r["split"]["physics"] < 1
+    assert r["init_from"] is None  # the config names no starting actor
+
+
+def test_bench_train_starts_from_the_configs_actor(tmp_path):
+    """A finetune config is timed from the clone it names, not from random weights."""
+    cfg = tmp_path / "finetune.yaml"
+    cfg.write_text(TINY.replace("network: {actor_hidden: [16], critic_hidden: [16]}",
+                                "network: {actor_hidden: [256, 128, 64], critic_hidden: [16]}")
+                   + "run: {init_from: learning/policies/bc.pt}\n")
+    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
+                                   "--json"])
+    assert out.exit_code == 0, out.output
+    assert json.loads(out.output.strip().splitlines()[-1])["init_from"] == "learning/policies/bc.pt"
 
 
 def test_bench_train_bound_times_one_core(tmp_path):

@@ -84,3 +84,29 @@ def test_configs_reject_unknown_keys_and_coerce_lists():
         P3OConfig(thresholds=(0.0, 1.0))
     with pytest.raises(ValueError, match="form"):
         P3OConfig(form="lagrangian")
+
+
+def test_bfloat16_critics_track_float32_and_leave_the_actor_exact():
+    """Critic layers in bfloat16 give float32 values within bfloat16 rounding of the float32
+    critics, their float32 weights still get gradients, and the actor's output is untouched."""
+    torch.manual_seed(0)
+    f32 = ActorCritic(OBS_DIM, ACTION_DIM, 3, NetworkConfig(actor_hidden=(64, 32),
+                                                            critic_hidden=(64, 32)))
+    b16 = ActorCritic(OBS_DIM, ACTION_DIM, 3, NetworkConfig(actor_hidden=(64, 32),
+                                                            critic_hidden=(64, 32),
+                                                            critic_precision="bfloat16"))
+    b16.load_state_dict(f32.state_dict())
+    obs = torch.randn(256, OBS_DIM)
+    v32, v16 = f32.value(obs), b16.value(obs)
+    assert v16.dtype == torch.float32 and b16.cost_value(obs).dtype == torch.float32
+    assert not torch.equal(v16, v32)  # the products really ran in bfloat16
+    scale = v32.abs().mean() + v32.std()
+    assert (v16 - v32).abs().max() < 0.05 * scale
+    torch.testing.assert_close(b16.cost_value(obs), f32.cost_value(obs), rtol=0.05, atol=0.05)
+    assert torch.equal(b16.act_inference(obs), f32.act_inference(obs))
+    b16.value(obs).square().mean().backward()
+    grads = [p.grad for p in b16.critic.parameters()]
+    assert all(g is not None and g.dtype == torch.float32 and torch.isfinite(g).all()
+               for g in grads)
+    with pytest.raises(ValueError, match="critic_precision"):
+        NetworkConfig(critic_precision="float16")

@@ -37,13 +37,13 @@ class ContextBandit:
                                                    "log": {"reward/tracking": reward.mean()}})
 
 
-def run(use_constraint: bool, iterations: int, seed: int = 0):
+def run(use_constraint: bool, iterations: int, seed: int = 0, net: NetworkConfig = NET):
     torch.manual_seed(seed)
     p3o = P3OConfig(use_constraint_critic=use_constraint, cost_names=("a0_over",),
                     thresholds=(0.0,), kappa_start=(1.0,), kappa_final=(1.0,))
     ppo = PPOConfig(num_steps_per_env=4, num_learning_epochs=4, num_mini_batches=2,
                     learning_rate=3e-3, entropy_coef=0.0)
-    alg = make_acppo(2, 2, 256, NET, ppo, p3o)
+    alg = make_acppo(2, 2, 256, net, ppo, p3o)
     return OnPolicyRunner(ContextBandit(256, seed), alg).learn(iterations)
 
 
@@ -54,6 +54,16 @@ def test_ppo_raises_the_mean_reward():
     assert last > -0.5 and last > first + 1.0
     assert hist[-1]["policy/std_mean"] < 0.6  # exploration noise shrinks as it learns
     assert "reward/tracking" in hist[-1] and hist[-1]["episode/length"] == 1.0
+
+
+def test_ppo_learns_with_bfloat16_critics():
+    import dataclasses
+
+    hist = run(use_constraint=True, iterations=30,
+               net=dataclasses.replace(NET, critic_precision="bfloat16"))
+    first, last = hist[0]["rollout/mean_step_reward"], hist[-1]["rollout/mean_step_reward"]
+    assert last > -0.5 and last > first + 1.0
+    assert hist[-1]["loss/value"] < hist[0]["loss/value"]
 
 
 def test_acppo_trades_reward_for_lower_cost():

@@ -28,13 +28,14 @@
 #   as 128 worlds x 4 epochs (which 2 epochs at 128 worlds did not: docs/design.md).
 run:
   algo: acppo
+  init_from: learning/policies/bc.pt
   iterations: 150
   seed: 0
   checkpoint_every: 10
   update_threads: 1
   init_std: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]
 env:
-  n_envs: 512
+  n_envs: 1024
   n_threads: 1
   vx_range: [-1.0, 1.0]
   wz_range: [-0.5, 0.5]
@@ -54,6 +55,7 @@ network:
   actor_hidden: [256, 128, 64]
   critic_hidden: [256, 128, 64]
   init_std: 0.05
+  critic_precision: bfloat16
   max_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.04, 0.04, 0.04, 0.04, 0.04, 0.04]
 ppo:
   num_steps_per_env: 48
