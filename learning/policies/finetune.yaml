@@ -1,8 +1,8 @@
-# wlm train --config learning/policies/finetune.yaml --name ship_acppo --init-from runs/ship_bc/bc.pt --threads 2
-# AC-PPO finetune of the actor cloned under randomisation (bc.yaml), in randomised worlds
-# (sim.randomization preset `robust`, full level: the clone has seen the whole range).
-# 150 iterations of 512 worlds x 48 steps (3.7M env steps; 297 s wall here, two threads on an
-# idle machine).
+# wlm train --config learning/policies/finetune.yaml --name ship_acppo --threads 2
+# AC-PPO finetune of the actor cloned under randomisation (bc.yaml, `init_from` below), in
+# randomised worlds (sim.randomization preset `robust`, full level: the clone has seen the whole
+# range). 150 iterations of 1024 worlds x 48 steps (7.4M env steps; 485 s wall here, two threads
+# on an idle machine).
 # What each setting is for (measured; learning/policies/README.md has the figures):
 # - the reward critic fits the cloned actor's returns before the actor moves: value_bias_init,
 #   an unclipped value loss and 20 critic-only iterations (with the clipped loss the values moved
@@ -23,9 +23,12 @@
 #   shares the cores);
 # - sharper tracking kernels than Table I (k = 7.5 / 1.25 / 5 give exp(-k e^2) > 0.98 at the
 #   clone's errors: no gradient left to improve tracking);
-# - 512 worlds a rollout and 2 epochs of 4 minibatches (6144 samples each): the update costs half
-#   as much per sample as 4 epochs, and with four times the data per update it tracked as well
-#   as 128 worlds x 4 epochs (which 2 epochs at 128 worlds did not: docs/design.md).
+# - 1024 worlds a rollout and 2 epochs of 4 minibatches (12288 samples each): the update costs
+#   half as much per sample as 4 epochs, and with eight times the data per update it tracked as
+#   well as 128 worlds x 4 epochs (which 2 epochs at 128 worlds did not: docs/design.md); the
+#   env's per-step Python and the actor's inference spread over twice the worlds of 512;
+# - the critics in bfloat16 (network.critic_precision): their matrix products 2.7x faster, their
+#   values within 1 % of an advantage's spread of float32 critics; the actor stays float32.
 run:
   algo: acppo
   init_from: learning/policies/bc.pt
