@@ -264,13 +264,16 @@ def bench_train(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Env-steps/s of whole training iterations next to raw mujoco.rollout of the same steps."""
+    from experiments.experiment_paths import found_path
     from learning.benchmark import run
-    from learning.config import ConfigError
+    from learning.config import ConfigError, read_config_file
 
     if not config.is_file():
         raise typer.BadParameter(f"no config file at {config}", param_hint="--config")
     try:
-        result = run(config, repeats=repeats, n_envs=envs, n_threads=threads or None, bound=bound)
+        init_from = (read_config_file(config).get("run") or {}).get("init_from")
+        result = run(config, repeats=repeats, n_envs=envs, n_threads=threads or None, bound=bound,
+                     init_from=found_path(init_from) if init_from else None)
     except (ConfigError, *_config_read_errors()) as exc:
         typer.echo(f"error: {error_line(exc, config)}", err=True)
         raise typer.Exit(2) from exc

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from experiments.experiment_paths import found_path
 from learning.config import read_config_file
 from learning.trainer import TrainConfig, Trainer, finetune_config
 
@@ -26,6 +27,8 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
                              ("checkpoint_every", checkpoint_every),
                              ("init_from", str(init_from) if init_from else None)) if v is not None}
     env = {k: v for k, v in (("n_envs", envs), ("randomization", randomization)) if v}
+    if init_from is None and cfg.run.init_from:
+        run["init_from"] = found_path(cfg.run.init_from)
     if threads is not None:
         run["update_threads"] = threads
         env["n_threads"] = threads or None  # None: every core

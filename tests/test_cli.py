@@ -105,6 +105,20 @@ def test_a_bare_ray_flag_means_a_local_ray():
                                                                         "10.0.0.1:6379"]
 
 
+def test_the_finetune_config_finds_its_clone_from_any_directory(tmp_path, monkeypatch):
+    """finetune.yaml names its clone as a repository path; run from elsewhere it is still found,
+    and a given --init-from wins."""
+    from experiments.experiment_paths import REPOSITORY
+    from experiments.train_cli import build_config
+
+    config = REPOSITORY / "learning/policies/finetune.yaml"
+    assert build_config(config).run.init_from == "learning/policies/bc.pt"  # from the repo root
+    monkeypatch.chdir(tmp_path)
+    assert build_config(config).run.init_from == str(REPOSITORY / "learning/policies/bc.pt")
+    mine = tmp_path / "mine.pt"
+    assert build_config(config, init_from=mine).run.init_from == str(mine)
+
+
 def test_train_threads_overrides_a_recipe_pinned_to_one_thread(tmp_path):
     from pathlib import Path
 
