@@ -80,8 +80,8 @@ def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | Non
             if bound:
                 trainers.append(Trainer(_timed_config(base, 1, n_envs, init_from),
                                         Path(tmp) / "single_core", progress=False))
-            result = _measure(*trainers, name=str(config), repeats=repeats, warmup=warmup)
-            return replace(result, init_from=str(init_from) if init_from else None)
+            return _measure(*trainers, name=str(config), init_from=init_from, repeats=repeats,
+                            warmup=warmup)
         finally:
             for trainer in trainers:
                 trainer.close()
@@ -98,8 +98,8 @@ def _timed_config(cfg: TrainConfig, threads: int, n_envs: int | None,
     return cfg
 
 
-def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str, repeats: int,
-             warmup: int) -> TrainBenchmark:
+def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str,
+             init_from: str | Path | None, repeats: int, warmup: int) -> TrainBenchmark:
     env, alg = trainer.env, trainer.alg
     world = env.env.world
     steps = env.num_envs * alg.cfg.num_steps_per_env
@@ -127,7 +127,7 @@ def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str,
                      "inference": (collect - env_s) / total, "update": update / total})
     med = {k: float(np.median([row[k] for row in rows])) for k in rows[0]}
     return TrainBenchmark(
-        config=name, init_from=None, n_envs=env.num_envs, steps_per_env=alg.cfg.num_steps_per_env,
+        config=name, init_from=str(init_from) if init_from else None, n_envs=env.num_envs, steps_per_env=alg.cfg.num_steps_per_env,
         n_threads=world.n_threads, repeats=repeats, train_env_steps_per_s=med["train"],
         raw_env_steps_per_s=med["raw"], ratio=med["ratio"],
         ratio_min=float(min(row["ratio"] for row in rows)),

@@ -20,7 +20,7 @@ stay physical for the 13.7 kg robot, see docs/randomization.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -216,7 +216,7 @@ class DomainRandomizer:
         if env_ids is None:
             vel, joint = d.velocity_noise, d.joint_noise
         else:
-            state = WorldState(*(getattr(state, f.name)[env_ids] for f in fields(WorldState)))
+            state = state.rows(env_ids)
             vel, joint = d.velocity_noise[env_ids], d.joint_noise[env_ids]
         return noisy_view(obs, state, self.world, self.rng, vel, joint, with_state=False)[0]
 

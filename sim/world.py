@@ -31,6 +31,11 @@ class WorldState:
     q: np.ndarray  # [B, nq_pin] Pinocchio convention (quaternion xyzw, wheels as cos/sin)
     v: np.ndarray  # [B, nv] Pinocchio convention (base velocities in the base frame)
 
+    def rows(self, env_ids: np.ndarray) -> WorldState:
+        """The state of the worlds `env_ids` alone [len(env_ids), ...]."""
+        return WorldState(self.time[env_ids], self.qpos[env_ids], self.qvel[env_ids],
+                          self.q[env_ids], self.v[env_ids])
+
 
 @dataclass(frozen=True)
 class Signals:

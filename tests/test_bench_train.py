@@ -31,8 +31,18 @@ def test_bench_train_json_has_its_fields(tmp_path):
     assert r["init_from"] is None  # the config names no starting actor
 
 
-def test_bench_train_starts_from_the_configs_actor(tmp_path):
+def test_bench_train_starts_from_the_configs_actor(tmp_path, monkeypatch):
     """A finetune config is timed from the clone it names, not from random weights."""
+    import learning.trainer
+
+    loaded = []
+    real = learning.trainer.init_actor_from
+
+    def spy(model, path, *args, **kwargs):
+        loaded.append(str(path))
+        return real(model, path, *args, **kwargs)
+
+    monkeypatch.setattr(learning.trainer, "init_actor_from", spy)
     cfg = tmp_path / "finetune.yaml"
     cfg.write_text(TINY.replace("network: {actor_hidden: [16], critic_hidden: [16]}",
                                 "network: {actor_hidden: [256, 128, 64], critic_hidden: [16]}")
@@ -41,6 +51,7 @@ def test_bench_train_starts_from_the_configs_actor(tmp_path):
                                    "--json"])
     assert out.exit_code == 0, out.output
     assert json.loads(out.output.strip().splitlines()[-1])["init_from"] == "learning/policies/bc.pt"
+    assert loaded == ["learning/policies/bc.pt"]  # the clone's weights, really loaded
 
 
 def test_bench_train_bound_times_one_core(tmp_path):

@@ -97,6 +97,21 @@ def test_perception_noise_and_latency_per_world(world):
     assert np.abs(seen[3][3:, 1:] - base[3:, 1:]).max() > 1e-3  # noisy worlds
 
 
+def test_noisy_rows_take_each_worlds_own_noise(world):
+    """noisy(obs, ids): the rows of those worlds alone, each with its own episode's noise."""
+    cfg = RandomizationConfig(velocity_noise=(0.0, 0.1))
+    r = DomainRandomizer(world, cfg, np.random.default_rng(1))
+    r.reset(np.arange(world.n_envs))
+    r.draws.velocity_noise[:] = [0, 0, 0, 0.1, 0.1, 0.1]
+    r.draws.joint_noise[:] = 0.0
+    obs = world.observe()
+    ids = np.array([1, 4])
+    out = r.noisy(obs, ids)
+    assert out.shape == (2, obs.shape[1])
+    np.testing.assert_allclose(out[0], obs[1], atol=1e-12)  # world 1 draws no noise
+    assert np.abs(out[1] - obs[4]).max() > 1e-3  # world 4 does
+
+
 def test_latency_buffer_refills_a_reset_world():
     buf = LatencyBuffer(2, 2)
     buf.set_delay([2, 2])
