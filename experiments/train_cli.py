@@ -15,8 +15,9 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
                  randomization: str | None = None, threads: int | None = None) -> TrainConfig:
     """The config file (strict: unknown keys are errors) or, without one, the finetune preset
     (`learning.trainer.finetune_config`) for a cloned actor and the plain defaults otherwise;
-    the flags override it. `threads`: MuJoCo's and the update's threads (0: every core), for
-    recipes pinned to one thread so that two runs could share the machine."""
+    the flags override it. `threads`: the cores the run may use (0: every core), for recipes
+    pinned to one thread so that two runs could share the machine; a data-parallel recipe
+    (`run.processes`) shares them among its processes."""
     if config is not None:
         cfg = TrainConfig.from_dict(read_config_file(config))
     elif init_from is not None:
@@ -29,9 +30,10 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
     env = {k: v for k, v in (("n_envs", envs), ("randomization", randomization)) if v}
     if init_from is None and cfg.run.init_from:
         run["init_from"] = found_path(cfg.run.init_from)
-    if threads is not None:
-        run["update_threads"] = threads
-        env["n_threads"] = threads or None  # None: every core
+    if threads is not None:  # per process; 0 / None: the machine's cores shared among them
+        per_process = max(1, threads // cfg.run.processes) if threads else 0
+        run["update_threads"] = per_process
+        env["n_threads"] = per_process or None
     return cfg.replace(run=run, env=env or None)
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim import SimConfig, make_world
 from sim.benchmark import replay_seconds
 
 from .config import read_config_file
@@ -41,9 +42,10 @@ from .trainer import TrainConfig, Trainer
 class TrainBenchmark:
     config: str
     init_from: str | None  # the actor the iterations start from (None: random weights)
-    n_envs: int
+    n_envs: int  # every process's worlds
     steps_per_env: int
-    n_threads: int
+    processes: int  # data-parallel processes (run.processes), n_envs / processes worlds each
+    n_threads: int  # the cores in all: MuJoCo's threads of the raw replay
     repeats: int
     train_env_steps_per_s: float  # median over repeats, collect + update
     raw_env_steps_per_s: float  # median, the same steps replayed by raw mujoco.rollout
@@ -77,47 +79,94 @@ def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | Non
         trainers = [Trainer(_timed_config(base, threads, n_envs, init_from), Path(tmp) / "bench",
                             progress=False)]
         try:
-            if bound:
-                trainers.append(Trainer(_timed_config(base, 1, n_envs, init_from),
+            if bound:  # one process on one core
+                trainers.append(Trainer(_timed_config(base, 1, n_envs, init_from, processes=1),
                                         Path(tmp) / "single_core", progress=False))
             return _measure(*trainers, name=str(config), init_from=init_from, repeats=repeats,
-                            warmup=warmup)
+                            warmup=warmup, threads=threads)
         finally:
             for trainer in trainers:
                 trainer.close()
 
 
 def _timed_config(cfg: TrainConfig, threads: int, n_envs: int | None,
-                  init_from: str | Path | None) -> TrainConfig:
+                  init_from: str | Path | None, processes: int | None = None) -> TrainConfig:
+    """The config timed on `threads` cores in all: each of its processes (`processes`, None:
+    the config's) gets its share of them."""
+    processes = processes or cfg.run.processes
+    per_process = max(1, threads // processes)
     run_changes = {"init_from": str(init_from) if init_from else None, "iterations": 10**9,
-                   "torch_threads": 1, "update_threads": threads}
-    env_changes = {"n_threads": threads, **({"n_envs": n_envs} if n_envs else {})}
+                   "torch_threads": 1, "update_threads": per_process, "processes": processes}
+    env_changes = {"n_threads": per_process, **({"n_envs": n_envs} if n_envs else {})}
     cfg = cfg.replace(run=run_changes, env=env_changes)
     if cfg.ppo.freeze_actor_iterations:  # an update of the whole learner, as in steady state
         cfg = replace(cfg, ppo=replace(cfg.ppo, freeze_actor_iterations=0))
     return cfg
 
 
+def _start_control_log(trainer: Trainer) -> None:
+    trainer.env.env.world.start_control_log()
+
+
+_VARIATIONS = ("friction", "payload", "mass_scale", "own_model")
+
+
+def _stop_control_log(trainer: Trainer) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """This rank's logged start state and controls, and its worlds' model variations."""
+    world = trainer.env.env.world
+    start, controls = world.stop_control_log()
+    snapshot = world.state_dict()
+    return start, controls, {k: snapshot[k] for k in _VARIATIONS}
+
+
+class _ReplayWorlds:
+    """The worlds of every rank of a data-parallel run in one world of the whole batch on all
+    the run's threads: the raw replay of their steps is one `mujoco.rollout` call, as for a
+    one-process run."""
+
+    def __init__(self, trainer: Trainer, threads: int):
+        self.world = (trainer.env.env.world if not trainer.ranks.parallel else
+                      make_world(SimConfig(n_envs=trainer.cfg.env.n_envs, n_threads=threads)))
+
+    def seconds(self, logs: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]]
+                ) -> float:
+        if len(logs) > 1:
+            variations = {k: np.concatenate([log[2][k] for log in logs]) for k in _VARIATIONS}
+            varied = np.flatnonzero(variations["own_model"])
+            if varied.size:
+                self.world.set_friction(variations["friction"][varied], varied)
+                self.world.set_payload(variations["payload"][varied], varied)
+                self.world.set_mass_scale(variations["mass_scale"][varied], varied)
+        start = np.concatenate([log[0] for log in logs])
+        controls = np.concatenate([log[1] for log in logs])
+        return replay_seconds(self.world, start, controls)
+
+    def close(self) -> None:
+        self.world.close()
+
+
 def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str,
-             init_from: str | Path | None, repeats: int, warmup: int) -> TrainBenchmark:
+             init_from: str | Path | None, repeats: int, warmup: int,
+             threads: int | None = None) -> TrainBenchmark:
     env, alg = trainer.env, trainer.alg
     world = env.env.world
-    steps = env.num_envs * alg.cfg.num_steps_per_env
+    threads = threads or world.n_threads
+    steps = trainer.cfg.env.n_envs * alg.cfg.num_steps_per_env  # every rank's
+    replay = _ReplayWorlds(trainer, threads)
     rows, single = [], []
     for r in range(warmup + repeats):
-        world.start_control_log()
+        trainer.on_every_rank(_start_control_log)
         phys0, sim0 = world.physics_seconds, env.sim_seconds
         stats = trainer.iteration()
         collect, update = stats["perf/collect_s"], stats["perf/update_s"]
-        start, controls = world.stop_control_log()
-        raw = replay_seconds(world, start, controls)
+        raw = replay.seconds(trainer.on_every_rank(_stop_control_log))
         if single_core is not None:  # right after, so that machine drift hits both alike
             one = single_core.iteration()
             one_s = one["perf/collect_s"] + one["perf/update_s"]
         if r < warmup:
             continue
         if single_core is not None:
-            single.append({"iteration_s": one_s, "bound": world.n_threads * raw / one_s})
+            single.append({"iteration_s": one_s, "bound": threads * raw / one_s})
         physics = world.physics_seconds - phys0
         env_s = env.sim_seconds - sim0
         total = collect + update
@@ -125,10 +174,12 @@ def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str,
                      "iteration_s": total, "physics": physics / total,
                      "env_python": (env_s - physics) / total,
                      "inference": (collect - env_s) / total, "update": update / total})
+    replay.close()
     med = {k: float(np.median([row[k] for row in rows])) for k in rows[0]}
     return TrainBenchmark(
-        config=name, init_from=str(init_from) if init_from else None, n_envs=env.num_envs, steps_per_env=alg.cfg.num_steps_per_env,
-        n_threads=world.n_threads, repeats=repeats, train_env_steps_per_s=med["train"],
+        config=name, init_from=str(init_from) if init_from else None,
+        n_envs=trainer.cfg.env.n_envs, steps_per_env=alg.cfg.num_steps_per_env,
+        processes=trainer.ranks.size, n_threads=threads, repeats=repeats, train_env_steps_per_s=med["train"],
         raw_env_steps_per_s=med["raw"], ratio=med["ratio"],
         ratio_min=float(min(row["ratio"] for row in rows)),
         ratio_max=float(max(row["ratio"] for row in rows)),

@@ -98,14 +98,17 @@ def save_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
                     generators: Generators | None = None,
                     configs: dict[str, Any] | None = None,
                     extra: dict[str, Any] | None = None,
-                    env_state: dict[str, Any] | None = None) -> Path:
+                    env_state: dict[str, Any] | None = None,
+                    rank_states: list[dict[str, Any]] | None = None) -> Path:
     """Write the learner's full training state to `path` atomically.
 
     spec_hash: the robot spec's `hash()` (default: `DEFAULT_SPEC`). generators: named torch or
     numpy generators whose states to keep (e.g. the env's command sampler). configs / extra:
     plain data (dicts of numbers, strings, lists) stored as-is. env_state: a snapshot of the
     episodes in flight (nested dicts and lists of numpy arrays, stored as tensors), so that a
-    resumed run continues them instead of starting every world afresh.
+    resumed run continues them instead of starting every world afresh. rank_states: in a
+    data-parallel run (learning.data_parallel), what each further rank (1, 2, ...) draws and has
+    in flight, as `rank_state` made it there; this process's own is rank 0's.
     """
     m = algorithm.model
     blob = {
@@ -117,8 +120,17 @@ def save_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
         "rng": _rng_states(generators),
         "configs": configs or {}, "extra": extra or {},
         "env_state": _as_tensors(env_state),
+        "ranks": [{"rng": r["rng"], "env_state": _as_tensors(r["env_state"])}
+                  for r in rank_states or []],
     }
     return atomic_torch_save(blob, path)
+
+
+def rank_state(generators: Generators | None, env_state: dict[str, Any] | None
+               ) -> dict[str, Any]:
+    """One data-parallel rank's share of a checkpoint: its RNG states (global and the named
+    generators) and its episodes in flight; `save_checkpoint(rank_states=...)` stores it."""
+    return {"rng": _rng_states(generators), "env_state": env_state}
 
 
 def _as_tensors(x: Any) -> Any:
@@ -181,14 +193,22 @@ def _check(blob: dict[str, Any], model: ActorCritic, spec_hash: str | None, path
 def load_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str | None = None,
                     curriculum: RewardCurriculum | None = None,
                     generators: Generators | None = None, restore_rng: bool = True,
-                    load_optimizer: bool = True) -> dict[str, Any]:
+                    load_optimizer: bool = True, rank: int = 0) -> dict[str, Any]:
     """Restore a learner (and curriculum, RNGs) saved by `save_checkpoint`.
 
-    Raises CheckpointMismatchError before touching anything if the spec hash or dims differ.
+    rank: which data-parallel rank's generators and episodes to restore (the learner is the same
+    on every rank). Raises CheckpointMismatchError before touching anything if the spec hash or
+    dims differ, or the checkpoint holds no such rank.
     Returns {"iteration", "configs", "extra", "env_state"} (env_state None if none was saved).
     """
     blob = read_checkpoint(path)  # CPU: RNG states must stay CPU tensors; weights copy over
     _check(blob, algorithm.model, spec_hash, path)
+    if rank:
+        others = blob.get("ranks") or []
+        if rank > len(others):
+            raise CheckpointMismatchError(
+                f"{path}: holds {len(others) + 1} data-parallel rank(s), asked for rank {rank}")
+        blob["rng"], blob["env_state"] = others[rank - 1]["rng"], others[rank - 1]["env_state"]
     algorithm.load_state_dict(blob["algorithm"], load_optimizer=load_optimizer)
     if curriculum is not None:
         if blob["curriculum"] is None:

@@ -103,15 +103,22 @@ class ObsNormalizer(nn.Module):
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
 
     @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
+    def update(self, x: torch.Tensor, ranks=None) -> None:
+        """Merge the batch x (B, D); with `ranks` (learning.data_parallel.Ranks) of a
+        data-parallel run, the batch of every rank (each holding B rows)."""
         if not self.enabled:
             return
         x = x.reshape(-1, self.dim).to(self.mean.dtype)
         n = x.shape[0]
         if n == 0:
             return
-        b_mean = x.mean(0)
-        b_var = x.var(0, unbiased=False)
+        if ranks is None or not ranks.parallel:
+            b_mean = x.mean(0)
+            b_var = x.var(0, unbiased=False)
+        else:
+            b_mean = ranks.mean(x, 0)
+            b_var = ranks.mean((x - b_mean).square(), 0)
+            n *= ranks.size
         if self.count.item() == 0:
             self.mean.copy_(b_mean)
             self.var.copy_(b_var)

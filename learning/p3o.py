@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import torch
 
 from .config import FromDict
+from .data_parallel import Ranks
 from .networks import ActorCritic, NetworkConfig
 from .ppo import PPO, PPOConfig
 from .rewards import COST_NAMES
@@ -165,7 +166,7 @@ class ACPPO(PPO):
 
     def __init__(self, model: ActorCritic, config: PPOConfig | None, p3o: P3OConfig | None,
                  num_envs: int, num_costs: int | None = None,
-                 device: str | torch.device = "cpu"):
+                 device: str | torch.device = "cpu", ranks: Ranks | None = None):
         self.p3o = p3o or P3OConfig()
         k = self.p3o.num_costs if num_costs is None else num_costs
         if k != self.p3o.num_costs:
@@ -174,7 +175,7 @@ class ACPPO(PPO):
         if self.p3o.use_constraint_critic and model.num_costs != k:
             raise ValueError(f"AC-PPO needs a constraint critic with {k} heads; the model has "
                              f"{model.num_costs} (build ActorCritic(..., num_costs={k}))")
-        super().__init__(model, config, num_envs, k, device)
+        super().__init__(model, config, num_envs, k, device, ranks)
         self._violation: torch.Tensor | None = None
 
     @property
@@ -187,12 +188,12 @@ class ACPPO(PPO):
         st, gamma = self.storage, self.cfg.gamma
         K = st.K
         adv = st.cost_advantages.reshape(-1, K)
-        self._c_mu = adv.mean(0)
-        self._c_sigma = torch.clamp_min(adv.std(0) + 1e-8, self.p3o.min_cost_adv_std)
+        self._c_mu, c_std = self.ranks.mean_std(adv, 0)
+        self._c_sigma = torch.clamp_min(c_std + 1e-8, self.p3o.min_cost_adv_std)
         if self.p3o.cost_estimate == "step_mean":
-            self._step_cost = st.costs.reshape(-1, K).mean(0)
+            self._step_cost = self.ranks.mean(st.costs.reshape(-1, K), 0)
         else:
-            self._step_cost = (1.0 - gamma) * st.cost_returns.reshape(-1, K).mean(0)
+            self._step_cost = (1.0 - gamma) * self.ranks.mean(st.cost_returns.reshape(-1, K), 0)
         self._d = torch.tensor(self.p3o.per_cost("thresholds"), device=self.device)
         self._kappa = torch.tensor(self.kappa, device=self.device)
         gap = self._step_cost - self._d
@@ -230,9 +231,11 @@ class ACPPO(PPO):
 
 def make_acppo(obs_dim: int, action_dim: int, num_envs: int,
                network: NetworkConfig | None = None, ppo: PPOConfig | None = None,
-               p3o: P3OConfig | None = None, device: str | torch.device = "cpu") -> ACPPO:
-    """Build the networks and the learner together (cost heads only when the critic is used)."""
+               p3o: P3OConfig | None = None, device: str | torch.device = "cpu",
+               ranks: Ranks | None = None) -> ACPPO:
+    """Build the networks and the learner together (cost heads only when the critic is used);
+    `ranks`: the processes of a data-parallel run (learning.data_parallel)."""
     p3o = p3o or P3OConfig()
     k = p3o.num_costs
     model = ActorCritic(obs_dim, action_dim, k if p3o.use_constraint_critic else 0, network)
-    return ACPPO(model, ppo, p3o, num_envs, k, device)
+    return ACPPO(model, ppo, p3o, num_envs, k, device, ranks)

@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from .config import FromDict, require_interval, require_non_negative, require_positive
+from .data_parallel import Ranks
 from .networks import ActorCritic
 from .storage import MiniBatch, RolloutStorage
 
@@ -142,11 +143,16 @@ class PPO:
 
     num_costs: cost channels the env reports (K). They are always stored and logged; the
     constraint critic (present when `model.num_costs == K > 0`) is fitted to their returns.
+    ranks: the processes of a data-parallel run (learning.data_parallel), each with its own
+    `num_envs` worlds; whole-batch statistics, the minibatch KL and the gradients are reduced
+    over them. The default is one process.
     """
 
     def __init__(self, model: ActorCritic, config: PPOConfig | None, num_envs: int,
-                 num_costs: int = 0, device: str | torch.device = "cpu"):
+                 num_costs: int = 0, device: str | torch.device = "cpu",
+                 ranks: Ranks | None = None):
         self.cfg = config or PPOConfig()
+        self.ranks = ranks or Ranks()
         self.device = torch.device(device)
         self.model = model.to(self.device)
         if model.num_costs not in (0, num_costs):
@@ -293,8 +299,8 @@ class PPO:
         st = self.storage
         if not st.full:
             raise RuntimeError("update() before the rollout storage is full")
-        self._adv_mean = st.advantages.mean()
-        self._adv_std = st.advantages.std() + 1e-8
+        self._adv_mean, adv_std = self.ranks.mean_std(st.advantages)
+        self._adv_std = adv_std + 1e-8
         self._anchor_mean = self._anchor_means()
         stats = self._rollout_stats()
         stats.update(self._prepare_constraint())
@@ -359,9 +365,10 @@ class PPO:
         for batch in st.minibatches(cfg.num_mini_batches, cfg.num_learning_epochs):
             loss, entry, kl = self.minibatch_loss(batch)
             if not frozen and cfg.schedule == "adaptive":
-                self._adapt_learning_rate(kl)
+                self._adapt_learning_rate(self.ranks.mean_float(kl))
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            self.ranks.average_gradients(self.model.parameters())
             nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
             self.optimizer.step()
             self.model.actor.clamp_std_()
@@ -370,7 +377,7 @@ class PPO:
             n += 1
         stats.update({k: v / n for k, v in sums.items()})
         if cfg.update_normalizer:
-            self.model.normalizer.update(st.obs.reshape(-1, st.obs.shape[-1]))
+            self.model.normalizer.update(st.obs.reshape(-1, st.obs.shape[-1]), self.ranks)
         stats["policy/learning_rate"] = self.learning_rate
         stats["policy/std_mean"] = self.model.actor.std.mean().item()
         stats["policy/actor_frozen"] = float(frozen)
@@ -387,11 +394,12 @@ class PPO:
         st = self.storage
         obs = st.obs.reshape(-1, st.obs.shape[-1])
         out = self.model.critic.net[-1]
-        out.bias += st.returns.mean() - self.model.value(obs).mean()
+        mean = self.ranks.mean
+        out.bias += mean(st.returns) - mean(self.model.value(obs))
         if self.model.cost_critic is not None:
             head = self.model.cost_critic.net[-1]
-            head.bias += (st.cost_returns.reshape(-1, st.K).mean(0)
-                          - self.model.cost_value(obs).mean(0))
+            head.bias += (mean(st.cost_returns.reshape(-1, st.K), 0)
+                          - mean(self.model.cost_value(obs), 0))
 
     def _adapt_learning_rate(self, kl: float) -> None:
         cfg = self.cfg

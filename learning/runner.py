@@ -117,7 +117,7 @@ class OnPolicyRunner:
         if self.obs is None:
             self.obs = self._reset()
             if alg.cfg.update_normalizer and alg.model.normalizer.count.item() == 0:
-                alg.model.normalizer.update(self.obs)  # first rollout sees sane inputs
+                alg.model.normalizer.update(self.obs, alg.ranks)  # first rollout: sane inputs
         logs: dict[str, float] = {}
         n_logs = 0
         finished_returns, finished_lengths = [], []
@@ -143,6 +143,7 @@ class OnPolicyRunner:
         if finished_returns:
             out["episode/return"] = torch.cat(finished_returns).mean().item()
             out["episode/length"] = torch.cat(finished_lengths).mean().item()
+            out["episode/count"] = float(sum(len(r) for r in finished_returns))
         return out
 
     def iteration(self, learner_scope: Callable[[], AbstractContextManager] = nullcontext
@@ -159,6 +160,7 @@ class OnPolicyRunner:
             t1 = time.perf_counter()
             stats.update(self.alg.update())
         t2 = time.perf_counter()
+        stats = self.alg.ranks.merge_stats(stats)  # the curricula decide on every rank's data
         if self.curriculum is not None and self.curriculum_signal in stats:
             stats["curriculum/widened"] = float(
                 self.curriculum.update(stats[self.curriculum_signal]))

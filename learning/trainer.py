@@ -33,6 +33,7 @@ set to `init_std` (normalised action units) with `network.max_std` capping it (s
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import math
 import os
@@ -52,10 +53,11 @@ from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text
 from .checkpoint import (CheckpointMismatchError, checkpoint_problems, export_policy, load_checkpoint,
-                         read_checkpoint, save_checkpoint)
+                         rank_state, read_checkpoint, save_checkpoint)
 from .config import (ConfigError, FromDict, from_dict, jsonable, require_non_negative,
                      require_positive, to_dict)
 from .curriculum import LevelCurriculum
+from .data_parallel import RANK_SEED_STRIDE, Followers, Ranks
 from .env import EnvConfig, LocoManipEnv
 from .networks import ActorCritic, NetworkConfig, default_network
 from .p3o import ACPPO, P3OConfig, make_acppo
@@ -86,6 +88,12 @@ class RunConfig:
         env-steps/s). None leaves torch's setting alone.
     update_threads: torch's intra-op threads during the update, when the physics threads are
         idle (0: every core; None: as torch_threads).
+    processes: data-parallel processes (learning.data_parallel): each steps env.n_envs /
+        processes worlds and runs its own share of the collect and the update, the gradients
+        averaged between them. The thread counts above and env.n_threads are per process (0 or
+        None: the machine's cores shared among the processes). On 2 cores, 2 processes of one
+        thread each run an iteration of the shipped finetune in 2.7-2.8 s against 3.2-3.4 s for
+        one process of two threads.
     """
 
     algo: str = "acppo"
@@ -97,6 +105,7 @@ class RunConfig:
     init_std: float | tuple[float, ...] | None = 0.05
     torch_threads: int | None = 1
     update_threads: int | None = 0
+    processes: int = 1
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -105,7 +114,7 @@ class RunConfig:
             raise ConfigError("need run.iterations >= 0, checkpoint_every >= 1, "
                               "keep_checkpoints >= 1")
         require_non_negative(self, "seed")
-        require_positive(self, "init_std", "torch_threads")
+        require_positive(self, "init_std", "torch_threads", "processes")
         require_non_negative(self, "update_threads")
 
 
@@ -116,6 +125,11 @@ class TrainConfig(FromDict):
     network: NetworkConfig = field(default_factory=default_network)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     p3o: P3OConfig = field(default_factory=P3OConfig)
+
+    def __post_init__(self) -> None:
+        if self.env.n_envs % self.run.processes:
+            raise ConfigError(f"env.n_envs {self.env.n_envs} does not split evenly over "
+                              f"run.processes {self.run.processes}: make it a multiple")
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable(to_dict(self))
@@ -264,17 +278,29 @@ def _finite_stats(stats: dict[str, float]) -> list[str]:
 
 
 class Trainer:
-    """Builds env + learner from a `TrainConfig`, runs it in `run_dir`, resumes from it."""
+    """Builds env + learner from a `TrainConfig`, runs it in `run_dir`, resumes from it.
+
+    With `run.processes` P > 1 the run is data-parallel (learning.data_parallel): this process
+    is rank 0 and owns the run folder; it starts P - 1 follower processes, each stepping its own
+    n_envs / P worlds, and every call here (`iteration`, `save`, `on_every_rank`) runs on all of
+    them.
+    """
 
     def __init__(self, cfg: TrainConfig | None, run_dir: str | Path, resume: bool = False,
                  progress: bool = True, echo: Callable[[str], None] = print,
-                 iterations: int | None = None):
+                 iterations: int | None = None, ranks: Ranks | None = None):
         """cfg: the run's config (ignored on resume, where the run folder's config.json is
-        read back). iterations: override of run.iterations (e.g. to extend a resumed run)."""
+        read back). iterations: override of run.iterations (e.g. to extend a resumed run).
+        ranks: given only to a follower of a data-parallel run (`_follower_main`)."""
         self.run_dir = Path(run_dir)
         self.echo, self.progress = echo, progress
         self.ckpt_dir = self.run_dir / "checkpoints"
-        if resume:
+        self._followers: Followers | None = None
+        self._failed = False
+        follower = ranks is not None and not ranks.leader
+        if follower:
+            resume = False  # rank 0 tells it what to load (`_sync_followers`)
+        elif resume:
             saved = self.run_dir / "config.json"
             if not saved.is_file():
                 raise FileNotFoundError(f"--resume: no run at {self.run_dir} (config.json missing)")
@@ -287,43 +313,108 @@ class Trainer:
         if iterations is not None:  # only the iteration budget may change on resume
             cfg = cfg.replace(run={"iterations": iterations})
         self.cfg = cfg
+        processes = cfg.run.processes
+        if ranks is None and processes > 1:
+            self._followers = Followers(_follower_main, (cfg.to_dict(), str(self.run_dir)),
+                                        processes)
+            ranks = self._followers.ranks
+        self.ranks = ranks or Ranks()
+        try:
+            self._build(cfg)
+            if follower:
+                return
+            self.history: list[dict[str, float]] = []
+            self.last_checkpoint: Path | None = None
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            if resume:
+                path = self._resume()
+            else:
+                path = None
+                if cfg.run.init_from:
+                    init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std,
+                                    cfg.env.action)
+                    # the optimiser's lr state is fresh; Adam moments start at zero either way
+                (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+                self._cut_metrics(0)  # lines of a run killed before its first checkpoint
+            self._sync_followers(path)
+        except BaseException:
+            self._failed = True
+            self.close()
+            raise
+        self._writer = None
+
+    def _build(self, cfg: TrainConfig) -> None:
+        """This rank's env (its share of the worlds, its own seeds) and the learner."""
+        rank, size = self.ranks.rank, self.ranks.size
         if cfg.run.torch_threads:
             torch.set_num_threads(cfg.run.torch_threads)
-        seed_everything(cfg.run.seed)
-        env_cfg = dataclasses.replace(cfg.env, seed=cfg.run.seed)
+        seed_everything(cfg.run.seed)  # the same initial networks on every rank
+        env_cfg = dataclasses.replace(
+            cfg.env, seed=cfg.run.seed + RANK_SEED_STRIDE * rank, n_envs=cfg.env.n_envs // size,
+            n_threads=cfg.env.n_threads or (self._cores() if size > 1 else None))
         self.env = GuardedEnv(LocoManipEnv(env_cfg))
         p3o = dataclasses.replace(cfg.p3o, use_constraint_critic=cfg.run.algo == "acppo")
         self.alg: ACPPO = make_acppo(OBS_DIM, ACTION_DIM, self.env.num_envs, cfg.network,
-                                     cfg.ppo, p3o)
+                                     cfg.ppo, p3o, ranks=self.ranks)
+        if size > 1:  # each rank samples its own actions and minibatches
+            seed_everything(cfg.run.seed + RANK_SEED_STRIDE * rank)
         self.curriculum = self.env.env.curriculum
         self.randomization_curriculum = (
             LevelCurriculum(cfg.env.randomization_curriculum)
             if cfg.env.randomization_curriculum.enabled and cfg.env.randomization.enabled else None)
         self.runner = OnPolicyRunner(self.env, self.alg, curriculum=self.curriculum)
-        self.history: list[dict[str, float]] = []
-        self.last_checkpoint: Path | None = None
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        if resume:
-            path, saved = self._load_latest_good()
-            if saved["env_state"] is not None:
-                self.env.env.load_state_dict(saved["env_state"]["env"])
-                self.runner.load_state_dict(saved["env_state"]["runner"])
-            if self.randomization_curriculum is not None:
-                self.randomization_curriculum.load_state_dict(
-                    saved["extra"]["randomization_curriculum"])
-            self.last_checkpoint = path
-            self._cut_metrics(self.alg.iteration)
-            self.echo(f"resumed {self.run_dir} at iteration {self.alg.iteration} from {path.name}")
-        else:
-            if cfg.run.init_from:
-                init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std,
-                                cfg.env.action)
-                # the optimiser's lr state is fresh; Adam moments start at zero either way
-            (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-            self._cut_metrics(0)  # lines of a run killed before its first checkpoint
+        self._writer = None
+        self._apply_randomization_level()
+
+    def _cores(self) -> int:
+        """The cores of this process: the machine's, shared among the ranks."""
+        return max(1, (os.cpu_count() or 1) // self.ranks.size)
+
+    def _apply_randomization_level(self) -> None:
         if self.randomization_curriculum is not None:
             self.env.env.randomizer.level = self.randomization_curriculum.level
-        self._writer = None
+
+    def _resume(self) -> Path:
+        """Restore the newest good checkpoint (rank 0); returns its path."""
+        path, saved = self._load_latest_good()
+        self._restore(saved)
+        self.last_checkpoint = path
+        self._cut_metrics(self.alg.iteration)
+        self.echo(f"resumed {self.run_dir} at iteration {self.alg.iteration} from {path.name}")
+        return path
+
+    def _restore(self, saved: dict[str, Any]) -> None:
+        if saved["env_state"] is not None:
+            self.env.env.load_state_dict(saved["env_state"]["env"])
+            self.runner.load_state_dict(saved["env_state"]["runner"])
+        if self.randomization_curriculum is not None:
+            self.randomization_curriculum.load_state_dict(
+                saved["extra"]["randomization_curriculum"])
+        self._apply_randomization_level()
+
+    def _sync_followers(self, checkpoint: Path | None) -> None:
+        """Every follower loads its rank's share of `checkpoint` (a resume), then takes rank 0's
+        networks (a fresh run: the cloned actor, the initial critics)."""
+        self._tell("sync", None if checkpoint is None else str(checkpoint))
+        self.ranks.broadcast_module(self.alg.model)
+
+    def _follower_sync(self, checkpoint: str | None) -> None:
+        if checkpoint is not None:
+            saved = load_checkpoint(checkpoint, self.alg, curriculum=self.curriculum,
+                                    generators=self._generators(), rank=self.ranks.rank)
+            self._restore(saved)
+        self.ranks.broadcast_module(self.alg.model)
+
+    def _tell(self, *command: Any) -> None:
+        """Rank 0 tells the followers to run `command` too (nothing in a one-process run)."""
+        if self._followers is not None:
+            self._followers.tell(*command)
+
+    def on_every_rank(self, fn: Callable[[Trainer], Any]) -> list[Any]:
+        """fn(trainer) on every rank's trainer; their results in rank order (one in a
+        one-process run). fn must be a module-level function (the followers import it)."""
+        self._tell("call", f"{fn.__module__}:{fn.__qualname__}")
+        return self.ranks.gather(fn(self))
 
     # ---- persistence ---------------------------------------------------------------------------
     def _generators(self) -> dict[str, np.random.Generator]:
@@ -381,12 +472,19 @@ class Trainer:
             extra["randomization_curriculum"] = self.randomization_curriculum.state_dict()
         return extra
 
-    def save(self) -> Path:
+    def save(self) -> Path | None:
+        """Checkpoint every rank's state into one file (rank 0 writes it; None on the others)."""
+        self._tell("save")
+        shares = (self.ranks.gather(rank_state(self._generators(), self._env_state()))
+                  if self.ranks.parallel else [None])
+        if not self.ranks.leader:
+            return None
         it = self.alg.iteration
         path = save_checkpoint(self.ckpt_dir / f"it_{it:06d}.pt", self.alg,
                                curriculum=self.curriculum, generators=self._generators(),
                                configs={**self.cfg.to_dict(), "action": to_dict(self.cfg.env.action)},
-                               extra=self._extra(), env_state=self._env_state())
+                               extra=self._extra(), env_state=self._env_state(),
+                               rank_states=shares[1:])
         for old in self.checkpoints()[:-self.cfg.run.keep_checkpoints]:
             old.unlink()
         self.last_checkpoint = path
@@ -418,6 +516,8 @@ class Trainer:
         if bad or not params_ok:
             what = f"stats {bad[:6]}" if bad else "network weights"
             raise TrainingDiverged(f"non-finite {what} after update {it}")
+        if not self.ranks.leader:
+            return
         w = self.writer()
         for k, v in stats.items():
             w.add_scalar(k, v, it)
@@ -434,11 +534,16 @@ class Trainer:
         cfg = self.cfg.run
         t_start = time.perf_counter()
         try:
-            while self.alg.iteration < cfg.iterations:
-                k = cfg.checkpoint_every - self.alg.iteration % cfg.checkpoint_every
-                for _ in range(min(k, cfg.iterations - self.alg.iteration)):
-                    self.iteration()
-                self.save()
+            try:
+                while self.alg.iteration < cfg.iterations:
+                    k = cfg.checkpoint_every - self.alg.iteration % cfg.checkpoint_every
+                    for _ in range(min(k, cfg.iterations - self.alg.iteration)):
+                        self.iteration()
+                    self.save()
+            except Exception as exc:
+                self._failed = True
+                self._raise_follower_failure(exc)
+                raise
         except TrainingDiverged as exc:
             where = (f"last good checkpoint: {self.last_checkpoint} (kept)" if self.last_checkpoint
                      else "no checkpoint was written before the fault")
@@ -458,7 +563,7 @@ class Trainer:
         if threads is None or not self.cfg.run.torch_threads:
             yield
             return
-        torch.set_num_threads(threads or os.cpu_count() or 1)
+        torch.set_num_threads(threads or self._cores())
         try:
             yield
         finally:
@@ -466,6 +571,7 @@ class Trainer:
 
     def iteration(self) -> dict[str, float]:
         """One collect + update + curricula + logging; returns the logged stats."""
+        self._tell("iteration")
         env, alg = self.env, self.alg
         env.iteration = alg.iteration
         sim0, steps0 = env.sim_seconds, env.steps
@@ -504,7 +610,49 @@ class Trainer:
                 parts.append(f"{name[:8]} {s[f'cost/{name}']:.3g}")
         return " | ".join(parts)
 
+    def _raise_follower_failure(self, exc: BaseException) -> None:
+        """A collective failed because a follower died: raise what it died of instead."""
+        if self._followers is None or isinstance(exc, TrainingDiverged):
+            return
+        failure = self._followers.failure(timeout=10.0)
+        if failure is None:
+            return
+        last = failure.strip().splitlines()[-1] if failure.strip() else failure
+        kind = TrainingDiverged if "TrainingDiverged" in failure else RuntimeError
+        raise kind(f"a data-parallel rank failed: {last}") from exc
+
     def close(self) -> None:
-        if self._writer is not None:
+        if getattr(self, "_writer", None) is not None:
             self._writer.close()
-        self.env.close()
+        if getattr(self, "env", None) is not None:
+            self.env.close()
+        if self._followers is not None:
+            self._followers.stop(graceful=not self._failed)
+            self._followers = None
+
+
+def _follower_main(index: int, size: int, rendezvous: str, cfg: dict[str, Any],
+                   run_dir: str) -> None:
+    """A follower rank of a data-parallel run: builds its share of the run, then runs what rank
+    0 tells it until told to stop (`Trainer._tell`)."""
+    ranks = Ranks.join(index + 1, size, rendezvous)
+    trainer = Trainer(TrainConfig.from_dict(cfg), run_dir, progress=False, ranks=ranks)
+    try:
+        while True:
+            command, *args = ranks.broadcast()
+            if command == "stop":
+                break
+            if command == "iteration":
+                trainer.iteration()
+            elif command == "save":
+                trainer.save()
+            elif command == "sync":
+                trainer._follower_sync(*args)
+            elif command == "call":
+                module, name = args[0].split(":")
+                ranks.gather(getattr(importlib.import_module(module), name)(trainer))
+            else:
+                raise RuntimeError(f"follower rank {ranks.rank}: unknown command {command!r}")
+    finally:
+        trainer.close()
+        ranks.close()

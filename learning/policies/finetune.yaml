@@ -28,7 +28,10 @@
 #   well as 128 worlds x 4 epochs (which 2 epochs at 128 worlds did not: docs/design.md); the
 #   env's per-step Python and the actor's inference spread over twice the worlds of 512;
 # - the critics in bfloat16 (network.critic_precision): their matrix products 2.7x faster, their
-#   values within 1 % of an advantage's spread of float32 critics; the actor stays float32.
+#   values within 1 % of an advantage's spread of float32 critics; the actor stays float32;
+# - two data-parallel processes of 512 worlds (run.processes; one MuJoCo and one torch thread
+#   each, the threads below are per process): the env's Python and the inference of one run
+#   beside the other's instead of leaving a core idle.
 run:
   algo: acppo
   init_from: learning/policies/bc.pt
@@ -36,6 +39,7 @@ run:
   seed: 0
   checkpoint_every: 10
   update_threads: 1
+  processes: 2
   init_std: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]
 env:
   n_envs: 1024
