@@ -586,7 +586,7 @@ class Trainer:
             "curriculum/level": float(self.curriculum.level),
             **{f"curriculum/std_{a}": float(s) for a, s in zip("xyz", self.curriculum.std)},
             **{f"policy/std/{n}": float(s) for n, s in zip(ACTION_NAMES, std)},
-            "perf/env_steps_per_s": (env.steps - steps0) / total,
+            "perf/env_steps_per_s": (env.steps - steps0) * self.ranks.size / total,  # all ranks
             "perf/sim_share": sim / total,
             "perf/learn_share": 1.0 - sim / total,
             "perf/iteration_s": total,
