@@ -591,9 +591,13 @@ def train_cmd(
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", min=1),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     threads: int = typer.Option(None, "--threads", min=0, max=256,
-                                help="MuJoCo's and the update's threads, overriding the config's "
-                                     "(0: every core; the shipped recipes take one, to share the "
+                                help="the cores the run takes, shared among its processes, "
+                                     "overriding the config's threads (0: every core; the "
+                                     "shipped recipes take one per process, to share the "
                                      "machine with a second run)"),
+    processes: int = typer.Option(None, "--processes", min=1, max=64,
+                                  help="data-parallel processes, each stepping its share of the "
+                                       "worlds (overrides run.processes)"),
     resume: bool = typer.Option(False, "--resume", help="continue runs/<name>/ identically"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
     export_to: Path = typer.Option(None, "--out", "-o", "--export-to", help="also copy final.pt "
@@ -611,7 +615,7 @@ def train_cmd(
     if init_from is not None and not init_from.is_file():
         raise typer.BadParameter(f"no checkpoint at {init_from}", param_hint="--init-from")
     if resume and (config or algo or init_from or envs or randomization or seed is not None
-                   or threads is not None):
+                   or threads is not None or processes is not None):
         raise typer.BadParameter("--resume continues the saved config; only --iterations may "
                                  "change", param_hint="--resume")
     check_writable(runs_dir / name, "--runs-dir", folder=True)
@@ -622,7 +626,7 @@ def train_cmd(
                       algo=algo.value if algo else None, iterations=iterations,
                       seed=seed, init_from=init_from, envs=envs,
                       checkpoint_every=checkpoint_every, randomization=_preset(randomization),
-                      threads=threads)
+                      threads=threads, processes=processes)
     except TrainingDiverged as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from exc

@@ -12,7 +12,8 @@ from learning.trainer import TrainConfig, Trainer, finetune_config
 def build_config(config: Path | None, algo: str | None = None, iterations: int | None = None,
                  seed: int | None = None, init_from: Path | None = None, envs: int | None = None,
                  checkpoint_every: int | None = None,
-                 randomization: str | None = None, threads: int | None = None) -> TrainConfig:
+                 randomization: str | None = None, threads: int | None = None,
+                 processes: int | None = None) -> TrainConfig:
     """The config file (strict: unknown keys are errors) or, without one, the finetune preset
     (`learning.trainer.finetune_config`) for a cloned actor and the plain defaults otherwise;
     the flags override it. `threads`: the cores the run may use (0: every core), for recipes
@@ -30,8 +31,11 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
     env = {k: v for k, v in (("n_envs", envs), ("randomization", randomization)) if v}
     if init_from is None and cfg.run.init_from:
         run["init_from"] = found_path(cfg.run.init_from)
+    if processes is not None:
+        run["processes"] = processes
+    processes = run.get("processes", cfg.run.processes)
     if threads is not None:  # per process; 0 / None: the machine's cores shared among them
-        per_process = max(1, threads // cfg.run.processes) if threads else 0
+        per_process = max(1, threads // processes) if threads else 0
         run["update_threads"] = per_process
         env["n_threads"] = per_process or None
     return cfg.replace(run=run, env=env or None)

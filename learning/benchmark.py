@@ -15,6 +15,11 @@ physics (contacts) and the resets dearer than in the run the config makes, which
 The replay is open-loop: worlds that fell and were reset during the iteration roll on from where
 they were instead, which costs about the same physics.
 
+A data-parallel config (`run.processes` > 1, learning.data_parallel) is timed on all its
+processes, each on its share of the cores; the raw reference stays one `mujoco.rollout` call of
+every process's worlds on all the cores (their start states, controls and model variations
+gathered into one world of the whole batch), so the ratio compares with a one-process run's.
+
 With `bound`, a second trainer of the same config on one core (one physics and one torch thread)
 runs an iteration after each repeat. Splitting the work over more cores does not make it smaller,
 so no schedule on `threads` cores can finish an iteration in less than 1/threads of that

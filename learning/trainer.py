@@ -136,17 +136,16 @@ class TrainConfig(FromDict):
 
     def replace(self, **sections: dict[str, Any]) -> TrainConfig:
         """A copy with fields of the named sections replaced, e.g. replace(run={"seed": 1})."""
-        out = self
+        merged = {}
         for name, changes in sections.items():
             if not changes:
                 continue
-            current = getattr(out, name)
+            current = getattr(self, name)
             unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(current)})
             if unknown:
                 raise ConfigError(f"{name}: unknown key(s) {unknown}")
-            merged = from_dict(type(current), {**_shallow(current), **changes})
-            out = dataclasses.replace(out, **{name: merged})
-        return out
+            merged[name] = from_dict(type(current), {**_shallow(current), **changes})
+        return dataclasses.replace(self, **merged)  # checked as a whole (e.g. worlds / processes)
 
 
 def _shallow(cfg) -> dict[str, Any]:
@@ -413,8 +412,13 @@ class Trainer:
     def on_every_rank(self, fn: Callable[[Trainer], Any]) -> list[Any]:
         """fn(trainer) on every rank's trainer; their results in rank order (one in a
         one-process run). fn must be a module-level function (the followers import it)."""
-        self._tell("call", f"{fn.__module__}:{fn.__qualname__}")
-        return self.ranks.gather(fn(self))
+        try:
+            self._tell("call", f"{fn.__module__}:{fn.__qualname__}")
+            return self.ranks.gather(fn(self))
+        except Exception as exc:
+            self._failed = True
+            self._raise_follower_failure(exc)
+            raise
 
     # ---- persistence ---------------------------------------------------------------------------
     def _generators(self) -> dict[str, np.random.Generator]:
@@ -540,7 +544,7 @@ class Trainer:
                     for _ in range(min(k, cfg.iterations - self.alg.iteration)):
                         self.iteration()
                     self.save()
-            except Exception as exc:
+            except BaseException as exc:  # an interrupt too: the followers may sit mid-iteration
                 self._failed = True
                 self._raise_follower_failure(exc)
                 raise
@@ -612,7 +616,8 @@ class Trainer:
 
     def _raise_follower_failure(self, exc: BaseException) -> None:
         """A collective failed because a follower died: raise what it died of instead."""
-        if self._followers is None or isinstance(exc, TrainingDiverged):
+        if self._followers is None or not isinstance(exc, Exception) or isinstance(
+                exc, TrainingDiverged):
             return
         failure = self._followers.failure(timeout=10.0)
         if failure is None:
