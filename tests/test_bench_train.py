@@ -71,3 +71,27 @@ def test_bench_train_bound_times_one_core(tmp_path):
 def test_bench_train_names_a_missing_config(tmp_path):
     out = CliRunner().invoke(app, ["bench", "train", "--config", str(tmp_path / "no.yaml")])
     assert out.exit_code == 2 and "no config file" in out.output
+
+
+def test_bench_train_times_a_data_parallel_config_against_one_replay_of_all_worlds(
+        tmp_path, monkeypatch):
+    import learning.benchmark
+
+    replayed = []
+    real = learning.benchmark.replay_seconds
+
+    def spy(world, start, controls):
+        replayed.append((world.n_envs, world.n_threads, start.shape[0], controls.shape[:2]))
+        return real(world, start, controls)
+
+    monkeypatch.setattr(learning.benchmark, "replay_seconds", spy)
+    cfg = tmp_path / "parallel.yaml"
+    cfg.write_text(TINY + "run: {processes: 2}\n")
+    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
+                                   "--threads", "2", "--json"])
+    assert out.exit_code == 0, out.output
+    r = json.loads(out.output.strip().splitlines()[-1])
+    assert r["processes"] == 2 and r["n_envs"] == 4 and r["n_threads"] == 2
+    assert r["ratio"] > 0 and abs(sum(r["split"].values()) - 1.0) < 1e-6
+    # the raw side: one call over both processes' worlds, every step, on both threads
+    assert replayed == [(4, 2, 4, (4, 6))] * 2  # the warm-up repeat and the timed one
