@@ -63,8 +63,10 @@ def train_config(variant: dict, config: dict, seed: int):
 
     from_bc = bool(variant.get("from_bc", True))
     base = read("finetune_config", "learning/policies/finetune.yaml")
+    # one process a run: the cells train side by side, a core each
     run = {"algo": variant.get("algo", "acppo"), "iterations": int(config.get("iterations", 60)),
-           "seed": seed, "checkpoint_every": int(config.get("checkpoint_every", 10))}
+           "seed": seed, "checkpoint_every": int(config.get("checkpoint_every", 10)),
+           "processes": 1}
     if from_bc:
         run["init_from"] = (str(repository_path(config["bc_checkpoint"]))
                             if config.get("bc_checkpoint") else _default_bc())

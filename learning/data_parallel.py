@@ -215,6 +215,12 @@ class Followers:
 
         if size < 2:
             raise ValueError("followers need a group of at least 2 processes")
+        import multiprocessing
+
+        if multiprocessing.current_process().daemon:
+            raise RuntimeError(f"run.processes {size} starts processes, which this daemonic "
+                               "worker process may not: set run.processes to 1 for runs "
+                               "inside a worker pool")
         self._tmp = tempfile.TemporaryDirectory(prefix="wlm_ranks_")
         rendezvous = Path(self._tmp.name) / "rendezvous"
         self._context = mp.start_processes(target, args=(size, str(rendezvous), *args),

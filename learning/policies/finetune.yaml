@@ -1,8 +1,8 @@
 # wlm train --config learning/policies/finetune.yaml --name ship_acppo --threads 2
 # AC-PPO finetune of the actor cloned under randomisation (bc.yaml, `init_from` below), in
 # randomised worlds (sim.randomization preset `robust`, full level: the clone has seen the whole
-# range). 150 iterations of 1024 worlds x 48 steps (7.4M env steps; 485 s wall here, two threads
-# on an idle machine).
+# range). 150 iterations of 1024 worlds x 48 steps (7.4M env steps; 448 s wall here in two
+# processes of one thread each on an idle machine, 485 s in one process of two threads).
 # What each setting is for (measured; learning/policies/README.md has the figures):
 # - the reward critic fits the cloned actor's returns before the actor moves: value_bias_init,
 #   an unclipped value loss and 20 critic-only iterations (with the clipped loss the values moved
