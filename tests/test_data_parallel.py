@@ -164,3 +164,51 @@ def test_a_failing_follower_is_reported_by_rank_zero_and_an_uneven_split_refused
         tr.close()
     with pytest.raises(ConfigError, match="n_envs 5 does not split evenly over run.processes 2"):
         _tiny(1, 1, n_envs=5)
+
+
+def test_a_two_process_run_killed_mid_run_leaves_no_follower_and_resumes_to_the_same_weights(
+        tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = _tiny(30, 2)
+    cfg_file = tmp_path / "tiny.json"
+    cfg_file.write_text(json.dumps(cfg.to_dict()))
+    base = [sys.executable, "-c", "from experiments.cli import main; main()", "train",
+            "--name", "k", "--runs-dir", str(tmp_path)]
+    proc = subprocess.Popen(base + ["--config", str(cfg_file)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    checkpoints = tmp_path / "k" / "checkpoints"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(checkpoints.glob("it_*.pt")):
+        time.sleep(0.05)
+    children = open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert children  # the follower (and multiprocessing's resource tracker)
+    deadline = time.monotonic() + 60
+    alive = lambda: [c for c in children if _running(int(c))]  # noqa: E731
+    while alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive(), "a follower outlived its killed leader"
+    assert not (tmp_path / "k" / "final.pt").exists()  # killed mid-run
+    final = subprocess.run(base + ["--resume"], capture_output=True, text=True, timeout=300)
+    assert final.returncode == 0, final.stderr[-2000:]
+    its = [json.loads(x)["iteration"] for x in (tmp_path / "k" / "metrics.jsonl").read_text()
+           .splitlines()]
+    assert its == list(range(1, 31))
+    straight = _run(cfg, tmp_path / "straight")
+    want = straight.alg.model.state_dict()
+    got = torch.load(tmp_path / "k" / "final.pt", weights_only=True)["algorithm"]["model"]
+    for name, value in want.items():
+        assert torch.equal(got[name], value), name
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().split(")")[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has ended; its parent (killed) never reaped it
