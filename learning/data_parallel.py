@@ -223,8 +223,11 @@ class Followers:
                                "inside a worker pool")
         self._tmp = tempfile.TemporaryDirectory(prefix="wlm_ranks_")
         rendezvous = Path(self._tmp.name) / "rendezvous"
+        # daemonic: a leader that exits without `stop` takes its followers with it instead of
+        # waiting for them at exit while they wait for its next command
         self._context = mp.start_processes(target, args=(size, str(rendezvous), *args),
-                                           nprocs=size - 1, join=False, start_method="spawn")
+                                           nprocs=size - 1, join=False, daemon=True,
+                                           start_method="spawn")
         self.ranks = Ranks.join(0, size, rendezvous)
         self._stopped = False
 

@@ -336,9 +336,12 @@ class Trainer:
                 (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
                 self._cut_metrics(0)  # lines of a run killed before its first checkpoint
             self._sync_followers(path)
-        except BaseException:
+        except BaseException as exc:
             self._failed = True
-            self.close()
+            try:
+                self._raise_follower_failure(exc)  # a follower that failed to build names why
+            finally:
+                self.close()
             raise
         self._writer = None
 
