@@ -4,7 +4,8 @@ Why. One process leaves a core idle whenever Python runs (the env's observation,
 randomisation, the actor's inference, the minibatch bookkeeping): MuJoCo's rollout threads
 share the physics, nothing shares the rest. P processes with one core each run all of it side
 by side. Measured on the 2-core machine (the shipped finetune, 1024 worlds x 48 steps): one
-process with two threads 3.2-3.4 s per iteration, two processes of 512 worlds 2.7-2.8 s.
+process with two threads 3.2-3.8 s per iteration, two processes of 512 worlds 2.7-3.0 s
+(docs/design.md, "Two data-parallel processes").
 
 How the processes stay one learner. Every rank holds the same networks and optimiser state and
 draws its own episodes (its env seeded apart). They stay identical because every step that

@@ -92,8 +92,8 @@ class RunConfig:
         processes worlds and runs its own share of the collect and the update, the gradients
         averaged between them. The thread counts above and env.n_threads are per process (0 or
         None: the machine's cores shared among the processes). On 2 cores, 2 processes of one
-        thread each run an iteration of the shipped finetune in 2.7-2.8 s against 3.2-3.4 s for
-        one process of two threads.
+        thread each run an iteration of the shipped finetune in 2.7-3.0 s against 3.2-3.8 s for
+        one process of two threads (docs/design.md).
     """
 
     algo: str = "acppo"
