@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from experiments.experiment_paths import found_path
-from learning.config import read_config_file
+from learning.config import ConfigError, read_config_file
 from learning.trainer import TrainConfig, Trainer, finetune_config
 
 
@@ -34,6 +34,9 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
     if processes is not None:
         run["processes"] = processes
     processes = run.get("processes", cfg.run.processes)
+    if threads and threads < processes:
+        raise ConfigError(f"--threads {threads} gives fewer cores than run.processes "
+                          f"{processes} needs (one each): pass --processes {threads} too")
     if threads is not None:  # per process; 0 / None: the machine's cores shared among them
         per_process = max(1, threads // processes) if threads else 0
         run["update_threads"] = per_process

@@ -97,8 +97,8 @@ def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | Non
 def _timed_config(cfg: TrainConfig, threads: int, n_envs: int | None,
                   init_from: str | Path | None, processes: int | None = None) -> TrainConfig:
     """The config timed on `threads` cores in all: each of its processes (`processes`, None:
-    the config's) gets its share of them."""
-    processes = processes or cfg.run.processes
+    the config's, at most one a core) gets its share of them."""
+    processes = min(processes or cfg.run.processes, threads)
     per_process = max(1, threads // processes)
     run_changes = {"init_from": str(init_from) if init_from else None, "iterations": 10**9,
                    "torch_threads": 1, "update_threads": per_process, "processes": processes}

@@ -95,3 +95,15 @@ def test_bench_train_times_a_data_parallel_config_against_one_replay_of_all_worl
     assert r["ratio"] > 0 and abs(sum(r["split"].values()) - 1.0) < 1e-6
     # the raw side: one call over both processes' worlds, every step, on both threads
     assert replayed == [(4, 2, 4, (4, 6))] * 2  # the warm-up repeat and the timed one
+
+
+def test_a_data_parallel_config_timed_on_one_core_runs_one_process(tmp_path):
+    """No more processes than cores: two processes on one core would time two cores against
+    a one-core replay."""
+    cfg = tmp_path / "parallel.yaml"
+    cfg.write_text(TINY + "run: {processes: 2}\n")
+    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
+                                   "--threads", "1", "--json"])
+    assert out.exit_code == 0, out.output
+    r = json.loads(out.output.strip().splitlines()[-1])
+    assert r["processes"] == 1 and r["n_threads"] == 1

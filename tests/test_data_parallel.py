@@ -212,3 +212,17 @@ def _running(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return state != "Z"  # a zombie has ended; its parent (killed) never reaped it
+
+
+def test_train_threads_are_shared_among_the_processes(tmp_path):
+    from experiments.train_cli import build_config
+
+    path = tmp_path / "parallel.json"
+    path.write_text(json.dumps(_tiny(1, 1).to_dict()))
+    cfg = build_config(path, threads=2)
+    assert cfg.run.processes == 2 and cfg.env.n_threads == 1 and cfg.run.update_threads == 1
+    every = build_config(path, threads=0)  # every core, shared out when the run starts
+    assert every.env.n_threads is None and every.run.update_threads == 0
+    assert build_config(path, threads=1, processes=1).env.n_threads == 1
+    with pytest.raises(ConfigError, match="--threads 1 gives fewer cores than run.processes 2"):
+        build_config(path, threads=1)
