@@ -256,7 +256,11 @@ def bench_train(
                                 help="training config (YAML/JSON) whose iterations to time"),
     envs: int = typer.Option(None, "--envs", min=1, max=65536, help="override the config's worlds"),
     threads: int = typer.Option(0, "--threads", min=0, max=256,
-                                help="physics and update threads (0: every core)"),
+                                help="the cores in all, shared among the config's processes "
+                                     "(0: every core)"),
+    processes: int = typer.Option(None, "--processes", min=1, max=64,
+                                  help="data-parallel processes, overriding run.processes (at "
+                                       "most one a core)"),
     repeats: int = typer.Option(5, "--repeats", min=1, help="timed iterations (after 1 warm-up)"),
     bound: bool = typer.Option(False, "--bound",
                                help="also time each iteration on one core: the ratio no schedule "
@@ -273,7 +277,7 @@ def bench_train(
     try:
         init_from = (read_config_file(config).get("run") or {}).get("init_from")
         result = run(config, repeats=repeats, n_envs=envs, n_threads=threads or None, bound=bound,
-                     init_from=found_path(init_from) if init_from else None)
+                     init_from=found_path(init_from) if init_from else None, processes=processes)
     except (ConfigError, *_config_read_errors()) as exc:
         typer.echo(f"error: {error_line(exc, config)}", err=True)
         raise typer.Exit(2) from exc
@@ -281,8 +285,8 @@ def bench_train(
         typer.echo(json.dumps(result.as_dict()))
         return
     typer.echo(f"training : {result.train_env_steps_per_s:,.0f} env-steps/s (collect + update, "
-               f"{result.n_envs} worlds x {result.steps_per_env} steps, {result.iteration_s:.2f} s "
-               "per iteration)")
+               f"{result.n_envs} worlds x {result.steps_per_env} steps in {result.processes} "
+               f"process(es), {result.iteration_s:.2f} s per iteration)")
     typer.echo(f"actor    : {result.init_from or 'random weights'} (the config's starting actor)")
     typer.echo(f"raw      : {result.raw_env_steps_per_s:,.0f} env-steps/s (the same steps "
                f"replayed by mujoco.rollout, {result.n_threads} threads)")

@@ -70,19 +70,20 @@ class TrainBenchmark:
 
 def run(config: str | Path, repeats: int = 5, warmup: int = 1, n_envs: int | None = None,
         init_from: str | Path | None = None, n_threads: int | None = None,
-        bound: bool = False) -> TrainBenchmark:
+        bound: bool = False, processes: int | None = None) -> TrainBenchmark:
     """Benchmark the training config at `config` (a `wlm train` YAML/JSON) with `n_threads`
     physics threads and the update on as many (None: every core, whatever the config says: a
     recipe pinned to one thread to share the machine would otherwise time one core; the
     collect's inference keeps one torch thread, the trainer's default), from the actor at
-    `init_from` (None: the config's `run.init_from`); `bound` also times it on one core (module
-    docstring)."""
+    `init_from` (None: the config's `run.init_from`), in `processes` data-parallel processes
+    (None: the config's `run.processes`; at most one a core); `bound` also times it on one core
+    (module docstring)."""
     base = TrainConfig.from_dict(read_config_file(config))
     init_from = init_from or base.run.init_from
     threads = n_threads or os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
-        trainers = [Trainer(_timed_config(base, threads, n_envs, init_from), Path(tmp) / "bench",
-                            progress=False)]
+        trainers = [Trainer(_timed_config(base, threads, n_envs, init_from, processes),
+                            Path(tmp) / "bench", progress=False)]
         try:
             if bound:  # one process on one core
                 trainers.append(Trainer(_timed_config(base, 1, n_envs, init_from, processes=1),

@@ -107,3 +107,7 @@ def test_a_data_parallel_config_timed_on_one_core_runs_one_process(tmp_path):
     assert out.exit_code == 0, out.output
     r = json.loads(out.output.strip().splitlines()[-1])
     assert r["processes"] == 1 and r["n_threads"] == 1
+    one = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
+                                   "--threads", "2", "--processes", "1"])
+    assert one.exit_code == 0, one.output
+    assert "in 1 process(es)" in one.output and "2 threads" in one.output
