@@ -73,6 +73,16 @@ def test_bench_train_names_a_missing_config(tmp_path):
     assert out.exit_code == 2 and "no config file" in out.output
 
 
+def _bench_two_process_config(tmp_path, threads: int) -> dict:
+    """`wlm bench train --json` of the tiny config in two processes (parallel.yaml)."""
+    cfg = tmp_path / "parallel.yaml"
+    cfg.write_text(TINY + "run: {processes: 2}\n")
+    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
+                                   "--threads", str(threads), "--json"])
+    assert out.exit_code == 0, out.output
+    return json.loads(out.output.strip().splitlines()[-1])
+
+
 def test_bench_train_times_a_data_parallel_config_against_one_replay_of_all_worlds(
         tmp_path, monkeypatch):
     import learning.benchmark
@@ -85,12 +95,7 @@ def test_bench_train_times_a_data_parallel_config_against_one_replay_of_all_worl
         return real(world, start, controls)
 
     monkeypatch.setattr(learning.benchmark, "replay_seconds", spy)
-    cfg = tmp_path / "parallel.yaml"
-    cfg.write_text(TINY + "run: {processes: 2}\n")
-    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
-                                   "--threads", "2", "--json"])
-    assert out.exit_code == 0, out.output
-    r = json.loads(out.output.strip().splitlines()[-1])
+    r = _bench_two_process_config(tmp_path, threads=2)
     assert r["processes"] == 2 and r["n_envs"] == 4 and r["n_threads"] == 2
     assert r["ratio"] > 0 and abs(sum(r["split"].values()) - 1.0) < 1e-6
     # the raw side: one call over both processes' worlds, every step, on both threads
@@ -100,14 +105,9 @@ def test_bench_train_times_a_data_parallel_config_against_one_replay_of_all_worl
 def test_a_data_parallel_config_timed_on_one_core_runs_one_process(tmp_path):
     """No more processes than cores: two processes on one core would time two cores against
     a one-core replay."""
-    cfg = tmp_path / "parallel.yaml"
-    cfg.write_text(TINY + "run: {processes: 2}\n")
-    out = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
-                                   "--threads", "1", "--json"])
-    assert out.exit_code == 0, out.output
-    r = json.loads(out.output.strip().splitlines()[-1])
+    r = _bench_two_process_config(tmp_path, threads=1)
     assert r["processes"] == 1 and r["n_threads"] == 1
-    one = CliRunner().invoke(app, ["bench", "train", "--config", str(cfg), "--repeats", "1",
-                                   "--threads", "2", "--processes", "1"])
+    one = CliRunner().invoke(app, ["bench", "train", "--config", str(tmp_path / "parallel.yaml"),
+                                   "--repeats", "1", "--threads", "2", "--processes", "1"])
     assert one.exit_code == 0, one.output
     assert "in 1 process(es)" in one.output and "2 threads" in one.output
