@@ -18,15 +18,15 @@ changes them sees the same numbers on every rank:
   the curricula, are averaged over the ranks.
 
 Rank 0 owns the run folder (config, metrics, TensorBoard, checkpoints, export). The other ranks
-hold no file of their own: they run what rank 0 tells them (`Followers`, `follow`) and hand their
-episodes in flight and generators to rank 0's checkpoint, so a resumed run continues every
-rank's episodes exactly.
+hold no file of their own: they run what rank 0 tells them (`Followers` here, their main loop in
+`learning.trainer`) and hand their episodes in flight and generators to rank 0's checkpoint, so
+a resumed run continues every rank's episodes exactly.
 
 The processes meet through a file in a temporary folder (torch.distributed's file rendezvous)
 and talk over gloo on the loopback interface only.
 
 `Ranks()` (size 1) is what a single process uses: every reduction is the identity and touches
-no torch.distributed, so a one-process run computes exactly what it did before this module.
+no torch.distributed, so a one-process run computes exactly what it would without this module.
 """
 
 from __future__ import annotations
