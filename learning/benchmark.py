@@ -131,8 +131,9 @@ class _ReplayWorlds:
     one-process run."""
 
     def __init__(self, trainer: Trainer, threads: int):
-        self.world = (trainer.env.env.world if not trainer.ranks.parallel else
-                      make_world(SimConfig(n_envs=trainer.cfg.env.n_envs, n_threads=threads)))
+        self._own = trainer.ranks.parallel  # one process replays on its own training world
+        self.world = (make_world(SimConfig(n_envs=trainer.cfg.env.n_envs, n_threads=threads))
+                      if self._own else trainer.env.env.world)
 
     def seconds(self, logs: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]]
                 ) -> float:
@@ -148,7 +149,8 @@ class _ReplayWorlds:
         return replay_seconds(self.world, start, controls)
 
     def close(self) -> None:
-        self.world.close()
+        if self._own:
+            self.world.close()
 
 
 def _measure(trainer: Trainer, single_core: Trainer | None = None, *, name: str,

@@ -102,7 +102,7 @@ class Ranks:
     def mean(self, x: torch.Tensor, dim: int | None = None) -> torch.Tensor:
         """The mean of x over every rank's rows (all ranks hold the same number of rows)."""
         m = x.mean() if dim is None else x.mean(dim)
-        return self.mean_(m.clone()) if self.parallel else m
+        return self.mean_(m)  # a fresh tensor: reduced in place
 
     def mean_std(self, x: torch.Tensor, dim: int | None = None
                  ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -113,7 +113,7 @@ class Ranks:
         n = x.numel() if dim is None else x.shape[dim]
         mean = self.mean(x, dim)
         dev = (x - mean).square()
-        m2 = self.sum_((dev.sum() if dim is None else dev.sum(dim)).clone())
+        m2 = self.sum_(dev.sum() if dim is None else dev.sum(dim))
         return mean, torch.sqrt(m2 / (n * self.size - 1))
 
     def average_gradients(self, parameters: Iterable[nn.Parameter]) -> None:
@@ -242,9 +242,7 @@ class Followers:
 
         try:
             self._context.join(timeout=timeout)
-        except mp.ProcessRaisedException as exc:
-            return str(exc)
-        except mp.ProcessExitedException as exc:
+        except (mp.ProcessRaisedException, mp.ProcessExitedException) as exc:
             return str(exc)
         return None
 

@@ -312,38 +312,38 @@ class Trainer:
         if iterations is not None:  # only the iteration budget may change on resume
             cfg = cfg.replace(run={"iterations": iterations})
         self.cfg = cfg
-        processes = cfg.run.processes
-        if ranks is None and processes > 1:
+        if ranks is None and cfg.run.processes > 1:
             self._followers = Followers(_follower_main, (cfg.to_dict(), str(self.run_dir)),
-                                        processes)
+                                        cfg.run.processes)
             ranks = self._followers.ranks
         self.ranks = ranks or Ranks()
         try:
-            self._build(cfg)
-            if follower:
-                return
-            self.history: list[dict[str, float]] = []
-            self.last_checkpoint: Path | None = None
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            if resume:
-                path = self._resume()
-            else:
-                path = None
-                if cfg.run.init_from:
-                    init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std,
-                                    cfg.env.action)
-                    # the optimiser's lr state is fresh; Adam moments start at zero either way
-                (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-                self._cut_metrics(0)  # lines of a run killed before its first checkpoint
-            self._sync_followers(path)
-        except BaseException as exc:
-            self._failed = True
-            try:
-                self._raise_follower_failure(exc)  # a follower that failed to build names why
-            finally:
-                self.close()
+            with self._ranks_failing():  # a follower that failed to build names why
+                self._build_and_start(cfg, follower, resume)
+        except BaseException:
+            self.close()
             raise
-        self._writer = None
+
+    def _build_and_start(self, cfg: TrainConfig, follower: bool, resume: bool) -> None:
+        """This rank's share of the run; on rank 0 also the run folder (fresh or resumed) and
+        the followers' start from it."""
+        self._build(cfg)
+        if follower:
+            return
+        self.history: list[dict[str, float]] = []
+        self.last_checkpoint: Path | None = None
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if resume:
+            path = self._resume()
+        else:
+            path = None
+            if cfg.run.init_from:
+                init_actor_from(self.alg.model, cfg.run.init_from, cfg.run.init_std,
+                                cfg.env.action)
+                # the optimiser's lr state is fresh; Adam moments start at zero either way
+            (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+            self._cut_metrics(0)  # lines of a run killed before its first checkpoint
+        self._sync_followers(path)
 
     def _build(self, cfg: TrainConfig) -> None:
         """This rank's env (its share of the worlds, its own seeds) and the learner."""
@@ -415,10 +415,18 @@ class Trainer:
     def on_every_rank(self, fn: Callable[[Trainer], Any]) -> list[Any]:
         """fn(trainer) on every rank's trainer; their results in rank order (one in a
         one-process run). fn must be a module-level function (the followers import it)."""
-        try:
+        with self._ranks_failing():
             self._tell("call", f"{fn.__module__}:{fn.__qualname__}")
             return self.ranks.gather(fn(self))
-        except Exception as exc:
+
+    @contextmanager
+    def _ranks_failing(self):
+        """Any exception marks the run failed (the followers may sit in a collective: `close`
+        then ends them instead of telling them to stop); one caused by a follower that died is
+        raised as what that follower died of."""
+        try:
+            yield
+        except BaseException as exc:
             self._failed = True
             self._raise_follower_failure(exc)
             raise
@@ -541,16 +549,12 @@ class Trainer:
         cfg = self.cfg.run
         t_start = time.perf_counter()
         try:
-            try:
+            with self._ranks_failing():
                 while self.alg.iteration < cfg.iterations:
                     k = cfg.checkpoint_every - self.alg.iteration % cfg.checkpoint_every
                     for _ in range(min(k, cfg.iterations - self.alg.iteration)):
                         self.iteration()
                     self.save()
-            except BaseException as exc:  # an interrupt too: the followers may sit mid-iteration
-                self._failed = True
-                self._raise_follower_failure(exc)
-                raise
         except TrainingDiverged as exc:
             where = (f"last good checkpoint: {self.last_checkpoint} (kept)" if self.last_checkpoint
                      else "no checkpoint was written before the fault")
