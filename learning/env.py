@@ -33,15 +33,18 @@ Gymnasium conventions: `reset(seed=s)` reseeds every generator the env draws fro
 for commands, targets, noise and randomisation, and the world's reset generator), so the same
 seed gives the same initial states and the same episode under the same actions, whatever seed
 the env was built with; without a seed the generators run on. The env is registered as
-`WheelLeggedLocoManip-v0` with a vector entry point: `gymnasium.make_vec("WheelLeggedLocoManip-v0",
-num_envs=N, **EnvConfig fields)` after `import learning.env` (or with the id
-"learning.env:WheelLeggedLocoManip-v0"). It is a batched env itself, so only the
-"vector_entry_point" vectorisation mode applies (sync/async would wrap single envs it has not).
+`WheelLeggedLocoManip-v0` (after `import learning.env`, or with the id
+"learning.env:WheelLeggedLocoManip-v0"): `gymnasium.make_vec(ID, num_envs=N, **EnvConfig fields)`
+builds this batched env, autoresetting "next_step" unless told otherwise (so Gymnasium's vector
+wrappers take it as it comes); `gymnasium.make(ID, **EnvConfig fields)` builds one world as a
+plain `gymnasium.Env` (learning.single_env), which is what Minari datasets recover. Being
+batched itself, the vector env has only the "vector_entry_point" vectorisation mode (sync/async
+would step one-world envs one by one).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import gymnasium as gym
 import numpy as np
@@ -59,7 +62,8 @@ from sim.rollout import (CommandSchedule, OrientationDraws, orientation_generato
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
-from .curriculum import CurriculumConfig, LevelCurriculumConfig, RewardCurriculum
+from .curriculum import (CurriculumConfig, KernelSharpeningConfig, LevelCurriculumConfig,
+                         RewardCurriculum)
 from .rewards import COST_NAMES, RewardConfig
 from .reward_tracker import RewardTracker
 
@@ -88,6 +92,8 @@ class EnvConfig(FromDict):
     action: ActionScaling = field(default_factory=ActionScaling)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     randomization_curriculum: LevelCurriculumConfig = field(default_factory=LevelCurriculumConfig)
+    # the hand's tracking kernels narrowed on success (the trainer applies it; off by default)
+    kernel_sharpening: KernelSharpeningConfig = field(default_factory=KernelSharpeningConfig)
     falls: FallCriteria = field(default_factory=FallCriteria)
     # "same_step" (the trainer's: a finished world resets in the step that ends it, its last
     # observation in info["final_obs"]) or "next_step" (Gymnasium's default, which wrappers such
@@ -277,17 +283,28 @@ class LocoManipEnv(VectorEnv):
 ENV_ID = "WheelLeggedLocoManip-v0"
 
 
-def make_vec_env(num_envs: int = 64, config: EnvConfig | None = None, **fields) -> LocoManipEnv:
-    """The vector entry point of `ENV_ID`: `config` (default EnvConfig()) with n_envs = num_envs
-    and any EnvConfig fields given by name (checked and coerced as in a config file)."""
-    import dataclasses
-
+def config_from_fields(config: EnvConfig | None = None, **fields) -> EnvConfig:
+    """`config` (default EnvConfig()) with the EnvConfig fields given by name, checked and coerced
+    as in a config file (an unknown name is a ConfigError that names it)."""
     cfg = config or EnvConfig()
     if fields:
         parsed = EnvConfig.from_dict(fields)
-        cfg = dataclasses.replace(cfg, **{k: getattr(parsed, k) for k in fields})
-    return LocoManipEnv(dataclasses.replace(cfg, n_envs=num_envs))
+        cfg = replace(cfg, **{k: getattr(parsed, k) for k in fields})
+    return cfg
+
+
+def make_vec_env(num_envs: int = 64, config: EnvConfig | None = None, **fields) -> LocoManipEnv:
+    """The vector entry point of `ENV_ID`: `config_from_fields(config, **fields)` with n_envs =
+    num_envs. Without a config or an `autoreset_mode` field it autoresets "next_step",
+    Gymnasium's default, so that its vector wrappers (NormalizeObservation and the other
+    stateful ones accept no other) take the env as it comes; the trainer builds LocoManipEnv
+    itself with "same_step"."""
+    if config is None:
+        fields.setdefault("autoreset_mode", "next_step")
+    return LocoManipEnv(replace(config_from_fields(config, **fields), n_envs=num_envs))
 
 
 if ENV_ID not in gym.registry:
-    gym.register(ENV_ID, vector_entry_point=f"{__name__}:make_vec_env")
+    # one world (learning.single_env) for gymnasium.make, a batch for gymnasium.make_vec
+    gym.register(ENV_ID, entry_point="learning.single_env:LocoManipSingleEnv",
+                 vector_entry_point=f"{__name__}:make_vec_env")

@@ -137,3 +137,64 @@ def test_next_step_autoreset_matches_same_step_and_suits_the_wrappers():
         wrapped.close()
     with pytest.raises(ValueError, match="autoreset_mode must be one of"):
         EnvConfig(autoreset_mode="sometimes")
+
+
+def test_make_builds_one_world_that_passes_gymnasiums_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    from learning.single_env import LocoManipSingleEnv
+
+    env = gym.make(ENV_ID, episode_length_s=0.1, vx_range=[0.5, 1.0])  # 5 control steps
+    try:
+        single = env.unwrapped
+        assert isinstance(single, LocoManipSingleEnv) and single.world.n_envs == 1
+        assert single.cfg.vx_range == (0.5, 1.0) and env.spec.kwargs["vx_range"] == [0.5, 1.0]
+        check_env(single)
+        vec = LocoManipEnv(EnvConfig(n_envs=1, n_threads=1, episode_length_s=0.1,
+                                     vx_range=(0.5, 1.0)))
+        try:
+            assert single.observation_space == vec.single_observation_space
+            assert single.action_space == vec.single_action_space
+            # one world of the vector env, step for step, and an end that waits for reset()
+            obs, _ = env.reset(seed=3)
+            np.testing.assert_array_equal(obs, vec.reset(seed=3)[0][0])
+            actions = np.random.default_rng(1).uniform(-0.3, 0.3, (5, 12)).astype(np.float32)
+            for t, a in enumerate(actions):
+                obs, rew, term, trunc, info = env.step(a)
+                v_obs, v_rew, _, v_trunc, v_info = vec.step(a[None])
+                assert isinstance(rew, float) and isinstance(trunc, bool)
+                assert rew == v_rew[0] and trunc == (t == 4) and not term
+                np.testing.assert_array_equal(info["costs"], v_info["costs"][0])
+                if t < 4:
+                    np.testing.assert_array_equal(obs, v_obs[0])
+            np.testing.assert_array_equal(obs, v_info["final_obs"][0])  # no latency: same
+            assert env.step(actions[0])[1] == 0.0  # stepped past the end: the next episode
+        finally:
+            vec.close()
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="renders nothing"):
+        gym.make(ENV_ID, render_mode="human")
+
+
+def test_vector_wrappers_step_the_registered_env_with_its_defaults():
+    from gymnasium.wrappers.vector import NormalizeObservation, RecordEpisodeStatistics
+
+    env = NormalizeObservation(RecordEpisodeStatistics(
+        gym.make_vec(ENV_ID, num_envs=4, n_threads=1, episode_length_s=0.1)))
+    try:
+        assert env.unwrapped.metadata["autoreset_mode"] is gym.vector.AutoresetMode.NEXT_STEP
+        env.reset(seed=0)
+        lengths = []
+        for _ in range(12):
+            obs, rew, term, trunc, info = env.step(np.zeros((4, 12), np.float32))
+            assert obs.shape == (4, OBS_DIM) and np.isfinite(obs).all()
+            if "episode" in info:
+                lengths.append(info["episode"]["l"][info["_episode"]].tolist())
+        assert lengths == [[5] * 4, [5] * 4]  # the reset steps in between are not counted
+        assert np.abs(obs).max() > 0 and np.abs(obs.mean(axis=0)).max() < 5.0  # normalised
+    finally:
+        env.close()
+    # the trainer's env, built directly, keeps resetting in the step that ends an episode
+    assert LocoManipEnv.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
+    assert EnvConfig().autoreset_mode == "same_step"
