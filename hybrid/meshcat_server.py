@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import logging
 import os
 import signal
 import subprocess
@@ -24,13 +25,54 @@ import threading
 import time
 from dataclasses import dataclass
 
+from .allowlist import allowed_hosts, host_ok, origin_ok
+
 LOOPBACK = "127.0.0.1"
+MAX_PENDING_BYTES = 32 * 2**20  # a viewer that reads nothing is dropped past this much backlog
+REPLY_TIMEOUT_MS = 1000  # the longest a drawing command may wait for the server's reply
+
+log = logging.getLogger("hybrid.meshcat_server")
 
 
 def _bridge_class():
+    import tornado.iostream
     import tornado.web
+    import tornado.websocket
     from meshcat.servers.zmqserver import (VIEWER_HTML, VIEWER_ROOT, StaticFileHandlerNoCache,
-                                           WebSocketHandler, ZMQWebSocketBridge)
+                                           WebSocketHandler, ZMQWebSocketBridge, walk)
+
+    closed_errors = (tornado.websocket.WebSocketClosedError, tornado.iostream.StreamClosedError)
+
+    def check_request(handler, bridge) -> None:
+        allowed = allowed_hosts(bridge.fileserver_port)
+        headers = handler.request.headers
+        if not host_ok(headers.get("Host"), allowed) or not origin_ok(headers.get("Origin"), allowed):
+            log.warning("refused %s with Host %r, Origin %r", handler.request.path,
+                        headers.get("Host"), headers.get("Origin"))
+            raise tornado.web.HTTPError(403, reason="Host or Origin not allowed")
+
+    class StaticHandler(StaticFileHandlerNoCache):
+        def initialize(self, bridge, **kwargs):
+            self.bridge = bridge
+            super().initialize(**kwargs)
+
+        def prepare(self):
+            check_request(self, self.bridge)
+
+    class SocketHandler(WebSocketHandler):
+        def prepare(self):
+            check_request(self, self.bridge)
+
+        def check_origin(self, origin):
+            return origin_ok(origin, allowed_hosts(self.bridge.fileserver_port))
+
+        def on_message(self, message):  # noqa: ARG002
+            # meshcat's handler answers image captures on the ZMQ socket, out of turn with the
+            # drawing commands' replies, which leaves the client waiting forever; we never capture
+            pass
+
+        def on_close(self):
+            self.bridge.websocket_pool.discard(self)
 
     class LoopbackApplication(tornado.web.Application):
         def listen(self, port, address=None, **kwargs):  # noqa: ARG002 - address is forced
@@ -39,10 +81,53 @@ def _bridge_class():
     class LoopbackBridge(ZMQWebSocketBridge):
         def make_app(self):
             return LoopbackApplication([
-                (r"/static/(.*)", StaticFileHandlerNoCache,
-                 {"path": VIEWER_ROOT, "default_filename": VIEWER_HTML}),
-                (r"/", WebSocketHandler, {"bridge": self}),
+                (r"/static/(.*)", StaticHandler,
+                 {"bridge": self, "path": VIEWER_ROOT, "default_filename": VIEWER_HTML}),
+                (r"/", SocketHandler, {"bridge": self}),
             ])
+
+        def _write(self, websocket, data) -> None:
+            """Send to one viewer; a closed or stalled one is dropped, never raises."""
+            try:
+                stream = websocket.ws_connection.stream
+                if stream._write_buffer_size > MAX_PENDING_BYTES:  # noqa: SLF001
+                    log.warning("dropping a viewer that reads nothing")
+                    websocket.close()
+                    raise tornado.websocket.WebSocketClosedError()
+                websocket.write_message(data, binary=True).add_done_callback(
+                    lambda future: future.exception())  # a reset later: nothing to report
+            except (AttributeError, *closed_errors):
+                self.websocket_pool.discard(websocket)
+
+        def forward_to_websockets(self, frames):
+            for websocket in list(self.websocket_pool):  # on_close may shrink the pool
+                self._write(websocket, frames[2])
+
+        def send_scene(self, websocket):
+            for node in walk(self.tree):
+                for data in (node.object, *node.properties, node.transform, node.animation):
+                    if data is not None:
+                        self._write(websocket, data)
+
+        def handle_zmq(self, frames):
+            # every request gets exactly one reply, else the client's next send blocks forever
+            replied = []
+            socket = self.zmq_socket
+            send = socket.send
+
+            def reply(*args, **kwargs):
+                replied.append(True)
+                return send(*args, **kwargs)
+
+            socket.send = reply
+            try:
+                super().handle_zmq(frames)
+            except Exception as exc:  # noqa: BLE001 - a bad command must not stall the client
+                log.warning("meshcat command failed: %s: %s", type(exc).__name__, exc)
+                if not replied:
+                    send(f"error: {type(exc).__name__}".encode())
+            finally:
+                del socket.send
 
     return LoopbackBridge
 
@@ -118,7 +203,33 @@ def start_meshcat(web_port: int | None = None, timeout: float = 20.0) -> Meshcat
             urls[key] = value
     with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its own URL; we print ours
         vis = meshcat.Visualizer(zmq_url=urls["zmq_url"])
+    _bounded_replies(vis.window)
     return MeshcatHandle(proc, urls["zmq_url"], urls["web_url"], vis)
+
+
+def _bounded_replies(window, timeout_ms: int = REPLY_TIMEOUT_MS) -> None:
+    """Make a drawing command give up on a server that does not answer, instead of blocking
+    its caller (the control loop) for ever: the frame is dropped and the next one goes out."""
+    import zmq
+
+    sock = window.zmq_socket
+    sock.setsockopt(zmq.RCVTIMEO, timeout_ms)
+    sock.setsockopt(zmq.SNDTIMEO, timeout_ms)
+    sock.setsockopt(zmq.REQ_RELAXED, 1)  # a new request may follow one that got no reply
+    sock.setsockopt(zmq.REQ_CORRELATE, 1)  # and a late reply to the old one is discarded
+    send = window.send
+    dropped = [0]
+
+    def bounded_send(command):
+        try:
+            send(command)
+        except zmq.Again:
+            dropped[0] += 1
+            if dropped[0] == 1 or dropped[0] % 100 == 0:
+                log.warning("the meshcat server did not answer in %d ms; %d drawing commands "
+                            "dropped", timeout_ms, dropped[0])
+
+    window.send = bounded_send
 
 
 if __name__ == "__main__":

@@ -41,7 +41,6 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
-from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -50,6 +49,7 @@ from sim.falls import FallCriteria
 from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 from sim.mujoco_world import MujocoWorld
 
+from .allowlist import allowed_hosts, host_ok, origin_ok
 from .commands import MODES, CommandLimits, MessageError, TeleopCommand, parse_message
 from .controllers import PolicyUnavailable, load_policy, make_wbc, wbc_command_ranges
 from .monitors import MonitorInput, build_monitors
@@ -59,7 +59,6 @@ from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
 
 log = logging.getLogger("hybrid.teleop")
 STATIC_DIR = Path(__file__).parent / "static"
-LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 
 
 class PortUnavailable(OSError):
@@ -391,22 +390,15 @@ class TeleopServer:
     # ---- who may talk to the server ----------------------------------------------------------
     def allowed_hosts(self) -> set[str]:
         """`Host` header values accepted: a loopback name (or the configured host) and the port."""
-        names = {*LOOPBACK_NAMES, self.host.lower()}
-        return {f"{n}:{self.port}" for n in names}
+        return allowed_hosts(self.port, (self.host,))
 
     def host_ok(self, host: str | None) -> bool:
-        return bool(host) and host.lower() in self.allowed_hosts()
+        return host_ok(host, self.allowed_hosts())
 
     def origin_ok(self, origin: str | None) -> bool:
         """A browser's `Origin` must be this server on an allowed host; no Origin (a non-browser
         client, which no web page can make) is accepted."""
-        if origin is None:
-            return True
-        try:
-            parts = urlsplit(origin)
-        except ValueError:
-            return False
-        return parts.scheme == "http" and parts.netloc.lower() in self.allowed_hosts()
+        return origin_ok(origin, self.allowed_hosts())
 
     def _check_request(self, handler) -> None:
         import tornado.web

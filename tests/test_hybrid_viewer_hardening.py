@@ -1,0 +1,132 @@
+"""The meshcat viewer's server cannot stall teleop and answers only loopback pages: a viewer
+socket reset with unread data leaves the control loop stepping and SIGTERM still ends the run
+with the recording saved; a foreign Host or Origin gets 403 on its web port."""
+
+import http.client
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ws_client = pytest.importorskip("websockets.sync.client", reason="websockets is not installed")
+from websockets.exceptions import InvalidStatus  # noqa: E402
+
+from support import wait_until  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+UPGRADE = ("GET / HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+           "Sec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n")
+
+
+def _port(url: str) -> int:
+    return int(url.split("//", 1)[1].split("/", 1)[0].rsplit(":", 1)[1])
+
+
+def _get(port: int, path: str, host: str, origin: str | None = None, upgrade=False):
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+    headers = {"Host": host, **({"Origin": origin} if origin else {})}
+    if upgrade:
+        headers.update({"Upgrade": "websocket", "Connection": "Upgrade",
+                        "Sec-WebSocket-Version": "13",
+                        "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ=="})
+    conn.request("GET", path, headers=headers)
+    status = conn.getresponse().status
+    conn.close()
+    return status
+
+
+def _reset_viewer_socket(port: int, wait: float) -> None:
+    """Open a viewer websocket, read nothing of the scene it is sent, then reset it (RST)."""
+    sock = socket.create_connection(("127.0.0.1", port))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
+    sock.sendall(UPGRADE.format(host=f"127.0.0.1:{port}").encode())
+    time.sleep(wait)
+    sock.sendall(b"\x82\xfe\x10\x00" + b"x" * 64)  # and a frame it never finishes
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    sock.close()
+
+
+def test_a_reset_viewer_socket_neither_stalls_teleop_nor_blocks_sigterm(tmp_path):
+    record = tmp_path / "replay.html"
+    out = open(tmp_path / "stdout.txt", "w+")
+    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+                             "teleop", "--mode", "wbc", "--port", "0", "--record", str(record)],
+                            cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
+    stop = threading.Event()
+    try:
+        url = wait_until(lambda: next((line for line in Path(out.name).read_text().splitlines()
+                                       if line.startswith("http://")), None)
+                         or proc.poll() is not None, 90, "the teleop URL")
+        assert url is not True, Path(out.name).read_text()
+        port = _port(url)
+        driver = ws_client.connect(f"ws://127.0.0.1:{port}/ws", proxy=None, open_timeout=10)
+        driver.__enter__()  # closed below, before the signal
+        viewer_port = _port(json.loads(driver.recv(timeout=10))["meshcat_url"])
+        # drive so that every step sends the viewer fresh poses
+        driver.send('{"type": "command", "vx": 0.4, "wz": 0.5}')
+
+        def heartbeat():
+            while not stop.wait(0.1):
+                driver.send('{"type": "heartbeat"}')
+
+        threading.Thread(target=heartbeat, daemon=True).start()
+
+        def steps() -> int:
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=3)
+            conn.request("GET", "/state.json", headers={"Host": f"127.0.0.1:{port}"})
+            step = json.loads(conn.getresponse().read())["step"]
+            conn.close()
+            return step
+
+        for wait in (0.0, 0.02, 0.1, 0.3):
+            _reset_viewer_socket(viewer_port, wait)
+        before = steps()
+        time.sleep(1.0)
+        assert steps() - before >= 25, "the control loop stalled (50 steps/s expected)"
+        stop.set()
+        driver.close()
+        started = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+        assert time.monotonic() - started < 2.0, "SIGTERM took longer than 2 s"
+        summary = json.loads(Path(out.name).read_text().strip().splitlines()[-1])
+        assert summary["stopped_by"] == "SIGTERM"
+        assert record.is_file() and "MeshCat" in record.read_text()[:200000]
+    finally:
+        stop.set()
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        out.close()
+
+
+def test_the_viewer_port_refuses_a_foreign_host_or_origin():
+    from hybrid.meshcat_server import start_meshcat
+
+    handle = start_meshcat()
+    try:
+        port = _port(handle.web_url)
+        for name in ("127.0.0.1", "localhost"):
+            assert _get(port, "/static/", f"{name}:{port}") == 200
+        assert _get(port, "/static/", f"evil.example:{port}") == 403  # a DNS-rebinding page
+        assert _get(port, "/static/", "127.0.0.1:1") == 403
+        assert _get(port, "/static/", f"127.0.0.1:{port}", origin="http://evil.example") == 403
+        assert _get(port, "/", f"evil.example:{port}", upgrade=True) == 403
+        with pytest.raises(InvalidStatus) as err:
+            ws_client.connect(f"ws://127.0.0.1:{port}/", origin="http://evil.example",
+                              proxy=None, open_timeout=5)
+        assert err.value.response.status_code == 403
+        # the viewer page's own socket (its Origin is the viewer's port) is served
+        with ws_client.connect(f"ws://127.0.0.1:{port}/", origin=f"http://127.0.0.1:{port}",
+                               proxy=None, open_timeout=5):
+            pass
+    finally:
+        handle.close()
