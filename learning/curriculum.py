@@ -7,6 +7,11 @@ reachable almost without moving, and widens by `step` (paper: [0.5, 0.1, 0.1] m)
 `max_std` -- every time the mean manipulation reward of an update exceeds `reward_fraction`
 (90 %) of its maximum. It never narrows. Which reward is fed in is the env's choice; the natural
 one is the per-step gripper-position tracking term, whose maximum is its scale (1.0).
+
+Also here: `LevelCurriculum`, the same rule on a scalar level (the randomisation's), and
+`KernelSharpening`, the same rule on the width k of the hand's tracking kernels exp(-k e^2), which
+narrow (k grows) as the hand gets precise: a kernel that is 0.94 of its maximum at a 1.7 cm error
+asks little of millimetres.
 """
 
 from __future__ import annotations
@@ -157,3 +162,117 @@ class LevelCurriculum:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.level, self._cooldown = float(state["level"]), int(state.get("cooldown", 0))
+
+
+# kernels the sharpening curriculum may narrow, with the RewardConfig field of their start width
+SHARPENABLE_TERMS: dict[str, str] = {"gripper_pos_tracking": "gripper_pos_k",
+                                     "gripper_rot_tracking": "gripper_rot_k"}
+
+
+@dataclass(frozen=True)
+class KernelSharpeningConfig(FromDict):
+    """The hand's tracking kernels exp(-k e^2) narrowed as the policy gets precise: the paper's
+    90 % rule applied to the kernel width instead of the target range.
+
+    Each term of SHARPENABLE_TERMS that is active (scale > 0) is handled apart: whenever an
+    update's mean of the term (`reward/<term>`) exceeds `reward_fraction` of its maximum (the
+    term's scale; exp kernels peak at 1), its k is multiplied by `factor`, clipped at its
+    maximum, and the next `cooldown_updates` updates are ignored for that term (the reward
+    critic refits to the narrower kernel). k starts at the RewardConfig's width and never falls.
+    At width k the kernel is exp(-1) at an error of 1/sqrt(k): exp(-200 e^2) (finetune.yaml)
+    is still 0.94 at 1.7 cm; exp(-5000 e^2) is 0.61 at 1 cm and 0.96 at 3 mm.
+
+    enabled: False (default) leaves the kernels at the RewardConfig's widths.
+    factor: geometric step (> 1).
+    max_gripper_pos_k [1/m^2], max_gripper_rot_k [1/rad^2]: the widths it stops at.
+    """
+
+    enabled: bool = False
+    factor: float = 1.5
+    max_gripper_pos_k: float = 5000.0
+    max_gripper_rot_k: float = 500.0
+    reward_fraction: float = 0.9
+    cooldown_updates: int = 10
+
+    def __post_init__(self) -> None:
+        if not self.factor > 1.0:
+            raise ValueError(f"KernelSharpeningConfig.factor must be > 1, got {self.factor!r}")
+        if not (self.max_gripper_pos_k > 0.0 and self.max_gripper_rot_k > 0.0):
+            raise ValueError("KernelSharpeningConfig.max_gripper_pos_k and max_gripper_rot_k "
+                             "must be > 0")
+        if not 0.0 < self.reward_fraction < 1.0:
+            raise ValueError("KernelSharpeningConfig.reward_fraction must be in (0, 1), got "
+                             f"{self.reward_fraction!r}")
+        if self.cooldown_updates < 0:
+            raise ValueError("KernelSharpeningConfig.cooldown_updates must be >= 0")
+
+    def max_k(self, term: str) -> float:
+        """The width [1/unit^2] the term stops at."""
+        return {"gripper_pos_tracking": self.max_gripper_pos_k,
+                "gripper_rot_tracking": self.max_gripper_rot_k}[term]
+
+
+class KernelSharpening:
+    """Per-term kernel widths that grow on success; checkpointable. The caller applies `k` to
+    its reward set (learning.rewards.RewardSet.set_kernel_k) after each `update`."""
+
+    def __init__(self, config: KernelSharpeningConfig, start_k: dict[str, float],
+                 max_reward: dict[str, float]):
+        """start_k: {term: k} the widths it starts from; max_reward: {term: the term's peak
+        per-step value (its scale)}; only terms in both and in SHARPENABLE_TERMS with a
+        positive peak are sharpened."""
+        self.cfg = config
+        self.terms = tuple(t for t in SHARPENABLE_TERMS
+                           if t in start_k and max_reward.get(t, 0.0) > 0.0)
+        self.k = {t: float(start_k[t]) for t in self.terms}
+        self.max_reward = {t: float(max_reward[t]) for t in self.terms}
+        self.level = {t: 0 for t in self.terms}  # sharpenings so far per term
+        self._cooldown = {t: 0 for t in self.terms}
+
+    @classmethod
+    def for_rewards(cls, config: KernelSharpeningConfig, rewards) -> KernelSharpening:
+        """Starting from a RewardSet's present widths, its scales as the maxima."""
+        return cls(config, {t: rewards.kernel_k[t] for t in SHARPENABLE_TERMS},
+                   {t: rewards.scales[t] for t in SHARPENABLE_TERMS})
+
+    def update(self, stats: dict[str, float]) -> list[str]:
+        """Feed one update's stats (`reward/<term>` means); the terms whose k grew."""
+        grown = []
+        for t in self.terms:
+            if self._cooldown[t] > 0:
+                self._cooldown[t] -= 1
+                continue
+            value = stats.get(f"reward/{t}")
+            if value is None or value <= self.cfg.reward_fraction * self.max_reward[t]:
+                continue
+            new = min(self.k[t] * self.cfg.factor, self.cfg.max_k(t))
+            if new <= self.k[t]:
+                continue
+            self.k[t], self._cooldown[t] = new, self.cfg.cooldown_updates
+            self.level[t] += 1
+            grown.append(t)
+        return grown
+
+    def apply(self, rewards) -> None:
+        """Set the present widths on a RewardSet."""
+        for t, k in self.k.items():
+            rewards.set_kernel_k(t, k)
+
+    def log_dict(self) -> dict[str, float]:
+        """{"sharpening/<term>_k": k, "sharpening/<term>_level": sharpenings} for a logger."""
+        out = {}
+        for t in self.terms:
+            out[f"sharpening/{t}_k"] = self.k[t]
+            out[f"sharpening/{t}_level"] = float(self.level[t])
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"k": dict(self.k), "level": dict(self.level), "cooldown": dict(self._cooldown)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if set(state["k"]) != set(self.terms):
+            raise ValueError(f"sharpening state holds terms {sorted(state['k'])}, this run "
+                             f"sharpens {sorted(self.terms)}")
+        self.k = {t: float(v) for t, v in state["k"].items()}
+        self.level = {t: int(v) for t, v in state["level"].items()}
+        self._cooldown = {t: int(state.get("cooldown", {}).get(t, 0)) for t in self.terms}

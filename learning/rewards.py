@@ -314,19 +314,28 @@ class RewardSet:
         self.cfg = config or RewardConfig()
         self._lower, self._upper = self.cfg.limits()
         c = self.cfg
+        # the exp kernels' widths, read at every compute: a curriculum may sharpen them
+        # (`set_kernel_k`) while the config stays as it was given
+        self.kernel_k: dict[str, float] = {
+            "lin_vel_tracking": c.lin_vel_k, "ang_vel_tracking": c.ang_vel_k,
+            "gripper_pos_tracking": c.gripper_pos_k, "gripper_rot_tracking": c.gripper_rot_k,
+            "body_pos_tracking": c.body_pos_k}
+        k = self.kernel_k
         self.kernels: dict[str, Callable[[RewardInputs], Array]] = {
-            "lin_vel_tracking": lambda s: lin_vel_tracking(*s.need("vx", "vx_cmd"), c.lin_vel_k),
-            "ang_vel_tracking": lambda s: ang_vel_tracking(*s.need("wz", "wz_cmd"), c.ang_vel_k),
+            "lin_vel_tracking": lambda s: lin_vel_tracking(*s.need("vx", "vx_cmd"),
+                                                           k["lin_vel_tracking"]),
+            "ang_vel_tracking": lambda s: ang_vel_tracking(*s.need("wz", "wz_cmd"),
+                                                           k["ang_vel_tracking"]),
             "acceleration": lambda s: acceleration(*s.need("vx", "vx_last")),
             "orientation": lambda s: orientation(*s.need("projected_gravity")),
             "energy": lambda s: energy(*s.need("torques")),
             "leg_motion": lambda s: leg_motion(*s.need("leg_qd", "leg_qdd"), c.leg_acc_weight),
             "gripper_pos_tracking": lambda s: gripper_pos_tracking(
-                *s.need("p_ee", "p_ee_cmd"), c.gripper_pos_k),
+                *s.need("p_ee", "p_ee_cmd"), k["gripper_pos_tracking"]),
             "gripper_rot_tracking": lambda s: gripper_rot_tracking(
-                *s.need("rotvec_ee", "rotvec_ee_cmd"), c.gripper_rot_k),
+                *s.need("rotvec_ee", "rotvec_ee_cmd"), k["gripper_rot_tracking"]),
             "body_pos_tracking": lambda s: body_pos_tracking(
-                *s.need("p_base", "p_base_cmd"), c.body_pos_k),
+                *s.need("p_base", "p_base_cmd"), k["body_pos_tracking"]),
             "arm_upper_limit": lambda s: arm_upper_limit(
                 s.need("arm_q")[0], _like(self._upper, s.arm_q)),
             "arm_lower_limit": lambda s: arm_lower_limit(
@@ -336,6 +345,15 @@ class RewardSet:
         }
         self.scales = {f.name: getattr(c.scales, f.name) for f in fields(RewardScales)}
         self.active = tuple(n for n, s in self.scales.items() if s != 0.0)
+
+    def set_kernel_k(self, name: str, k: float) -> None:
+        """Width k of the exp kernel `name` from the next compute on ([1/unit^2] of its error:
+        1/m^2 for gripper_pos_tracking, 1/rad^2 for gripper_rot_tracking)."""
+        if name not in self.kernel_k:
+            raise KeyError(f"{name!r} has no kernel width; those with one: {sorted(self.kernel_k)}")
+        if not k > 0.0:
+            raise ValueError(f"kernel width of {name} must be > 0, got {k!r}")
+        self.kernel_k[name] = float(k)
 
     def compute(self, inputs: RewardInputs) -> tuple[Array, dict[str, Array]]:
         """(total (N,), {name: scaled term (N,)}) over the active terms."""

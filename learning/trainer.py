@@ -56,7 +56,7 @@ from .checkpoint import (CheckpointMismatchError, checkpoint_problems, export_po
                          rank_state, read_checkpoint, save_checkpoint)
 from .config import (ConfigError, FromDict, from_dict, jsonable, require_non_negative,
                      require_positive, to_dict)
-from .curriculum import LevelCurriculum
+from .curriculum import KernelSharpening, LevelCurriculum
 from .data_parallel import RANK_SEED_STRIDE, Followers, Ranks
 from .env import EnvConfig, LocoManipEnv
 from .networks import ActorCritic, NetworkConfig, default_network
@@ -364,6 +364,9 @@ class Trainer:
         self.randomization_curriculum = (
             LevelCurriculum(cfg.env.randomization_curriculum)
             if cfg.env.randomization_curriculum.enabled and cfg.env.randomization.enabled else None)
+        self.kernel_sharpening = (
+            KernelSharpening.for_rewards(cfg.env.kernel_sharpening, self.env.env.rewards)
+            if cfg.env.kernel_sharpening.enabled else None)
         self.runner = OnPolicyRunner(self.env, self.alg, curriculum=self.curriculum)
         self._writer = None
         self._apply_randomization_level()
@@ -393,6 +396,13 @@ class Trainer:
             self.randomization_curriculum.load_state_dict(
                 saved["extra"]["randomization_curriculum"])
         self._apply_randomization_level()
+        if self.kernel_sharpening is not None:
+            state = saved["extra"].get("kernel_sharpening")
+            if state is None:
+                raise CheckpointMismatchError("the checkpoint holds no kernel_sharpening state "
+                                              "(saved by a run without it)")
+            self.kernel_sharpening.load_state_dict(state)
+            self.kernel_sharpening.apply(self.env.env.rewards)
 
     def _sync_followers(self, checkpoint: Path | None) -> None:
         """Every follower loads its rank's share of `checkpoint` (a resume), then takes rank 0's
@@ -485,6 +495,8 @@ class Trainer:
         extra: dict[str, Any] = {"iteration": self.alg.iteration}
         if self.randomization_curriculum is not None:
             extra["randomization_curriculum"] = self.randomization_curriculum.state_dict()
+        if self.kernel_sharpening is not None:
+            extra["kernel_sharpening"] = self.kernel_sharpening.state_dict()
         return extra
 
     def save(self) -> Path | None:
@@ -590,6 +602,10 @@ class Trainer:
         if self.randomization_curriculum is not None:
             stats["randomization/raised"] = float(self.randomization_curriculum.update(stats))
             self.env.env.randomizer.level = self.randomization_curriculum.level
+        if self.kernel_sharpening is not None:  # on every rank alike: the stats are merged
+            stats["sharpening/sharpened"] = float(len(self.kernel_sharpening.update(stats)))
+            self.kernel_sharpening.apply(self.env.env.rewards)
+            stats.update(self.kernel_sharpening.log_dict())
         total = stats["perf/collect_s"] + stats["perf/update_s"]
         sim = env.sim_seconds - sim0
         std = alg.model.actor.std.detach()
@@ -616,6 +632,10 @@ class Trainer:
                  f"vloss {s.get('loss/value', float('nan')):.3g}",
                  f"std {s['policy/std_mean']:.3f}", f"cur {int(s['curriculum/level'])}",
                  f"{s['perf/env_steps_per_s']:.0f} st/s sim {100 * s['perf/sim_share']:.0f}%"]
+        if "sharpening/gripper_pos_tracking_k" in s:
+            parts.append(f"k_pos {s['sharpening/gripper_pos_tracking_k']:.0f}")
+        if "sharpening/gripper_rot_tracking_k" in s:
+            parts.append(f"k_rot {s['sharpening/gripper_rot_tracking_k']:.0f}")
         for name in COST_NAMES:
             if f"cost/{name}" in s:
                 parts.append(f"{name[:8]} {s[f'cost/{name}']:.3g}")

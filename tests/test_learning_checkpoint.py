@@ -101,3 +101,51 @@ def test_exported_policy_matches_and_carries_meta(tmp_path):
     obs = torch.randn(7, D) * 3 + 1
     with torch.no_grad():
         torch.testing.assert_close(policy(obs), alg.model.act_inference(obs))
+
+
+def test_trainer_resumes_the_kernel_sharpening_and_applies_it_to_the_env(tmp_path):
+    from learning.env import EnvConfig
+    from learning.trainer import RunConfig, TrainConfig, Trainer
+
+    def cfg(iterations):
+        # a fraction this low sharpens at every update: k = 5 * 2^iterations
+        env = EnvConfig.from_dict({"n_envs": 4, "n_threads": 1, "episode_length_s": 0.3,
+                                   "kernel_sharpening": {"enabled": True, "factor": 2.0,
+                                                         "reward_fraction": 0.01,
+                                                         "cooldown_updates": 0}})
+        return TrainConfig(run=RunConfig(iterations=iterations, checkpoint_every=2), env=env,
+                           network=NetworkConfig(actor_hidden=(16,), critic_hidden=(16,)),
+                           ppo=PPOConfig(num_steps_per_env=4, num_mini_batches=2,
+                                         num_learning_epochs=1))
+
+    def run(config, path, **kw):
+        tr = Trainer(config, path, progress=False, **kw)
+        try:
+            tr.run()
+        finally:
+            tr.close()
+        return tr
+
+    full = run(cfg(4), tmp_path / "full")
+    assert full.kernel_sharpening.k == {"gripper_pos_tracking": 80.0}
+    run(cfg(2), tmp_path / "part")
+    resumed = Trainer(None, tmp_path / "part", resume=True, iterations=4, progress=False)
+    try:
+        # restored from the checkpoint and set on the env's reward set before any step
+        assert resumed.kernel_sharpening.k == {"gripper_pos_tracking": 20.0}
+        assert resumed.env.env.rewards.kernel_k["gripper_pos_tracking"] == 20.0
+        resumed.run()
+    finally:
+        resumed.close()
+    assert resumed.kernel_sharpening.state_dict() == full.kernel_sharpening.state_dict()
+    assert resumed.env.env.rewards.kernel_k["gripper_pos_tracking"] == 80.0
+    rows = [json.loads(x) for x in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["sharpening/gripper_pos_tracking_k"] for r in rows] == [10.0, 20.0, 40.0, 80.0]
+    # off by default: no sharpening object, the config's width stays
+    plain = Trainer(TrainConfig(run=RunConfig(iterations=0), env=EnvConfig(n_envs=4, n_threads=1)),
+                    tmp_path / "plain", progress=False)
+    try:
+        assert plain.kernel_sharpening is None
+        assert plain.env.env.rewards.kernel_k["gripper_pos_tracking"] == 5.0
+    finally:
+        plain.close()

@@ -183,3 +183,17 @@ def test_gripper_rotation_tracking_against_scipy(as_torch):
     kernel = gripper_rot_tracking(conv(a), conv(b), k=5.0)
     kernel = kernel.numpy() if as_torch else kernel
     assert np.allclose(kernel, np.exp(-5.0 * expected ** 2), atol=1e-6)
+
+
+def test_kernel_widths_can_be_sharpened_after_construction():
+    cfg = RewardConfig(gripper_pos_k=200.0)
+    rs = RewardSet(cfg)
+    s = RewardInputs(p_ee=np.array([[0.3, 0.0, 0.2]]), p_ee_cmd=np.array([[0.3, 0.02, 0.2]]))
+    assert rs.kernels["gripper_pos_tracking"](s)[0] == pytest.approx(math.exp(-200 * 4e-4))
+    rs.set_kernel_k("gripper_pos_tracking", 5000.0)
+    assert rs.kernels["gripper_pos_tracking"](s)[0] == pytest.approx(math.exp(-5000 * 4e-4))
+    assert cfg.gripper_pos_k == 200.0  # the config keeps what it was given
+    with pytest.raises(KeyError):
+        rs.set_kernel_k("energy", 1.0)
+    with pytest.raises(ValueError):
+        rs.set_kernel_k("gripper_rot_tracking", 0.0)
