@@ -21,15 +21,48 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import typer  # noqa: E402
+import typer.core  # noqa: E402
+
+# typer vendors its own click; its usage errors are this class (typer.BadParameter's base)
+UsageError = typer.BadParameter.__mro__[1]
 
 from experiments.cli_options import (backend_or_exit, optional_ray_address, ray_option,  # noqa: E402
                                      workers_option)
 from experiments.experiment_cli import experiment  # noqa: E402
 
-# rich_markup_mode=None: usage errors print as one plain "Error: ..." line, not a boxed panel
+class OneLineUsageError(UsageError):
+    """A usage error shown as the tool's own errors are: one `error:` line, exit code 2 (click's
+    usage lines and help hint above it would make four)."""
+
+    def show(self, file=None) -> None:
+        typer.echo(f"error: {self.format_message()}", file=file, err=file is None)
+
+
+def _one_line(exc: UsageError) -> UsageError:
+    if isinstance(exc, OneLineUsageError) or type(exc).__name__ == "NoArgsIsHelpError":
+        return exc  # a bare `wlm` or `wlm bench` prints its help, as asked
+    return OneLineUsageError(exc.format_message(), exc.ctx)
+
+
+class OneLineErrorGroup(typer.core.TyperGroup):
+    def make_context(self, *args, **kwargs):
+        try:
+            return super().make_context(*args, **kwargs)
+        except UsageError as exc:
+            raise _one_line(exc) from None
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except UsageError as exc:
+            raise _one_line(exc) from None
+
+
+# rich_markup_mode=None: errors print as plain text, not a boxed panel
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                  cls=OneLineErrorGroup,
                   help="Loco-manipulation toolkit for an arm-equipped wheel-legged robot.")
-bench_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
+bench_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, cls=OneLineErrorGroup,
                         help="Benchmarks that print their figures.")
 app.add_typer(bench_app, name="bench")
 app.command("experiment")(experiment)
@@ -508,6 +541,8 @@ def teleop(
     from hybrid.script import ScriptError, load_script
     from hybrid.teleop import PortUnavailable, TeleopConfig, check_port, run_teleop
 
+    if checkpoint is not None:  # a policy that is not there must not become a WBC stand-in
+        load_policy_or_exit(checkpoint, "--checkpoint")
     check_writable(record, "--record")
     try:
         check_port(host, port)
@@ -618,6 +653,14 @@ def train_cmd(
 
     if init_from is not None and not init_from.is_file():
         raise typer.BadParameter(f"no checkpoint at {init_from}", param_hint="--init-from")
+    if init_from is not None:  # refuse an unreadable file before the run folder is made
+        from learning.checkpoint import read_checkpoint
+
+        try:
+            read_checkpoint(init_from)
+        except CheckpointMismatchError as exc:
+            typer.echo(f"error: {error_line(exc)}", err=True)
+            raise typer.Exit(2) from exc
     if resume and (config or algo or init_from or envs or randomization or seed is not None
                    or threads is not None or processes is not None):
         raise typer.BadParameter("--resume continues the saved config; only --iterations may "

@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import pickle
 import random
 import warnings
 from pathlib import Path
@@ -39,6 +40,25 @@ Generators = dict[str, Union[torch.Generator, np.random.Generator]]
 
 class CheckpointMismatchError(ValueError):
     """The checkpoint was made for another robot spec or other obs/action/cost sizes."""
+
+
+class CheckpointReadError(CheckpointMismatchError):
+    """The file is not a readable checkpoint at all (empty, truncated, foreign); one line."""
+
+
+def unreadable(path: Any, exc: BaseException) -> CheckpointReadError:
+    """The one-line error for a file torch cannot read as a checkpoint. torch's own message
+    goes on for lines about `weights_only=False`, which would run the file's pickled code: the
+    advice a foreign file must not get."""
+    if Path(path).is_file() and Path(path).stat().st_size == 0:
+        why = "empty file"
+    else:
+        first = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
+        if "weights_only" in first or "Weights only load failed" in first:
+            first = "holds objects other than tensors and plain data"
+        why = f"{type(exc).__name__}: {first}"[:200] if first else type(exc).__name__
+    return CheckpointReadError(f"{path}: not a readable checkpoint ({why}); give a file "
+                               "written by `wlm bc` or `wlm train`")
 
 
 def _np_legacy_state() -> dict[str, Any]:
@@ -160,7 +180,16 @@ def as_arrays(x: Any) -> Any:
 def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu"
                     ) -> dict[str, Any]:
     """The raw checkpoint dict (safe, weights-only unpickling)."""
-    blob = torch.load(Path(path), map_location=map_location, weights_only=True)
+    try:
+        blob = torch.load(Path(path), map_location=map_location, weights_only=True)
+    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError, KeyError,
+            AttributeError, IndexError, TypeError, UnicodeDecodeError) as exc:
+        if isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError)):
+            raise CheckpointReadError(f"{path}: cannot read ({exc.strerror})") from exc
+        raise unreadable(path, exc) from exc
+    if not isinstance(blob, dict):
+        raise CheckpointReadError(f"{path}: not a checkpoint (holds a {type(blob).__name__}, "
+                                  "not the dict `wlm bc` and `wlm train` write)")
     if blob.get("format_version") != FORMAT_VERSION:
         raise CheckpointMismatchError(
             f"{path}: checkpoint format {blob.get('format_version')!r}, this code reads "

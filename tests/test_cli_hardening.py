@@ -1,0 +1,57 @@
+"""Bad input to `wlm`, second round: every refusal is exit code 2 and exactly one `error:` line
+(typer's usage errors included), before any work and without leaving a run folder behind."""
+
+import os
+
+import pytest
+from typer.testing import CliRunner
+
+from experiments.cli import app
+
+runner = CliRunner()
+
+
+def _only_line(r) -> str:
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.output
+    return lines[0]
+
+
+@pytest.mark.parametrize("args, names", [
+    (["eval", "--seed", "-1"], "--seed"),
+    (["eval", "--bogus"], "--bogus"),
+    (["nosuch"], "nosuch"),
+    (["bench", "sim", "--envs", "0"], "--envs"),
+])
+def test_usage_errors_are_one_error_line(args, names):
+    assert names in _only_line(runner.invoke(app, args))
+
+
+@pytest.fixture
+def bad_checkpoints(tmp_path):
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    noise = tmp_path / "noise.pt"
+    noise.write_bytes(os.urandom(4096))
+    return {"missing": tmp_path / "missing.pt", "empty": empty, "noise": noise}
+
+
+@pytest.mark.parametrize("which", ["missing", "empty", "noise"])
+def test_teleop_refuses_a_checkpoint_it_cannot_load(bad_checkpoints, which):
+    path = bad_checkpoints[which]
+    line = _only_line(runner.invoke(app, ["teleop", "--port", "0", "--seconds", "0.1",
+                                          "--checkpoint", str(path)]))
+    assert str(path) in line
+    assert "weights_only" not in line  # torch's advice would run the file's code
+
+
+@pytest.mark.parametrize("which", ["empty", "noise"])
+def test_train_refuses_an_unreadable_init_checkpoint_and_leaves_no_run_folder(
+        tmp_path, bad_checkpoints, which):
+    path = bad_checkpoints[which]
+    runs = tmp_path / "runs"
+    line = _only_line(runner.invoke(app, ["train", "--init-from", str(path), "--iterations", "1",
+                                          "--runs-dir", str(runs), "--name", "x"]))
+    assert "not a readable checkpoint" in line and "weights_only" not in line
+    assert not (runs / "x").exists()
