@@ -351,9 +351,17 @@ def demo(
         typer.echo(json.dumps(results))
 
 
+class DatasetFormat(str, Enum):
+    robomimic = "robomimic"
+    minari = "minari"
+
+
 @app.command()
 def generate(
-    out: Path = typer.Option(Path("data/expert.h5"), "--out", "-o", help="HDF5 file to write"),
+    out: Path = typer.Option(None, "--out", "-o",
+                             help="robomimic: the HDF5 file (default data/expert.h5); minari: "
+                             "the datasets folder (default $MINARI_DATASETS_PATH, else "
+                             "~/.minari/datasets), which gets <dataset-id>/"),
     episodes: int = episodes_option(64, "episodes (one world each) in the dataset", 10_000_000),
     steps: int = typer.Option(250, "--steps", min=1, max=100_000,
                               help="control steps (50 Hz) per episode"),
@@ -362,16 +370,37 @@ def generate(
     seed: int = typer.Option(0, "--seed", min=0, help="seed of commands, targets and pushes"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
     ray: str = ray_option(),
+    fmt: DatasetFormat = typer.Option(DatasetFormat.robomimic, "--format",
+                                      help="robomimic's HDF5 layout or a Minari dataset "
+                                      "(extra minari) that minari.load_dataset reads"),
+    dataset_id: str = typer.Option("wheel-legged/wbc-expert-v0", "--dataset-id",
+                                   help="the Minari dataset's id, (namespace/)name-v<N> "
+                                   "(--format minari)"),
 ):
-    """Roll out the WBC expert over randomised commands and record an HDF5 dataset (resumable)."""
-    from experiments.generate import GenerateConfig
+    """Roll out the WBC expert over randomised commands and record a dataset (resumable)."""
+    from experiments.generate import GenerateConfig, MinariOutput
     from experiments.generate import generate as run
     from learning.dataset import DatasetError
 
-    check_writable(out, "--out")
+    if fmt is DatasetFormat.minari:
+        from learning.minari_dataset import check_dataset_id, default_root, require_minari
+
+        try:
+            require_minari()
+        except DatasetError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--format")
+        try:
+            check_dataset_id(dataset_id)
+        except DatasetError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--dataset-id")
+        target = MinariOutput(out or default_root(), dataset_id)
+        check_writable(target.root, "--out", folder=True)
+    else:
+        target = out or Path("data/expert.h5")
+        check_writable(target, "--out")
     cfg = GenerateConfig(episodes=episodes, steps=steps, envs_per_shard=envs_per_shard, seed=seed)
     try:
-        summary = run(cfg, out, echo=_echo_err if as_json else typer.echo,
+        summary = run(cfg, target, echo=_echo_err if as_json else typer.echo,
                       backend=backend_or_exit(workers, ray))
     except DatasetError as exc:
         typer.echo(f"error: {exc}", err=True)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import glob
 import os
+import secrets
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -50,7 +52,10 @@ def remove_orphans(path: str | os.PathLike) -> list[Path]:
     for tmp in path.parent.glob(f"{glob.escape(stem)}*.tmp"):
         pid = tmp.name[len(stem):].split(".", 1)[0]
         if pid.isdigit() and not _running(int(pid)):
-            tmp.unlink(missing_ok=True)
+            if tmp.is_dir():  # an atomic_dir's
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink(missing_ok=True)
             removed.append(tmp)
     return removed
 
@@ -63,6 +68,35 @@ def _running(pid: int) -> bool:
     except PermissionError:  # another user's process
         return True
     return True
+
+
+@contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary folder beside `path` (named as atomic_path's files) for writers of a folder
+    of files (a Minari dataset): when the block succeeds its files are fsynced and it is renamed
+    to `path`, which must not exist (a folder cannot be swapped for another in one step); when
+    it fails, it is removed. Temporary folders of killed writers go as their files do."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_orphans(path)
+    # mkdir, not mkdtemp: the folder keeps the umask's permissions once renamed into place
+    tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    tmp.mkdir()
+    try:
+        yield tmp
+        for sub in sorted(tmp.rglob("*")):
+            if sub.is_file():
+                with open(sub, "rb+") as f:
+                    os.fsync(f.fileno())
+        os.rename(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:

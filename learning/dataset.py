@@ -145,6 +145,21 @@ def write_shard(path: Path | str, index: int, first_demo: int, demos: list[Demo]
     return target
 
 
+def read_shards(path: Path | str):
+    """(index, demos) of every finished shard in order, one shard in memory at a time: what the
+    writers of other formats (learning.minari_dataset) build their file from."""
+    for index in finished_shards(path):
+        demos, _ = read_demos(_shard_path(Path(path), index))
+        yield index, demos
+
+
+def delete_shards(path: Path | str) -> None:
+    """Delete the finished shards and their folder (once the final file is in place)."""
+    for index in finished_shards(path):
+        _shard_path(Path(path), index).unlink()
+    shard_dir(path).rmdir()
+
+
 def shard_attrs(path: Path | str) -> dict | None:
     """Attributes of the first finished shard (to check a resume uses the same settings)."""
     shards = finished_shards(path)
@@ -203,9 +218,7 @@ def merge_shards(path: Path | str, remove_shards: bool = True, valid_fraction: f
         for key, subset in (("train", train), ("valid", valid)):
             out.create_dataset(f"mask/{key}", data=np.array([n.encode() for n in subset], dtype="S16"))
     if remove_shards:
-        for index in shards:
-            _shard_path(path, index).unlink()
-        shard_dir(path).rmdir()
+        delete_shards(path)
     return path
 
 

@@ -48,3 +48,38 @@ def test_a_write_clears_what_a_killed_writer_left_and_spares_a_running_one(tmp_p
         running.wait()
         killed.stdout.close()
         running.stdout.close()
+
+
+def test_a_folder_appears_whole_or_not_at_all(tmp_path):
+    import os
+
+    from learning.atomic_files import atomic_dir
+
+    target = tmp_path / "ns" / "dataset-v0"
+    with pytest.raises(RuntimeError):
+        with atomic_dir(target) as tmp:
+            (tmp / "data").mkdir()
+            (tmp / "data" / "half.h5").write_text("x")
+            raise RuntimeError("killed mid-write")
+    assert not target.exists() and list(target.parent.iterdir()) == []
+    # what a killed writer (a pid no longer running) left goes with the next write
+    orphan = target.parent / f".{target.name}.999999999.dead.tmp"
+    (orphan / "data").mkdir(parents=True)
+    with atomic_dir(target) as tmp:
+        (tmp / "data").mkdir()
+        (tmp / "data" / "main.h5").write_text("done")
+    assert (target / "data" / "main.h5").read_text() == "done"
+    assert sorted(p.name for p in target.parent.iterdir()) == ["dataset-v0"]
+    assert oct(target.stat().st_mode & 0o777) == oct(0o777 & ~_umask())  # not mkdtemp's 0700
+    with pytest.raises(OSError):  # a finished folder is never replaced
+        with atomic_dir(target) as tmp:
+            (tmp / "other").write_text("y")
+    assert sorted(os.listdir(target)) == ["data"]
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
