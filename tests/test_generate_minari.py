@@ -177,3 +177,12 @@ def test_bad_format_dataset_id_and_unwritable_output_exit_2(tmp_path):
 
     default = inspect.signature(cli.generate).parameters["dataset_id"].default.default
     assert default == DEFAULT_DATASET_ID == MinariOutput(tmp_path).dataset_id
+
+
+def test_without_out_the_dataset_goes_where_minari_looks(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    r = runner.invoke(app, ["generate", "--format", "minari", "-n", "1", "--steps", "3",
+                            "--workers", "1"])
+    assert r.exit_code == 0, r.output
+    ds = minari.load_dataset(DEFAULT_DATASET_ID)
+    assert ds.total_steps == 3 and (tmp_path / "datasets" / DEFAULT_DATASET_ID).is_dir()
