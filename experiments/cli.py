@@ -26,8 +26,8 @@ import typer.core  # noqa: E402
 # typer vendors its own click; its usage errors are this class (typer.BadParameter's base)
 UsageError = typer.BadParameter.__mro__[1]
 
-from experiments.cli_options import (backend_or_exit, optional_ray_address, ray_option,  # noqa: E402
-                                     workers_option)
+from experiments.cli_options import (SEED_MAX, backend_or_exit, optional_ray_address,  # noqa: E402
+                                     ray_option, workers_option)
 from experiments.experiment_cli import experiment  # noqa: E402
 
 class OneLineUsageError(UsageError):
@@ -338,7 +338,7 @@ def demo(
     episodes: int = episodes_option(2),
     repetitions: int = old_repetitions_option(),
     steps: int = typer.Option(500, "--steps", min=1, max=100_000, help="control steps at 50 Hz"),
-    seed: int = typer.Option(0, "--seed", min=0, help="seed of the test's commands and targets"),
+    seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX, help="seed of the test's commands and targets"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object per controller"),
 ):
     """The paper's simulation test with the WBC, the shipped policy and the hybrid: one table."""
@@ -367,7 +367,7 @@ def generate(
                               help="control steps (50 Hz) per episode"),
     envs_per_shard: int = typer.Option(16, "--envs-per-shard", min=1, max=1024),
     workers: int = workers_option(),
-    seed: int = typer.Option(0, "--seed", min=0, help="seed of commands, targets and pushes"),
+    seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX, help="seed of commands, targets and pushes"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
     ray: str = ray_option(),
     fmt: DatasetFormat = typer.Option(DatasetFormat.robomimic, "--format",
@@ -449,7 +449,7 @@ def eval_cmd(
                                     "uses 2024)"),
     repetitions: int = old_repetitions_option(),
     steps: int = typer.Option(500, "--steps", min=1, max=100_000, help="control steps at 50 Hz"),
-    seed: int = typer.Option(0, "--seed", min=0),
+    seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint (policy, hybrid)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
     out: Path = typer.Option(None, "--out", "-o", help="also write per-episode rows here (CSV)"),
@@ -521,7 +521,7 @@ def task_cmd(
                                     "moving baton by the gripper camera and hold it)"),
     controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
     episodes: int = episodes_option(20, "episodes (one seeded scene and world each)"),
-    seed: int = typer.Option(0, "--seed", min=0),
+    seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX),
     checkpoint: Path = typer.Option(None, "--checkpoint",
                                     help="policy checkpoint (policy, hybrid)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -561,7 +561,7 @@ def teleop(
     seconds: float = typer.Option(None, "--seconds", min=0.02, callback=finite,
                                   help="stop after this sim time"),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint"),
-    seed: int = typer.Option(0, "--seed", min=0, help="seed of the world's initial state"),
+    seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX, help="seed of the world's initial state"),
     scene: str = typer.Option(None, "--scene", metavar="<door|door_push|fan|baton>",
                               help="drive in a task's scene, as `wlm task` episode 0 of --seed "
                                    "draws it (default: flat ground)"),
@@ -613,7 +613,7 @@ def bc_cmd(
                                      help="steps per world of fresh expert data (no --data)"),
     envs: int = typer.Option(None, "--envs", min=1, max=4096,
                              help="worlds for expert/DAgger rollouts"),
-    seed: int = typer.Option(None, "--seed", min=0),
+    seed: int = typer.Option(None, "--seed", min=0, max=SEED_MAX),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
@@ -655,7 +655,7 @@ def train_cmd(
     iterations: int = typer.Option(None, "--iterations", min=0, max=10_000_000),
     init_from: Path = typer.Option(None, "--init-from", help="behaviour-cloning checkpoint"),
     envs: int = typer.Option(None, "--envs", min=1, max=65536),
-    seed: int = typer.Option(None, "--seed", min=0),
+    seed: int = typer.Option(None, "--seed", min=0, max=SEED_MAX),
     checkpoint_every: int = typer.Option(None, "--checkpoint-every", min=1),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
     threads: int = typer.Option(None, "--threads", min=0, max=256,

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import typer
 
+SEED_MAX = 2**63 - 1  # seeds reach numpy's generators as int64
+
+
 
 def ray_option():
     return typer.Option(None, "--ray", metavar="[ADDRESS]",

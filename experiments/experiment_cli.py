@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from experiments.cli_options import backend_or_exit, ray_option, workers_option
+from experiments.cli_options import SEED_MAX, backend_or_exit, ray_option, workers_option
 
 
 def experiment(
@@ -19,7 +19,7 @@ def experiment(
     repetitions: int = typer.Option(None, "--repetitions", min=1, hidden=True,
                                     help="deprecated spelling of -n/--episodes"),
     steps: int = typer.Option(None, "--steps", min=1),
-    seed: int = typer.Option(None, "--seed", min=0,
+    seed: int = typer.Option(None, "--seed", min=0, max=SEED_MAX,
                              help="replaces the config's seed(s): another run, in another --out"),
     results: Path = typer.Option(None, "--results", help="report: folder of runs to gather"),
     workers: int = workers_option(),

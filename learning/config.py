@@ -4,10 +4,11 @@ Every config in `learning/` is a dataclass with defaults. `from_dict` rejects un
 message naming the valid ones (a typo such as ``clip_parm`` must not silently fall back to the
 default), turns lists into tuples for tuple-typed fields and recurses into nested dataclasses.
 Scalars must fit their field's type: a float field takes a number or a numeric string (YAML 1.1
-reads ``1e-3`` as a string), never NaN (infinity means "unbounded" and passes); an int field takes
-an integral number; bool and str fields take only their own type. Ranges are the dataclasses'
-own: their `__post_init__` checks them with the `require_*` helpers here, and `from_dict` turns
-any such ValueError into a one-line `ConfigError` naming the class.
+reads ``1e-3`` as a string), never NaN or infinity (a field that can be off or unbounded takes
+null); an int field takes an integral number below 2**63 in size; bool and str fields take only
+their own type. Ranges are the dataclasses' own: their `__post_init__` checks them with the
+`require_*` helpers here, and `from_dict` turns any such ValueError into a one-line `ConfigError`
+naming the class.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class ConfigError(ValueError):
     """A config dict does not fit its dataclass (unknown key, wrong shape or type)."""
 
 
+INT_LIMIT = 2**63  # numpy's generators and arrays hold integers in int64
 _NOT_SCALAR = object()  # the hint is not one of the plain scalar types
 
 
@@ -47,13 +49,16 @@ def _scalar(hint: Any, value: Any, where: str) -> Any:
     """`value` as the scalar type `hint` (float, int, bool, str), or _NOT_SCALAR for other hints."""
     if hint is float:
         value = _real(value, where, "a number")
-        if math.isnan(value):
-            raise ConfigError(f"{where}: expected a number, got NaN")
+        if not math.isfinite(value):  # a rate or a gain of inf trains, then diverges
+            raise ConfigError(f"{where}: expected a finite number, got "
+                              f"{'NaN' if math.isnan(value) else value!r}")
         return float(value)
     if hint is int:
         value = _real(value, where, "an integer")
         if not (math.isfinite(value) and float(value).is_integer()):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if not -INT_LIMIT <= int(value) < INT_LIMIT:  # seeds and counts go through int64
+            raise ConfigError(f"{where}: expected an integer below 2**63, got {int(value)}")
         return int(value)
     if hint is bool:
         if isinstance(value, bool) or type(value).__name__ == "bool_":

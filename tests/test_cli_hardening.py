@@ -55,3 +55,45 @@ def test_train_refuses_an_unreadable_init_checkpoint_and_leaves_no_run_folder(
                                           "--runs-dir", str(runs), "--name", "x"]))
     assert "not a readable checkpoint" in line and "weights_only" not in line
     assert not (runs / "x").exists()
+
+
+BIG_SEED = str(2**63)  # one past what numpy's generators take
+
+
+@pytest.mark.parametrize("args", [
+    ["generate", "-n", "1", "--steps", "2"],
+    ["eval", "-n", "1", "--steps", "2"],
+    ["task", "door", "-n", "1"],
+    ["teleop", "--port", "0", "--seconds", "0.1"],
+    ["bc", "--epochs", "1"],
+    ["train", "--iterations", "1"],
+    ["experiment", "comparison", "--tiny"],
+])
+def test_a_seed_of_2_to_the_63_is_refused_up_front(tmp_path, monkeypatch, args):
+    monkeypatch.chdir(tmp_path)  # anything a late refusal wrote would land here
+    r = runner.invoke(app, [*args, "--seed", BIG_SEED], catch_exceptions=False)
+    assert "--seed" in _only_line(r)
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("text, field", [
+    ("ppo:\n  learning_rate: .inf\n", "learning_rate"),
+    ("ppo:\n  learning_rate: -.inf\n", "learning_rate"),
+    ("ppo:\n  learning_rate: .nan\n", "learning_rate"),
+    ("run:\n  seed: 9223372036854775808\n", "seed"),
+])
+def test_config_values_numpy_cannot_hold_are_refused(tmp_path, text, field):
+    from learning.config import ConfigError, read_config_file
+    from learning.trainer import TrainConfig
+
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=field):
+        TrainConfig.from_dict(read_config_file(path))
+    runs = tmp_path / "runs"
+    line = _only_line(runner.invoke(app, ["train", "--config", str(path), "--iterations", "1",
+                                          "--runs-dir", str(runs), "--name", "x"]))
+    assert field in line and not runs.exists()
+    line = _only_line(runner.invoke(app, ["bench", "train", "--config", str(path),
+                                          "--repeats", "1"]))
+    assert field in line
