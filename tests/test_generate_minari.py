@@ -186,3 +186,34 @@ def test_without_out_the_dataset_goes_where_minari_looks(tmp_path, monkeypatch):
     assert r.exit_code == 0, r.output
     ds = minari.load_dataset(DEFAULT_DATASET_ID)
     assert ds.total_steps == 3 and (tmp_path / "datasets" / DEFAULT_DATASET_ID).is_dir()
+
+
+def test_sigkill_mid_run_then_rerun_gives_the_same_dataset(tmp_path):
+    """A real kill -9 while shards are written: no dataset folder appears, the rerun finishes
+    it with the episodes of the uninterrupted run and leaves no temporary folder."""
+    import signal
+    import time
+
+    cmd = [sys.executable, "-c", "from experiments.cli import main; main()", "generate",
+           "--format", "minari", "--dataset-id", ID, "-o", str(tmp_path), "-n", "8", "--steps",
+           "40", "--envs-per-shard", "1", "--seed", "5", "--workers", "1"]
+    shards = shard_base(tmp_path, ID)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and not finished_shards(shards) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert 0 < len(finished_shards(shards)) < 8, "the kill did not land mid-run"
+    assert not (tmp_path / ID).exists()
+    final = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert final.returncode == 0, final.stderr[-2000:]
+    assert "resuming" in final.stdout
+    ours = minari.MinariDataset(tmp_path / ID / "data")
+    want = generate(GenerateConfig(episodes=8, steps=40, envs_per_shard=1, seed=5),
+                    MinariOutput(tmp_path / "ref", ID), workers=1, echo=_quiet)
+    ref = minari.MinariDataset(want["out"] + "/data")
+    assert [len(e) for e in ours.iterate_episodes()] == [len(e) for e in ref.iterate_episodes()]
+    for a, b in zip(ours.iterate_episodes(), ref.iterate_episodes()):
+        np.testing.assert_allclose(a.observations, b.observations, atol=1e-6)
+    assert not [p for p in (tmp_path / "test").iterdir() if p.name.startswith(".")]
