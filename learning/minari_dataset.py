@@ -81,9 +81,13 @@ def shard_base(root: Path | str, dataset_id: str) -> Path:
 
 
 def read_metadata(root: Path | str, dataset_id: str) -> dict | None:
-    """The metadata of a finished dataset, None when there is none."""
+    """The metadata of a finished dataset, None when there is none; a DatasetError for a
+    folder in its place that is not one (found before any rollout, not at the end)."""
     meta = dataset_path(root, dataset_id) / "data" / "metadata.json"
     if not meta.is_file():
+        if dataset_path(root, dataset_id).exists():
+            raise DatasetError(f"{dataset_path(root, dataset_id)} exists but is not a finished "
+                               "Minari dataset; delete it or choose another --dataset-id")
         return None
     try:
         return json.loads(meta.read_text())

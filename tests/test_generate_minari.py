@@ -156,6 +156,10 @@ def test_a_killed_run_keeps_its_shards_writes_no_half_dataset_and_resumes(tmp_pa
     with pytest.raises(DatasetError, match="other settings"):
         generate(GenerateConfig(episodes=3, steps=13, envs_per_shard=2, seed=5), target,
                  workers=1, echo=_quiet)
+    (tmp_path / "test" / "stray-v0").mkdir()  # a folder that is no dataset: refused up front
+    with pytest.raises(DatasetError, match="not a finished Minari dataset"):
+        generate(CFG, MinariOutput(tmp_path, "test/stray-v0"), workers=1, echo=_quiet)
+    assert not shard_dir(shard_base(tmp_path, "test/stray-v0")).exists()
 
 
 def test_bad_format_dataset_id_and_unwritable_output_exit_2(tmp_path):
