@@ -529,6 +529,10 @@ def task_cmd(
                                 help="write an offline HTML replay of the first episode here"),
     episodes_per_shard: int = typer.Option(10, "--episodes-per-shard", min=1, max=100_000,
                                            help="episodes in one shard (shards run side by side)"),
+    disturbance: str = typer.Option("nominal", "--disturbance", "-d",
+                                    help="robustness case from sim.disturbances (as `wlm eval "
+                                    "-d`), or key=value pairs such as 'push=10,at=1.5' (a push "
+                                    "during the approach) or 'friction=0.4'"),
     workers: int = workers_option(),
     ray: str = ray_option(),
 ):
@@ -538,7 +542,12 @@ def task_cmd(
     past the frame line (sim.tasks.door). Fan: the knob turned past its next detent (within
     0.1 rad of it) within 10 s (sim.tasks.fan)."""
     from experiments.task import TaskSharding, format_task_summary, run_task
+    from sim.disturbances import disturbance as disturbance_case
 
+    try:
+        disturbance_case(disturbance)
+    except KeyError as exc:
+        raise typer.BadParameter(exc.args[0], param_hint="--disturbance") from None
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
     if checkpoint is not None and not controller.value.startswith("wbc"):
@@ -546,7 +555,8 @@ def task_cmd(
     check_writable(record, "--record")
     sharding = TaskSharding(episodes_per_shard, backend_or_exit(workers, ray))
     summary = run_task(task.value, controller.value, episodes, seed, checkpoint, record,
-                       progress=None if as_json else _echo_err, sharding=sharding)
+                       progress=None if as_json else _echo_err, sharding=sharding,
+                       disturbance=disturbance)
     typer.echo(json.dumps(summary) if as_json else format_task_summary(summary))
 
 

@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from sim.disturbances import NOMINAL, Disturbance, disturbance as named_disturbance
 from sim.scenes.door import DoorConfig, DoorRandomization, door_model
 from sim.scenes.baton import BatonConfig, BatonRandomization, baton_model
 from sim.scenes.fan import FanConfig, FanRandomization, fan_model
@@ -45,14 +46,16 @@ class Task:
         return self.model(self.randomization.sample(scene_rng, self.base))
 
     def episode(self, controller, draws: tuple[np.random.Generator, int], on_step=None,
-                figures: list | None = None) -> tuple[Any, EpisodeResult]:
+                figures: list | None = None, disturbance: Disturbance = NOMINAL
+                ) -> tuple[Any, EpisodeResult]:
         """(scene, result) of one episode with `draws` = (scene generator, world seed) from
-        `episode_seeds`; the camera tasks add their frames' figures to `figures`."""
+        `episode_seeds`, under `disturbance` (sim.disturbances); the camera tasks add their
+        frames' figures to `figures`."""
         scene_rng, world_seed = draws
         scene = self.randomization.sample(scene_rng, self.base)
         extra = {"figures": [] if figures is None else figures} if self.camera else {}
         return scene, self.run(controller, scene, world_seed, criteria=self.criteria,
-                               on_step=on_step, **extra)
+                               on_step=on_step, disturbance=disturbance, **extra)
 
 
 def _door_criteria(base: DoorConfig) -> dict:
@@ -105,24 +108,29 @@ def _check_task(task: str) -> Task:
 
 def task_episodes(task: str, controller: str, checkpoint: Path | None, seed: int, first: int,
                   count: int, record: Path | None = None,
-                  progress: Callable[[str], None] | None = None) -> tuple[list[dict], list]:
+                  progress: Callable[[str], None] | None = None,
+                  disturbance: str = "nominal") -> tuple[list[dict], list]:
     """(rows, camera figures) of episodes first .. first + count - 1 of the run seeded `seed`
     (each episode's draws are its own, so any split of a run into such ranges gives the same
-    episodes); `record` replays episode `first`."""
+    episodes) under the named disturbance (sim.disturbances.disturbance); `record` replays
+    episode `first`."""
     from experiments.evaluate import build_controller
 
     spec = _check_task(task)
+    dist = named_disturbance(disturbance)
     ctrl = build_controller(controller, 1, checkpoint)
     rows: list[dict] = []
     figures: list = []
     seeds = episode_seeds(seed, first + count)[first:]
     for k, draws in enumerate(seeds, start=first):
         recorder = _Recorder(record, controller) if record is not None and k == first else None
-        scene, res = spec.episode(ctrl, draws, on_step=recorder, figures=figures)
+        scene, res = spec.episode(ctrl, draws, on_step=recorder, figures=figures,
+                                  disturbance=dist)
         if recorder is not None:
             recorder.save()
         rows.append({"episode": k, "outcome": res.outcome, "time": round(res.time, 3),
                      spec.peak_name: round(res.peak, 4), "last_phase": list(res.phases)[-1],
+                     **_control_shares(ctrl),
                      "scene": {key: round(v, 4) for key, v in asdict(scene).items()
                                if isinstance(v, float) and getattr(spec.randomization, key, None)}})
         if progress is not None:
@@ -143,13 +151,16 @@ class TaskSharding:
 def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int = 0,
              checkpoint: Path | None = None, record: Path | None = None,
              progress: Callable[[str], None] | None = None,
-             sharding: TaskSharding = TaskSharding(), parts: Path | None = None) -> dict:
-    """Summary of `episodes` seeded episodes: success rate, time to success, failures by cause,
-    and one row per episode. Sharded runs keep finished shards under `parts` (a rerun resumes
-    there; none: a temporary folder); the recorded episode runs in this process."""
+             sharding: TaskSharding = TaskSharding(), parts: Path | None = None,
+             disturbance: str = "nominal") -> dict:
+    """Summary of `episodes` seeded episodes under the named disturbance: success rate, time to
+    success, failures by cause, and one row per episode. Sharded runs keep finished shards
+    under `parts` (a rerun resumes there; none: a temporary folder); the recorded episode runs
+    in this process."""
     from experiments.evaluate import checkpoint_id
 
     _check_task(task)
+    named_disturbance(disturbance)  # an unknown name stops here, before any episode
     sizes = split(episodes, sharding.episodes_per_shard)
     starts = np.cumsum([0, *sizes[:-1]])
     # a run with a parts folder always goes by shards, so that an interruption keeps them
@@ -157,30 +168,50 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
               and min(sharding.backend.n_local(), len(sizes)) == 1)
     if inline:
         rows, figures = task_episodes(task, controller, checkpoint, seed, 0, episodes, record,
-                                      progress)
+                                      progress, disturbance)
     else:
         job = {"task": task, "controller": controller, "seed": seed, "episodes": episodes,
                "checkpoint": checkpoint_id(controller, checkpoint),
-               "episodes_per_shard": sharding.episodes_per_shard}
-        jobs = [(k, (task, controller, checkpoint, seed, int(a), n))
+               "episodes_per_shard": sharding.episodes_per_shard,
+               **({"disturbance": disturbance} if disturbance != "nominal" else {})}
+        jobs = [(k, (task, controller, checkpoint, seed, int(a), n, None, None, disturbance))
                 for k, (a, n) in enumerate(zip(starts, sizes))]
         with open_store(parts, job) as store:
             if record is not None and 0 not in store.done():
-                store.write(0, task_episodes(*jobs[0][1], record=record, progress=progress))
+                store.write(0, task_episodes(*jobs[0][1][:6], record=record, progress=progress,
+                                             disturbance=disturbance))
             results = run_shards(task_episodes, jobs, store, sharding.backend,
                                  progress=progress is not None, desc=f"{task} shards")
         rows = [r for part, _ in results for r in part]
         figures = [f for _, part in results for f in part]
-    return task_summary(task, controller, seed, rows, figures, record)
+    return task_summary(task, controller, seed, rows, figures, record, disturbance)
+
+
+def _control_shares(ctrl) -> dict:
+    """A supervisor's share of the episode's steps with the WBC on each layer, and its switches."""
+    if not hasattr(ctrl, "stats") or not hasattr(ctrl, "counters"):
+        return {}
+    st = ctrl.stats()
+    out = {"base_wbc": round(st.get("base_fallback_fraction", 0.0), 4),
+           "arm_wbc": round(st.get("arm_fallback_fraction", 0.0), 4),
+           "switches": st["switches_to_fallback"] + st.get("base_to_primary_switches", 0)
+           + st.get("base_to_fallback_switches", 0)}
+    ctrl.reset_stats()
+    return out
 
 
 def task_summary(task: str, controller: str, seed: int, rows: list[dict], figures: list,
-                 record: Path | None = None) -> dict:
+                 record: Path | None = None, disturbance: str = "nominal") -> dict:
     spec = _check_task(task)
     episodes = len(rows)
     times = [r["time"] for r in rows if r["outcome"] == "success"]
+    shares = [r for r in rows if "base_wbc" in r]
     return {
         "task": task, "controller": controller, "episodes": episodes, "seed": seed,
+        "disturbance": disturbance,
+        **({"base_wbc_share": round(float(np.mean([r["base_wbc"] for r in shares])), 4),
+            "arm_wbc_share": round(float(np.mean([r["arm_wbc"] for r in shares])), 4)}
+           if shares else {}),
         "criteria": spec.criteria_summary(spec.base),
         "success_rate": len(times) / episodes,
         "time_to_success_mean_s": float(np.mean(times)) if times else None,
@@ -221,12 +252,17 @@ def camera_summary(figures: list) -> dict:
 
 def format_task_summary(summary: dict) -> str:
     t = summary["time_to_success_mean_s"]
+    dist = summary.get("disturbance", "nominal")
     lines = [f"task {summary['task']}, controller {summary['controller']}, "
-             f"{summary['episodes']} episodes (seed {summary['seed']})",
+             f"{summary['episodes']} episodes (seed {summary['seed']})"
+             + (f", disturbance {dist}" if dist != "nominal" else ""),
              f"success rate      {100 * summary['success_rate']:.1f} %",
              "time to success   " + (f"{t:.2f} s mean, {summary['time_to_success_median_s']:.2f}"
                                       " s median" if t is not None else "-"),
              "failures          " + ", ".join(f"{k} {v}" for k, v in summary["failures"].items())]
+    if "base_wbc_share" in summary:
+        lines.append(f"WBC in charge     base {100 * summary['base_wbc_share']:.0f} %, arm "
+                     f"{100 * summary['arm_wbc_share']:.0f} % of the steps")
     if "camera" in summary:
         c = summary["camera"]
         whole, cut = c["error_whole_3d"], c["error_cut_horizontal"]

@@ -30,7 +30,7 @@ Every switch is logged (`events`) with its cause; `stats()` gives counters for t
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -43,6 +43,7 @@ from sim.protocol import Controller
 from sim.state_probe import ProbeReadings, StateProbe
 from sim.world import WorldState
 
+from .competence import CompetenceArbiter, CompetenceConfig
 from .monitors import Monitor, MonitorConfig, MonitorInput, MonitorResult, build_monitors
 
 PRIMARY, FALLBACK = 0, 1
@@ -72,6 +73,10 @@ class SupervisorConfig:
     # the chassis guard on whatever arm targets go out (the policy's or the WBC's: the WBC's IK
     # keeps its targets clear but not the droop of an arm under a load); None: off
     arm_guard: ArmGuardConfig | None = ArmGuardConfig()
+    # per layer, the controller that is better at it where no monitor has tripped
+    # (hybrid.competence: the WBC's arm and balance, the policy's balance under a measured
+    # actuation delay); None: the primary drives wherever no monitor has tripped
+    competence: CompetenceConfig | None = field(default_factory=CompetenceConfig)
 
     def __post_init__(self):
         if self.hold_time < 0 or self.control_dt <= 0:
@@ -160,7 +165,10 @@ class Supervisor:
         self.counters: dict[str, int] = {"to_fallback": 0, "to_primary": 0, "forced": 0,
                                          "to_whole": 0, "steps": 0,
                                          "world_steps_on_fallback": 0,
-                                         "world_steps_arm_only": 0, "world_steps": 0}
+                                         "world_steps_arm_only": 0, "world_steps": 0,
+                                         "world_steps_base_fallback": 0,
+                                         "world_steps_arm_fallback": 0,
+                                         "base_to_primary": 0, "base_to_fallback": 0}
         self.trip_counts: dict[str, int] = {m.name: 0 for m in self.monitors}
         self.last_results: list[MonitorResult] = []
         # [B, 12] both proposals of the last step (a lazy fallback's: NaN in worlds it did not drive)
@@ -180,6 +188,8 @@ class Supervisor:
         # [B, ACTION_DIM] bool: which action entries came from the fallback at the last step
         self.source = np.full((n, ACTION_DIM), self.cfg.start_on == FALLBACK)
         self.blender = BumplessBlender(n, self.cfg.max_torque_step, self.cfg.max_arm_step)
+        self.arbiter = (CompetenceArbiter(n, self.cfg.competence)
+                        if self.cfg.competence is not None else None)
 
     def _log(self, env_ids: np.ndarray, to: int, causes: list[str], time: np.ndarray,
              key: str | None = None) -> None:
@@ -206,6 +216,9 @@ class Supervisor:
         self.arm_only[env_ids] = False
         self.source[env_ids] = self.cfg.start_on == FALLBACK
         self.blender.reset(env_ids)
+        if self.arbiter is not None:
+            self.arbiter.reset(env_ids)
+            self.source[env_ids] = self.arbiter.wbc_columns()[env_ids]
         if self.arm_guard is not None:
             self.arm_guard.reset(env_ids)
 
@@ -230,7 +243,8 @@ class Supervisor:
         a_fallback = None
         if not self._lazy:
             if self.cfg.track_inactive_fallback:
-                idle = np.flatnonzero(self.active == PRIMARY)
+                busy = self.arbiter.wbc_columns().any(1) if self.arbiter is not None else False
+                idle = np.flatnonzero((self.active == PRIMARY) & ~busy)
                 if len(idle):
                     self.fallback.reset(idle, state)
             a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
@@ -286,12 +300,13 @@ class Supervisor:
                                       for i in back_ids], time)
         self.since_return += 1
         self.since_return[back_ids] = 0
-        if self._lazy:
-            a_fallback = self._lazy_fallback(obs, state, commands, a_primary, prev)
-        self.last_primary, self.last_fallback = a_primary, a_fallback
-
         source = np.repeat((self.active == FALLBACK)[:, None], ACTION_DIM, axis=1)
         source[self.arm_only, TORQUE_SLICE] = False
+        if self.arbiter is not None:
+            source |= self.arbiter.wbc_columns()
+        if self._lazy:
+            a_fallback = self._lazy_fallback(obs, state, commands, a_primary, source)
+        self.last_primary, self.last_fallback = a_primary, a_fallback
         raw = np.where(source, a_fallback, a_primary)
         changed = source != self.source
         switched = np.flatnonzero(changed.any(axis=1))
@@ -308,21 +323,49 @@ class Supervisor:
                 out[:, ARM_SLICE], np.where(np.isfinite(measured), measured, out[:, ARM_SLICE]),
                 obs[:, OBS_SLICES["arm_qd"]])
             self.blender.last = out.copy()  # a later switch starts from what went out
+        if self.arbiter is not None:
+            moved = self.arbiter.update(obs, out)
+            self._log_base_moves(moved, time)
         self.counters["steps"] += 1
         self.counters["world_steps"] += B
         self.counters["world_steps_on_fallback"] += int((self.active == FALLBACK).sum())
         self.counters["world_steps_arm_only"] += int(self.arm_only.sum())
+        self.counters["world_steps_base_fallback"] += int(source[:, TORQUE_SLICE].any(1).sum())
+        self.counters["world_steps_arm_fallback"] += int(source[:, ARM_SLICE].any(1).sum())
         return out
 
-    def _lazy_fallback(self, obs, state, commands, a_primary, prev) -> np.ndarray:
-        """The fallback's actions [B, 12] in the worlds it drives now (and where the primary's
-        are not finite), NaN elsewhere; worlds idle until this step start from the state."""
-        need = np.flatnonzero((self.active == FALLBACK) | ~np.isfinite(a_primary).all(axis=1))
+    def _log_base_moves(self, env_ids: np.ndarray, time: np.ndarray) -> None:
+        """Events of the arbiter's base hand-overs (the policy balances under a measured delay)."""
+        delay = self.arbiter.delay
+        for i in env_ids:
+            to_policy = bool(self.arbiter.policy_base[i])
+            key = "base_to_primary" if to_policy else "base_to_fallback"
+            self.counters[key] += 1
+            if len(self.events) < self.cfg.max_events:
+                self.events.append(SwitchEvent(
+                    self.counters["steps"], float(time[i]), int(i),
+                    f"{CONTROLLER_NAMES[PRIMARY if to_policy else FALLBACK]} (base)",
+                    f"measured actuation delay {int(delay[i])} control steps"))
+
+    def _lazy_fallback(self, obs, state, commands, a_primary, source) -> np.ndarray:
+        """The fallback's actions [B, 12] in the worlds where it supplies any entry now (and
+        where the primary's are not finite), NaN elsewhere; worlds where it supplied nothing at
+        the last step start from the state, and those where it drove the arm alone and now
+        balances again restart its balance loop at the measured speeds."""
+        need = np.flatnonzero(source.any(axis=1) | ~np.isfinite(a_primary).all(axis=1))
         out = np.full_like(a_primary, np.nan)
         if len(need):
-            fresh = need[prev[need] == PRIMARY]
+            was = self.source[need]
+            fresh = need[~was.any(axis=1)]
             if len(fresh):
                 self.fallback.take_over(fresh, state)
+            base_back = need[was.any(axis=1) & ~was[:, TORQUE_SLICE].any(axis=1)
+                             & source[need][:, TORQUE_SLICE].any(axis=1)]
+            if len(base_back) and hasattr(self.fallback, "take_over_base"):
+                vel = obs[base_back][:, OBS_SLICES["base_lin_vel_body"]]
+                rate = obs[base_back][:, OBS_SLICES["base_ang_vel_body"]]
+                self.fallback.take_over_base(base_back, np.nan_to_num(vel[:, 0]),
+                                             np.nan_to_num(rate[:, 2]))
             out[need] = self.fallback.act_rows(need, obs, state, commands)
         return out
 
@@ -336,6 +379,12 @@ class Supervisor:
         return f"{cause} (arm only)" if arm_only else cause
 
     # ---- reporting -------------------------------------------------------------------------------
+    def reset_stats(self) -> None:
+        """Start the counters, trip counts and event log afresh (per episode figures)."""
+        self.counters = dict.fromkeys(self.counters, 0)
+        self.trip_counts = dict.fromkeys(self.trip_counts, 0)
+        self.events.clear()
+
     def monitor_states(self, env: int = 0) -> dict[str, dict]:
         """{monitor: {tripped, clear, value}} of one world at the last step (teleop readout)."""
         return {r.name: {"tripped": bool(r.tripped[env]), "clear": bool(r.clear[env]),
@@ -352,6 +401,11 @@ class Supervisor:
             # share of world-steps with any part of the action from the fallback / the arm only
             "fallback_fraction": self.counters["world_steps_on_fallback"] / ws,
             "arm_only_fraction": self.counters["world_steps_arm_only"] / ws,
+            # share of world-steps per layer with that layer from the fallback (the WBC)
+            "base_fallback_fraction": self.counters["world_steps_base_fallback"] / ws,
+            "arm_fallback_fraction": self.counters["world_steps_arm_fallback"] / ws,
+            "base_to_primary_switches": self.counters["base_to_primary"],
+            "base_to_fallback_switches": self.counters["base_to_fallback"],
             "arm_guard_trips": self.arm_guard.trips if self.arm_guard is not None else 0,
             "trips": dict(self.trip_counts),
             "events": [asdict(e) for e in self.events],

@@ -114,6 +114,7 @@ _CUSTOM_KEYS: dict[str, tuple[str, type]] = {
     "velocity_noise": ("velocity_noise", float),  # [m/s, rad/s]
     "joint_noise": ("joint_noise", float),  # [rad]
     "latency": ("latency_steps", int),  # [control steps]
+    "at": ("push_times", float),  # [s] when the push comes (default 3 s)
 }
 
 
@@ -133,14 +134,14 @@ def _custom(spec: str) -> Disturbance:
         if not np.isfinite(value) or value < 0 or (key == "friction" and value == 0):
             raise KeyError(f"disturbance {spec!r}: {key} must be a finite number >= 0"
                            f"{' (and > 0)' if key == 'friction' else ''}, got {raw!r}")
-        values[field] = value
+        values[field] = (value,) if field == "push_times" else value
     return Disturbance(spec, **values)
 
 
 def disturbance(name: str) -> Disturbance:
     """A named case of DISTURBANCE_CASES, or a custom one written as comma-separated key=value
-    pairs (keys: push [N s], payload [kg], friction, velocity_noise [m/s], joint_noise [rad],
-    latency [steps]; e.g. "push=11,payload=1.2")."""
+    pairs (keys: push [N s], at [s] (when it comes), payload [kg], friction, velocity_noise
+    [m/s], joint_noise [rad], latency [steps]; e.g. "push=11,payload=1.2")."""
     if name in DISTURBANCE_CASES:
         return DISTURBANCE_CASES[name]
     if "=" in name:

@@ -56,7 +56,7 @@ def make_sup(hold_time=0.1, **kw):
     p, f = ConstantController(1.0), ConstantController(-1.0)
     kw.setdefault("start_on", PRIMARY)  # these tests follow switches away from the primary
     kw.setdefault("arm_guard", None)  # constant arm targets are no pose; the guard has its test
-    cfg = SupervisorConfig(control_dt=0.02, hold_time=hold_time, **kw)
+    cfg = SupervisorConfig(control_dt=0.02, hold_time=hold_time, competence=None, **kw)
     sup = Supervisor(p, f, [mon], cfg, n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
     return sup, mon, p, f
@@ -221,7 +221,7 @@ def test_forced_switch_mid_motion_bounded_and_upright():
         # no tracking or wheel-slip monitor here, the switch under test is the forced one
         no_tracking = MonitorConfig()
         sup = Supervisor(primary, fallback, build_monitors(2, no_tracking),
-                         SupervisorConfig(hold_time=5.0, max_torque_step=bound, max_arm_step=0.02,
+                         SupervisorConfig(competence=None, hold_time=5.0, max_torque_step=bound, max_arm_step=0.02,
                                           start_on=PRIMARY),
                          n_envs=2, probe=lambda s: ProbeReadings.of(world.signals()))
         cmd = np.tile(world.nominal_commands(), (2, 1))
@@ -260,7 +260,7 @@ def test_start_on_the_wbc_then_hand_over_when_clear():
     mon = ScriptedMonitor()
     p, f = ConstantController(1.0), ConstantController(-1.0)
     sup = Supervisor(p, f, [mon], SupervisorConfig(control_dt=0.02, hold_time=0.1,
-                                                   start_on=FALLBACK),
+                                                   start_on=FALLBACK, competence=None),
                      n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
     assert (sup.active == FALLBACK).all()
@@ -290,7 +290,7 @@ def make_arm_sup(**kw):
     arm, whole = ArmScriptedMonitor(), ScriptedMonitor()
     p, f = ConstantController(1.0), ConstantController(-1.0)
     kw.setdefault("arm_guard", None)
-    cfg = SupervisorConfig(control_dt=0.02, hold_time=0.1, start_on=PRIMARY, **kw)
+    cfg = SupervisorConfig(control_dt=0.02, hold_time=0.1, start_on=PRIMARY, competence=None, **kw)
     sup = Supervisor(p, f, [arm, whole], cfg, n_envs=B, probe=zero_readings)
     sup.reset(np.arange(B), fake_state())
     return sup, arm, whole
@@ -374,7 +374,7 @@ def test_the_arm_guard_keeps_either_controllers_targets_off_the_chassis():
         mon = ScriptedMonitor()
         arms = (into, ready) if into_from == "primary" else (ready, into)
         sup = Supervisor(ArmController(arms[0]), ArmController(arms[1]), [mon],
-                         SupervisorConfig(arm_guard=ArmGuardConfig(), max_arm_step=100.0),
+                         SupervisorConfig(arm_guard=ArmGuardConfig(), max_arm_step=100.0, competence=None),
                          n_envs=B, probe=zero_readings)
         sup.reset(np.arange(B), fake_state())
         mon.trip[:] = into_from == "fallback"  # the fallback takes the arm
@@ -383,7 +383,7 @@ def test_the_arm_guard_keeps_either_controllers_targets_off_the_chassis():
         assert (kin.clearance(out[:, 6:]) >= ArmGuardConfig().margin).all()
         assert sup.stats()["arm_guard_trips"] == B
         sup2 = Supervisor(ArmController(ready), ArmController(ready), [ScriptedMonitor()],
-                          SupervisorConfig(arm_guard=ArmGuardConfig()), n_envs=B,
+                          SupervisorConfig(arm_guard=ArmGuardConfig(), competence=None), n_envs=B,
                           probe=zero_readings)
         sup2.reset(np.arange(B), fake_state())
         np.testing.assert_allclose(sup2.act(obs, fake_state(), np.zeros((B, 8)))[:, 6:],
@@ -407,7 +407,7 @@ def test_a_fallback_stepped_only_where_it_drives_acts_as_one_stepped_everywhere(
         primary = BiasedController(BatchedWbc(2, WbcConfig(slip_threshold=np.inf)), bias)
         monitors = build_monitors(2, MonitorConfig()) + [arm]
         return Supervisor(primary, fallback, monitors, SupervisorConfig(hold_time=0.2,
-                          start_on=PRIMARY), n_envs=2,
+                          start_on=PRIMARY, competence=None), n_envs=2,
                           probe=lambda s: ProbeReadings.of(world.signals()))
 
     with make_world(SimConfig(n_envs=2, n_threads=1, seed=4)) as world:

@@ -36,6 +36,19 @@ class BatchedWbc:
         for i in np.atleast_1d(env_ids):
             self.controllers[i].balance.forget_gains()
 
+    def take_over_base(self, env_ids: np.ndarray, forward_speed: np.ndarray,
+                       yaw_rate: np.ndarray) -> None:
+        """The given worlds were balanced by another controller while this one drove the arm:
+        the balance loop restarts (integrators, traction bound, gains re-solved) with its speed
+        references at the measured forward speed [m/s] and yaw rate [rad/s], so that taking
+        over a moving robot does not brake it towards a reference ramping up from rest; the
+        arm's IK keeps its state."""
+        for k, i in enumerate(np.atleast_1d(env_ids)):
+            bal = self.controllers[i].balance
+            bal.reset()
+            bal.forget_gains()
+            bal.vx_ref, bal.wz_ref = float(forward_speed[k]), float(yaw_rate[k])
+
     def follow_arm(self, env_ids: np.ndarray, state) -> None:
         """The given worlds' arms were driven by another controller: each IK restarts from the
         measured arm (`WholeBodyController.follow_arm`)."""

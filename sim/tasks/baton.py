@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera import CameraConfig, GripperCamera
+from ..disturbances import NOMINAL, Disturbance
 from ..protocol import Controller
 from ..scenes.baton import (BATON_POS_SENSOR, BATON_QUAT_SENSOR, SWAY_JOINT, TOUCH_SENSORS,
                             TRACK_JOINT, BatonConfig, baton_axis, off_axis)
@@ -336,7 +337,7 @@ class CameraFigures:
 def run_episode(controller: Controller, baton: BatonConfig, seed: int = 0,
                 cfg: BatonTaskConfig | None = None, criteria: BatonCriteria | None = None,
                 camera: CameraConfig | None = None, on_step=None,
-                figures: list | None = None) -> EpisodeResult:
+                figures: list | None = None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
     """One baton episode in a fresh one-world scene (sim.tasks.episode.run_episode); its peak
     is the longest unbroken hold [s]. The camera's figures are appended to `figures`."""
     from ..scenes.baton import baton_model
@@ -356,7 +357,7 @@ def run_episode(controller: Controller, baton: BatonConfig, seed: int = 0,
         res = episode.run_episode(
             controller, model, lambda world: BatonOperator(world, cfg), read,
             lambda world, t, op: judge(world, t, op.phase_name in HOLDING),
-            lambda world: judge.longest_hold, seed, on_step)
+            lambda world: judge.longest_hold, seed, on_step, disturbance)
     finally:
         loop.camera.close()
     res.peak = judge.longest_hold  # the judge's last word comes after the step's progress

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..disturbances import NOMINAL, Disturbance
 from ..protocol import Controller
 from ..scenes.compose import rot_z
 from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose
@@ -264,7 +265,7 @@ def past_frame_line(door: DoorConfig, base_pos: np.ndarray) -> bool:
 
 def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
                 cfg: DoorTaskConfig | None = None, criteria: DoorCriteria | None = None,
-                on_step=None) -> EpisodeResult:
+                on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
     """One door episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
     peak is the widest the door opened [rad]. Success: open to `criteria.open_angle` (a push
     door: and the robot through the doorway)."""
@@ -278,4 +279,4 @@ def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
 
     return episode.run_part_episode(controller, door_model(door),
                                     lambda world: DoorOperator(door, world, cfg), read, LEVER,
-                                    criteria, opened, seed, on_step)
+                                    criteria, opened, seed, on_step, disturbance)

@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import ResetConfig, SimConfig
+from ..disturbances import NOMINAL, Disturbance, Perception
 from ..falls import FallCriteria
 from ..protocol import Controller
 from ..world import BatchedWorld
@@ -59,28 +60,38 @@ class EpisodeResult:
 
 def run_episode(controller: Controller, model, make_operator: Callable,
                 read: Callable, judge: Callable, progress: Callable, seed: int = 0,
-                on_step=None) -> EpisodeResult:
+                on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
     """One episode: `make_operator(world)` builds the operator once the world is reset,
     `read(world, t)` is what it sees each step, `judge(world, t, operator)` the outcome after
     the step (None: go on), `progress(world)` the figure whose peak is reported, and
     `on_step(world, operator)` runs after each step (a recorder). The robot starts at the
-    origin facing +x (yaw within +-0.05 rad)."""
+    origin facing +x (yaw within +-0.05 rad). `disturbance` acts as in the paper's test
+    (sim.disturbances): its payload and friction from the start, its pushes at its times, its
+    noise and latency on what the controller sees (the operator reads the scene as it is)."""
     from ..mujoco_world import MujocoWorld
 
     sim = SimConfig(n_envs=1, n_threads=1, seed=seed, reset=ResetConfig(yaw_range=0.05))
     with MujocoWorld(sim, model=model) as world:
+        disturbance.setup(world)
         world.reset()
         op = make_operator(world)
         controller.reset(np.arange(1), world.state())
+        perceive = Perception(disturbance)
+        rng = np.random.default_rng(seed + 7)
         phases: dict[str, float] = {}
-        t, peak, end = 0.0, -np.inf, None
+        t, k, peak, end = 0.0, 0, -np.inf, None
         while end is None:
             cmd = op(read(world, t))
             phases.setdefault(op.phase_name, t)
             world.set_commands(cmd.vector[None])
             world.set_gripper(np.array([cmd.gripper]))
-            action = controller.act(world.observe(), world.state(), cmd.vector[None])
+            disturbance.before_step(k, world, rng)
+            obs, state = world.observe(), world.state()
+            if disturbance.perturbs_perception:
+                obs, state = perceive(obs, state, world, rng)
+            action = controller.act(obs, state, cmd.vector[None])
             world.step(action)
+            k += 1
             t += world.control_dt
             peak = max(peak, float(progress(world)))
             if on_step is not None:
@@ -102,7 +113,7 @@ class HeldPart:
 def run_part_episode(controller: Controller, model, make_operator: Callable, read: Callable,
                      part: HeldPart, criteria: TaskCriteria,
                      succeeded: Callable[[BatchedWorld], bool], seed: int = 0,
-                     on_step=None) -> EpisodeResult:
+                     on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
     """`run_episode` for a task that turns `part`: success once `succeeded(world)`, otherwise
     the shared failures, with the part's grip point held in its holding phases."""
 
@@ -114,7 +125,8 @@ def run_part_episode(controller: Controller, model, make_operator: Callable, rea
                        else None)
 
     return run_episode(controller, model, make_operator, read, judge,
-                       lambda world: world.object_qpos(part.joint)[0], seed, on_step)
+                       lambda world: world.object_qpos(part.joint)[0], seed, on_step,
+                       disturbance)
 
 
 def half_width(world) -> float:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..disturbances import NOMINAL, Disturbance
 from ..protocol import Controller
 from ..scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig, knob_pose
 from ..world import BatchedWorld
@@ -123,7 +124,7 @@ def read(world: BatchedWorld, t: float, i: int = 0) -> FanReading:
 
 def run_episode(controller: Controller, fan: FanConfig, seed: int = 0,
                 cfg: FanTaskConfig | None = None, criteria: FanCriteria | None = None,
-                on_step=None) -> EpisodeResult:
+                on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
     """One fan episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
     peak is the farthest the knob turned [rad], its success the knob at
     `criteria.success_angle`."""
@@ -133,4 +134,5 @@ def run_episode(controller: Controller, fan: FanConfig, seed: int = 0,
     success_angle = criteria.success_angle(fan)
     return episode.run_part_episode(
         controller, fan_model(fan), lambda world: FanOperator(fan, world, cfg), read, KNOB,
-        criteria, lambda world: world.object_qpos(KNOB_JOINT)[0] >= success_angle, seed, on_step)
+        criteria, lambda world: world.object_qpos(KNOB_JOINT)[0] >= success_angle, seed, on_step,
+        disturbance)
