@@ -491,10 +491,16 @@ def eval_cmd(
     from sim.protocol import ProtocolConfig
     from sim.rollout import OrientationDraws
 
+    from experiments.shards import ShardStoreError
+
     protocol = ProtocolConfig(orientations=OrientationDraws() if orientations else None)
-    summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
-                             progress=not as_json, protocol=protocol, disturbance=case,
-                             sharding=sharding, parts=parts)
+    try:
+        summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
+                                 progress=not as_json, protocol=protocol, disturbance=case,
+                                 sharding=sharding, parts=parts)
+    except ShardStoreError as exc:  # <out>.parts of another run, or a corrupt shard in it
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
     if out is not None:
         import shutil
 

@@ -54,6 +54,7 @@ def experiment(
         raise typer.BadParameter(f"no experiment {name!r}; available: {', '.join(available())}, "
                                  "report, list", param_hint="NAME")
     from experiments.run_folder import RunFolderError
+    from experiments.shards import ShardStoreError
 
     backend = backend_or_exit(workers, ray)
     try:
@@ -61,6 +62,9 @@ def experiment(
                        backend=backend)
     except RunFolderError as exc:
         raise typer.BadParameter(str(exc), param_hint="--out") from None
+    except ShardStoreError as exc:  # a cell's resume folder of another job, or corrupt
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
     except ValueError as exc:  # a config the experiment cannot run (unknown key, kind, name)
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None

@@ -14,12 +14,15 @@ remote cluster, get this checkout's code through Ray's working_dir.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import importlib
+import io
 import json
-import tempfile
 import multiprocessing as mp
 import os
-import pickle
 import signal
+import tempfile
+import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,17 +57,119 @@ class ShardStoreError(RuntimeError):
     pass
 
 
+# shard files hold plain data only: a folder copied from elsewhere must not run code on load
+# (as unpickling would); the dataclasses they may hold are this project's own
+OWN_PACKAGES = ("sim", "experiments", "learning", "wbc", "hybrid", "robot_description")
+
+
+def _encode(x: Any, arrays: dict[str, np.ndarray]) -> Any:
+    """`x` as JSON-able data, its arrays moved into `arrays` (tagged dicts say what came from
+    what, so that `_decode` restores the same types)."""
+    if x is None or isinstance(x, (bool, str)):
+        return x
+    if isinstance(x, (int, float)) and type(x) in (int, float):
+        return x
+    if isinstance(x, np.ndarray):
+        if x.dtype.hasobject:
+            raise TypeError("a shard result holds an object array, which only pickle stores")
+        key = f"a{len(arrays)}"
+        arrays[key] = x
+        return {"__array__": key}
+    if isinstance(x, np.generic):
+        return {"__scalar__": x.dtype.str, "value": x.item()}
+    if isinstance(x, (list, tuple)):
+        items = [_encode(v, arrays) for v in x]
+        return items if isinstance(x, list) else {"__tuple__": items}
+    if isinstance(x, dict):
+        return {"__dict__": [[_encode(k, arrays), _encode(v, arrays)] for k, v in x.items()]}
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        cls = type(x)
+        if cls.__module__.split(".")[0] not in OWN_PACKAGES:
+            raise TypeError(f"a shard result holds a {cls.__module__}.{cls.__qualname__}")
+        return {"__dataclass__": f"{cls.__module__}:{cls.__qualname__}",
+                "fields": {f.name: _encode(getattr(x, f.name), arrays)
+                           for f in dataclasses.fields(x)}}
+    if isinstance(x, Path):
+        return {"__path__": str(x)}
+    raise TypeError(f"a shard result holds a {type(x).__name__}, which shard files do not store")
+
+
+def _dataclass(name: str) -> type:
+    module, _, qualname = name.partition(":")
+    if module.split(".")[0] not in OWN_PACKAGES:
+        raise ValueError(f"names a class outside this project ({name})")
+    obj: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    if not (isinstance(obj, type) and dataclasses.is_dataclass(obj)):
+        raise ValueError(f"names {name}, not a dataclass")
+    return obj
+
+
+def _decode(x: Any, arrays) -> Any:
+    if isinstance(x, list):
+        return [_decode(v, arrays) for v in x]
+    if not isinstance(x, dict):
+        return x
+    if "__array__" in x:
+        return arrays[x["__array__"]]
+    if "__scalar__" in x:
+        return np.dtype(x["__scalar__"]).type(x["value"])
+    if "__tuple__" in x:
+        return tuple(_decode(v, arrays) for v in x["__tuple__"])
+    if "__dict__" in x:
+        return {_decode(k, arrays): _decode(v, arrays) for k, v in x["__dict__"]}
+    if "__path__" in x:
+        return Path(x["__path__"])
+    if "__dataclass__" in x:
+        cls = _dataclass(x["__dataclass__"])
+        obj = object.__new__(cls)  # the saved fields as they were: no __init__ checks again
+        for f in dataclasses.fields(cls):
+            if f.name in x["fields"]:
+                object.__setattr__(obj, f.name, _decode(x["fields"][f.name], arrays))
+        return obj
+    raise ValueError(f"unknown entry {sorted(x)[:3]}")
+
+
+def dump_result(result: Any) -> bytes:
+    """A shard result as an .npz file's bytes: its arrays, and the rest as JSON."""
+    arrays: dict[str, np.ndarray] = {}
+    tree = json.dumps(_encode(result, arrays)).encode()
+    buf = io.BytesIO()
+    np.savez(buf, __tree__=np.frombuffer(tree, dtype=np.uint8), **arrays)
+    return buf.getvalue()
+
+
+def load_result(path: Path) -> Any:
+    """The shard result in `path` (no pickle: object arrays are refused)."""
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    tree = json.loads(arrays.pop("__tree__").tobytes().decode())
+    return _decode(tree, arrays)
+
+
 class ShardStore:
-    """A folder of finished shards of one job: `<k>.pkl` each, written atomically, and the job's
-    config; a folder holding another config's shards is refused rather than mixed."""
+    """A folder of finished shards of one job: `<k>.npz` each (plain data, see `dump_result`),
+    written atomically, and the job's config; a folder holding another config's shards, or
+    shards that cannot be read, is refused rather than mixed."""
+
+    SUFFIX = ".npz"
 
     def __init__(self, folder: Path, config: dict):
         self.folder = Path(folder)
         self.config = json.loads(json.dumps(config, sort_keys=True, default=str))
+        if self.folder.exists() and not self.folder.is_dir():
+            raise ShardStoreError(f"{self.folder} is a file, not a folder of shards; delete it")
         self.folder.mkdir(parents=True, exist_ok=True)
         meta = self.folder / "job.json"
         if meta.exists():
-            previous = json.loads(meta.read_text())
+            try:
+                previous = json.loads(meta.read_text())
+            except (ValueError, UnicodeDecodeError):
+                previous = None
+            if not isinstance(previous, dict):
+                raise ShardStoreError(f"{meta} is truncated or corrupt; delete {self.folder} to "
+                                      "start over")
             if previous != self.config:
                 changed = sorted(k for k in set(previous) | set(self.config)
                                  if previous.get(k) != self.config.get(k))
@@ -72,19 +177,27 @@ class ShardStore:
                                       "differ); rerun with the same settings to resume, or delete it")
         else:
             atomic_write_text(meta, json.dumps(self.config, sort_keys=True))
+        if any(self.folder.glob("[0-9]*.pkl")):
+            raise ShardStoreError(f"{self.folder} holds pickled shards of an older version, which "
+                                  "are not read (they could run code); delete it to start over")
 
     def path(self, shard: int) -> Path:
-        return self.folder / f"{shard:05d}.pkl"
+        return self.folder / f"{shard:05d}{self.SUFFIX}"
 
     def done(self) -> set[int]:
-        return {int(p.stem) for p in self.folder.glob("[0-9]*.pkl")}
+        return {int(p.stem) for p in self.folder.glob(f"[0-9]*{self.SUFFIX}") if p.stem.isdigit()}
 
     def write(self, shard: int, result: Any) -> None:
-        atomic_write_bytes(self.path(shard), pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+        atomic_write_bytes(self.path(shard), dump_result(result))
 
     def read(self, shard: int) -> Any:
-        with open(self.path(shard), "rb") as fh:
-            return pickle.load(fh)
+        path = self.path(shard)
+        try:
+            return load_result(path)
+        except (OSError, EOFError, ValueError, KeyError, TypeError, AttributeError,
+                ImportError, zipfile.BadZipFile) as exc:
+            raise ShardStoreError(f"{path} is truncated or corrupt ({type(exc).__name__}); delete "
+                                  "it and rerun to redo that shard") from None
 
 
 @contextlib.contextmanager
@@ -200,14 +313,17 @@ def run_shards(fn: Callable, jobs: list[tuple[int, tuple]], store: ShardStore, b
     `backend` and stored as they arrive (an interrupted run keeps every finished shard)."""
     from tqdm import tqdm
 
-    done = store.done()
-    todo = [(k, args) for k, args in jobs if k not in done]
+    wanted = {k for k, _ in jobs}
+    # the finished shards read first: a corrupt one stops the run before any work
+    results = {k: store.read(k) for k in sorted(store.done() & wanted)}
+    todo = [(k, args) for k, args in jobs if k not in results]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=desc, unit="shard",
                disable=not progress)
     try:
         for k, result in backend.map(fn, todo):
             store.write(k, result)
+            results[k] = store.read(k)  # as a resumed run will see it
             bar.update(1)
     finally:
         bar.close()
-    return [store.read(k) for k, _ in jobs]
+    return [results[k] for k, _ in jobs]

@@ -116,13 +116,13 @@ def test_a_killed_ray_run_resumes_with_nothing_lost_or_repeated(tmp_path, monkey
                             env={**os.environ, "PYTHONPATH": os.getcwd()})
     try:
         deadline = time.monotonic() + 120
-        while len(list(parts.glob("0*.pkl"))) < 2 and time.monotonic() < deadline:
+        while len(list(parts.glob("0*.npz"))) < 2 and time.monotonic() < deadline:
             assert proc.poll() is None, "the run ended before it could be killed"
             time.sleep(0.1)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and its Ray, all at once
         proc.wait()
-    kept = {p.name: p.stat().st_mtime_ns for p in parts.glob("0*.pkl")}
+    kept = {p.name: p.stat().st_mtime_ns for p in parts.glob("0*.npz")}
     assert len(kept) >= 2 and not out.exists()
 
     ran = []
@@ -137,7 +137,7 @@ def test_a_killed_ray_run_resumes_with_nothing_lost_or_repeated(tmp_path, monkey
     _, resumed = evaluate("policy", repetitions=6, steps=40, seed=4, progress=False,
                           sharding=sharding, parts=parts)
     assert len(ran) == 6 - len(kept)  # only the missing shards ran
-    assert {p.name: p.stat().st_mtime_ns for p in parts.glob("0*.pkl") if p.name in kept} == kept
+    assert {p.name: p.stat().st_mtime_ns for p in parts.glob("0*.npz") if p.name in kept} == kept
     monkeypatch.setattr(ev, "shard_scores", real)
     _, reference = evaluate("policy", repetitions=6, steps=40, seed=4, progress=False,
                             sharding=sharding)
