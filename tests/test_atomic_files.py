@@ -1,5 +1,8 @@
 """Files replaced whole or not at all: a writer that fails leaves the old file and no litter."""
 
+import os
+import stat
+
 import pytest
 
 from learning.atomic_files import atomic_path, atomic_write_text
@@ -83,3 +86,18 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_files_written_atomically_honour_the_umask(tmp_path):
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+        with atomic_path(tmp_path / "b.h5") as tmp:
+            tmp.write_bytes(b"y")
+        os.umask(0o077)
+        atomic_write_text(tmp_path / "c.txt", "z")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "b.h5").stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "c.txt").stat().st_mode) == 0o600
