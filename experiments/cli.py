@@ -452,7 +452,8 @@ def eval_cmd(
     seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint (policy, hybrid)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
-    out: Path = typer.Option(None, "--out", "-o", help="also write per-episode rows here (CSV)"),
+    out: Path = typer.Option(None, "--out", "-o", help="also write per-episode rows here (CSV; "
+                             "a .json name: a JSON array of rows)"),
     csv_out: Path = typer.Option(None, "--csv", hidden=True, help="deprecated spelling of -o/--out"),
     disturbance: str = typer.Option("nominal", "--disturbance", "-d",
                                     help="robustness case from sim.disturbances, or key=value pairs "
@@ -504,9 +505,10 @@ def eval_cmd(
     if out is not None:
         import shutil
 
-        from experiments.tables import write_csv
+        from experiments.tables import write_csv, write_json_rows
 
-        write_csv(out, rows)
+        # the name says the format: JSON rows for .json, else CSV
+        (write_json_rows if out.suffix.lower() == ".json" else write_csv)(out, rows)
         if parts.exists():
             shutil.rmtree(parts)
     typer.echo(json.dumps(summary) if as_json else format_summary(summary))

@@ -129,7 +129,9 @@ def score(trace: Trace, spec: RobotSpec = DEFAULT_SPEC,
           cfg: MetricsConfig = MetricsConfig()) -> Scores:
     """The trace reduced to its scores (see Scores)."""
     valid = _valid_mask(trace, cfg)
-    n_valid = np.maximum(valid.sum(0), 1)
+    # an episode with no step to score (too short, or fallen in the start-up transient) gets
+    # NaN in its per-step means, as the summary does, not a 0 that reads as perfect
+    n_valid = np.where(valid.any(0), valid.sum(0), np.nan)
     cmd = trace.commands
     vx_err = trace.base_vel_yaw[..., 0] - cmd[..., 0]
     wz_err = trace.yaw_rate - cmd[..., 1]
@@ -188,13 +190,14 @@ def figures(scores: Scores, spec: RobotSpec = DEFAULT_SPEC) -> dict:
         "converge_time_median_s": float(np.nanmedian(conv)) if np.isfinite(conv).any() else nan,
         "converged_pct": 100.0 * float(np.isfinite(conv).mean()) if conv.size else nan,
         "torque_limit_violations": int(ep["torque_limit_violations"].sum()),
-        "energy_per_step": float(ep["energy_per_step"].mean()),
+        "energy_per_step": (float(np.nanmean(ep["energy_per_step"]))
+                            if np.isfinite(ep["energy_per_step"]).any() else nan),
         "control_time_median_ms": float(np.median(s.control_ms)),
         "control_time_p99_ms": float(np.percentile(s.control_ms, 99)),
     }
     for k, name in enumerate(spec.arm_joints):
         out[f"limit_exceed_{name}_rad"] = (float(s.limit_exceed[..., k][valid].mean())
-                                           if valid.any() else 0.0)
+                                           if valid.any() else nan)
     for key, value in s.controller_stats.items():  # scalars, and dicts of scalars, only
         if isinstance(value, dict):
             for sub, v in value.items():
