@@ -20,7 +20,7 @@ _KEYS: dict[str, tuple[set[str], str | None, set[str]]] = {  # kind: (keys, list
     "robustness": ({"kind", "repetitions", "steps", "seed", "disturbances", "controllers",
                     "episodes_per_shard"}, "controllers", _CONTROLLER_KEYS),
     "tasks": ({"kind", "episodes", "seed", "episodes_per_shard", "tasks", "controllers",
-               "filmstrip_controller"}, "controllers", _CONTROLLER_KEYS),
+               "filmstrip_controller", "disturbances"}, "controllers", _CONTROLLER_KEYS),
     "ablation": ({"kind", "seeds", "iterations", "checkpoint_every", "n_envs", "bc_checkpoint",
                   "finetune_config", "scratch_config", "eval_repetitions", "eval_steps", "variants"}, "variants",
                  {"label", "algo", "curriculum", "from_bc"}),

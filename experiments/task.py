@@ -189,13 +189,18 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
 
 def _control_shares(ctrl) -> dict:
     """A supervisor's share of the episode's steps with the WBC on each layer, and its switches."""
-    if not hasattr(ctrl, "stats") or not hasattr(ctrl, "counters"):
+    from hybrid.supervisor import Supervisor
+
+    if not isinstance(ctrl, Supervisor):
         return {}
     st = ctrl.stats()
+    why = sorted(name for name, n in st["trips"].items() if n)
+    if st["base_delay_placements"]:
+        why.append("delay")
     out = {"base_wbc": round(st.get("base_fallback_fraction", 0.0), 4),
            "arm_wbc": round(st.get("arm_fallback_fraction", 0.0), 4),
            "switches": st["switches_to_fallback"] + st.get("base_to_primary_switches", 0)
-           + st.get("base_to_fallback_switches", 0)}
+           + st.get("base_to_fallback_switches", 0), "switched_by": why}
     ctrl.reset_stats()
     return out
 

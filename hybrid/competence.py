@@ -71,6 +71,9 @@ class CompetenceArbiter:
         self._above = np.zeros(n_envs, dtype=int)  # consecutive readings >= the threshold
         self._below = np.zeros(n_envs, dtype=int)  # consecutive readings under it
         self.switches = 0
+        # placements of the base with the policy on a measured delay (also where it stayed there
+        # from the reset, the delay still unknown)
+        self.delay_placements = 0
 
     @property
     def n_envs(self) -> int:
@@ -102,6 +105,7 @@ class CompetenceArbiter:
         hold = np.where(self.decided, max(1, self.return_steps), self.cfg.confirm_steps)
         to_wbc = self._below >= hold
         self.policy_base = np.where(to_policy, True, np.where(to_wbc, False, self.policy_base))
+        self.delay_placements += int((to_policy & (~before | ~self.decided)).sum())
         self.decided |= to_policy | to_wbc
         changed = np.flatnonzero(before != self.policy_base)
         self.switches += len(changed)

@@ -384,6 +384,8 @@ class Supervisor:
         self.counters = dict.fromkeys(self.counters, 0)
         self.trip_counts = dict.fromkeys(self.trip_counts, 0)
         self.events.clear()
+        if self.arbiter is not None:
+            self.arbiter.switches = self.arbiter.delay_placements = 0
 
     def monitor_states(self, env: int = 0) -> dict[str, dict]:
         """{monitor: {tripped, clear, value}} of one world at the last step (teleop readout)."""
@@ -406,6 +408,7 @@ class Supervisor:
             "arm_fallback_fraction": self.counters["world_steps_arm_fallback"] / ws,
             "base_to_primary_switches": self.counters["base_to_primary"],
             "base_to_fallback_switches": self.counters["base_to_fallback"],
+            "base_delay_placements": self.arbiter.delay_placements if self.arbiter else 0,
             "arm_guard_trips": self.arm_guard.trips if self.arm_guard is not None else 0,
             "trips": dict(self.trip_counts),
             "events": [asdict(e) for e in self.events],
