@@ -16,7 +16,7 @@ PHYSICAL_BOUNDS = {"falls_pct": (0, 100), "vx_rmse": (0, 5), "wz_rmse": (0, 5),
                    "gripper_err_median_m": (0, 2), "energy_per_step": (0, 1e6)}
 
 
-@pytest.mark.parametrize("name", [n for n in available() if n not in ("ablation", "ablation_scratch", "tasks")])
+@pytest.mark.parametrize("name", [n for n in available() if n not in ("ablation", "ablation_scratch", "tasks", "tasks_disturbed")])
 def test_tiny_experiment_outputs(name, tmp_path):
     out = tmp_path / name
     r = runner.invoke(app, ["experiment", name, "--tiny", "--out", str(out)])
@@ -128,6 +128,22 @@ def test_tiny_tasks_experiment_writes_table_filmstrip_and_resumes(tmp_path):
     stamp = {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
     assert runner.invoke(app, ["experiment", "tasks", "--tiny", "--out", str(out)]).exit_code == 0
     assert stamp == {p: p.stat().st_mtime_ns for p in (out / "cells").glob("*.csv")}
+
+
+def test_tiny_disturbed_tasks_give_the_disturbance_and_the_hybrids_shares(tmp_path):
+    """Under a 2-step latency the WBC falls and the hybrid's base goes to the policy on the
+    measured delay while the WBC keeps the arm."""
+    out = tmp_path / "tasks_disturbed"
+    r = runner.invoke(app, ["experiment", "tasks_disturbed", "--tiny", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    with open(out / "summary.csv") as fh:
+        rows = {row["controller"]: row for row in csv.DictReader(fh)}
+    assert {row["disturbance"] for row in rows.values()} == {"latency_2steps"}
+    assert rows["WBC"]["fell"] == "1"
+    hybrid = rows["Hybrid"]
+    assert float(hybrid["base_wbc_pct"]) < 10 and float(hybrid["arm_wbc_pct"]) > 90
+    assert "delay" in hybrid["switched_by"]
+    assert rows["WBC"]["base_wbc_pct"] == ""  # a single controller has no shares
 
 
 def test_a_misspelt_config_key_is_refused_before_any_work(tmp_path, monkeypatch):
