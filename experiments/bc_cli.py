@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from experiments.run_cleanup import removed_if_refused
 from learning.bc_pipeline import BCRunConfig, cli_overrides, run_behavior_cloning
 from learning.config import read_config_file
 
@@ -22,5 +23,7 @@ def run(out_dir: Path, config: Path | None = None, data: Path | None = None, ech
         **overrides) -> dict:
     cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
     cfg = cli_overrides(cfg, **overrides)
-    return run_behavior_cloning(cfg, out_dir, expert_factory=expert_factory(cfg.expert_controller),
-                                 data_path=data, progress=True, echo=echo)
+    with removed_if_refused(out_dir):
+        return run_behavior_cloning(cfg, out_dir,
+                                     expert_factory=expert_factory(cfg.expert_controller),
+                                     data_path=data, progress=True, echo=echo)

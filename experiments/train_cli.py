@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from experiments.experiment_paths import found_path
+from experiments.run_cleanup import removed_if_refused
 from learning.config import ConfigError, read_config_file
 from learning.trainer import TrainConfig, Trainer, finetune_config
 
@@ -52,7 +53,8 @@ def run(name: str, runs_dir: Path = Path("runs"), resume: bool = False, echo=pri
         trainer = Trainer(None, runs_dir / name, resume=True, echo=echo,
                           iterations=kwargs.get("iterations"))
     else:
-        trainer = Trainer(build_config(**kwargs), runs_dir / name, echo=echo)
+        with removed_if_refused(runs_dir / name):  # the config's and checkpoint's checks
+            trainer = Trainer(build_config(**kwargs), runs_dir / name, echo=echo)
     try:
         trainer.run()
     finally:

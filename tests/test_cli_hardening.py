@@ -97,3 +97,20 @@ def test_config_values_numpy_cannot_hold_are_refused(tmp_path, text, field):
     line = _only_line(runner.invoke(app, ["bench", "train", "--config", str(path),
                                           "--repeats", "1"]))
     assert field in line
+
+
+def test_refused_runs_leave_no_run_folder(tmp_path):
+    from learning.policy import default_checkpoint
+
+    runs = tmp_path / "runs"
+    small = tmp_path / "small.yaml"  # an actor the shipped checkpoint does not fit
+    small.write_text("network:\n  actor_hidden: [64, 64]\nenv:\n  n_envs: 2\n")
+    line = _only_line(runner.invoke(app, ["train", "--config", str(small), "--init-from",
+                                          str(default_checkpoint()), "--iterations", "1",
+                                          "--runs-dir", str(runs), "--name", "t"]))
+    assert "actor architecture differs" in line and not (runs / "t").exists()
+    data = tmp_path / "bad.h5"
+    data.write_bytes(b"not an HDF5 file")
+    line = _only_line(runner.invoke(app, ["bc", "--data", str(data), "--runs-dir", str(runs),
+                                          "--name", "b"]))
+    assert "bad.h5" in line and not (runs / "b").exists()
