@@ -409,6 +409,20 @@ class TeleopServer:
             log.warning("refused %s with Host %r, Origin %r", handler.request.path, host, origin)
             raise tornado.web.HTTPError(403, reason="Host or Origin not allowed")
 
+    @staticmethod
+    def _send(conn, text: str) -> bool:
+        """Write to one connection; False if it is closed or closing (a client that reset with
+        replies pending is not an error of the server's: nothing to log)."""
+        import tornado.iostream
+        import tornado.websocket
+
+        try:
+            future = conn.write_message(text)
+        except (tornado.websocket.WebSocketClosedError, tornado.iostream.StreamClosedError):
+            return False
+        future.add_done_callback(lambda f: f.exception())  # retrieved: no "never retrieved"
+        return True
+
     def _join(self, conn) -> str:
         self.clients[conn] = None
         if self.driver is None:
@@ -422,10 +436,8 @@ class TeleopServer:
         self.driver = None
         self.session.release_input("the driving connection closed")
         for other in list(self.clients):  # the oldest watcher drives next
-            try:
-                other.write_message(json.dumps({"type": "role", "role": "driver"}))
-            except Exception:  # a closing socket
-                self.clients.pop(other, None)
+            if not self._send(other, json.dumps({"type": "role", "role": "driver"})):
+                self.clients.pop(other, None)  # a closing socket
                 continue
             self.driver = other
             break
@@ -462,7 +474,7 @@ class TeleopServer:
 
             def open(self):
                 role = server._join(self)
-                self.write_message(json.dumps({**server.session.hello(server.meshcat_url),
+                server._send(self, json.dumps({**server.session.hello(server.meshcat_url),
                                                "role": role}))
 
             def on_message(self, message):
@@ -472,7 +484,7 @@ class TeleopServer:
                 else:
                     reply = server.session.handle(message)
                 if reply is not None:
-                    self.write_message(json.dumps(reply))
+                    server._send(self, json.dumps(reply))
 
             def on_close(self):
                 server._leave(self)
@@ -500,10 +512,7 @@ class TeleopServer:
     def _broadcast(self, payload: dict) -> None:
         text = json.dumps(payload)
         for client in list(self.clients):
-            try:
-                client.write_message(text)
-            except Exception:  # a closing socket: its on_close hands the driving on
-                pass
+            self._send(client, text)  # a closing socket: its on_close hands the driving on
 
     def _tick(self) -> None:
         s = self.session

@@ -108,6 +108,48 @@ def test_a_reset_viewer_socket_neither_stalls_teleop_nor_blocks_sigterm(tmp_path
         out.close()
 
 
+def _masked_text_frame(payload: bytes) -> bytes:
+    mask = os.urandom(4)
+    n = len(payload)
+    head = bytes([0x81]) + (bytes([0x80 | n]) if n < 126 else bytes([0xFE]) + struct.pack(">H", n))
+    return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+
+
+def test_clients_that_reset_with_replies_pending_leave_no_traceback_in_the_log(tmp_path):
+    out, err = open(tmp_path / "out.txt", "w+"), open(tmp_path / "err.txt", "w+")
+    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+                             "teleop", "--mode", "wbc", "--port", "0"],
+                            cwd=REPO, stdout=out, stderr=err, text=True)
+    try:
+        url = wait_until(lambda: next((line for line in Path(out.name).read_text().splitlines()
+                                       if line.startswith("http://")), None)
+                         or proc.poll() is not None, 90, "the teleop URL")
+        assert url is not True, Path(err.name).read_text()
+        port = _port(url)
+        for _ in range(4):  # each sends messages that get error replies, reads none, resets
+            sock = socket.create_connection(("127.0.0.1", port))
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
+            sock.sendall(UPGRADE.format(host=f"127.0.0.1:{port}").replace("GET /", "GET /ws")
+                         .encode())
+            time.sleep(0.1)
+            sock.sendall(_masked_text_frame(b'{"type": "bogus", "pad": "' + b"x" * 100 + b'"}')
+                         * 200)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+            sock.close()
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+        log = Path(err.name).read_text()
+        assert "rejected message" in log  # the messages did arrive
+        assert "Traceback" not in log and "never retrieved" not in log, log[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        out.close()
+        err.close()
+
+
 def test_the_viewer_port_refuses_a_foreign_host_or_origin():
     from hybrid.meshcat_server import start_meshcat
 
