@@ -22,9 +22,9 @@ fi
 # constraints.txt pins the working set: placo 0.10.2 needs pin 3.8.0 exactly, and torch 2.13.0 is
 # the CPU build that lies on local disk (a looser spec pulls a multi-GB CUDA build).
 # the optional extras are installed too, so that the tests of the ONNX export, the rsl_rl
-# adapter, the Ray backend (a local two-worker Ray) and the Minari writer run with the real
-# packages
-.venv/bin/python -m pip install -q -c constraints.txt -e ".[test,onnx,rsl_rl,cluster,minari]"
+# adapter, the Ray backend (a local two-worker Ray), the Minari writer and the docs site build
+# run with the real packages
+.venv/bin/python -m pip install -q -c constraints.txt -e ".[test,onnx,rsl_rl,cluster,minari,docs]"
 # robomimic, to test that it reads our expert HDF5: its dataset code needs only h5py, numpy,
 # torch, tqdm and termcolor, while its declared dependencies would pull torchvision (and with it
 # a CUDA torch), so it goes in without them
