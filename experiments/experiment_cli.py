@@ -10,7 +10,7 @@ from experiments.cli_options import SEED_MAX, backend_or_exit, ray_option, worke
 
 
 def experiment(
-    name: str = typer.Argument(..., help="a config in experiments/configs/, or 'report' / 'list'"),
+    name: str = typer.Argument(..., help="a config in experiments/configs/, or 'report' / 'stale' / 'list'"),
     out: Path = typer.Option(None, "--out", "-o",
                              help="run folder (default experiments/results/<name>)"),
     tiny: bool = typer.Option(False, "--tiny", help="the config's tiny budget (seconds)"),
@@ -21,11 +21,12 @@ def experiment(
     steps: int = typer.Option(None, "--steps", min=1),
     seed: int = typer.Option(None, "--seed", min=0, max=SEED_MAX,
                              help="replaces the config's seed(s): another run, in another --out"),
-    results: Path = typer.Option(None, "--results", help="report: folder of runs to gather"),
+    results: Path = typer.Option(None, "--results", help="report, stale: folder of runs to gather"),
     workers: int = workers_option(),
     ray: str = ray_option(),
 ):
-    """Run (or resume) a named experiment; `report` gathers the runs into one Markdown page."""
+    """Run (or resume) a named experiment; `report` gathers the runs into one Markdown page,
+    `stale` lists the result folders whose code or policy changed since they were made."""
     from experiments.experiment import available, run_experiment
 
     if repetitions is not None:
@@ -35,6 +36,17 @@ def experiment(
     if name == "list":
         for n in available():
             typer.echo(n)
+        return
+    if name == "stale":  # a report, not a gate: exit 0 whatever it finds
+        from experiments.experiment_paths import RESULTS_DIR
+        from experiments.provenance import stale_report
+
+        found = stale_report(results or RESULTS_DIR)
+        for folder, state in found:
+            typer.echo(f"{folder.name}: {state.line()}")
+        counts = {s: sum(st.status == s for _, st in found) for s in ("stale", "unknown")}
+        typer.echo(f"{len(found)} result folders: {counts['stale']} stale, "
+                   f"{counts['unknown']} unknown")
         return
     if name == "report":
         from experiments.report import build_report

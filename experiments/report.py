@@ -9,6 +9,7 @@ from learning.atomic_files import atomic_write_text
 
 from .experiment import load_config
 from .experiment_paths import RESULTS_DIR
+from .provenance import Staleness, staleness
 from .run_folder import hardware, package_versions
 
 
@@ -35,10 +36,29 @@ def _command(folder: Path, cfg: dict) -> str:
     return command
 
 
+def provenance_line(state: Staleness) -> str:
+    """One line under a section's heading: what it was made with, and STALE when that changed."""
+    rec = state.record or {}
+    made = []
+    if rec.get("code_commit"):
+        made.append(f"code {rec['code_commit'][:10]}" + (" (uncommitted edits)"
+                                                         if rec.get("code_dirty") else ""))
+    made += [f"{Path(p).name} {d}" for p, d in sorted((rec.get("policy_digests") or {}).items())]
+    made_with = ("Made with " + ", ".join(made)
+                 + (" (reconstructed from git history)" if rec.get("reconstructed") else "")
+                 + ". ") if made else ""
+    if state.status == "stale":
+        return f"**STALE**: {made_with}Since then: {'; '.join(state.reasons)}."
+    if state.status == "unknown":
+        return f"Staleness unknown: {made_with}{'; '.join(state.reasons)}."
+    return f"{made_with}Current: nothing it depends on changed since."
+
+
 def _section(folder: Path) -> list[str]:
     meta = json.loads((folder / "config.json").read_text())
     cfg = meta["config"]
     lines = [f"## {cfg.get('name', folder.name)} ({cfg.get('kind')})", ""]
+    lines += [provenance_line(staleness(folder)), ""]
     budget = {k: cfg[k] for k in ("repetitions", "episodes", "steps", "seed", "seeds",
                                   "iterations", "n_envs", "bc_epochs") if k in cfg}
     lines.append("Settings: " + ", ".join(f"{k} = {v}" for k, v in budget.items()))

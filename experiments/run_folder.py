@@ -18,6 +18,8 @@ from pathlib import Path
 from learning.atomic_files import atomic_write_text
 from learning.config import jsonable
 
+from .provenance import provenance
+
 
 class RunFolderError(RuntimeError):
     pass
@@ -66,9 +68,11 @@ class RunFolder:
                 raise RunFolderError(
                     f"{path} holds a run with another config; use another --out or delete it")
         else:
+            # the code commit and policy digests tell the report when a result went stale
             atomic_write_text(cfg_file, json.dumps({"digest": digest, "config": config,
                                                     "versions": package_versions(),
-                                                    "hardware": hardware()}, indent=2))
+                                                    "hardware": hardware(),
+                                                    "provenance": provenance(config)}, indent=2))
         return cls(path, config)
 
     def cell_done(self, name: str) -> bool:
