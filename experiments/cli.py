@@ -126,6 +126,19 @@ def check_writable(path: Path | None, hint: str, folder: bool = False) -> None:
                                  param_hint=hint)
 
 
+def check_recording_folder(path: Path | None) -> None:
+    """A usage error (one line, exit 2) unless `--record-dataset` can be recorded into."""
+    if path is None:
+        return
+    from learning.recording import RecordingError, check_folder
+
+    check_writable(path, "--record-dataset", folder=True)
+    try:
+        check_folder(path)
+    except RecordingError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--record-dataset") from None
+
+
 def finite(value: float | None) -> float | None:
     """Typer callback: reject NaN and infinities (range checks let NaN through)."""
     if value is not None and not math.isfinite(value):
@@ -543,6 +556,9 @@ def task_cmd(
                                     "during the approach) or 'friction=0.4'"),
     workers: int = workers_option(),
     ray: str = ray_option(),
+    record_dataset: Path = typer.Option(None, "--record-dataset", metavar="DIR",
+                                        help="record every episode as training data in this "
+                                        "folder, one HDF5 file each (learning.recording)"),
 ):
     """Run seeded episodes of a task for one controller: success rate, time, failures by cause.
 
@@ -561,10 +577,11 @@ def task_cmd(
     if checkpoint is not None and not controller.value.startswith("wbc"):
         load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after an episode
     check_writable(record, "--record")
+    check_recording_folder(record_dataset)
     sharding = TaskSharding(episodes_per_shard, backend_or_exit(workers, ray))
     summary = run_task(task.value, controller.value, episodes, seed, checkpoint, record,
                        progress=None if as_json else _echo_err, sharding=sharding,
-                       disturbance=disturbance)
+                       disturbance=disturbance, record_dataset=record_dataset)
     typer.echo(json.dumps(summary) if as_json else format_task_summary(summary))
 
 
@@ -583,6 +600,9 @@ def teleop(
     scene: str = typer.Option(None, "--scene", metavar="<door|door_push|fan|baton>",
                               help="drive in a task's scene, as `wlm task` episode 0 of --seed "
                                    "draws it (default: flat ground)"),
+    record_dataset: Path = typer.Option(None, "--record-dataset", metavar="DIR",
+                                        help="record every episode (a reset starts the next) "
+                                        "as training data in this folder (learning.recording)"),
 ):
     """Drive the robot from a browser page (keyboard, sliders, gamepad), in real time at 50 Hz."""
     from hybrid.script import ScriptError, load_script
@@ -591,6 +611,7 @@ def teleop(
     if checkpoint is not None:  # a policy that is not there must not become a WBC stand-in
         load_policy_or_exit(checkpoint, "--checkpoint")
     check_writable(record, "--record")
+    check_recording_folder(record_dataset)
     try:
         check_port(host, port)
     except PortUnavailable as exc:
@@ -601,18 +622,23 @@ def teleop(
             events = load_script(script)
         except ScriptError as exc:
             raise typer.BadParameter(str(exc), param_hint="--script") from None
-    model = None
+    model = watch = recorder = None
     if scene is not None:
-        from experiments.task import TASKS
+        from experiments.task import TASKS, teleop_scene
 
         if scene not in TASKS:
             raise typer.BadParameter(f"unknown scene {scene!r}; one of {', '.join(TASKS)}",
                                      param_hint="--scene")
-        model = TASKS[scene].scene_model(seed)
+        model, watch = teleop_scene(scene, seed)
+    if record_dataset is not None:
+        from experiments.task import teleop_recorder
+
+        recorder = teleop_recorder(record_dataset, scene, seed, mode.value)
     cfg = TeleopConfig(mode=mode.value, host=host, port=port, seconds=seconds,
                        checkpoint=checkpoint, seed=seed)
     try:
-        summary = run_teleop(cfg, events, record, echo=typer.echo, model=model)
+        summary = run_teleop(cfg, events, record, echo=typer.echo, model=model, watch=watch,
+                             recorder=recorder)
     except PortUnavailable as exc:  # taken between the check and the start
         raise typer.BadParameter(str(exc), param_hint="--port") from None
     typer.echo(json.dumps(summary))
@@ -621,8 +647,12 @@ def teleop(
 @app.command("bc")
 def bc_cmd(
     name: str = typer.Option("bc", "--name", help="run folder runs/<name>/"),
-    data: Path = typer.Option(None, "--data", help="expert HDF5 from `wlm generate` (none: fly "
-                              "the whole-body controller now)"),
+    data: list[Path] = typer.Option(None, "--data", help="expert HDF5 from `wlm generate`, or "
+                                    "a folder of recorded episodes (--record-dataset; labels "
+                                    "recomputed by the WBC where it did not act); repeatable "
+                                    "(none: fly the whole-body controller now)"),
+    with_expert: bool = typer.Option(False, "--with-expert", help="with recordings only: "
+                                     "also fly the whole-body controller now and mix its data in"),
     config: Path = typer.Option(None, "--config", help="BCRunConfig as .json/.yaml (strict)"),
     epochs: int = typer.Option(None, "--epochs", min=1, max=100_000),
     dagger: int = typer.Option(None, "--dagger", min=0, max=1000,
@@ -641,11 +671,18 @@ def bc_cmd(
     from learning.config import ConfigError
     from learning.dataset import DatasetError
 
-    if data is not None and not data.is_file():
-        raise typer.BadParameter(f"no dataset at {data}", param_hint="--data")
+    from learning.recording import is_recording
+
+    for path in data or []:
+        if path.is_dir() and not is_recording(path):
+            raise typer.BadParameter(f"no recorded episodes (episode_*.h5) in {path}",
+                                     param_hint="--data")
+        if not path.is_dir() and not path.is_file():
+            raise typer.BadParameter(f"no dataset at {path}", param_hint="--data")
     check_writable(runs_dir / name, "--runs-dir", folder=True)
     try:
-        summary = run(runs_dir / name, config, data, epochs=epochs, dagger_rounds=dagger,
+        summary = run(runs_dir / name, config, data or None, fly_expert=with_expert,
+                      epochs=epochs, dagger_rounds=dagger,
                       seed=seed, expert_steps=expert_steps, envs=envs,
                       randomization=_preset(randomization), echo=_echo_err if as_json else typer.echo)
     except (ConfigError, DatasetError, KeyError, ValueError, *_config_read_errors()) as exc:

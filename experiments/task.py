@@ -7,6 +7,8 @@ sim.scenes.door.DoorRandomization) and the robot's initial state from the k-th c
 
 from __future__ import annotations
 
+import copy
+import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -45,9 +47,14 @@ class Task:
         scene_rng, _ = episode_seeds(seed, 1)[0]
         return self.model(self.randomization.sample(scene_rng, self.base))
 
+    def scene_config(self, seed: int = 0):
+        """The scene's config as episode 0 of `seed` draws it."""
+        scene_rng, _ = episode_seeds(seed, 1)[0]
+        return self.randomization.sample(scene_rng, self.base)
+
     def episode(self, controller, draws: tuple[np.random.Generator, int], on_step=None,
-                figures: list | None = None, disturbance: Disturbance = NOMINAL
-                ) -> tuple[Any, EpisodeResult]:
+                figures: list | None = None, disturbance: Disturbance = NOMINAL,
+                on_reset=None) -> tuple[Any, EpisodeResult]:
         """(scene, result) of one episode with `draws` = (scene generator, world seed) from
         `episode_seeds`, under `disturbance` (sim.disturbances); the camera tasks add their
         frames' figures to `figures`."""
@@ -55,7 +62,8 @@ class Task:
         scene = self.randomization.sample(scene_rng, self.base)
         extra = {"figures": [] if figures is None else figures} if self.camera else {}
         return scene, self.run(controller, scene, world_seed, criteria=self.criteria,
-                               on_step=on_step, disturbance=disturbance, **extra)
+                               on_step=on_step, disturbance=disturbance, on_reset=on_reset,
+                               **extra)
 
 
 def _door_criteria(base: DoorConfig) -> dict:
@@ -109,11 +117,13 @@ def _check_task(task: str) -> Task:
 def task_episodes(task: str, controller: str, checkpoint: Path | None, seed: int, first: int,
                   count: int, record: Path | None = None,
                   progress: Callable[[str], None] | None = None,
-                  disturbance: str = "nominal") -> tuple[list[dict], list]:
+                  disturbance: str = "nominal", record_dataset: Path | None = None
+                  ) -> tuple[list[dict], list]:
     """(rows, camera figures) of episodes first .. first + count - 1 of the run seeded `seed`
     (each episode's draws are its own, so any split of a run into such ranges gives the same
     episodes) under the named disturbance (sim.disturbances.disturbance); `record` replays
-    episode `first`."""
+    episode `first`; `record_dataset` records every episode k as `episode_<k>.h5` there
+    (learning.recording)."""
     from experiments.evaluate import build_controller
 
     spec = _check_task(task)
@@ -122,12 +132,22 @@ def task_episodes(task: str, controller: str, checkpoint: Path | None, seed: int
     rows: list[dict] = []
     figures: list = []
     seeds = episode_seeds(seed, first + count)[first:]
+    dataset = (TaskDatasetRecorder(record_dataset, task, controller, seed, disturbance)
+               if record_dataset is not None else None)
     for k, draws in enumerate(seeds, start=first):
         recorder = _Recorder(record, controller) if record is not None and k == first else None
-        scene, res = spec.episode(ctrl, draws, on_step=recorder, figures=figures,
-                                  disturbance=dist)
+        acting, on_step, on_reset = ctrl, recorder, None
+        if dataset is not None:
+            # the scene the episode will draw, from a copy of its generator
+            acting = dataset.begin(ctrl, spec.randomization.sample(copy.deepcopy(draws[0]),
+                                                                   spec.base))
+            on_step, on_reset = _both(recorder, dataset.on_step), dataset.on_reset
+        scene, res = spec.episode(acting, draws, on_step=on_step, figures=figures,
+                                  disturbance=dist, on_reset=on_reset)
         if recorder is not None:
             recorder.save()
+        if dataset is not None:
+            dataset.finish(k, scene, res, draws[1])
         rows.append({"episode": k, "outcome": res.outcome, "time": round(res.time, 3),
                      spec.peak_name: round(res.peak, 4), "last_phase": list(res.phases)[-1],
                      **_control_shares(ctrl),
@@ -152,11 +172,12 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
              checkpoint: Path | None = None, record: Path | None = None,
              progress: Callable[[str], None] | None = None,
              sharding: TaskSharding = TaskSharding(), parts: Path | None = None,
-             disturbance: str = "nominal") -> dict:
+             disturbance: str = "nominal", record_dataset: Path | None = None) -> dict:
     """Summary of `episodes` seeded episodes under the named disturbance: success rate, time to
     success, failures by cause, and one row per episode. Sharded runs keep finished shards
     under `parts` (a rerun resumes there; none: a temporary folder); the recorded episode runs
-    in this process."""
+    in this process. `record_dataset`: every episode recorded there (learning.recording), by
+    whichever process runs it."""
     from experiments.evaluate import checkpoint_id
 
     _check_task(task)
@@ -168,23 +189,27 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
               and min(sharding.backend.n_local(), len(sizes)) == 1)
     if inline:
         rows, figures = task_episodes(task, controller, checkpoint, seed, 0, episodes, record,
-                                      progress, disturbance)
+                                      progress, disturbance, record_dataset)
     else:
         job = {"task": task, "controller": controller, "seed": seed, "episodes": episodes,
                "checkpoint": checkpoint_id(controller, checkpoint),
                "episodes_per_shard": sharding.episodes_per_shard,
                **({"disturbance": disturbance} if disturbance != "nominal" else {})}
-        jobs = [(k, (task, controller, checkpoint, seed, int(a), n, None, None, disturbance))
-                for k, (a, n) in enumerate(zip(starts, sizes))]
+        jobs = [(k, (task, controller, checkpoint, seed, int(a), n, None, None, disturbance,
+                     record_dataset)) for k, (a, n) in enumerate(zip(starts, sizes))]
         with open_store(parts, job) as store:
             if record is not None and 0 not in store.done():
                 store.write(0, task_episodes(*jobs[0][1][:6], record=record, progress=progress,
-                                             disturbance=disturbance))
+                                             disturbance=disturbance,
+                                             record_dataset=record_dataset))
             results = run_shards(task_episodes, jobs, store, sharding.backend,
                                  progress=progress is not None, desc=f"{task} shards")
         rows = [r for part, _ in results for r in part]
         figures = [f for _, part in results for f in part]
-    return task_summary(task, controller, seed, rows, figures, record, disturbance)
+    summary = task_summary(task, controller, seed, rows, figures, record, disturbance)
+    if record_dataset is not None:
+        summary["record_dataset"] = str(record_dataset)
+    return summary
 
 
 def _control_shares(ctrl) -> dict:
@@ -309,3 +334,123 @@ class _Recorder:
             self.viewer.save_html(self.path)
         finally:
             self.meshcat.close()
+
+
+def _both(first, second):
+    """One on_step callback that calls both (either may be None)."""
+    if first is None:
+        return second
+
+    def call(world, operator) -> None:
+        first(world, operator)
+        second(world, operator)
+
+    return call
+
+
+# the operator's phases in which it means to hold the part (the tasks' drop test)
+_HOLDING_PHASES = {"door": door_task.LEVER.holding_phases,
+                   "door_push": door_task.LEVER.holding_phases,
+                   "fan": fan_task.KNOB.holding_phases, "baton": baton_task.HOLDING}
+
+
+class TaskDatasetRecorder:
+    """`wlm task --record-dataset`: every episode as a recorded episode (learning.recording),
+    with the controller's actions and per-layer source, the operator's commands and phase, the
+    task's measures per step (sim.tasks.watch) and the episode's outcome, scene and seeds."""
+
+    def __init__(self, folder: Path, task: str, controller: str, seed: int, disturbance: str):
+        from learning.recording import SessionRecorder
+
+        self.task, self.controller = task, controller
+        self.recorder = SessionRecorder(folder, {
+            "source": "task", "task": task, "controller": controller, "run_seed": seed,
+            "disturbance": disturbance})
+        self.world, self.inner, self.watch, self.steps = None, None, None, 0
+        self.action = None
+
+    def begin(self, ctrl, scene) -> "_RecordingController":
+        from sim.tasks.watch import task_watch
+
+        self.inner = ctrl
+        self.watch = task_watch(self.task, scene, TASKS[self.task].criteria)
+        return _RecordingController(ctrl, self)
+
+    def on_reset(self, world) -> None:
+        self.world, self.steps = world, 0
+        self.watch.reset()
+        self.recorder.start(world)
+
+    def source(self) -> np.ndarray:
+        """[12] bool: True where the WBC made the action entry."""
+        src = getattr(self.inner, "source", None)
+        if src is not None:
+            return np.asarray(src[0], bool)
+        return np.full(12, self.controller.startswith("wbc"))
+
+    def on_step(self, world, operator) -> None:
+        self.steps += 1
+        t = self.steps * world.control_dt
+        holding = operator.phase_name in _HOLDING_PHASES[self.task]
+        readout = self.watch.update(world, t, float(world.gripper_opening[0]), holding)
+        measures = {k: v for k, v in readout.items() if k not in ("task", "t", "outcome_t")}
+        self.recorder.end_step(world, self.action, self.source(), phase=operator.phase_name,
+                               **measures)
+
+    def finish(self, k: int, scene, res: EpisodeResult, world_seed: int) -> None:
+        self.recorder.finish(res.outcome, index=k, episode_time_s=res.time, peak=res.peak,
+                             phases=json.dumps(res.phases), world_seed=world_seed,
+                             scene=json.dumps({"task": self.task, **asdict(scene)}))
+
+
+class _RecordingController:
+    """The controller of a recorded episode: what it acts on is captured before it acts."""
+
+    def __init__(self, inner, rec: TaskDatasetRecorder):
+        self._inner, self._rec = inner, rec
+
+    def reset(self, env_ids, state) -> None:
+        self._inner.reset(env_ids, state)
+
+    def act(self, obs, state, commands):
+        self._rec.recorder.begin_step(self._rec.world)
+        action = self._inner.act(obs, state, commands)
+        self._rec.action = np.asarray(action, float)[0].copy()
+        return action
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+
+def teleop_scene(task: str, seed: int = 0):
+    """(MuJoCo model, task watch) of `wlm teleop --scene task`: the scene as `wlm task` episode 0
+    of `seed` draws it, and what the page shows of the task (sim.tasks.watch)."""
+    from sim.tasks.watch import task_watch
+
+    spec = _check_task(task)
+    scene = spec.scene_config(seed)
+    return spec.model(scene), task_watch(task, scene, spec.criteria)
+
+
+def teleop_recorder(folder: Path, task: str | None, seed: int, mode: str):
+    """The recorder of `wlm teleop --record-dataset`: the session's scene (None: flat ground)
+    in every episode's attributes, as `scene_model_of` rebuilds it."""
+    from learning.recording import SessionRecorder
+
+    scene = None
+    if task is not None:
+        scene = json.dumps({"task": task, **asdict(_check_task(task).scene_config(seed))})
+    return SessionRecorder(folder, {"source": "teleop", "run_seed": seed, "mode": mode,
+                                    **({"task": task, "scene": scene} if task else {})})
+
+
+def scene_model_of(scene: dict | None):
+    """The MuJoCo model of a recorded episode's scene (`RecordedEpisode.scene`: the task's name
+    and its draws; None: flat ground, returned as None)."""
+    if not scene:
+        return None
+    fields = dict(scene)
+    spec = _check_task(fields.pop("task"))
+    cls = type(spec.base)
+    config = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+    return spec.model(config)

@@ -109,9 +109,15 @@ class TeleopSession:
     def __init__(self, cfg: TeleopConfig | None = None, script: list[ScriptEvent] | None = None,
                  viewer_factory: Callable[[MujocoWorld], object] | None = None,
                  clock: Callable[[], float] = time.monotonic, echo: Callable[[str], None] = print,
-                 model=None):
+                 model=None, watch=None, recorder=None):
         """model: a MuJoCo model of the robot in a scene (sim.scenes, the robot composed first);
-        None: the robot alone on flat ground."""
+        None: the robot alone on flat ground. watch: the scene's task watch
+        (sim.tasks.watch.TaskWatch): its measures and outcome join the readout as "task".
+        recorder: a learning.recording.SessionRecorder that records every episode (a reset
+        ends one and starts the next; `finish_recording` ends the last)."""
+        self.watch, self.recorder = watch, recorder
+        self.task_state: dict | None = None
+        self.episode_start = 0.0  # [s] session time of the last reset
         self.cfg = cfg or TeleopConfig()
         self.clock, self.echo = clock, echo
         self.world = MujocoWorld(SimConfig(n_envs=1, n_threads=1, seed=self.cfg.seed,
@@ -228,7 +234,15 @@ class TeleopSession:
 
     # ---- lifecycle -----------------------------------------------------------------------------
     def reset(self) -> None:
+        self.finish_recording()
         self.world.reset()
+        self.episode_start = self.t
+        if self.watch is not None:
+            self.watch.reset()
+            self.task_state = self.watch.update(self.world, 0.0, self.command.gripper)
+            self.watch.reset()  # the readout before the first step decides nothing
+        if self.recorder is not None:
+            self.recorder.start(self.world, session_t=round(self.t, 4))
         state = self.world.state()
         for ctrl in self._controllers.values():
             ctrl.reset(np.array([0]), state)
@@ -238,6 +252,26 @@ class TeleopSession:
         self.command = replace(self.nominal, gripper=self.command.gripper)
         self.fallen = False
         log.info("reset")
+
+    def episode_outcome(self) -> str:
+        """The episode's outcome by the scene task's criteria ("undecided" until they decide;
+        on flat ground "fell" or "undecided")."""
+        if self.watch is not None:
+            return self.watch.outcome or "undecided"
+        return "fell" if self.fallen else "undecided"
+
+    def finish_recording(self):
+        """Write the episode being recorded (if any steps); returns its file or None."""
+        if self.recorder is None or not self.recorder.recording:
+            return None
+        return self.recorder.finish(self.episode_outcome(),
+                                    episode_time_s=round(self.t - self.episode_start, 4))
+
+    def wbc_source(self) -> np.ndarray:
+        """[12] bool: True where the WBC makes the action entry now (a stand-in counts)."""
+        if self.mode == "hybrid" and self.policy_real:
+            return np.asarray(self.controller().source[0], bool)
+        return np.full(12, self.in_charge() != "policy")
 
     @property
     def finished(self) -> bool:
@@ -318,6 +352,8 @@ class TeleopSession:
         self.applied_commands = self.command.vector(self.nominal_rotvec)
         self.world.set_commands(self.applied_commands[None])
         self.world.set_gripper(np.array([self.command.gripper]))
+        if self.recorder is not None:
+            self.recorder.begin_step(self.world)
         raw = self._act(self.controller())
         action = self.blender(raw)
         if not np.isfinite(action).all():  # only a broken controller gets here
@@ -336,6 +372,15 @@ class TeleopSession:
                                self.in_charge_color_key(), sig.arm_contact_force[0])
         self.steps += 1
         self.t += self.dt
+        extras = {}
+        if self.watch is not None:
+            self.task_state = self.watch.update(self.world, self.t - self.episode_start,
+                                                self.command.gripper)
+            extras = {k: v for k, v in self.task_state.items()
+                      if k not in ("task", "t", "outcome_t")}
+        if self.recorder is not None:
+            self.recorder.end_step(self.world, action[0], self.wbc_source(), mode=self.mode,
+                                   in_charge=self.in_charge(), **extras)
 
     def monitor_states(self) -> dict:
         if self.mode == "hybrid":
@@ -358,6 +403,9 @@ class TeleopSession:
             "monitors": self.monitor_states(), "notes": list(self.notes.values()),
             "script": None if self.script is None else {"done": self.script.done,
                                                          "duration": self.script.duration},
+            "task": self.task_state,
+            "recording": None if self.recorder is None else {
+                "folder": str(self.recorder.folder), "episodes": len(self.recorder.written)},
         }
         if self.mode == "hybrid":
             st = self.controller().stats()
@@ -560,9 +608,10 @@ class TeleopServer:
 
 def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
                record: Path | None = None, echo: Callable[[str], None] = print,
-               model=None) -> dict:
+               model=None, watch=None, recorder=None) -> dict:
     """Run the meshcat server, the session and the page server until done; returns a summary.
-    model: the scene to drive in (see `TeleopSession`)."""
+    model, watch, recorder: the scene to drive in, its task watch and the episode recorder
+    (see `TeleopSession`)."""
     from .meshcat_server import LOOPBACK, start_meshcat
     from .viewer import RobotViewer
 
@@ -581,7 +630,8 @@ def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
                 viewer.start_recording()
             return viewer
 
-        session = TeleopSession(cfg, script, make_viewer, echo=echo, model=model)
+        session = TeleopSession(cfg, script, make_viewer, echo=echo, model=model, watch=watch,
+                                recorder=recorder)
         server = TeleopServer(session, meshcat.web_url, host=cfg.host)
         port = server.listen(cfg.host, cfg.port)
         previous = server.stop_on_signals()
@@ -593,9 +643,15 @@ def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
         finally:
             for signum, old in previous.items():
                 signal.signal(signum, old)
+        session.finish_recording()  # the episode in flight at a clean stop
         summary = {"steps": session.steps, "t": session.t, "rejected": session.rejected,
                    "overruns": server.overruns, "fallen": session.fallen,
                    "refused": server.refused, "stopped_by": server.stopped_by}
+        if recorder is not None:
+            summary["record_dataset"] = {"folder": str(recorder.folder),
+                                         "episodes": [str(p) for p in recorder.written]}
+        if watch is not None:
+            summary["outcome"] = session.episode_outcome()
         if record is not None and viewer is not None:
             path = viewer.save_html(record)
             summary["record"] = str(path)

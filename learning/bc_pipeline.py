@@ -63,9 +63,15 @@ def load_dataset(path: str | Path) -> Transitions:
 
 def run_behavior_cloning(cfg: BCRunConfig, out_dir: str | Path,
                           expert_factory: Callable[[int], Any] | None = None,
-                          data_path: str | Path | None = None, progress: bool = True,
-                          echo: Callable[[str], None] = print) -> dict[str, Any]:
-    """Clone, optionally DAgger, save; returns the summary written to bc_metrics.json."""
+                          data_path: str | Path | list | None = None, progress: bool = True,
+                          echo: Callable[[str], None] = print,
+                          fly_expert: bool = False) -> dict[str, Any]:
+    """Clone, optionally DAgger, save; returns the summary written to bc_metrics.json.
+
+    `data_path`: one path or several, each an HDF5 file of `wlm generate` or a folder of
+    recorded episodes (learning.recording: their labels recomputed by the expert where it did
+    not act). Without a `wlm generate` file the expert flies `cfg.expert` now, unless only
+    recordings are given and not `fly_expert`."""
     from torch.utils.tensorboard import SummaryWriter
 
     out = Path(out_dir)
@@ -76,20 +82,35 @@ def run_behavior_cloning(cfg: BCRunConfig, out_dir: str | Path,
     t_all = time.perf_counter()
     summary: dict[str, Any] = {"spec_hash": DEFAULT_SPEC.hash()}
 
-    needs_expert = data_path is None or cfg.dagger.rounds > 0
+    from .recording import is_recording, recording_transitions
+
+    paths = [] if data_path is None else (
+        [Path(p) for p in data_path] if isinstance(data_path, (list, tuple)) else [Path(data_path)])
+    recordings = [p for p in paths if p.is_dir() and is_recording(p)]
+    files = [p for p in paths if p not in recordings]
+    fly = not files and (not recordings or fly_expert)
+    needs_expert = fly or cfg.dagger.rounds > 0
     if needs_expert and expert_factory is None:
         raise ValueError("an expert is needed (no dataset given, or DAgger rounds > 0)")
     t0 = time.perf_counter()
-    if data_path is not None:
-        data = load_dataset(data_path)
-        summary["data"] = str(data_path)
-    else:
+    parts: list[Transitions] = [load_dataset(p) for p in files]
+    notes = [str(p) for p in files]
+    if recordings:
+        parts.append(recording_transitions(recordings, expert_factory, echo=echo))
+        notes.append("recordings " + ", ".join(str(p) for p in recordings))
+        summary["recorded_transitions"] = len(parts[-1])
+    if fly:
         n = cfg.expert.n_envs
         with make_world(SimConfig(n_envs=n, seed=cfg.expert.seed)) as world:
-            data, rs = collect(world, expert_factory(n), cfg.expert, progress=progress,
-                               scaling=cfg.action)
-        summary["data"] = f"{len(data)} expert transitions flown now"
+            flown, rs = collect(world, expert_factory(n), cfg.expert, progress=progress,
+                                scaling=cfg.action)
+        parts.insert(0, flown)
+        notes.insert(0, f"{len(flown)} expert transitions flown now")
         summary["expert_rollout"] = rs.as_dict("expert")
+    data = parts[0]
+    for more in parts[1:]:
+        data = data.concat(more)
+    summary["data"] = notes[0] if len(notes) == 1 else notes
     summary["data_seconds"] = time.perf_counter() - t0
     train_mask, hold_mask = split_by_demo(data.demo, cfg.bc.holdout_fraction, cfg.bc.seed)
     train, held = data.subset(train_mask), data.subset(hold_mask)

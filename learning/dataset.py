@@ -31,6 +31,7 @@ import json
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import h5py
 import numpy as np
@@ -102,10 +103,10 @@ def _write_obs(group: h5py.Group, flat: np.ndarray) -> None:
         start += f.size
 
 
-def _write_demo(group: h5py.Group, demo: Demo) -> None:
+def _write_demo(group: h5py.Group, demo: Demo, action_dtype=np.float32) -> None:
     _write_obs(group.create_group("obs"), demo.obs)
     _write_obs(group.create_group("next_obs"), demo.next_observations())
-    group.create_dataset("actions", data=demo.actions.astype(np.float32))
+    group.create_dataset("actions", data=demo.actions.astype(action_dtype))
     group.create_dataset("rewards", data=demo.rewards.astype(np.float32))
     group.create_dataset("costs", data=demo.costs.astype(np.float32))
     group.create_dataset("commands", data=demo.commands.astype(np.float32))
@@ -143,6 +144,30 @@ def write_shard(path: Path | str, index: int, first_demo: int, demos: list[Demo]
         for k, demo in enumerate(demos):
             _write_demo(data.create_group(f"demo_{first_demo + k}"), demo)
     return target
+
+
+def write_demo_file(path: Path | str, demos: list[Demo], attrs: dict, action_dtype=np.float32,
+                    extra: Callable[[h5py.Group, int], None] | None = None) -> Path:
+    """A finished file of `demos` at `path`, atomically: the merged layout (attrs, every demo in
+    mask/train), `extra(group, k)` adding fields to demo k's group. Recorded sessions
+    (learning.recording) keep their actions in float64 so that they replay bit for bit."""
+    path = Path(path)
+    with _atomic_h5(path) as f:
+        data = f.create_group("data")
+        _write_attrs(data, attrs)
+        names = []
+        for k, demo in enumerate(demos):
+            names.append(f"demo_{k}")
+            group = data.create_group(names[-1])
+            _write_demo(group, demo, action_dtype)
+            if extra is not None:
+                extra(group, k)
+        data.attrs["total"] = np.int64(sum(len(d) for d in demos))
+        data.attrs["num_demos"] = np.int64(len(demos))
+        data.attrs["layout_version"] = np.int64(LAYOUT_VERSION)
+        f.create_dataset("mask/train", data=np.array([n.encode() for n in names], dtype="S16"))
+        f.create_dataset("mask/valid", data=np.array([], dtype="S16"))
+    return path
 
 
 def read_shards(path: Path | str):

@@ -398,6 +398,11 @@ class MujocoWorld(BatchedWorld):
     def commands(self) -> np.ndarray:
         return self._commands.copy()
 
+    @property
+    def gripper_opening(self) -> np.ndarray:
+        """[B] the commanded gripper opening in [0, 1] (as clipped by set_gripper)."""
+        return self._opening.copy()
+
     def set_gripper(self, opening) -> None:
         opening = np.broadcast_to(np.asarray(opening, dtype=float), (self.n_envs,))
         if not np.isfinite(opening).all():

@@ -337,7 +337,8 @@ class CameraFigures:
 def run_episode(controller: Controller, baton: BatonConfig, seed: int = 0,
                 cfg: BatonTaskConfig | None = None, criteria: BatonCriteria | None = None,
                 camera: CameraConfig | None = None, on_step=None,
-                figures: list | None = None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
+                figures: list | None = None, disturbance: Disturbance = NOMINAL,
+                on_reset=None) -> EpisodeResult:
     """One baton episode in a fresh one-world scene (sim.tasks.episode.run_episode); its peak
     is the longest unbroken hold [s]. The camera's figures are appended to `figures`."""
     from ..scenes.baton import baton_model
@@ -357,7 +358,7 @@ def run_episode(controller: Controller, baton: BatonConfig, seed: int = 0,
         res = episode.run_episode(
             controller, model, lambda world: BatonOperator(world, cfg), read,
             lambda world, t, op: judge(world, t, op.phase_name in HOLDING),
-            lambda world: judge.longest_hold, seed, on_step, disturbance)
+            lambda world: judge.longest_hold, seed, on_step, disturbance, on_reset)
     finally:
         loop.camera.close()
     res.peak = judge.longest_hold  # the judge's last word comes after the step's progress

@@ -265,7 +265,8 @@ def past_frame_line(door: DoorConfig, base_pos: np.ndarray) -> bool:
 
 def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
                 cfg: DoorTaskConfig | None = None, criteria: DoorCriteria | None = None,
-                on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
+                on_step=None, disturbance: Disturbance = NOMINAL,
+                on_reset=None) -> EpisodeResult:
     """One door episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
     peak is the widest the door opened [rad]. Success: open to `criteria.open_angle` (a push
     door: and the robot through the doorway)."""
@@ -279,4 +280,5 @@ def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
 
     return episode.run_part_episode(controller, door_model(door),
                                     lambda world: DoorOperator(door, world, cfg), read, LEVER,
-                                    criteria, opened, seed, on_step, disturbance)
+                                    criteria, opened, seed, on_step, disturbance,
+                                    on_reset)

@@ -60,11 +60,13 @@ class EpisodeResult:
 
 def run_episode(controller: Controller, model, make_operator: Callable,
                 read: Callable, judge: Callable, progress: Callable, seed: int = 0,
-                on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
+                on_step=None, disturbance: Disturbance = NOMINAL,
+                on_reset: Callable | None = None) -> EpisodeResult:
     """One episode: `make_operator(world)` builds the operator once the world is reset,
     `read(world, t)` is what it sees each step, `judge(world, t, operator)` the outcome after
-    the step (None: go on), `progress(world)` the figure whose peak is reported, and
-    `on_step(world, operator)` runs after each step (a recorder). The robot starts at the
+    the step (None: go on), `progress(world)` the figure whose peak is reported,
+    `on_reset(world)` runs once the world is reset (before the controller's reset and the first
+    step) and `on_step(world, operator)` after each step (recorders). The robot starts at the
     origin facing +x (yaw within +-0.05 rad). `disturbance` acts as in the paper's test
     (sim.disturbances): its payload and friction from the start, its pushes at its times, its
     noise and latency on what the controller sees (the operator reads the scene as it is)."""
@@ -75,6 +77,8 @@ def run_episode(controller: Controller, model, make_operator: Callable,
         disturbance.setup(world)
         world.reset()
         op = make_operator(world)
+        if on_reset is not None:
+            on_reset(world)
         controller.reset(np.arange(1), world.state())
         perceive = Perception(disturbance)
         rng = np.random.default_rng(seed + 7)
@@ -113,7 +117,8 @@ class HeldPart:
 def run_part_episode(controller: Controller, model, make_operator: Callable, read: Callable,
                      part: HeldPart, criteria: TaskCriteria,
                      succeeded: Callable[[BatchedWorld], bool], seed: int = 0,
-                     on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
+                     on_step=None, disturbance: Disturbance = NOMINAL,
+                     on_reset: Callable | None = None) -> EpisodeResult:
     """`run_episode` for a task that turns `part`: success once `succeeded(world)`, otherwise
     the shared failures, with the part's grip point held in its holding phases."""
 
@@ -126,7 +131,7 @@ def run_part_episode(controller: Controller, model, make_operator: Callable, rea
 
     return run_episode(controller, model, make_operator, read, judge,
                        lambda world: world.object_qpos(part.joint)[0], seed, on_step,
-                       disturbance)
+                       disturbance, on_reset)
 
 
 def half_width(world) -> float:

@@ -124,7 +124,8 @@ def read(world: BatchedWorld, t: float, i: int = 0) -> FanReading:
 
 def run_episode(controller: Controller, fan: FanConfig, seed: int = 0,
                 cfg: FanTaskConfig | None = None, criteria: FanCriteria | None = None,
-                on_step=None, disturbance: Disturbance = NOMINAL) -> EpisodeResult:
+                on_step=None, disturbance: Disturbance = NOMINAL,
+                on_reset=None) -> EpisodeResult:
     """One fan episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
     peak is the farthest the knob turned [rad], its success the knob at
     `criteria.success_angle`."""
@@ -135,4 +136,4 @@ def run_episode(controller: Controller, fan: FanConfig, seed: int = 0,
     return episode.run_part_episode(
         controller, fan_model(fan), lambda world: FanOperator(fan, world, cfg), read, KNOB,
         criteria, lambda world: world.object_qpos(KNOB_JOINT)[0] >= success_angle, seed, on_step,
-        disturbance)
+        disturbance, on_reset)
