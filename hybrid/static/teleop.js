@@ -163,10 +163,45 @@ function showState(st) {
     `gripper ${c.gripper.toFixed(2)}  fallen ${st.fallen}  rejected ${st.rejected}\n` +
     `base [${st.base_pos.map((v) => v.toFixed(2)).join(", ")}] m` +
     (st.switches ? `\nswitches: to WBC ${st.switches.to_fallback}, to policy ${st.switches.to_primary}` : "");
+  showTask(st.task);
   // in a safe stop, show what the robot does now; but a readout sent before our latest
   // command is stale: keep the page's values then
   if (st.safe_stop && performance.now() - teleop.lastCmdAt > 1500) adopt(st.command);
 }
+
+// what `wlm task` measures, by the task's criteria (sim.tasks.watch)
+function taskLines(k) {
+  const f = (v, n = 2) => (v === undefined || v === null ? "-" : v.toFixed(n));
+  const yes = (b) => (b ? "yes" : "no");
+  const lines = [`${k.task}: ${f(k.time_left_s, 1)} s left`];
+  if ("hinge_rad" in k) {
+    lines.push(`hinge ${f(k.hinge_rad)} rad (open at ${f(k.open_angle_rad)}, widest ${f(k.max_hinge_rad)})`);
+    lines.push(`lever ${f(k.lever_rad)} rad (latch clears past ${f(k.latch_clear_angle_rad)}): ` +
+               `${k.lever_past_latch ? "past" : "short"}; latch cleared ${yes(k.latch_cleared)}`);
+    if ("through_doorway" in k) lines.push(`through the doorway ${yes(k.through_doorway)}`);
+  }
+  if ("knob_rad" in k) {
+    lines.push(`knob ${f(k.knob_rad)} rad, detent ${k.detent} (pitch ${f(k.detent_pitch_rad)}; ` +
+               `seated from ${f(k.success_angle_rad)}): ${k.seated ? "seated" : "not yet"}`);
+  }
+  if ("held" in k) {
+    lines.push(`baton ${k.held ? "held" : "not held"} for ${f(k.held_for_s)} s of ` +
+               `${f(k.hold_needed_s, 1)} (longest ${f(k.longest_hold_s)} s)`);
+  }
+  lines.push(`holding ${yes(k.holding)}`);
+  return lines.join("\n");
+}
+
+function showTask(k) {
+  $("task_box").hidden = !k;
+  if (!k) return;
+  $("task").textContent = taskLines(k);
+  const o = $("task_outcome");
+  o.textContent = k.outcome ? `${k.outcome} at ${f2(k.outcome_t)} s` : "running";
+  o.className = !k.outcome ? "" : k.outcome === "success" ? "success" : "failed";
+}
+
+const f2 = (v) => (v === null || v === undefined ? "-" : v.toFixed(2));
 
 function showError(msg) {
   teleop.errors.push(msg);
