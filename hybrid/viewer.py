@@ -15,9 +15,11 @@ the world's qpos (both through sim.scene_geometry), so the picture is exactly th
     arrows/vx, arrows/wz          command arrows: 0.5 m per m/s, 0.5 m per rad/s
     arrows/contact_<link>         arm link contact forces: 0.01 m per N (hidden under 0.5 N)
 
-Recording: `start_recording()` makes every `update()` also write a frame into a meshcat
-`Animation` (50 fps, the control rate); `save_html(path)` sets the animation and writes
-`static_html()`, a self-contained file (the viewer's JavaScript inlined) that replays offline.
+Recording: `start_recording()` makes every `update()` also write a frame of keyframes (50 fps,
+the control rate), streamed to a temporary file (hybrid.recording: constant memory, at most
+`record_seconds` of sim time); `save_html(path)` writes `static_html()` of the scene with the
+recording as meshcat's animation command, a self-contained file (the viewer's JavaScript
+inlined) that replays offline.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ class ViewerConfig:
     arrow_radius: float = 0.008  # [m]
     target_radius: float = 0.02  # [m]
     fps: int = 50  # recording frame rate (the control rate)
+    record_seconds: float | None = 300.0  # [s] sim time a recording keeps (None: no cap)
     # follow: shift the scene and the grid by -base xy each frame, so that the orbit controls
     # (which look at the origin) keep the robot in view while the grid slides under it
     follow: bool = True
@@ -101,7 +104,7 @@ class RobotViewer:
         self.geometry = SceneGeometry(model, spec)
         self.links, self.objects = self.geometry.links, self.geometry.objects
         self.mount = np.array(spec.params.arm_mount_xyz)
-        self.animation = None
+        self.recording = None
         self.frame = 0
         self._sent: dict[str, object] = {}
         self._build()
@@ -181,20 +184,19 @@ class RobotViewer:
         if self._sent.get(path) != key:
             self._sent[path] = key
             self.vis[path].set_transform(_transform(R, p, scale))
-        if self.animation is not None:
-            with self.animation.at_frame(self.vis, self.frame) as f:
-                node = f[path]
-                node.set_property("position", "vector3", [float(x) for x in p])
-                node.set_property("quaternion", "quaternion", quat_xyzw(R))
-                node.set_property("scale", "vector3", [float(s) for s in scale])
+        if self.recording is not None:
+            name = self.vis[path].path.lower()
+            self.recording.key(name, "position", "vector3", p, self.frame)
+            self.recording.key(name, "quaternion", "quaternion", quat_xyzw(R), self.frame)
+            self.recording.key(name, "scale", "vector3", scale, self.frame)
 
     def _visible(self, path: str, visible: bool) -> None:
         if self._sent.get(path + "#visible") != visible:
             self._sent[path + "#visible"] = visible
             self.vis[path].set_property("visible", bool(visible))
-        if self.animation is not None:
-            with self.animation.at_frame(self.vis, self.frame) as f:
-                f[path].set_property("visible", "boolean", bool(visible))
+        if self.recording is not None:
+            self.recording.key(self.vis[path].path.lower(), "visible", "boolean", bool(visible),
+                               self.frame)
 
     def _arrow(self, path: str, origin, vector, min_length: float = 1e-3) -> None:
         vector = np.asarray(vector, float)
@@ -246,22 +248,32 @@ class RobotViewer:
                 if mag < self.cfg.force_visible_min:
                     vec = np.zeros(3)
                 self._arrow(f"arrows/contact_{name}", self.geometry.position(name), vec)
-        if self.animation is not None:
+        if self.recording is not None:
+            self.recording.end_frame(self.frame)
             self.frame += 1
 
     # ---- recording ---------------------------------------------------------------------------
     def start_recording(self) -> None:
-        from meshcat.animation import Animation
+        from .recording import StreamingRecording
 
-        self.animation = Animation(default_framerate=self.cfg.fps)
+        if self.recording is not None:
+            self.recording.close()
+        self.recording = StreamingRecording(self.cfg.fps, self.cfg.record_seconds)
         self.frame = 0
 
     def save_html(self, path: str | Path, repetitions: int = 1) -> Path:
-        """Set the recorded animation and write the self-contained HTML replay."""
-        if self.animation is None:
+        """Write the self-contained HTML replay of the recording (atomically)."""
+        from meshcat.servers.zmqserver import create_command
+
+        from learning.atomic_files import atomic_write_text
+
+        if self.recording is None:
             raise RuntimeError("nothing recorded: call start_recording() before the run")
-        self.vis.set_animation(self.animation, play=True, repetitions=repetitions)
+        html = self.vis.static_html()  # the scene as it stands, without the animation
+        command = create_command(self.recording.set_animation_bytes(repetitions=repetitions))
+        anchor = html.index("var viewer = new MeshCat.Viewer(")
+        end = html.index("</script>", anchor)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.vis.static_html(), encoding="utf-8")
+        atomic_write_text(path, html[:end] + command + html[end:])
         return path
