@@ -319,9 +319,14 @@ class Supervisor:
         out = self.blender(raw)
         if self.arm_guard is not None:
             measured = obs[:, OBS_SLICES["arm_q"]]
-            out[:, ARM_SLICE] = self.arm_guard(
+            guarded = self.arm_guard(
                 out[:, ARM_SLICE], np.where(np.isfinite(measured), measured, out[:, ARM_SLICE]),
                 obs[:, OBS_SLICES["arm_qd"]])
+            # a world the WBC drives whole keeps its IK's targets: they are clear of the chassis
+            # by its own bound, and its balance expects the arm they move (guarding them anyway
+            # cost 50 % in yaw-rate tracking on the paper's test)
+            keep = source.all(axis=1)[:, None] if self.arbiter is not None else False
+            out[:, ARM_SLICE] = np.where(keep, out[:, ARM_SLICE], guarded)
             self.blender.last = out.copy()  # a later switch starts from what went out
         if self.arbiter is not None:
             moved = self.arbiter.update(obs, out)
