@@ -26,7 +26,9 @@ fi
 # run with the real packages
 .venv/bin/python -m pip install -q -c constraints.txt -e ".[test,onnx,rsl_rl,cluster,minari,docs]"
 # robomimic, to test that it reads our expert HDF5: its dataset code needs only h5py, numpy,
-# torch, tqdm and termcolor, while its declared dependencies would pull torchvision (and with it
-# a CUDA torch), so it goes in without them
-.venv/bin/python -m pip install -q -c constraints.txt termcolor
+# torch, tqdm and termcolor (its config package six), while its declared dependencies would pull
+# torchvision (and with it a CUDA torch), so it goes in without them. Its file_utils imports
+# robomimic.models, which imports torchvision: the only torchvision on PyPI for this torch is a
+# CUDA build that cannot load beside the CPU torch, so file_utils stays unimportable here
+.venv/bin/python -m pip install -q -c constraints.txt termcolor six
 .venv/bin/python -m pip install -q -c constraints.txt --no-deps robomimic
