@@ -353,13 +353,32 @@ def demo(
     steps: int = typer.Option(500, "--steps", min=1, max=100_000, help="control steps at 50 Hz"),
     seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX, help="seed of the test's commands and targets"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object per controller"),
+    out: Path = typer.Option(Path("wlm_demo"), "--out", "-o",
+                             help="folder for the replays and the tracking plot"),
+    show: bool = typer.Option(True, "--show/--no-show",
+                              help="also record one fan task episode per controller: an offline "
+                                   "HTML replay each and a tracking plot"),
+    task_seconds: float = typer.Option(None, "--task-seconds", min=0.1, max=60.0,
+                                       help="cut the recorded episodes short (simulated s)"),
 ):
-    """The paper's simulation test with the WBC, the shipped policy and the hybrid: one table."""
-    from experiments.demo import run_demo
+    """The paper's simulation test with the WBC, the shipped policy and the hybrid: one table,
+    and a replay and a tracking plot of one task episode per controller."""
+    from experiments.demo import run_demo, show_episodes
 
     episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
-    results = run_demo(("wbc", "policy", "hybrid"), repetitions=episodes, steps=steps, seed=seed,
-                       echo=_echo_err if as_json else typer.echo)
+    if show:
+        check_writable(out, "--out", folder=True)
+    echo = _echo_err if as_json else typer.echo
+    controllers = ("wbc", "policy", "hybrid")
+    results = run_demo(controllers, repetitions=episodes, steps=steps, seed=seed, echo=echo)
+    if show:
+        echo("")
+        shown = show_episodes(controllers, out, seed=seed, time_limit=task_seconds, echo=echo)
+        for name, path in shown["replays"].items():
+            outcome, t = shown["outcomes"][name]
+            echo(f"replay ({name}, {outcome} at {t:.2f} s): {path}")
+        echo(f"tracking plot: {shown['plot']}")
+        echo("the replays are self-contained HTML: open them in a browser, no server needed")
     if as_json:
         typer.echo(json.dumps(results))
 

@@ -17,10 +17,21 @@ def test_bench_sim_prints_the_ratio_as_json():
     assert {"ratio_min", "ratio_max", "standing_fraction"} <= set(figures)
 
 
-def test_demo_prints_the_metrics_table():
-    r = runner.invoke(app, ["demo", "-n", "1", "--steps", "30"])
+def test_demo_prints_the_metrics_table_and_writes_replays_and_a_plot(tmp_path):
+    out = tmp_path / "shown"
+    r = runner.invoke(app, ["demo", "-n", "1", "--steps", "30", "-o", str(out),
+                            "--task-seconds", "0.3"])
     assert r.exit_code == 0, r.output
     assert "falls [%]" in r.output and "vx RMSE" in r.output
+    for name in ("wbc", "policy", "hybrid"):
+        replay = out / f"replay_fan_{name}.html"
+        assert str(replay) in r.output and "MeshCat.Viewer" in replay.read_text()
+    assert (out / "tracking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"tracking plot: {out / 'tracking.png'}" in r.output
+    r = runner.invoke(app, ["demo", "-n", "1", "--steps", "5", "--no-show", "-o",
+                            str(tmp_path / "none")])
+    assert r.exit_code == 0, r.output
+    assert not (tmp_path / "none").exists() and "replay" not in r.output
 
 
 def test_eval_wbc_json():

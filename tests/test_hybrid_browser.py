@@ -185,3 +185,27 @@ def test_recorded_replay_opens_offline(browser, tmp_path):
     outside = [u for u in requests if not u.startswith(("file:", "data:", "blob:"))]
     assert outside == []  # self-contained: nothing fetched from any server
     page.close()
+
+
+def test_the_demos_replay_renders_the_task_offline(browser, tmp_path):
+    from experiments.demo import show_episodes
+
+    shown = show_episodes(("wbc",), tmp_path, time_limit=0.4, echo=lambda _: None)
+    page = browser.new_page()
+    requests = []
+    page.on("request", lambda r: requests.append(r.url))
+    page.goto(shown["replays"]["wbc"].as_uri())
+    page.wait_for_selector("canvas", timeout=10000)
+    page.wait_for_function("() => window.viewer && viewer.animator && viewer.animator.time > 0",
+                           timeout=10000)  # the animation loaded and plays
+    seen = page.evaluate("""() => ({
+        controls: Array.from(document.querySelectorAll('.dg .property-name, .dg li.title'))
+                       .map(e => e.textContent),
+        duration: viewer.animator.duration,
+        actions: viewer.animator.actions.length,
+        tree: Object.keys(viewer.scene_tree.children.meshcat.children)})""")
+    page.close()
+    assert {"Animations", "play", "pause"} <= set(seen["controls"]), seen["controls"]
+    assert seen["duration"] > 0.3 and seen["actions"] > 10
+    assert {"robot", "scene"} <= set(seen["tree"]), seen["tree"]  # the robot and the fan
+    assert [u for u in requests if not u.startswith(("file:", "data:", "blob:"))] == []
