@@ -19,11 +19,12 @@ def expert_factory(name: str):
     return lambda n_envs: build_controller(name, n_envs)
 
 
-def run(out_dir: Path, config: Path | None = None, data: Path | None = None, echo=print,
-        **overrides) -> dict:
+def run(out_dir: Path, config: Path | None = None, data: Path | list[Path] | None = None,
+        echo=print, fly_expert: bool = False, **overrides) -> dict:
     cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
     cfg = cli_overrides(cfg, **overrides)
     with removed_if_refused(out_dir):
         return run_behavior_cloning(cfg, out_dir,
                                      expert_factory=expert_factory(cfg.expert_controller),
-                                     data_path=data, progress=True, echo=echo)
+                                     data_path=data, progress=True, echo=echo,
+                                     fly_expert=fly_expert)

@@ -197,3 +197,15 @@ def test_bc_cli_refuses_a_folder_without_episodes(tmp_path):
     r = CliRunner().invoke(app, ["bc", "--data", str(tmp_path / "empty"), "--runs-dir",
                                  str(tmp_path / "runs")])
     assert r.exit_code == 2 and "no recorded episodes" in r.output
+
+
+def test_wlm_bc_mixes_a_recording_with_freshly_flown_expert_data(teleop_recording, tmp_path):
+    folder, _ = teleop_recording
+    r = CliRunner().invoke(app, ["bc", "--data", str(folder), "--with-expert", "--expert-steps",
+                                 "5", "--envs", "2", "--epochs", "2", "--dagger", "0",
+                                 "--runs-dir", str(tmp_path / "runs"), "--json"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout.strip().splitlines()[-1])  # progress goes to stderr
+    assert summary["recorded_transitions"] == 90 and "expert_rollout" in summary
+    assert summary["data"][0] == "10 expert transitions flown now"
+    assert (tmp_path / "runs" / "bc" / "bc.pt").is_file()
