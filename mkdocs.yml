@@ -28,6 +28,7 @@ nav:
   - Sharded runs: sharding.md
   - Measured figures: figures.md
   - Result folders and staleness: results.md
+  - The hybrid supervisor: hybrid.md
   - Design notes: design.md
   - Domain randomisation: randomization.md
   - Expert datasets: datasets.md
