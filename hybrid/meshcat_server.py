@@ -29,7 +29,8 @@ from .allowlist import allowed_hosts, host_ok, origin_ok
 
 LOOPBACK = "127.0.0.1"
 MAX_PENDING_BYTES = 32 * 2**20  # a viewer that reads nothing is dropped past this much backlog
-REPLY_TIMEOUT_MS = 1000  # the longest a drawing command may wait for the server's reply
+REPLY_TIMEOUT_MS = 500  # the longest a drawing command may wait for the server's reply
+OFFLINE_S = 5.0  # after a timeout, drawing commands are dropped unsent this long
 
 log = logging.getLogger("hybrid.meshcat_server")
 
@@ -173,6 +174,8 @@ class MeshcatHandle:
     def close(self) -> None:
         if self.process.poll() is None:
             self.process.terminate()
+            with contextlib.suppress(ProcessLookupError):  # a stopped server takes it only then
+                os.kill(self.process.pid, signal.SIGCONT)
             try:
                 self.process.wait(timeout=5)
             except subprocess.TimeoutExpired:
@@ -207,9 +210,11 @@ def start_meshcat(web_port: int | None = None, timeout: float = 20.0) -> Meshcat
     return MeshcatHandle(proc, urls["zmq_url"], urls["web_url"], vis)
 
 
-def _bounded_replies(window, timeout_ms: int = REPLY_TIMEOUT_MS) -> None:
+def _bounded_replies(window, timeout_ms: int = REPLY_TIMEOUT_MS,
+                     offline_s: float = OFFLINE_S) -> None:
     """Make a drawing command give up on a server that does not answer, instead of blocking
-    its caller (the control loop) for ever: the frame is dropped and the next one goes out."""
+    its caller (the control loop) for ever: the command is dropped, and so is every one for
+    `offline_s` after (a frame sends dozens: each waiting would stall the loop again)."""
     import zmq
 
     sock = window.zmq_socket
@@ -218,16 +223,19 @@ def _bounded_replies(window, timeout_ms: int = REPLY_TIMEOUT_MS) -> None:
     sock.setsockopt(zmq.REQ_RELAXED, 1)  # a new request may follow one that got no reply
     sock.setsockopt(zmq.REQ_CORRELATE, 1)  # and a late reply to the old one is discarded
     send = window.send
-    dropped = [0]
+    state = {"dropped": 0, "offline_until": 0.0}
 
     def bounded_send(command):
+        if time.monotonic() < state["offline_until"]:
+            state["dropped"] += 1
+            return
         try:
             send(command)
         except zmq.Again:
-            dropped[0] += 1
-            if dropped[0] == 1 or dropped[0] % 100 == 0:
-                log.warning("the meshcat server did not answer in %d ms; %d drawing commands "
-                            "dropped", timeout_ms, dropped[0])
+            state["dropped"] += 1
+            state["offline_until"] = time.monotonic() + offline_s
+            log.warning("the meshcat server did not answer in %d ms: drawing paused for %g s "
+                        "(%d commands dropped so far)", timeout_ms, offline_s, state["dropped"])
 
     window.send = bounded_send
 

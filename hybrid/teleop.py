@@ -653,9 +653,14 @@ def run_teleop(cfg: TeleopConfig, script: list[ScriptEvent] | None = None,
         if watch is not None:
             summary["outcome"] = session.episode_outcome()
         if record is not None and viewer is not None:
-            path = viewer.save_html(record)
-            summary["record"] = str(path)
-            echo(f"recorded {viewer.frame} frames to {path}")
+            try:
+                path = viewer.save_html(record)
+            except RuntimeError as exc:  # a hung viewer server: say so, end cleanly
+                summary["record"] = None
+                echo(f"error: {exc}")
+            else:
+                summary["record"] = str(path)
+                echo(f"recorded {viewer.frame} frames to {path}")
         return summary
     finally:
         meshcat.close()

@@ -261,6 +261,24 @@ class RobotViewer:
         self.recording = StreamingRecording(self.cfg.fps, self.cfg.record_seconds)
         self.frame = 0
 
+    def _scene_html(self, timeout_ms: int = 3000) -> str:
+        """The server's static HTML of the scene; a RuntimeError if it does not answer in
+        `timeout_ms` (drawing commands wait less: this reply is the viewer's whole page)."""
+        import zmq
+
+        sock = getattr(getattr(self.vis, "window", None), "zmq_socket", None)
+        old = sock.getsockopt(zmq.RCVTIMEO) if sock is not None else None
+        try:
+            if sock is not None:
+                sock.setsockopt(zmq.RCVTIMEO, timeout_ms)
+            return self.vis.static_html()
+        except zmq.Again:
+            raise RuntimeError(f"the meshcat server did not send the scene in {timeout_ms} ms: "
+                               "no replay written") from None
+        finally:
+            if sock is not None:
+                sock.setsockopt(zmq.RCVTIMEO, old)
+
     def save_html(self, path: str | Path, repetitions: int = 1) -> Path:
         """Write the self-contained HTML replay of the recording (atomically)."""
         from meshcat.servers.zmqserver import create_command
@@ -269,7 +287,7 @@ class RobotViewer:
 
         if self.recording is None:
             raise RuntimeError("nothing recorded: call start_recording() before the run")
-        html = self.vis.static_html()  # the scene as it stands, without the animation
+        html = self._scene_html()  # the scene as it stands, without the animation
         command = create_command(self.recording.set_animation_bytes(repetitions=repetitions))
         anchor = html.index("var viewer = new MeshCat.Viewer(")
         end = html.index("</script>", anchor)

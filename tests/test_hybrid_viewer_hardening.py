@@ -108,6 +108,51 @@ def test_a_reset_viewer_socket_neither_stalls_teleop_nor_blocks_sigterm(tmp_path
         out.close()
 
 
+def test_a_hung_viewer_server_neither_stalls_teleop_nor_blocks_sigterm(tmp_path):
+    import psutil
+
+    out = open(tmp_path / "stdout.txt", "w+")
+    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+                             "teleop", "--mode", "wbc", "--port", "0", "--record",
+                             str(tmp_path / "replay.html")],
+                            cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
+    server = None
+    try:
+        url = wait_until(lambda: next((line for line in Path(out.name).read_text().splitlines()
+                                       if line.startswith("http://")), None)
+                         or proc.poll() is not None, 90, "the teleop URL")
+        assert url is not True, Path(out.name).read_text()
+        port = _port(url)
+        server = psutil.Process(proc.pid).children()[0]
+        server.suspend()  # SIGSTOP: it holds its sockets and answers nothing
+
+        def steps() -> int:
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=3)
+            conn.request("GET", "/state.json", headers={"Host": f"127.0.0.1:{port}"})
+            step = json.loads(conn.getresponse().read())["step"]
+            conn.close()
+            return step
+
+        time.sleep(1.0)
+        before = steps()
+        time.sleep(2.0)
+        assert steps() - before >= 50, "the control loop stalled on the viewer server"
+        started = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+        assert time.monotonic() - started < 10.0  # the scene request's 3 s, the server's stop
+        lines = Path(out.name).read_text().strip().splitlines()
+        assert json.loads(lines[-1])["stopped_by"] == "SIGTERM"
+        assert any(line.startswith("error: the meshcat server did not send") for line in lines)
+    finally:
+        if server is not None and server.is_running():
+            server.kill()
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        out.close()
+
+
 def _masked_text_frame(payload: bytes) -> bytes:
     mask = os.urandom(4)
     n = len(payload)
