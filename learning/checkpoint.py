@@ -20,6 +20,7 @@ import os
 import pickle
 import random
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Any, Union
 
@@ -177,11 +178,24 @@ def as_arrays(x: Any) -> Any:
     return x
 
 
+def _is_torchscript(path: str | os.PathLike) -> bool:
+    try:
+        with zipfile.ZipFile(path) as z:
+            return any("/code/" in n or n.startswith("code/") for n in z.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return False
+
+
 def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu"
                     ) -> dict[str, Any]:
     """The raw checkpoint dict (safe, weights-only unpickling)."""
+    if _is_torchscript(path):
+        raise CheckpointReadError(f"{path}: a TorchScript policy (an export), not a checkpoint; "
+                                  "give the .pt that `wlm bc` or `wlm train` wrote")
     try:
-        blob = torch.load(Path(path), map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # torch's notes on odd files: the error says it all
+            warnings.simplefilter("ignore")
+            blob = torch.load(Path(path), map_location=map_location, weights_only=True)
     except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError, KeyError,
             AttributeError, IndexError, TypeError, UnicodeDecodeError) as exc:
         if isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError)):

@@ -114,3 +114,13 @@ def test_refused_runs_leave_no_run_folder(tmp_path):
     line = _only_line(runner.invoke(app, ["bc", "--data", str(data), "--runs-dir", str(runs),
                                           "--name", "b"]))
     assert "bad.h5" in line and not (runs / "b").exists()
+
+
+def test_train_init_from_a_torchscript_export_is_named_as_such(tmp_path):
+    from learning.policy import default_checkpoint
+
+    ts = default_checkpoint().with_suffix(".ts")
+    runs = tmp_path / "runs"
+    line = _only_line(runner.invoke(app, ["train", "--init-from", str(ts), "--iterations", "1",
+                                          "--runs-dir", str(runs), "--name", "x"]))
+    assert "TorchScript" in line and not runs.exists()
