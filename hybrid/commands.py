@@ -21,6 +21,8 @@ Messages (page -> server), JSON objects:
     {"type": "mode", "mode": "policy" | "wbc" | "hybrid"}
     {"type": "reset"}
     {"type": "heartbeat"}
+    {"type": "assist", "phase": "approach" | ... | null}   in a task scene: run the scripted
+        operator from that phase (null: stop); a command message overrides it
 """
 
 from __future__ import annotations
@@ -180,11 +182,20 @@ def parse_message(raw, limits: CommandLimits) -> Message:
         if rest["mode"] not in MODES:
             raise MessageError(f"unknown mode {rest['mode']!r}; one of {', '.join(MODES)}")
         return Message("mode", {"mode": rest["mode"]})
+    if kind == "assist":
+        phase = rest.get("phase", "")
+        if set(rest) != {"phase"} or not (phase is None or isinstance(phase, str)):
+            raise MessageError('an assist message is {"type": "assist", "phase": name or null} '
+                               "and nothing else")
+        if phase is not None and not (phase.isidentifier() and len(phase) <= 32):
+            raise MessageError(f"assist phase must be a phase name, got {phase[:40]!r}")
+        return Message("assist", {"phase": phase})
     if kind in ("reset", "heartbeat"):
         if rest:
             raise MessageError(f"a {kind} message has no other keys, got {sorted(rest)}")
         return Message(kind)
-    raise MessageError(f"unknown message type {kind!r}; one of command, mode, reset, heartbeat")
+    raise MessageError(f"unknown message type {kind!r}; one of command, mode, reset, heartbeat, "
+                       "assist")
 
 
 def apply_fields(cmd: TeleopCommand, fields: dict) -> TeleopCommand:

@@ -55,6 +55,7 @@ from .controllers import PolicyUnavailable, load_policy, make_wbc, wbc_command_r
 from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
 from sim.state_probe import ProbeReadings
+from sim.tasks.assist import task_assist
 from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
 
 log = logging.getLogger("hybrid.teleop")
@@ -114,8 +115,12 @@ class TeleopSession:
         None: the robot alone on flat ground. watch: the scene's task watch
         (sim.tasks.watch.TaskWatch): its measures and outcome join the readout as "task".
         recorder: a learning.recording.SessionRecorder that records every episode (a reset
-        ends one and starts the next; `finish_recording` ends the last)."""
+        ends one and starts the next; `finish_recording` ends the last). In a scene whose
+        task offers them (sim.tasks.assist), the page's assist messages run the scripted
+        operator from a phase until stopped or overridden by a command."""
         self.watch, self.recorder = watch, recorder
+        self.assist = None
+        self.hand_rotvec: np.ndarray | None = None  # the hand an assist left, until turned
         self.task_state: dict | None = None
         self.episode_start = 0.0  # [s] session time of the last reset
         self.cfg = cfg or TeleopConfig()
@@ -130,6 +135,8 @@ class TeleopSession:
         self.command = self.nominal
         self.script = ScriptPlayer(script) if script else None
         self.viewer = viewer_factory(self.world) if viewer_factory is not None else None
+        if watch is not None:
+            self.assist = task_assist(watch.scene, self.world)
         self.falls = FallCriteria()
         self.monitors = build_monitors(1)
         self.blender = BumplessBlender(1, self.cfg.supervisor.max_torque_step,
@@ -235,6 +242,9 @@ class TeleopSession:
     # ---- lifecycle -----------------------------------------------------------------------------
     def reset(self) -> None:
         self.finish_recording()
+        if self.assist is not None:
+            self.assist.stop()
+        self.hand_rotvec = None
         self.world.reset()
         self.episode_start = self.t
         if self.watch is not None:
@@ -287,7 +297,10 @@ class TeleopSession:
             elif msg.type == "reset":
                 self.reset()
             elif msg.type == "command":
+                self._override_assist(msg.fields)
                 self.command = replace(self.command, **msg.fields)
+            elif msg.type == "assist":
+                self._call_assist(msg.fields["phase"])
         except MessageError as exc:
             return self._reject(raw, str(exc))
         except Exception as exc:  # never let a message take the loop down
@@ -298,8 +311,37 @@ class TeleopSession:
             self.hold_stop = False
         return None
 
+    def _call_assist(self, phase: str | None) -> None:
+        if self.assist is None:
+            raise MessageError("this scene offers no assists (door, door_push and fan do)")
+        if phase is None:
+            self._override_assist({})
+            return
+        try:
+            self.assist.start(self.world, phase, self.t - self.episode_start)
+        except ValueError as exc:
+            raise MessageError(str(exc)) from None
+        log.info("assist from %s", phase)
+
+    def _override_assist(self, fields: dict) -> None:
+        """The person takes over from the assist's last command (which `command` mirrors,
+        clamped to the page's limits), the hand keeping the orientation an assist left until
+        they turn it."""
+        if any(k in fields and fields[k] != getattr(self.command, k)
+               for k in ("grip_yaw", "grip_pitch", "grip_roll")):
+            self.hand_rotvec = None
+        if self.assisting:
+            self.assist.stop()
+            log.info("assist stopped")
+
+    @property
+    def assisting(self) -> bool:
+        return self.assist is not None and self.assist.active
+
     def release_input(self, reason: str) -> None:
         """The driver is gone: safe stop from the next step on, held until a new command."""
+        if self.assisting:
+            self._override_assist({})
         self.last_input = -np.inf
         self.hold_stop = True
         self.stopped_reason = f"{reason}: safe stop"
@@ -333,6 +375,8 @@ class TeleopSession:
         if not self.stopped_reason:
             self.stopped_reason = f"no input for {self.cfg.input_timeout:g} s: safe stop"
             log.warning(self.stopped_reason)
+        if self.assisting:  # a silent page stops its assist too
+            self._override_assist({})
         dv = self.cfg.stop_decel * self.dt
         c = self.command
         self.command = replace(c, vx=float(np.sign(c.vx) * max(abs(c.vx) - dv, 0.0)),
@@ -349,9 +393,22 @@ class TeleopSession:
         if self.script is not None:
             self._apply_script()
         self._watchdog()
-        self.applied_commands = self.command.vector(self.nominal_rotvec)
+        assisted = self.assisting
+        if assisted:  # the operator's command as it issues it (wlm task's, unclamped)
+            cmd = self.assist.command(self.world, self.t - self.episode_start)
+            self.applied_commands, gripper = cmd.vector.copy(), cmd.gripper
+            self.hand_rotvec = cmd.vector[CMD_GRIPPER_ROTVEC].copy()
+            v = cmd.vector  # mirrored for the page, which adopts it while assisted
+            self.command = self.limits.clamp(replace(
+                self.command, vx=float(v[0]), wz=float(v[1]),
+                target=tuple(float(x) for x in v[CMD_GRIPPER_POS]), gripper=float(gripper)))
+        else:
+            self.applied_commands = self.command.vector(self.nominal_rotvec)
+            if self.hand_rotvec is not None:
+                self.applied_commands[CMD_GRIPPER_ROTVEC] = self.hand_rotvec
+            gripper = self.command.gripper
         self.world.set_commands(self.applied_commands[None])
-        self.world.set_gripper(np.array([self.command.gripper]))
+        self.world.set_gripper(np.array([gripper]))
         if self.recorder is not None:
             self.recorder.begin_step(self.world)
         raw = self._act(self.controller())
@@ -375,9 +432,10 @@ class TeleopSession:
         extras = {}
         if self.watch is not None:
             self.task_state = self.watch.update(self.world, self.t - self.episode_start,
-                                                self.command.gripper)
+                                                gripper)
             extras = {k: v for k, v in self.task_state.items()
                       if k not in ("task", "t", "outcome_t")}
+            extras.update(assisted=assisted, assist_phase=self.assist.phase if assisted else None)
         if self.recorder is not None:
             self.recorder.end_step(self.world, action[0], self.wbc_source(), mode=self.mode,
                                    in_charge=self.in_charge(), **extras)
@@ -404,6 +462,8 @@ class TeleopSession:
             "script": None if self.script is None else {"done": self.script.done,
                                                          "duration": self.script.duration},
             "task": self.task_state,
+            "assist": None if self.assist is None else {"phases": list(self.assist.phases),
+                                                        "phase": self.assist.phase},
             "recording": None if self.recorder is None else {
                 "folder": str(self.recorder.folder), "episodes": len(self.recorder.written)},
         }

@@ -133,3 +133,57 @@ def test_fan_and_baton_readouts():
         assert not out["holding"]
         # closing the fingers far from the baton is not holding it
         assert not w.update(world, 0.04, 0.0)["holding"]
+
+
+def test_assists_started_stopped_and_overridden_open_the_door_and_are_recorded(tmp_path):
+    """The door operator's phases as assists: approach (which runs on into reach), stopped;
+    grasp (on into turn and pull), overridden by a key in the pull, pull called again: the door
+    opens, and the recording marks the assisted steps."""
+    model, watch = teleop_scene("door", 0)
+    rec = teleop_recorder(tmp_path / "rec", "door", 0, "wbc")
+    s = TeleopSession(TeleopConfig(mode="wbc"), echo=lambda _: None, model=model, watch=watch,
+                      recorder=rec, clock=lambda: 0.0)
+    assert s.snapshot()["assist"] == {"phases": ["approach", "reach", "grasp", "turn", "pull"],
+                                      "phase": None}
+    assert "no assist phase 'fly'" in s.handle('{"type": "assist", "phase": "fly"}')["error"]
+
+    def run_until(cond, most: int) -> None:
+        for _ in range(most):
+            s.step()
+            if cond():
+                return
+        raise AssertionError(f"not reached in {most} steps: {s.snapshot()['assist']}")
+
+    assert s.handle('{"type": "assist", "phase": "approach"}') is None
+    run_until(lambda: s.assist.phase == "grasp", 400)
+    assert s.handle('{"type": "assist", "phase": null}') is None  # stop: the person holds
+    s.step()
+    assert s.snapshot()["assist"]["phase"] is None and abs(s.applied_commands[0]) < 0.1
+    s.handle('{"type": "assist", "phase": "grasp"}')
+    run_until(lambda: s.assist.phase == "pull" and s.task_state["hinge_rad"] > 0.1, 200)
+    # a key press overrides: the page sends the command it adopted with vx changed
+    c = s.snapshot()["command"]
+    s.handle(json.dumps({"type": "command", **c, "vx": c["vx"] - 0.05}))
+    assert not s.assisting
+    for _ in range(5):
+        s.step()
+    assert s.snapshot()["command"]["vx"] == pytest.approx(c["vx"] - 0.05)
+    assert s.task_state["outcome"] is None
+    s.handle('{"type": "assist", "phase": "pull"}')
+    run_until(lambda: s.task_state["outcome"] is not None, 300)
+    assert s.task_state["outcome"] == "success" and s.task_state["latch_cleared"]
+    s.finish_recording()
+    (e,) = read_recording(tmp_path / "rec")
+    assert e.outcome == "success"
+    assisted, phase = e.step["assisted"], e.step["assist_phase"]
+    assert assisted.sum() > 0.9 * len(e) and (~assisted).sum() >= 6  # the stop, the override
+    assert phase[~assisted].tolist() == [None] * int((~assisted).sum())
+    assert list(dict.fromkeys(phase[assisted])) == ["approach", "reach", "grasp", "turn", "pull"]
+
+
+def test_the_baton_scene_offers_no_assists():
+    model, watch = teleop_scene("baton", 0)
+    s = TeleopSession(TeleopConfig(mode="wbc"), echo=lambda _: None, model=model, watch=watch,
+                      clock=lambda: 0.0)
+    assert s.snapshot()["assist"] is None
+    assert "offers no assists" in s.handle('{"type": "assist", "phase": "approach"}')["error"]

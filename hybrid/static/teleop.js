@@ -77,6 +77,36 @@ const KEYS = {
   z: (c) => { c.grip_roll += STEP.grip_roll; }, c: (c) => { c.grip_roll -= STEP.grip_roll; },
   " ": (c) => { c.gripper = c.gripper > 0.5 ? 0 : 1; },
 };
+// assists: digit k runs the scripted operator from the k-th phase, Esc stops it
+function callAssist(phase) { teleop.send({ type: "assist", phase: phase }); }
+
+function showAssist(a) {
+  $("assist_box").hidden = !a;
+  if (!a) return;
+  const names = a.phases.join(",");
+  if ($("assists").dataset.names !== names) {
+    $("assists").dataset.names = names;
+    $("assists").innerHTML = "";
+    a.phases.forEach((name, i) => {
+      const b = document.createElement("button");
+      b.textContent = `${i + 1} ${name}`;
+      b.id = `assist_${name}`;
+      b.addEventListener("click", () => callAssist(name));
+      $("assists").append(b);
+    });
+  }
+  $("assist_phase").textContent = a.phase || "-";
+}
+
+window.addEventListener("keydown", (ev) => {
+  const a = teleop.last_state && teleop.last_state.assist;
+  if (a && !ev.ctrlKey && !ev.metaKey && !ev.altKey) {
+    const k = parseInt(ev.key, 10);
+    if (k >= 1 && k <= a.phases.length) { ev.preventDefault(); callAssist(a.phases[k - 1]); return; }
+    if (ev.key === "Escape") { ev.preventDefault(); callAssist(null); return; }
+  }
+}, true);
+
 window.addEventListener("keydown", (ev) => {
   const key = ev.key.length === 1 ? ev.key.toLowerCase() : ev.key;
   const f = KEYS[key];
@@ -164,6 +194,9 @@ function showState(st) {
     `base [${st.base_pos.map((v) => v.toFixed(2)).join(", ")}] m` +
     (st.switches ? `\nswitches: to WBC ${st.switches.to_fallback}, to policy ${st.switches.to_primary}` : "");
   showTask(st.task);
+  showAssist(st.assist);
+  // while an assist drives, the page follows its command, so that a key takes over from there
+  if (st.assist && st.assist.phase) adopt(st.command);
   // in a safe stop, show what the robot does now; but a readout sent before our latest
   // command is stale: keep the page's values then
   if (st.safe_stop && performance.now() - teleop.lastCmdAt > 1500) adopt(st.command);
