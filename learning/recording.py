@@ -30,7 +30,9 @@ Actions are physical (6 torques [Nm], 6 arm targets [rad]), observations in sim.
 from __future__ import annotations
 
 import json
+import os
 import re
+import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -73,7 +75,8 @@ def check_folder(folder: Path | str) -> Path:
         raise RecordingError(f"cannot record into {folder}: it is a file; give a folder")
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".write-test-{id(folder)}"
+        # per process: shards of one `wlm task` run record into the same folder side by side
+        probe = folder / f".write-test-{os.getpid()}-{secrets.token_hex(4)}"
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
