@@ -2,7 +2,10 @@
 
 meshcat 0.3.2's `ZMQWebSocketBridge` binds its ZMQ socket to the host it is given (127.0.0.1 by
 default) but starts its web file server with `app.listen(port)`, i.e. on every interface. This
-module runs the same bridge with the web server pinned to 127.0.0.1, as a subprocess
+module runs the same bridge with the web server pinned to 127.0.0.1 and answering only loopback
+`Host`/`Origin` headers (hybrid.allowlist), its ZMQ socket on a Unix socket in a private folder
+(`start_meshcat`), and viewers that reset or stall dropped without stalling the drawing
+commands' replies, as a subprocess
 (`python -m hybrid.meshcat_server`, printing `zmq_url=...` and `web_url=...` like meshcat's own),
 and `start_meshcat()` launches it and returns a connected `meshcat.Visualizer`.
 
@@ -18,9 +21,11 @@ import contextlib
 import io
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -135,11 +140,13 @@ def _bridge_class():
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="meshcat server on 127.0.0.1")
-    parser.add_argument("--zmq-url", default=None, help="tcp://127.0.0.1:PORT (default: free port)")
+    parser.add_argument("--zmq-url", default=None,
+                        help="ipc://PATH, or tcp://127.0.0.1:PORT (default: a free TCP port)")
     parser.add_argument("--web-port", type=int, default=None, help="web port (default: free port)")
     args = parser.parse_args(argv)
-    if args.zmq_url is not None and f"//{LOOPBACK}:" not in args.zmq_url:
-        parser.error(f"--zmq-url must be on {LOOPBACK}")
+    if (args.zmq_url is not None and not args.zmq_url.startswith("ipc://")
+            and f"//{LOOPBACK}:" not in args.zmq_url):
+        parser.error(f"--zmq-url must be an ipc:// path or on {LOOPBACK}")
     _exit_with_parent(os.getppid())
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, lambda *_: os._exit(0))  # nothing to save: the bridge is stateless
@@ -170,8 +177,16 @@ class MeshcatHandle:
     zmq_url: str
     web_url: str
     vis: object  # meshcat.Visualizer
+    socket_dir: str | None = None  # the private folder of the ipc:// socket
 
     def close(self) -> None:
+        try:
+            self._stop()
+        finally:
+            if self.socket_dir is not None:
+                shutil.rmtree(self.socket_dir, ignore_errors=True)
+
+    def _stop(self) -> None:
         if self.process.poll() is None:
             self.process.terminate()
             with contextlib.suppress(ProcessLookupError):  # a stopped server takes it only then
@@ -187,7 +202,11 @@ def start_meshcat(web_port: int | None = None, timeout: float = 20.0) -> Meshcat
     """Start the loopback server as a subprocess and connect a meshcat.Visualizer to it."""
     import meshcat
 
-    cmd = [sys.executable, "-u", "-m", "hybrid.meshcat_server"]
+    # the drawing commands go over a Unix socket in a folder only this user can enter: no TCP
+    # port that other local users, or a web page speaking HTTP to it, could reach
+    socket_dir = tempfile.mkdtemp(prefix="wlm-meshcat-")
+    cmd = [sys.executable, "-u", "-m", "hybrid.meshcat_server",
+           "--zmq-url", f"ipc://{socket_dir}/draw"]
     if web_port is not None:
         cmd += ["--web-port", str(web_port)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
@@ -199,6 +218,7 @@ def start_meshcat(web_port: int | None = None, timeout: float = 20.0) -> Meshcat
         if not line:
             if proc.poll() is not None or time.monotonic() > deadline:
                 proc.kill()
+                shutil.rmtree(socket_dir, ignore_errors=True)
                 raise RuntimeError(f"the meshcat server did not start (exit {proc.poll()})")
             continue
         key, _, value = line.strip().partition("=")
@@ -207,7 +227,7 @@ def start_meshcat(web_port: int | None = None, timeout: float = 20.0) -> Meshcat
     with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its own URL; we print ours
         vis = meshcat.Visualizer(zmq_url=urls["zmq_url"])
     _bounded_replies(vis.window)
-    return MeshcatHandle(proc, urls["zmq_url"], urls["web_url"], vis)
+    return MeshcatHandle(proc, urls["zmq_url"], urls["web_url"], vis, socket_dir)
 
 
 def _bounded_replies(window, timeout_ms: int = REPLY_TIMEOUT_MS,

@@ -198,9 +198,16 @@ def test_clients_that_reset_with_replies_pending_leave_no_traceback_in_the_log(t
 def test_the_viewer_port_refuses_a_foreign_host_or_origin():
     from hybrid.meshcat_server import start_meshcat
 
+    import psutil
+
     handle = start_meshcat()
     try:
         port = _port(handle.web_url)
+        # its one TCP port is the web port, on loopback (drawing commands come over ipc://)
+        listening = [c.laddr for c in psutil.Process(handle.process.pid).net_connections("inet")
+                     if c.status == psutil.CONN_LISTEN]
+        assert [(a.ip, a.port) for a in listening] == [("127.0.0.1", port)]
+        assert handle.zmq_url.startswith("ipc://")
         for name in ("127.0.0.1", "localhost"):
             assert _get(port, "/static/", f"{name}:{port}") == 200
         assert _get(port, "/static/", f"evil.example:{port}") == 403  # a DNS-rebinding page
