@@ -56,6 +56,12 @@ class OneLineErrorGroup(typer.core.TyperGroup):
             return super().invoke(ctx)
         except UsageError as exc:
             raise _one_line(exc) from None
+        except OSError as exc:  # the machine said no (a disk full, a path it cannot create)
+            if ctx.parent is not None:
+                raise  # the outermost group reports it, once
+            where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+            typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            raise typer.Exit(1) from None
 
 
 # rich_markup_mode=None: errors print as plain text, not a boxed panel
@@ -188,6 +194,8 @@ def error_line(exc: Exception, config: Path | None = None) -> str:
         return f"{config}: not valid YAML ({exc.problem}, line {mark.line + 1})"
     if isinstance(exc, json.JSONDecodeError):
         return f"{config}: not valid JSON ({exc.msg}, line {exc.lineno})"
+    if isinstance(exc, UnicodeDecodeError):
+        return f"{config}: not a text file (a config is YAML or JSON in UTF-8)"
     return " ".join(str(exc).split())
 
 

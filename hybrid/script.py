@@ -112,6 +112,8 @@ def load_script(path: str | Path, limits: CommandLimits | None = None) -> list[S
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScriptError(f"cannot read the script {path}: {exc}") from None
+    except UnicodeDecodeError:
+        raise ScriptError(f"{path}: not a text file (JSON lines or CSV in UTF-8)") from None
     events = _csv(text, path, limits) if path.suffix.lower() == ".csv" else _jsonl(text, path, limits)
     if not events:
         raise ScriptError(f"{path}: no events")

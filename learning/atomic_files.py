@@ -31,6 +31,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             break
         except FileExistsError:
             continue
+        except OSError as exc:  # named after the file asked for, not the temporary one
+            raise type(exc)(exc.errno, exc.strerror, str(path)) from None
     try:
         yield Path(tmp)
         with open(tmp, "rb+") as f:

@@ -124,3 +124,18 @@ def test_train_init_from_a_torchscript_export_is_named_as_such(tmp_path):
     line = _only_line(runner.invoke(app, ["train", "--init-from", str(ts), "--iterations", "1",
                                           "--runs-dir", str(runs), "--name", "x"]))
     assert "TorchScript" in line and not runs.exists()
+
+
+def test_binary_files_given_as_text_and_unwritable_outputs_are_one_error_line(tmp_path):
+    noise = tmp_path / "noise.bin"
+    noise.write_bytes(bytes(range(128, 256)) * 8)
+    line = _only_line(runner.invoke(app, ["teleop", "--port", "0", "--script", str(noise)]))
+    assert "not a text file" in line
+    line = _only_line(runner.invoke(app, ["bench", "train", "--config", str(noise)]))
+    assert str(noise) in line and "not a text file" in line
+    if os.geteuid() != 0:
+        return  # the rest needs a path that passes the write check and still fails
+    # /proc takes no new files, though it looks writable to root
+    r = runner.invoke(app, ["export", "-f", "torchscript", "-o", "/proc/wlm-export.ts"])
+    lines = r.output.strip().splitlines()
+    assert r.exit_code == 1 and lines == ["error: /proc/wlm-export.ts: No such file or directory"], r.output
