@@ -186,12 +186,19 @@ def delete_shards(path: Path | str) -> None:
 
 
 def shard_attrs(path: Path | str) -> dict | None:
-    """Attributes of the first finished shard (to check a resume uses the same settings)."""
-    shards = finished_shards(path)
-    if not shards:
-        return None
-    with h5py.File(_shard_path(Path(path), shards[0]), "r") as f:
-        return dict(f["data"].attrs)
+    """Attributes of the first finished shard (to check a resume uses the same settings); every
+    finished shard is opened, so that a truncated one stops the resume before any work."""
+    attrs = None
+    for index in finished_shards(path):
+        shard = _shard_path(Path(path), index)
+        try:
+            with h5py.File(shard, "r") as f:
+                if attrs is None:
+                    attrs = dict(f["data"].attrs)
+        except (OSError, KeyError) as exc:
+            raise DatasetError(f"shard {shard} is unreadable ({type(exc).__name__}: truncated?); "
+                               "delete it and rerun to regenerate it") from None
+    return attrs
 
 
 def split_demos(names: list[str], valid_fraction: float, seed: int) -> tuple[list[str], list[str]]:

@@ -120,3 +120,21 @@ def test_eval_refuses_a_resume_folder_of_another_seed_or_with_a_truncated_shard(
     r = _eval(out, seed=1)
     assert r.exit_code == 0, r.output
     assert out.is_file() and not parts.exists()
+
+
+def test_generate_refuses_a_truncated_shard_before_any_rollout(tmp_path, monkeypatch):
+    import experiments.generate as gen
+    from experiments.generate import GenerateConfig, _attrs, rollout_shard
+    from learning.dataset import write_shard
+
+    out = tmp_path / "expert.h5"
+    cfg = GenerateConfig(episodes=4, steps=2, envs_per_shard=2, seed=1)
+    write_shard(out, 0, 0, rollout_shard(cfg, 0), _attrs(cfg))  # a run killed after shard 0
+    shard = next((tmp_path / "expert.h5.parts").glob("shard_*.h5"))
+    shard.write_bytes(shard.read_bytes()[:3000])
+    ran = []
+    monkeypatch.setattr(gen, "rollout_shard", lambda *a: ran.append(a) or rollout_shard(*a))
+    line = _only_line(runner.invoke(app, ["generate", "-n", "4", "--steps", "2", "--seed", "1",
+                                          "--envs-per-shard", "2", "--workers", "1",
+                                          "-o", str(out)]))
+    assert shard.name in line and "delete it" in line and ran == []
