@@ -22,7 +22,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .commands import MODES, NUMBER_KEYS, CommandLimits, MessageError, check_command_fields
+from .commands import NUMBER_KEYS, CommandLimits, MessageError, check_command_fields
+from .controllers import teleop_modes
 
 
 class ScriptError(ValueError):
@@ -45,8 +46,8 @@ def _event(data: dict, where: str, limits: CommandLimits) -> ScriptEvent:
     if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
         raise ScriptError(f"{where}: t must be a finite number >= 0, got {t!r}")
     mode = data.pop("mode", None)
-    if mode is not None and mode not in MODES:
-        raise ScriptError(f"{where}: unknown mode {mode!r}; one of {', '.join(MODES)}")
+    if mode is not None and mode not in teleop_modes():
+        raise ScriptError(f"{where}: unknown mode {mode!r}; one of {', '.join(teleop_modes())}")
     reset = data.pop("reset", False)
     if not isinstance(reset, bool):
         raise ScriptError(f"{where}: reset must be true or false")
