@@ -11,11 +11,11 @@ from learning.config import read_config_file
 
 def expert_factory(name: str):
     """n_envs -> the named WBC (`wlm eval -c` names: wbc, wbc_offset, ...) for a batch."""
-    from .evaluate import WBC_CONTROLLERS, build_controller
+    from hybrid.controllers import CONTROLLERS, build_controller, expert_names
 
-    if name not in WBC_CONTROLLERS:
+    if name not in CONTROLLERS or not CONTROLLERS[name].expert:
         raise ValueError(f"expert_controller {name!r} is not a whole-body controller; one of "
-                         f"{', '.join(WBC_CONTROLLERS)}")
+                         f"{', '.join(expert_names())}")
     return lambda n_envs: build_controller(name, n_envs)
 
 

@@ -29,6 +29,7 @@ UsageError = typer.BadParameter.__mro__[1]
 from experiments.cli_options import (SEED_MAX, backend_or_exit, optional_ray_address,  # noqa: E402
                                      ray_option, workers_option)
 from experiments.experiment_cli import experiment  # noqa: E402
+from hybrid.controllers import CONTROLLERS, controller_spec, teleop_modes  # noqa: E402
 
 class OneLineUsageError(UsageError):
     """A usage error shown as the tool's own errors are: one `error:` line, exit code 2 (click's
@@ -62,6 +63,68 @@ class OneLineErrorGroup(typer.core.TyperGroup):
             where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
             typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
             raise typer.Exit(1) from None
+
+    def resolve_command(self, ctx, args):
+        name, cmd, rest = super().resolve_command(ctx, args)
+        for param in getattr(cmd, "params", ()):
+            listed = _REGISTERED_HELP.get((name, param.name))
+            if listed is not None:  # what is registered now, a plugin's or a test's included
+                param.help = listed()
+        return name, cmd, rest
+
+
+def _controller_help() -> str:
+    return "a registered controller: " + ", ".join(CONTROLLERS)
+
+
+def _task_help() -> str:
+    from experiments.task_registry import TASKS
+
+    return "a registered task: " + "; ".join(f"{n} ({t.help})" if t.help else n
+                                             for n, t in TASKS.items())
+
+
+# (command, parameter) -> its help, listing the registry's names when the command is asked for
+# (the task registry imports every scene: not for `wlm --help`)
+_REGISTERED_HELP = {
+    ("eval", "controller"): _controller_help, ("task", "controller"): _controller_help,
+    ("shards", "controller"): _controller_help, ("task", "task"): _task_help,
+    ("teleop", "mode"): lambda: "a teleop mode: " + ", ".join(teleop_modes()),
+    ("teleop", "scene"): lambda: "drive in a task's scene, as `wlm task` episode 0 of --seed "
+                                 "draws it (default: flat ground); " + _task_help(),
+}
+
+
+def registered_controller(name: str) -> str:
+    """Typer callback: a controller registered now (hybrid.controllers), else a usage error."""
+    if name not in CONTROLLERS:
+        raise typer.BadParameter(CONTROLLERS.unknown(name))
+    return name
+
+
+def registered_task(name: str | None) -> str | None:
+    """Typer callback: a task registered now (experiments.task_registry), else a usage error."""
+    from experiments.task_registry import TASKS
+
+    if name is not None and name not in TASKS:
+        raise typer.BadParameter(TASKS.unknown(name))
+    return name
+
+
+def registered_scene(name: str | None) -> str | None:
+    """Typer callback of --scene: a registered task's scene, else a usage error."""
+    from experiments.task_registry import TASKS
+
+    if name is not None and name not in TASKS:
+        raise typer.BadParameter(f"unknown scene {name!r}; one of {', '.join(TASKS)}")
+    return name
+
+
+def teleop_mode(name: str) -> str:
+    if name not in teleop_modes():
+        raise typer.BadParameter(f"unknown teleop mode {name!r}; one of "
+                                 f"{', '.join(teleop_modes())}")
+    return name
 
 
 # rich_markup_mode=None: errors print as plain text, not a boxed panel
@@ -274,7 +337,7 @@ def bench_wbc(
 
 @bench_app.command("shards")
 def bench_shards(
-    controller: str = typer.Option("policy", "--controller", "-c",
+    controller: str = typer.Option("policy", "--controller", "-c", callback=registered_controller,
                                    help="a `wlm eval -c` name: wbc, policy, hybrid, ..."),
     shards: int = typer.Option(8, "--shards", min=1, max=10_000),
     episodes_per_shard: int = typer.Option(8, "--episodes-per-shard", min=1, max=10_000),
@@ -286,12 +349,8 @@ def bench_shards(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Wall-clock of one sharded evaluation on 1, 2, ... warmed-up Ray workers, and speed-ups."""
-    from experiments.evaluate import CONTROLLERS
     from experiments.shard_benchmark import run
 
-    if controller not in CONTROLLERS:
-        raise typer.BadParameter(f"unknown controller {controller!r}; one of "
-                                 f"{', '.join(CONTROLLERS)}", param_hint="--controller")
     if not no_ray:
         backend_or_exit(1, "local")
     result = run(controller, shards, episodes_per_shard, steps,
@@ -465,26 +524,14 @@ def _preset(name: str | None) -> str | None:
     return name
 
 
-class ControllerName(str, Enum):
-    wbc = "wbc"
-    wbc_no_estimate = "wbc_no_estimate"
-    wbc_offset = "wbc_offset"
-    wbc_mpc = "wbc_mpc"
-    wbc_placo = "wbc_placo"
-    policy = "policy"
-    policy_unguarded = "policy_unguarded"
-    hybrid = "hybrid"
-
-
-class TeleopMode(str, Enum):
-    wbc = "wbc"
-    policy = "policy"
-    hybrid = "hybrid"
+def controller_option():
+    return typer.Option("wbc", "--controller", "-c", callback=registered_controller,
+                        help=_controller_help())
 
 
 @app.command("eval")
 def eval_cmd(
-    controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
+    controller: str = controller_option(),
     episodes: int = episodes_option(4, "episodes (one world each) per velocity case (the paper "
                                     "uses 2024)"),
     repetitions: int = old_repetitions_option(),
@@ -522,7 +569,7 @@ def eval_cmd(
 
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
-    if checkpoint is not None and not controller.value.startswith("wbc"):
+    if checkpoint is not None and controller_spec(controller).uses_policy:
         load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after the WBC cases
     episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
     out = renamed(csv_out, out, "--csv", "-o/--out")
@@ -536,7 +583,7 @@ def eval_cmd(
 
     protocol = ProtocolConfig(orientations=OrientationDraws() if orientations else None)
     try:
-        summary, rows = evaluate(controller.value, episodes, steps, seed, checkpoint,
+        summary, rows = evaluate(controller, episodes, steps, seed, checkpoint,
                                  progress=not as_json, protocol=protocol, disturbance=case,
                                  sharding=sharding, parts=parts)
     except ShardStoreError as exc:  # <out>.parts of another run, or a corrupt shard in it
@@ -554,20 +601,11 @@ def eval_cmd(
     typer.echo(json.dumps(summary) if as_json else format_summary(summary))
 
 
-class TaskName(str, Enum):
-    door = "door"
-    door_push = "door_push"
-    fan = "fan"
-    baton = "baton"
-
-
 @app.command("task")
 def task_cmd(
-    task: TaskName = typer.Argument(..., help="the task scene (door: pull the door open; "
-                                    "door_push: push it open and drive through; fan: turn "
-                                    "the fan's knob to its next detent; baton: chase the "
-                                    "moving baton by the gripper camera and hold it)"),
-    controller: ControllerName = typer.Option(ControllerName.wbc, "--controller", "-c"),
+    task: str = typer.Argument(..., callback=registered_task, metavar="TASK",
+                               help="a registered task (door, fan, ...)"),
+    controller: str = controller_option(),
     episodes: int = episodes_option(20, "episodes (one seeded scene and world each)"),
     seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX),
     checkpoint: Path = typer.Option(None, "--checkpoint",
@@ -601,12 +639,12 @@ def task_cmd(
         raise typer.BadParameter(exc.args[0], param_hint="--disturbance") from None
     if checkpoint is not None and not checkpoint.is_file():
         raise typer.BadParameter(f"no checkpoint file at {checkpoint}", param_hint="--checkpoint")
-    if checkpoint is not None and not controller.value.startswith("wbc"):
+    if checkpoint is not None and controller_spec(controller).uses_policy:
         load_policy_or_exit(checkpoint, "--checkpoint")  # fail now, not after an episode
     check_writable(record, "--record")
     check_recording_folder(record_dataset)
     sharding = TaskSharding(episodes_per_shard, backend_or_exit(workers, ray))
-    summary = run_task(task.value, controller.value, episodes, seed, checkpoint, record,
+    summary = run_task(task, controller, episodes, seed, checkpoint, record,
                        progress=None if as_json else _echo_err, sharding=sharding,
                        disturbance=disturbance, record_dataset=record_dataset)
     typer.echo(json.dumps(summary) if as_json else format_task_summary(summary))
@@ -614,7 +652,8 @@ def task_cmd(
 
 @app.command()
 def teleop(
-    mode: TeleopMode = typer.Option(TeleopMode.hybrid, "--mode", help="controller"),
+    mode: str = typer.Option("hybrid", "--mode", callback=teleop_mode,
+                             help="a teleop mode: wbc, policy, hybrid"),
     host: str = typer.Option("127.0.0.1", "--host", help="address the control page listens on"),
     port: int = typer.Option(8765, "--port", min=0, max=65535, help="page port (0: any free)"),
     script: Path = typer.Option(None, "--script", help="replay timed commands (JSON lines/CSV)"),
@@ -624,7 +663,7 @@ def teleop(
                                   help="stop after this sim time"),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="policy checkpoint"),
     seed: int = typer.Option(0, "--seed", min=0, max=SEED_MAX, help="seed of the world's initial state"),
-    scene: str = typer.Option(None, "--scene", metavar="<door|door_push|fan|baton>",
+    scene: str = typer.Option(None, "--scene", metavar="TASK", callback=registered_scene,
                               help="drive in a task's scene, as `wlm task` episode 0 of --seed "
                                    "draws it (default: flat ground)"),
     record_dataset: Path = typer.Option(None, "--record-dataset", metavar="DIR",
@@ -651,17 +690,14 @@ def teleop(
             raise typer.BadParameter(str(exc), param_hint="--script") from None
     model = watch = recorder = None
     if scene is not None:
-        from experiments.task import TASKS, teleop_scene
+        from experiments.task import teleop_scene
 
-        if scene not in TASKS:
-            raise typer.BadParameter(f"unknown scene {scene!r}; one of {', '.join(TASKS)}",
-                                     param_hint="--scene")
         model, watch = teleop_scene(scene, seed)
     if record_dataset is not None:
         from experiments.task import teleop_recorder
 
-        recorder = teleop_recorder(record_dataset, scene, seed, mode.value)
-    cfg = TeleopConfig(mode=mode.value, host=host, port=port, seconds=seconds,
+        recorder = teleop_recorder(record_dataset, scene, seed, mode)
+    cfg = TeleopConfig(mode=mode, host=host, port=port, seconds=seconds,
                        checkpoint=checkpoint, seed=seed)
     try:
         summary = run_teleop(cfg, events, record, echo=typer.echo, model=model, watch=watch,

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from hybrid import controllers
 from sim import SimConfig, make_world
 from sim.disturbances import NOMINAL, Disturbance
 from sim.metrics import MetricsConfig, Scores, figures, score
@@ -14,32 +15,10 @@ from sim.protocol import ProtocolConfig, Trace, run_protocol
 
 from .shards import Backend, open_store, run_shards, shard_seed, split
 
-# wbc_<preset>: the WBC with a wbc.config.PRESETS variant of its balance layer
-CONTROLLERS = (
-    "wbc", "wbc_no_estimate", "wbc_offset", "wbc_mpc", "wbc_placo", "policy",
-    "policy_unguarded", "hybrid")
-WBC_CONTROLLERS = tuple(c for c in CONTROLLERS if c.startswith("wbc"))
-
-
-def build_controller(name: str, n_envs: int, checkpoint: Path | None = None):
-    """A sim.protocol.Controller of the named kind for a batch of n_envs worlds."""
-    if name in WBC_CONTROLLERS:
-        from wbc.batched import BatchedWbc
-        from wbc.config import WbcConfig
-
-        preset = name.partition("_")[2] or "default"
-        return BatchedWbc(n_envs, WbcConfig.preset(preset))
-    if name in ("policy", "policy_unguarded"):  # the latter without the arm's chassis guard
-        from learning.arm_guard import ArmGuardConfig
-        from learning.policy import PolicyController, default_checkpoint
-
-        guard = ArmGuardConfig() if name == "policy" else None
-        return PolicyController.load(checkpoint or default_checkpoint(), arm_guard=guard)
-    if name == "hybrid":
-        from hybrid.supervisor import build_hybrid
-
-        return build_hybrid(n_envs, checkpoint)
-    raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+# the registry of hybrid.controllers, under the names this module has always offered
+CONTROLLERS = controllers.CONTROLLERS
+WBC_CONTROLLERS = controllers.expert_names()
+build_controller = controllers.build_controller
 
 
 @dataclass(frozen=True)
@@ -54,7 +33,7 @@ class ShardingConfig:
 
 def checkpoint_id(controller: str, checkpoint: Path | None) -> str | None:
     """What a shard's result depends on besides its config: the policy file's content."""
-    if controller.startswith("wbc"):
+    if not controllers.controller_spec(controller).uses_policy:
         return None
     if checkpoint is None:
         from learning.policy import default_checkpoint

@@ -11,106 +11,22 @@ import copy
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
-from sim.disturbances import NOMINAL, Disturbance, disturbance as named_disturbance
-from sim.scenes.door import DoorConfig, DoorRandomization, door_model
-from sim.scenes.baton import BatonConfig, BatonRandomization, baton_model
-from sim.scenes.fan import FanConfig, FanRandomization, fan_model
-from sim.tasks import baton as baton_task
-from sim.tasks import door as door_task
-from sim.tasks import fan as fan_task
-from sim.tasks.episode import OUTCOMES, EpisodeResult, TaskCriteria
+from hybrid.controllers import controller_spec
+from sim.disturbances import disturbance as named_disturbance
+from sim.tasks.episode import OUTCOMES, EpisodeResult
 
 from .shards import Backend, open_store, run_shards, split
-
-
-@dataclass(frozen=True)
-class Task:
-    """What `wlm task` needs of one task: its scene before the per-seed draws, the draws, the
-    criteria, the episode runner, and how its criteria and progress read in the summary."""
-
-    base: Any  # the scene's config dataclass
-    randomization: Any  # its per-seed draws: .sample(rng, base) -> config
-    criteria: TaskCriteria
-    run: Callable[..., EpisodeResult]  # (controller, config, seed, criteria=, on_step=)
-    criteria_summary: Callable[[Any], dict]  # of the base config
-    peak_name: str  # the row's name of EpisodeResult.peak
-    progress: str  # progress line's note, formatted with the peak
-    camera: bool = False  # its runner takes `figures=` (sim.tasks.baton.CameraFigures)
-    model: Callable[[Any], Any] | None = None  # config -> the scene's MuJoCo model (for teleop)
-
-    def scene_model(self, seed: int = 0):
-        """The MuJoCo model of this task's scene as episode 0 of `seed` draws it."""
-        scene_rng, _ = episode_seeds(seed, 1)[0]
-        return self.model(self.randomization.sample(scene_rng, self.base))
-
-    def scene_config(self, seed: int = 0):
-        """The scene's config as episode 0 of `seed` draws it."""
-        scene_rng, _ = episode_seeds(seed, 1)[0]
-        return self.randomization.sample(scene_rng, self.base)
-
-    def episode(self, controller, draws: tuple[np.random.Generator, int], on_step=None,
-                figures: list | None = None, disturbance: Disturbance = NOMINAL,
-                on_reset=None) -> tuple[Any, EpisodeResult]:
-        """(scene, result) of one episode with `draws` = (scene generator, world seed) from
-        `episode_seeds`, under `disturbance` (sim.disturbances); the camera tasks add their
-        frames' figures to `figures`."""
-        scene_rng, world_seed = draws
-        scene = self.randomization.sample(scene_rng, self.base)
-        extra = {"figures": [] if figures is None else figures} if self.camera else {}
-        return scene, self.run(controller, scene, world_seed, criteria=self.criteria,
-                               on_step=on_step, disturbance=disturbance, on_reset=on_reset,
-                               **extra)
-
-
-def _door_criteria(base: DoorConfig) -> dict:
-    c = door_task.DoorCriteria()
-    return {"open_angle_rad": c.open_angle, "time_limit_s": c.time_limit,
-            "base_past_frame_line": base.push}
-
-
-def _fan_criteria(base: FanConfig) -> dict:
-    c = fan_task.FanCriteria()
-    return {"knob_angle_rad": round(c.success_angle(base), 4),
-            "detent_pitch_rad": round(base.detent_pitch, 4), "time_limit_s": c.time_limit}
-
-
-def _baton_criteria(base: BatonConfig) -> dict:
-    c = baton_task.BatonCriteria()
-    return {"hold_s": c.hold_time, "grasp_distance_m": c.grasp_distance,
-            "moving_speed_m_s": c.moving_speed, "time_limit_s": c.time_limit}
-
-
-_DOOR = dict(randomization=DoorRandomization(), criteria=door_task.DoorCriteria(),
-             run=door_task.run_episode, criteria_summary=_door_criteria, peak_name="max_hinge",
-             progress="door opened {:.2f} rad", model=door_model)
-# the push door is a common 0.8 m one, so that the 0.38 m wide robot passes it at about 0.7 rad
-TASKS: dict[str, Task] = {
-    "door": Task(DoorConfig(), **_DOOR),
-    "door_push": Task(DoorConfig(push=True, width=0.8), **_DOOR),
-    "fan": Task(FanConfig(), FanRandomization(), fan_task.FanCriteria(), fan_task.run_episode,
-                _fan_criteria, "max_knob", "knob turned {:.2f} rad", model=fan_model),
-    "baton": Task(BatonConfig(), BatonRandomization(), baton_task.BatonCriteria(),
-                  baton_task.run_episode, _baton_criteria, "longest_hold",
-                  "held {:.2f} s at longest", camera=True, model=baton_model),
-}
-
-
-def episode_seeds(seed: int, episodes: int) -> list[tuple[np.random.Generator, int]]:
-    """(scene generator, world seed) of each episode."""
-    out = []
-    for child in np.random.SeedSequence(seed).spawn(episodes):
-        door_ss, world_ss = child.spawn(2)
-        out.append((np.random.default_rng(door_ss), int(world_ss.generate_state(1)[0])))
-    return out
+# the registry, under the names this module has always offered
+from .task_registry import TASKS, Task, episode_seeds, register_task  # noqa: F401
 
 
 def _check_task(task: str) -> Task:
     if task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; one of {', '.join(TASKS)}")
+        raise ValueError(TASKS.unknown(task))
     return TASKS[task]
 
 
@@ -323,7 +239,7 @@ class _Recorder:
             self.meshcat = start_meshcat()
             self.viewer = RobotViewer(self.meshcat.vis, world.model)
             self.viewer.start_recording()
-        who = "wbc" if self.in_charge.startswith("wbc") else "policy"
+        who = "policy" if controller_spec(self.in_charge).uses_policy else "wbc"
         self.viewer.update(world.full_qpos[0], world.commands[0], who,
                            world.signals().arm_contact_force[0])
 
@@ -348,12 +264,6 @@ def _both(first, second):
     return call
 
 
-# the operator's phases in which it means to hold the part (the tasks' drop test)
-_HOLDING_PHASES = {"door": door_task.LEVER.holding_phases,
-                   "door_push": door_task.LEVER.holding_phases,
-                   "fan": fan_task.KNOB.holding_phases, "baton": baton_task.HOLDING}
-
-
 class TaskDatasetRecorder:
     """`wlm task --record-dataset`: every episode as a recorded episode (learning.recording),
     with the controller's actions and per-layer source, the operator's commands and phase, the
@@ -370,10 +280,8 @@ class TaskDatasetRecorder:
         self.action = None
 
     def begin(self, ctrl, scene) -> "_RecordingController":
-        from sim.tasks.watch import task_watch
-
         self.inner = ctrl
-        self.watch = task_watch(self.task, scene, TASKS[self.task].criteria)
+        self.watch = TASKS[self.task].make_watch(self.task, scene)
         return _RecordingController(ctrl, self)
 
     def on_reset(self, world) -> None:
@@ -386,12 +294,12 @@ class TaskDatasetRecorder:
         src = getattr(self.inner, "source", None)
         if src is not None:
             return np.asarray(src[0], bool)
-        return np.full(12, self.controller.startswith("wbc"))
+        return np.full(12, not controller_spec(self.controller).uses_policy)
 
     def on_step(self, world, operator) -> None:
         self.steps += 1
         t = self.steps * world.control_dt
-        holding = operator.phase_name in _HOLDING_PHASES[self.task]
+        holding = operator.phase_name in TASKS[self.task].holding_phases
         readout = self.watch.update(world, t, float(world.gripper_opening[0]), holding)
         measures = {k: v for k, v in readout.items() if k not in ("task", "t", "outcome_t")}
         self.recorder.end_step(world, self.action, self.source(), phase=operator.phase_name,
@@ -425,11 +333,9 @@ class _RecordingController:
 def teleop_scene(task: str, seed: int = 0):
     """(MuJoCo model, task watch) of `wlm teleop --scene task`: the scene as `wlm task` episode 0
     of `seed` draws it, and what the page shows of the task (sim.tasks.watch)."""
-    from sim.tasks.watch import task_watch
-
     spec = _check_task(task)
     scene = spec.scene_config(seed)
-    return spec.model(scene), task_watch(task, scene, spec.criteria)
+    return spec.model(scene), spec.make_watch(task, scene)
 
 
 def teleop_recorder(folder: Path, task: str | None, seed: int, mode: str):

@@ -37,10 +37,11 @@ from scipy.spatial.transform import Rotation
 from sim.layout import PAPER_VX_RANGE, PAPER_WZ_RANGE, TEST_BOX_CENTER, TEST_BOX_SIZE
 from sim.rollout import OrientationDraws
 
+from .controllers import teleop_modes
+
 _TRAINED = OrientationDraws()  # the hand's turns the policy was trained on
 NUMBER_KEYS = ("vx", "wz", "grip_yaw", "grip_pitch", "grip_roll", "gripper")
 
-MODES = ("policy", "wbc", "hybrid")
 MAX_MESSAGE_BYTES = 4096
 
 
@@ -179,8 +180,9 @@ def parse_message(raw, limits: CommandLimits) -> Message:
     if kind == "mode":
         if set(rest) != {"mode"}:
             raise MessageError('a mode message is {"type": "mode", "mode": ...} and nothing else')
-        if rest["mode"] not in MODES:
-            raise MessageError(f"unknown mode {rest['mode']!r}; one of {', '.join(MODES)}")
+        if rest["mode"] not in teleop_modes():  # the registry's (hybrid.controllers)
+            raise MessageError(f"unknown mode {rest['mode']!r}; one of "
+                               f"{', '.join(teleop_modes())}")
         return Message("mode", {"mode": rest["mode"]})
     if kind == "assist":
         phase = rest.get("phase", "")

@@ -31,7 +31,6 @@ Every switch is logged (`events`) with its cause; `stats()` gives counters for t
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -44,7 +43,7 @@ from sim.state_probe import ProbeReadings, StateProbe
 from sim.world import WorldState
 
 from .competence import CompetenceArbiter, CompetenceConfig
-from .monitors import Monitor, MonitorConfig, MonitorInput, MonitorResult, build_monitors
+from .monitors import Monitor, MonitorInput, MonitorResult
 
 PRIMARY, FALLBACK = 0, 1
 CONTROLLER_NAMES = ("primary", "fallback")
@@ -427,18 +426,3 @@ def policy_obs_stats(policy) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     return module.obs_mean.detach().numpy().astype(float), module.obs_std.detach().numpy().astype(float)
 
-
-def build_hybrid(n_envs: int, checkpoint: Path | None = None,
-                 config: SupervisorConfig | None = None,
-                 monitors: MonitorConfig | None = None) -> Supervisor:
-    """Policy (learning.policy.PolicyController) as primary, the batched WBC as fallback, every
-    monitor; the critic monitor joins when `monitors.critic.enabled` and the checkpoint holds a
-    constraint critic. Raises hybrid.controllers.PolicyUnavailable without a policy."""
-    from .controllers import load_critic, load_policy, make_wbc
-
-    monitors = monitors or MonitorConfig()
-    # the supervisor guards the arm targets it sends out, whoever made them
-    policy = load_policy(n_envs, checkpoint, guarded=False)
-    critic = load_critic(checkpoint) if monitors.critic.enabled else None
-    mons = build_monitors(n_envs, monitors, critic=critic, obs_stats=policy_obs_stats(policy))
-    return Supervisor(policy, make_wbc(n_envs), mons, config, n_envs=n_envs)

@@ -50,13 +50,14 @@ from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 from sim.mujoco_world import MujocoWorld
 
 from .allowlist import allowed_hosts, host_ok, origin_ok
-from .commands import MODES, CommandLimits, MessageError, TeleopCommand, parse_message
-from .controllers import PolicyUnavailable, load_policy, make_wbc, wbc_command_ranges
+from .commands import CommandLimits, MessageError, TeleopCommand, parse_message
+from .controllers import (PolicyUnavailable, build_controller, build_hybrid, load_policy, make_wbc,
+                          teleop_modes, wbc_command_ranges)
 from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
 from sim.state_probe import ProbeReadings
 from sim.tasks.assist import task_assist
-from .supervisor import PRIMARY, BumplessBlender, Supervisor, SupervisorConfig
+from .supervisor import PRIMARY, BumplessBlender, SupervisorConfig
 
 log = logging.getLogger("hybrid.teleop")
 STATIC_DIR = Path(__file__).parent / "static"
@@ -100,8 +101,8 @@ class TeleopConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
 
     def __post_init__(self):
-        if self.mode not in MODES:
-            raise ValueError(f"unknown mode {self.mode!r}; one of {', '.join(MODES)}")
+        if self.mode not in teleop_modes():
+            raise ValueError(f"unknown mode {self.mode!r}; one of {', '.join(teleop_modes())}")
 
 
 class TeleopSession:
@@ -173,6 +174,8 @@ class TeleopSession:
     def _build(self, mode: str):
         if mode == "wbc":
             return make_wbc(1)
+        if mode not in ("policy", "hybrid"):  # any other registered teleop controller
+            return build_controller(mode, 1, self.cfg.checkpoint)
         # in the hybrid the supervisor guards the arm targets, whoever made them
         policy = self._policy(guarded=mode == "policy")
         if mode == "policy":
@@ -186,9 +189,9 @@ class TeleopSession:
             self.notes["hybrid"] = f"{policy}; mode 'hybrid' supervises a WBC stand-in primary"
             self.echo(f"note: {self.notes['hybrid']}")
             primary = make_wbc(1)
-        return Supervisor(primary, make_wbc(1), build_monitors(1),
-                          self.cfg.supervisor, n_envs=1,
-                          probe=lambda state: ProbeReadings.of(self.world.signals()))
+        # the evaluation's hybrid, its monitors reading the world's own signals
+        return build_hybrid(1, self.cfg.checkpoint, self.cfg.supervisor, primary=primary,
+                            probe=lambda state: ProbeReadings.of(self.world.signals()))
 
     def controller(self, mode: str | None = None):
         mode = mode or self.mode
@@ -197,8 +200,8 @@ class TeleopSession:
         return self._controllers[mode]
 
     def set_mode(self, mode: str) -> None:
-        if mode not in MODES:
-            raise MessageError(f"unknown mode {mode!r}; one of {', '.join(MODES)}")
+        if mode not in teleop_modes():
+            raise MessageError(f"unknown mode {mode!r}; one of {', '.join(teleop_modes())}")
         if mode == self.mode:
             return
         ctrl = self.controller(mode)
@@ -475,7 +478,7 @@ class TeleopSession:
         return out
 
     def hello(self, meshcat_url: str | None) -> dict:
-        return {"type": "hello", "meshcat_url": meshcat_url, "modes": list(MODES),
+        return {"type": "hello", "meshcat_url": meshcat_url, "modes": list(teleop_modes()),
                 "limits": self.limits.as_dict(), "nominal": self.nominal.as_dict(),
                 "state": self.snapshot()}
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .perception import LatencyBuffer, delayed, noisy_view
+from .registry import Registry
 from .world import BatchedWorld, WorldState
 
 
@@ -83,27 +84,37 @@ class Perception:
 
 NOMINAL = Disturbance()
 
-# The robustness suite shared by the hybrid evaluation and the experiments.
-DISTURBANCE_CASES: dict[str, Disturbance] = {
-    "nominal": NOMINAL,
+# The named cases: the robustness suite shared by the hybrid evaluation and the experiments,
+# and whatever `register_disturbance` adds.
+DISTURBANCE_CASES: Registry[Disturbance] = Registry("disturbance")
+
+
+def register_disturbance(case: Disturbance, replace: bool = False) -> Disturbance:
+    """Name `case` (by its `name`) for `-d/--disturbance` and the experiments' configs."""
+    return DISTURBANCE_CASES.register(case.name, case, replace=replace)
+
+
+for _case in (
+    NOMINAL,
     # impulses of 5-20 N s change the 13.7 kg robot's speed by 0.36-1.46 m/s
-    "push_5Ns": Disturbance("push_5Ns", push_impulse=5.0),
-    "push_10Ns": Disturbance("push_10Ns", push_impulse=10.0),
+    Disturbance("push_5Ns", push_impulse=5.0),
+    Disturbance("push_10Ns", push_impulse=10.0),
     # where the WBC starts to fall (0 % at 10 N s, a third of the episodes at 15 N s)
-    "push_12.5Ns": Disturbance("push_12.5Ns", push_impulse=12.5),
-    "push_15Ns": Disturbance("push_15Ns", push_impulse=15.0),
-    "push_20Ns": Disturbance("push_20Ns", push_impulse=20.0),
-    "payload_1kg": Disturbance("payload_1kg", payload=1.0),
-    "payload_1.5kg": Disturbance("payload_1.5kg", payload=1.5),
-    "friction_0.5": Disturbance("friction_0.5", friction=0.5),
-    "friction_0.3": Disturbance("friction_0.3", friction=0.3),
-    "sensor_noise": Disturbance("sensor_noise", velocity_noise=0.05, joint_noise=0.005),
-    "latency_1step": Disturbance("latency_1step", latency_steps=1),
-    "latency_2steps": Disturbance("latency_2steps", latency_steps=2),
+    Disturbance("push_12.5Ns", push_impulse=12.5),
+    Disturbance("push_15Ns", push_impulse=15.0),
+    Disturbance("push_20Ns", push_impulse=20.0),
+    Disturbance("payload_1kg", payload=1.0),
+    Disturbance("payload_1.5kg", payload=1.5),
+    Disturbance("friction_0.5", friction=0.5),
+    Disturbance("friction_0.3", friction=0.3),
+    Disturbance("sensor_noise", velocity_noise=0.05, joint_noise=0.005),
+    Disturbance("latency_1step", latency_steps=1),
+    Disturbance("latency_2steps", latency_steps=2),
     # several at once: an untold load on slippery ground, noisy sensors, late, and a push
-    "combined": Disturbance("combined", push_impulse=10.0, payload=1.0, friction=0.5,
-                            velocity_noise=0.05, joint_noise=0.005, latency_steps=1),
-}
+    Disturbance("combined", push_impulse=10.0, payload=1.0, friction=0.5,
+                velocity_noise=0.05, joint_noise=0.005, latency_steps=1),
+):
+    register_disturbance(_case)
 
 
 # `key=value` spellings of a custom case, e.g. "push=11,payload=1.2,latency=1"

@@ -95,14 +95,16 @@ def test_generate_json_summary(tmp_path):
 
 
 def test_every_controller_name_is_one_the_evaluation_builds():
-    """The CLI's choices, the evaluation's names and the WBC presets name the same controllers."""
-    from experiments.cli import ControllerName
+    """The CLI's help, the evaluation's names and the WBC presets name the same controllers."""
     from experiments.evaluate import CONTROLLERS
     from wbc.config import PRESETS
 
-    assert [c.value for c in ControllerName] == list(CONTROLLERS)
+    r = runner.invoke(app, ["eval", "--help"])
+    assert r.exit_code == 0 and all(name in r.output for name in CONTROLLERS)
     assert {f"wbc_{p}" for p in PRESETS if p != "default"} == {c for c in CONTROLLERS
                                                              if c.startswith("wbc_")}
+    r = runner.invoke(app, ["eval", "-c", "nope", "-n", "1"])
+    assert r.exit_code == 2 and "unknown controller 'nope'; one of wbc," in r.output
 
 
 def test_a_bare_ray_flag_means_a_local_ray():
