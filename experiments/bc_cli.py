@@ -23,6 +23,10 @@ def run(out_dir: Path, config: Path | None = None, data: Path | list[Path] | Non
         echo=print, fly_expert: bool = False, **overrides) -> dict:
     cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
     cfg = cli_overrides(cfg, **overrides)
+    from experiments.task_commands import ensure
+
+    for streams in (cfg.expert.task_streams, cfg.dagger.rollout.task_streams):
+        ensure(streams, echo=echo)  # a missing task-command library is harvested first
     with removed_if_refused(out_dir):
         return run_behavior_cloning(cfg, out_dir,
                                      expert_factory=expert_factory(cfg.expert_controller),

@@ -43,8 +43,8 @@ from tqdm import tqdm
 from sim.falls import FallCriteria
 from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, PAPER_WZ_RANGE, TORQUE_SLICE
 from sim.protocol import ProtocolConfig
-from sim.rollout import (CommandSchedule, OrientationDraws, Rollout, orientation_generator,
-                         sample_velocity_commands)
+from sim.rollout import (CommandSchedule, OrientationDraws, Rollout, TaskStreams,
+                         orientation_generator, sample_velocity_commands, stream_player)
 from sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import (FromDict, require_fraction, require_interval, require_non_negative,
@@ -126,6 +126,8 @@ class RolloutConfig(FromDict):
     gripper_orientations: gripper orientation commands drawn with each fresh target
     (sim.rollout.OrientationDraws; None: the ready pose's orientation throughout, as in the
     paper's test).
+    task_streams: a share of the episodes replays the task operators' command streams instead
+    (sim.rollout.TaskStreams; None: none, every episode draws as above).
     """
 
     n_envs: int = 32
@@ -141,6 +143,7 @@ class RolloutConfig(FromDict):
     target_box_scale: float = 1.0
     target_box_far_x: float | None = None
     gripper_orientations: OrientationDraws | None = None
+    task_streams: TaskStreams | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -401,7 +404,8 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
         velocities=lambda ids: sample_velocity_commands(
             rng, len(ids), config.vx_range, config.wz_range, config.zero_command_fraction,
             config.turn_fraction),
-        orientations=orientation_generator(config.gripper_orientations, world, rng))
+        orientations=orientation_generator(config.gripper_orientations, world, rng),
+        streams=stream_player(config.task_streams, world, rng, config.episode_steps))
     stats = RolloutStats()
 
     def new_episodes(ids: np.ndarray) -> None:

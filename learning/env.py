@@ -7,7 +7,9 @@ Finished worlds reset in the same step by default (see Autoreset below).
 
 Commands follow the paper: vx ~ U[-2, 2] m/s, wz ~ U[-0.5, 0.5] rad/s, drawn at reset (so
 resampled on termination); the gripper target is the reset gripper position plus a curriculum
-offset (learning.curriculum), kept inside the reachable test box.
+offset (learning.curriculum), kept inside the reachable test box. With `task_streams` a share of
+the episodes replays the task operators' command streams instead (sim.rollout.TaskStreams:
+speeds, gripper target and orientation, gripper opening, step by step).
 
 Domain randomisation (`EnvConfig.randomization`, sim.randomization; preset `none` by default):
 each episode draws friction, payload, mass and motor strength, is pushed at random times, and the
@@ -57,8 +59,8 @@ from sim.layout import (ACTION_DIM, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
                         TORQUE_JOINTS, TORQUE_SLICE)
 from sim.protocol import ProtocolConfig
 from sim.randomization import DomainRandomizer, RandomizationConfig
-from sim.rollout import (CommandSchedule, OrientationDraws, orientation_generator,
-                         sample_velocity_commands)
+from sim.rollout import (CommandSchedule, OrientationDraws, TaskStreams, orientation_generator,
+                         sample_velocity_commands, stream_player)
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
@@ -87,6 +89,8 @@ class EnvConfig(FromDict):
     target_box_far_x: float | None = None
     # gripper orientation commands drawn per episode (None: the ready pose's, as in the test)
     gripper_orientations: OrientationDraws | None = None
+    # a share of the episodes replays the task operators' command streams (None: none)
+    task_streams: TaskStreams | None = None
     rewards: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     action: ActionScaling = field(default_factory=ActionScaling)
@@ -154,12 +158,14 @@ class LocoManipEnv(VectorEnv):
             cfg.target_box_far_x)
         self._orientations = orientation_generator(cfg.gripper_orientations, self.world,
                                                    self._rng)
+        self._streams = stream_player(cfg.task_streams, self.world, self._rng,
+                                      self.max_episode_steps)
         self.schedule = CommandSchedule(
             CurriculumTargets(self.world, self.curriculum, self._rng, box), retarget_steps=None,
             velocities=lambda ids: sample_velocity_commands(
                 self._rng, len(ids), cfg.vx_range, cfg.wz_range, cfg.still_fraction,
                 cfg.turn_fraction),
-            orientations=self._orientations)
+            orientations=self._orientations, streams=self._streams)
         self.commands = np.tile(self.world.nominal_commands(), (self.num_envs, 1))  # [B, 8]
         self._scale = cfg.action
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
@@ -187,9 +193,11 @@ class LocoManipEnv(VectorEnv):
         physical[:, TORQUE_SLICE] = np.clip(physical[:, TORQUE_SLICE], -self._torque_limit,
                                             self._torque_limit)
         self.randomizer.before_step(self.episode_step)
-        if self._orientations is not None:  # the hand turns towards its drawn orientation
-            self.schedule.advance(self.commands, self.episode_step)  # targets hold: no retargets
+        if self._orientations is not None or self._streams is not None:
+            # the hand turns towards its drawn orientation, the streams play on; targets hold
+            self.schedule.advance(self.commands, self.episode_step)
             self.world.set_commands(self.commands)
+            self.schedule.apply_gripper(self.world)
         self.world.step(physical)
         self.episode_step += 1
         obs_raw = self.world.observe()
@@ -246,7 +254,9 @@ class LocoManipEnv(VectorEnv):
                 "seen_obs": self._seen.copy(), "pending_reset": self._pending.copy(),
                 "commands": self.commands.copy(),
                 **({} if self._orientations is None
-                   else {"orientation_goals": self._orientations.goals.copy()})}
+                   else {"orientation_goals": self._orientations.goals.copy()}),
+                **({} if self._streams is None
+                   else {"task_streams": self._streams.state_dict()})}
 
     def load_state_dict(self, state: dict) -> None:
         self.world.load_state_dict(state["world"])
@@ -261,6 +271,8 @@ class LocoManipEnv(VectorEnv):
             self.commands[:] = state["commands"]
         if self._orientations is not None and "orientation_goals" in state:
             self._orientations.goals[:] = state["orientation_goals"]
+        if self._streams is not None and "task_streams" in state:
+            self._streams.load_state_dict(state["task_streams"])
 
     # ---- internals -------------------------------------------------------------------------
     def _reset_envs(self, ids: np.ndarray) -> None:
@@ -269,6 +281,7 @@ class LocoManipEnv(VectorEnv):
         self.world.reset(ids)
         self.schedule.start(self.commands, ids)
         self.world.set_commands(self.commands[ids], ids)
+        self.schedule.apply_gripper(self.world)
         self.task.reset(self.world, ids)
         self.episode_step[ids] = 0
         self.randomizer.reset(ids)

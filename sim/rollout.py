@@ -19,14 +19,16 @@ speeds), so that a run is the same whichever loop drives it.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .falls import FallCriteria
-from .layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
+from .layout import CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 from .world import BatchedWorld, Signals
 
 
@@ -172,6 +174,260 @@ class OrientationGenerator:
         return out
 
 
+TASK_STREAMS_FORMAT = 1  # version of the library file's layout
+
+
+@dataclass(frozen=True)
+class TaskStreams:
+    """Episodes that replay the command streams the task operators (sim.tasks) issued, instead
+    of the caller's draws: the approach, the reach to a grasp pose with its orientation, the hand
+    held still while the base moves, the door's pull while backing up, the knob's twist, the
+    baton chase. A library file (`CommandStreams`, built by `python -m experiments.task_commands`
+    or by `wlm bc` when missing) holds them; the commands are relative to the robot (sim.layout:
+    speeds, arm-frame target, yaw-frame rotation vector), so they replay in any world, the
+    plain one included (without the object's contact forces).
+
+    path: the library (.npz). share: of the episodes that play a stream, drawn per episode; the
+    others keep the caller's schedule and its distribution (the player draws from the caller's
+    generator, so their draws are not the same as without streams). tasks: the library's tasks drawn
+    from, each equally likely (empty: all). A stream starts at a random step, so that an
+    episode shorter than the task sees any of its phases; past its end the last command holds.
+    catch_up_speed [m/s], catch_up_rate [rad/s]: the robot resets at its ready pose while a
+    stream entered midway may command a hand 0.3 m and 2 rad away; the command moves there at
+    most this fast (None: it jumps), as the paper's orientation draws turn at 1 rad/s, and is
+    the stream's own once within a step of it (the operators slew at 0.25 m/s and 1 rad/s, so
+    it stays so). gripper: the stream's gripper opening is applied too.
+    episodes_per_task, seed: the task episodes the library is harvested from (seeds of
+    `wlm task`), so that a missing library is regenerated the same."""
+
+    path: str = "runs/task_commands.npz"
+    share: float = 0.0
+    tasks: tuple[str, ...] = ()
+    catch_up_speed: float | None = 0.5
+    catch_up_rate: float | None = 2.0
+    gripper: bool = True
+    episodes_per_task: int = 16
+    seed: int = 1000  # apart from the seeds the task figures are measured on
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.share <= 1.0:
+            raise ValueError(f"TaskStreams.share must lie in [0, 1], got {self.share}")
+        for name in ("catch_up_speed", "catch_up_rate"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"TaskStreams.{name} must be > 0 or None, got {v}")
+        if self.episodes_per_task < 1:
+            raise ValueError(f"TaskStreams.episodes_per_task must be >= 1, got "
+                             f"{self.episodes_per_task}")
+        if self.seed < 0:
+            raise ValueError(f"TaskStreams.seed must be >= 0, got {self.seed}")
+        if not str(self.path).endswith(".npz"):
+            raise ValueError(f"TaskStreams.path must name a .npz file, got {self.path!r}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.share > 0
+
+
+class StreamLibraryError(ValueError):
+    """A task-command library that is missing, unreadable or does not fit the world."""
+
+
+@dataclass
+class CommandStreams:
+    """The library: one stream per harvested task episode, all concatenated.
+
+    commands [N, CMD_DIM] float32 (sim.layout's command vector, one row per control step),
+    gripper [N] float32 (opening in [0, 1]), starts [E + 1] (stream e is rows starts[e] ..
+    starts[e + 1] - 1), task [E] (its task's name), control_dt [s] of the rows, meta (how it
+    was made: seed, episodes, controller, outcomes)."""
+
+    commands: np.ndarray
+    gripper: np.ndarray
+    starts: np.ndarray
+    task: np.ndarray
+    control_dt: float
+    meta: dict
+
+    def __post_init__(self) -> None:
+        n, e = len(self.commands), len(self.task)
+        if self.commands.ndim != 2 or self.commands.shape[1] != CMD_DIM:
+            raise StreamLibraryError(f"task-command streams: commands must be [N, {CMD_DIM}], "
+                                     f"got {self.commands.shape}")
+        if self.gripper.shape != (n,) or self.starts.shape != (e + 1,) or e == 0:
+            raise StreamLibraryError(f"task-command streams: {n} command rows, gripper "
+                                     f"{self.gripper.shape}, starts {self.starts.shape} and "
+                                     f"{e} streams do not fit together")
+        if self.starts[0] != 0 or self.starts[-1] != n or (np.diff(self.starts) < 1).any():
+            raise StreamLibraryError("task-command streams: starts must rise from 0 to the "
+                                     "row count, every stream at least one row long")
+        if not (np.isfinite(self.commands).all() and np.isfinite(self.gripper).all()):
+            raise StreamLibraryError("task-command streams contain NaN or inf")
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.diff(self.starts)
+
+    def stream(self, e: int) -> tuple[np.ndarray, np.ndarray]:
+        """(commands [T, CMD_DIM], gripper [T]) of stream e."""
+        a, b = self.starts[e], self.starts[e + 1]
+        return self.commands[a:b], self.gripper[a:b]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """What the .npz file holds."""
+        return {"commands": self.commands.astype(np.float32),
+                "gripper": self.gripper.astype(np.float32),
+                "starts": self.starts.astype(np.int64), "task": self.task.astype(str),
+                "control_dt": np.float64(self.control_dt),
+                "format": np.int64(TASK_STREAMS_FORMAT), "meta": np.array(json.dumps(self.meta))}
+
+    @classmethod
+    def load(cls, path: str | Path) -> "CommandStreams":
+        path = Path(path)
+        if not path.is_file():
+            raise StreamLibraryError(f"no task-command library at {path} (build it with "
+                                     f"`python -m experiments.task_commands -o {path}`)")
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                data = {k: f[k] for k in f.files}
+        except (OSError, ValueError) as exc:
+            raise StreamLibraryError(f"{path}: not a task-command library ({exc})") from None
+        missing = {"commands", "gripper", "starts", "task", "control_dt", "format",
+                   "meta"} - set(data)
+        if missing:
+            raise StreamLibraryError(f"{path}: not a task-command library (lacks "
+                                     f"{', '.join(sorted(missing))})")
+        if int(data["format"]) != TASK_STREAMS_FORMAT:
+            raise StreamLibraryError(f"{path}: library format {int(data['format'])}, this code "
+                                     f"reads {TASK_STREAMS_FORMAT}: rebuild it")
+        return cls(data["commands"], data["gripper"], data["starts"], data["task"].astype(str),
+                   float(data["control_dt"]), json.loads(str(data["meta"])))
+
+
+class StreamPlayer:
+    """`TaskStreams` for `n` worlds: per episode start, a share of them draws a stream (task,
+    episode, first step) and plays it from there; the rest are left to the caller's schedule.
+
+    playing [n] bool, stream [n] and offset [n]: what each world plays; opening [n]: its
+    gripper opening this step (where playing). window_steps: the caller's episode length, so
+    that the first step is drawn where the whole episode fits in the stream where it can."""
+
+    def __init__(self, cfg: TaskStreams, library: CommandStreams, nominal: np.ndarray, n: int,
+                 control_dt: float, window_steps: int, rng: np.random.Generator):
+        if abs(library.control_dt - control_dt) > 1e-9:
+            raise StreamLibraryError(f"{cfg.path}: streams of {library.control_dt} s steps; "
+                                     f"this world steps {control_dt} s")
+        names = sorted(set(library.task.tolist()))
+        tasks = tuple(cfg.tasks) or tuple(names)
+        unknown = [t for t in tasks if t not in names]
+        if unknown:
+            raise StreamLibraryError(f"{cfg.path} holds no streams of {', '.join(unknown)}; "
+                                     f"it has {', '.join(names)}")
+        self.cfg, self.lib, self.rng = cfg, library, rng
+        self.by_task = [np.flatnonzero(library.task == t) for t in tasks]
+        self.tasks = tasks
+        self.nominal = np.asarray(nominal, float)
+        self.window = max(1, int(window_steps))
+        self.playing = np.zeros(n, dtype=bool)
+        self.stream = np.zeros(n, dtype=np.int64)
+        self.offset = np.zeros(n, dtype=np.int64)
+        self.opening = np.full(n, np.nan)
+        self.pos_step = None if cfg.catch_up_speed is None else cfg.catch_up_speed * control_dt
+        self.rot_step = None if cfg.catch_up_rate is None else cfg.catch_up_rate * control_dt
+
+    def start(self, commands: np.ndarray, ids: np.ndarray) -> None:
+        """After the caller's schedule drew the starting commands of worlds `ids`: a share of
+        them plays a stream from now on (from the ready pose's gripper command, caught up)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        was = ids[self.playing[ids]]
+        if was.size:  # the caller's schedule may leave the orientation as it found it
+            commands[was, CMD_GRIPPER_ROTVEC] = self.nominal[CMD_GRIPPER_ROTVEC]
+        plays = self.rng.random(len(ids)) < self.cfg.share
+        self.playing[ids] = plays
+        self.opening[ids] = np.nan
+        new = ids[plays]
+        if not new.size:
+            return
+        task = self.rng.integers(len(self.by_task), size=new.size)
+        pick = self.rng.random(new.size)
+        for j, w in enumerate(new):
+            streams = self.by_task[task[j]]
+            self.stream[w] = streams[int(pick[j] * len(streams))]
+        room = np.maximum(self.lib.lengths[self.stream[new]] - self.window, 0)
+        self.offset[new] = (self.rng.random(new.size) * (room + 1)).astype(np.int64)
+        commands[new, CMD_GRIPPER_POS] = self.nominal[CMD_GRIPPER_POS]
+        commands[new, CMD_GRIPPER_ROTVEC] = self.nominal[CMD_GRIPPER_ROTVEC]
+        self._play(commands, new, np.zeros(new.size, dtype=np.int64))
+
+    def advance(self, commands: np.ndarray, ep_step: np.ndarray) -> None:
+        """The playing worlds' commands of their episode step `ep_step`, in place."""
+        w = np.flatnonzero(self.playing)
+        if w.size:
+            self._play(commands, w, np.asarray(ep_step)[w])
+
+    def rows(self, worlds: np.ndarray, ep_step: np.ndarray) -> np.ndarray:
+        """[len(worlds)] library rows that worlds play at episode step `ep_step` (the last one
+        held past the stream's end)."""
+        s = self.stream[worlds]
+        k = np.minimum(self.offset[worlds] + ep_step, self.lib.lengths[s] - 1)
+        return self.lib.starts[s] + k
+
+    def _play(self, commands: np.ndarray, w: np.ndarray, ep_step: np.ndarray) -> None:
+        r = self.rows(w, ep_step)
+        goal = self.lib.commands[r].astype(np.float64)
+        commands[w, CMD_VX], commands[w, CMD_WZ] = goal[:, CMD_VX], goal[:, CMD_WZ]
+        commands[w, CMD_GRIPPER_POS] = _move_towards(commands[w, CMD_GRIPPER_POS],
+                                                     goal[:, CMD_GRIPPER_POS], self.pos_step)
+        commands[w, CMD_GRIPPER_ROTVEC] = _turn_towards(
+            commands[w, CMD_GRIPPER_ROTVEC], goal[:, CMD_GRIPPER_ROTVEC], self.rot_step)
+        self.opening[w] = self.lib.gripper[r]
+
+    def state_dict(self) -> dict:
+        return {"playing": self.playing.copy(), "stream": self.stream.copy(),
+                "offset": self.offset.copy(), "opening": self.opening.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k in ("playing", "stream", "offset", "opening"):
+            getattr(self, k)[:] = state[k]
+
+
+def _move_towards(p: np.ndarray, goal: np.ndarray, step: float | None) -> np.ndarray:
+    """[B, 3] points `p` at most `step` [m] nearer `goal` (None, or within a step: the goal)."""
+    if step is None:
+        return goal.copy()
+    d = goal - p
+    dist = np.linalg.norm(d, axis=1, keepdims=True)
+    far = dist[:, 0] > step
+    out = goal.copy()
+    out[far] = p[far] + d[far] * (step / dist[far])
+    return out
+
+
+def _turn_towards(rotvec: np.ndarray, goal: np.ndarray, step: float | None) -> np.ndarray:
+    """[B, 3] rotation vectors turned at most `step` [rad] towards `goal` (None, or within a
+    step: the goal)."""
+    out = goal.copy()
+    if step is None:
+        return out
+    current, target = Rotation.from_rotvec(rotvec), Rotation.from_rotvec(goal)
+    delta = (target * current.inv()).as_rotvec()
+    angle = np.linalg.norm(delta, axis=1)
+    far = np.flatnonzero(angle > step)
+    if far.size:
+        turned = Rotation.from_rotvec(delta[far] * (step / angle[far, None]))
+        out[far] = (turned * current[far]).as_rotvec()
+    return out
+
+
+def stream_player(cfg: TaskStreams | None, world: BatchedWorld, rng: np.random.Generator,
+                  window_steps: int) -> StreamPlayer | None:
+    """The player of `cfg` for every world of `world` (None: none asked for, nothing drawn)."""
+    if cfg is None or not cfg.enabled:
+        return None
+    return StreamPlayer(cfg, CommandStreams.load(cfg.path), world.nominal_commands(),
+                        world.n_envs, world.control_dt, window_steps, rng)
+
+
 @dataclass
 class CommandSchedule:
     """How each world's commands evolve over its episode.
@@ -182,13 +438,17 @@ class CommandSchedule:
     (and, when `velocity_steps` is set, for every world each `velocity_steps` steps).
     orientations: gripper orientations drawn with each fresh target (None: the orientation
     commands are left as they are, the ready pose's; nothing is drawn, so the other draws'
-    stream is unchanged)."""
+    stream is unchanged).
+    streams: task-command streams that a share of the episodes plays instead (StreamPlayer:
+    the draws above are still made for every episode, then overridden where a stream plays;
+    None: none, and nothing more is drawn)."""
 
     targets: TargetGenerator
     retarget_steps: int | None
     velocities: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     velocity_steps: int | None = None
     orientations: OrientationGenerator | None = None
+    streams: StreamPlayer | None = None
 
     def __post_init__(self):
         if any(n is not None and n < 1 for n in (self.retarget_steps, self.velocity_steps)):
@@ -201,6 +461,8 @@ class CommandSchedule:
         if self.orientations is not None:  # from the orientation the robot resets in
             self.orientations.draw(ids)
             commands[ids, CMD_GRIPPER_ROTVEC] = self.orientations.nominal_rotvec
+        if self.streams is not None:
+            self.streams.start(commands, ids)
 
     def advance(self, commands: np.ndarray, ep_step: np.ndarray) -> np.ndarray:
         """The commands of this step in place; returns [B] bool: a fresh target (step 0 counts,
@@ -225,7 +487,18 @@ class CommandSchedule:
             redraw = np.flatnonzero(running & (ep_step % self.velocity_steps == 0))
             if redraw.size:
                 commands[redraw, CMD_VX], commands[redraw, CMD_WZ] = self.velocities(redraw)
+        if self.streams is not None:
+            self.streams.advance(commands, ep_step)
         return retarget
+
+    def apply_gripper(self, world: BatchedWorld) -> None:
+        """The playing streams' gripper openings on `world` (the other worlds keep theirs)."""
+        s = self.streams
+        if s is None or not s.cfg.gripper or not s.playing.any():
+            return
+        opening = world.gripper_opening
+        opening[s.playing] = s.opening[s.playing]
+        world.set_gripper(opening)
 
 
 @dataclass
@@ -279,6 +552,7 @@ class Rollout:
         """(commands [B, 8], retarget [B] bool) of this step, set on the world."""
         retarget = self.schedule.advance(self.commands, self.ep_step)
         self.world.set_commands(self.commands)
+        self.schedule.apply_gripper(self.world)
         return self.commands.copy(), retarget
 
     def step(self, action: np.ndarray) -> StepResult:
