@@ -92,8 +92,9 @@ class StreamingRecording:
                 if x is not None and x[0] < last_frame]
         if tail:
             rec = np.concatenate([rec, np.array(tail, dtype=RECORD)])
-        order = np.lexsort((rec["frame"], rec["track"]))
-        rec = rec[order]
+        # records come in frame order: a stable sort by track keeps each track's in time order
+        # (the tail's last frame is the latest of all)
+        rec = rec[np.argsort(rec["track"], kind="stable")]
         bounds = np.searchsorted(rec["track"], np.arange(len(self.meta) + 1))
         by_path: dict[str, list[int]] = {}
         for k, (path, _, _) in enumerate(self.meta):

@@ -280,18 +280,25 @@ class RobotViewer:
                 sock.setsockopt(zmq.RCVTIMEO, old)
 
     def save_html(self, path: str | Path, repetitions: int = 1) -> Path:
-        """Write the self-contained HTML replay of the recording (atomically)."""
-        from meshcat.servers.zmqserver import create_command
+        """Write the self-contained HTML replay of the recording (atomically): the scene, then
+        the animation as one more of meshcat's base64 drawing commands."""
+        import base64
 
-        from learning.atomic_files import atomic_write_text
+        from learning.atomic_files import atomic_write
 
         if self.recording is None:
             raise RuntimeError("nothing recorded: call start_recording() before the run")
         html = self._scene_html()  # the scene as it stands, without the animation
-        command = create_command(self.recording.set_animation_bytes(repetitions=repetitions))
+        data = base64.b64encode(self.recording.set_animation_bytes(repetitions=repetitions))
         anchor = html.index("var viewer = new MeshCat.Viewer(")
         end = html.index("</script>", anchor)
+        # as meshcat.servers.zmqserver.create_command writes it, in bytes: tens of MB of text
+        # would cost a second more as a str
+        parts = [html[:end].encode(), b'\nfetch("data:application/octet-binary;base64,', data,
+                 b'")\n    .then(res => res.arrayBuffer())\n    .then(buffer => '
+                 b"viewer.handle_command_bytearray(new Uint8Array(buffer)));\n",
+                 html[end:].encode()]
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(path, html[:end] + command + html[end:])
+        atomic_write(path, lambda f: f.writelines(parts))
         return path

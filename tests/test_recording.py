@@ -82,3 +82,38 @@ def test_a_recorded_teleop_run_keeps_its_memory_flat_and_stops_quickly():
     assert result["exit_code"] == 0 and result["replay_mb"] and result["replay_mb"] > 0.1
     assert result["teleop_rss_growth_kb_per_s"] < 50, result  # 470 KB/s before streaming
     assert result["stop_s"] < 2.0, result
+
+
+def test_the_replay_html_carries_the_animation_after_the_scene(tmp_path):
+    import base64
+    import re
+
+    from hybrid.meshcat_server import start_meshcat
+    from hybrid.viewer import RobotViewer
+    from sim import SimConfig, make_world
+
+    handle = start_meshcat()
+    try:
+        with make_world(SimConfig(n_envs=1, n_threads=1)) as world:
+            viewer = RobotViewer(handle.vis, world.model)
+            viewer.start_recording()
+            cmd = world.nominal_commands()
+            cmd[0] = 0.3
+            for k in range(30):
+                world.step(np.zeros((1, 12)))
+                viewer.update(world.state().qpos[0], cmd, "policy" if k < 15 else "wbc",
+                              world.signals().arm_contact_force[0])
+            path = viewer.save_html(tmp_path / "replay.html")
+    finally:
+        handle.close()
+    html = path.read_text()
+    viewer_at = html.index("var viewer = new MeshCat.Viewer(")
+    commands = re.findall(r'base64,([A-Za-z0-9+/=]+)"\)', html[viewer_at:])
+    last = umsgpack.unpackb(base64.b64decode(commands[-1]))
+    assert last["type"] == "set_animation" and last["options"]["repetitions"] == 1
+    clips = {a["path"]: a["clip"] for a in last["animations"]}
+    base = {t["name"]: t for t in clips["/meshcat/robot/base"]["tracks"]}
+    assert base[".position"]["keys"][-1]["time"] == 29  # every frame of the run is in it
+    colours = {t["name"]: t for t in clips["/meshcat/robot/base/in_charge_policy"]["tracks"]}
+    assert [k["value"] for k in colours[".visible"]["keys"]][:1] == [True]
+    assert colours[".visible"]["keys"][-1]["value"] is False  # the hand-over to the WBC
