@@ -784,6 +784,9 @@ def train_cmd(
     processes: int = typer.Option(None, "--processes", min=1, max=64,
                                   help="data-parallel processes, each stepping its share of the "
                                        "worlds (overrides run.processes)"),
+    overrides: list[str] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a "
+                                        "config key, e.g. ppo.learning_rate=3e-4 (TOML "
+                                        "values), repeatable"),
     resume: bool = typer.Option(False, "--resume", help="continue runs/<name>/ identically"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
     export_to: Path = typer.Option(None, "--out", "-o", "--export-to", help="also copy final.pt "
@@ -808,10 +811,6 @@ def train_cmd(
         except CheckpointMismatchError as exc:
             typer.echo(f"error: {error_line(exc)}", err=True)
             raise typer.Exit(2) from exc
-    if resume and (config or algo or init_from or envs or randomization or seed is not None
-                   or threads is not None or processes is not None):
-        raise typer.BadParameter("--resume continues the saved config; only --iterations may "
-                                 "change", param_hint="--resume")
     check_writable(runs_dir / name, "--runs-dir", folder=True)
     check_writable(export_to, "--out")
     try:
@@ -820,7 +819,7 @@ def train_cmd(
                       algo=algo.value if algo else None, iterations=iterations,
                       seed=seed, init_from=init_from, envs=envs,
                       checkpoint_every=checkpoint_every, randomization=_preset(randomization),
-                      threads=threads, processes=processes)
+                      threads=threads, processes=processes, overrides=tuple(overrides or ()))
     except TrainingDiverged as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from exc

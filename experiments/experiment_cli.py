@@ -22,6 +22,10 @@ def experiment(
     seed: int = typer.Option(None, "--seed", min=0, max=SEED_MAX,
                              help="replaces the config's seed(s): another run, in another --out"),
     results: Path = typer.Option(None, "--results", help="report, stale: folder of runs to gather"),
+    overrides: list[str] = typer.Option(None, "--set", metavar="KEY=VALUE",
+                                        help="override a config key (dotted: controllers.0."
+                                        "checkpoint=...; TOML values), repeatable: another run, "
+                                        "in another --out"),
     workers: int = workers_option(),
     ray: str = ray_option(),
 ):
@@ -68,10 +72,18 @@ def experiment(
     from experiments.run_folder import RunFolderError
     from experiments.shards import ShardStoreError
 
+    from experiments.experiment import load_config
+    from learning.config import ConfigError
+
+    try:  # a bad key or value stops here, before any work
+        load_config(name, tiny, tuple(overrides or ()))
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
     backend = backend_or_exit(workers, ray)
     try:
         run_experiment(name, out, tiny, episodes, steps, echo=typer.echo, seed=seed,
-                       backend=backend)
+                       backend=backend, overrides=tuple(overrides or ()))
     except RunFolderError as exc:
         raise typer.BadParameter(str(exc), param_hint="--out") from None
     except ShardStoreError as exc:  # a cell's resume folder of another job, or corrupt

@@ -226,3 +226,68 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of sections")
     return data
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """`key.sub=value` -> (["key", "sub"], value): the value in TOML syntax (a bare word that
+    is not TOML is a string, so paths need no quotes); a list entry by its index, e.g.
+    `controllers.0.checkpoint=...`."""
+    key, sep, raw = text.partition("=")
+    path = key.strip().split(".")
+    if not sep or not all(path):
+        raise ConfigError(f"--set {text!r}: expected key.sub=value")
+    import tomllib
+
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return path, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict:
+    """`data` with each `--set key.sub=value` applied (a copy; nested tables created as
+    needed). Unknown keys are left to the dataclass's strict loading to name."""
+    import copy
+
+    out = copy.deepcopy(data)
+    for text in overrides:
+        path, value = parse_override(text)
+        node: Any = out
+        for i, part in enumerate(path[:-1]):
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ConfigError(f"--set {text!r}: {'.'.join(path[:i])} has entries "
+                                      f"0..{len(node) - 1}, not {part!r}")
+                node = node[int(part)]
+            else:
+                if node.get(part) is None:
+                    node[part] = {}
+                node = node[part]
+            if not isinstance(node, (dict, list)):
+                raise ConfigError(f"--set {text!r}: {'.'.join(path[:i + 1])} is a value, "
+                                  "not a table")
+        last = path[-1]
+        if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise ConfigError(f"--set {text!r}: no entry {last!r}")
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return out
+
+
+def changed_keys(old: Any, new: Any) -> list[str]:
+    """The dotted keys whose values differ between two configs (dataclasses or dicts)."""
+    def flat(value: Any, prefix: str = "") -> dict[str, Any]:
+        if dataclasses.is_dataclass(value):
+            value = dataclasses.asdict(value)
+        if isinstance(value, dict):
+            out: dict[str, Any] = {}
+            for k, v in value.items():
+                out.update(flat(v, f"{prefix}{k}."))
+            return out
+        return {prefix[:-1]: jsonable(value)}
+
+    a, b = flat(old), flat(new)
+    return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))

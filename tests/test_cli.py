@@ -146,6 +146,15 @@ def test_train_threads_overrides_a_recipe_pinned_to_one_thread(tmp_path):
     assert two.env.n_threads == 2 and two.run.update_threads == 2
     assert two.ppo == pinned.ppo and two.env.n_envs == pinned.env.n_envs  # nothing else moves
     # a resumed run keeps its threads: torch's update rounds differently on more of them
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "config.json").write_text(json.dumps(pinned.to_dict()))
     r = runner.invoke(app, ["train", "--name", "x", "--runs-dir", str(tmp_path), "--resume",
                             "--threads", "2"])
-    assert r.exit_code == 2 and "only --iterations may change" in r.output
+    assert r.exit_code == 2 and "only --iterations may change, not env.n_threads" in r.output
+    r = runner.invoke(app, ["train", "--name", "x", "--runs-dir", str(tmp_path), "--resume",
+                            "--set", "ppo.learning_rate=3e-4"])
+    assert r.exit_code == 2 and "not ppo.learning_rate" in r.output
+    r = runner.invoke(app, ["train", "--name", "y", "--runs-dir", str(tmp_path),
+                            "--set", "ppo.learnig_rate=3e-4", "--iterations", "0"])
+    lines = r.output.strip().splitlines()
+    assert r.exit_code == 2 and len(lines) == 1 and "unknown key(s) 'learnig_rate'" in lines[0]
