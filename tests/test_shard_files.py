@@ -2,7 +2,6 @@
 is read), round-trip the results they carry, and a resume folder of another run or with a
 truncated shard is refused with one clear line before any work."""
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -63,10 +62,6 @@ def test_a_shard_with_pickled_objects_is_refused_and_runs_nothing(tmp_path):
     (tmp_path / "p" / "00001.pkl").write_bytes(b"\x80\x04N.")  # an older version's shard
     with pytest.raises(ShardStoreError, match="pickled"):
         ShardStore(tmp_path / "p", {"job": 1})
-
-
-def _square(x):
-    return x * x
 
 
 def test_a_truncated_shard_stops_the_run_before_any_work(tmp_path):
