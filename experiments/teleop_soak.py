@@ -8,9 +8,10 @@ warm-up), the stop time in s, and the replay's size.
 
     .venv/bin/python -m experiments.teleop_soak --seconds 300
 
-Measured here (2 cores shared with other jobs, so 10891 control steps in the 305 s): teleop's
-resident memory +1.8 KB/s, the meshcat server's +0.0 KB/s, SIGTERM to exit 1.8 s with a 16.6 MB
-replay written. With meshcat's own Animation (before streaming) over 30 s: +474 KB/s and 3.1 s.
+Measured here (2 cores shared with other jobs: 8215 control steps, 164 s of sim time, in the
+305 s): teleop's resident memory +2.0 KB/s, the meshcat server's +0.0 KB/s, SIGTERM to exit
+1.4 s with a 12.7 MB replay written. With meshcat's own Animation (before streaming) over 30 s:
++474 KB/s and 3.1 s.
 """
 
 from __future__ import annotations
