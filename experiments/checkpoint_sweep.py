@@ -59,6 +59,16 @@ def sweep(run: Path, episodes: int, every: int, seed: int, start: int | None = N
     return rows
 
 
+def _seed(text: str) -> int:
+    """An integer in [0, 2**63): what numpy's generators take."""
+    from experiments.cli_options import SEED_MAX
+
+    value = int(text)
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"a seed is an integer in [0, 2**63), got {value}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path)
@@ -66,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-n", "--episodes", type=int, default=16, help="episodes per velocity case")
     ap.add_argument("--every", type=int, default=250)
     ap.add_argument("--start", type=int, default=None, help="first iteration (default: --every)")
-    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--seed", type=_seed, default=3)
     ap.add_argument("-d", "--disturbance", action="append", dest="cases",
                     help="disturbance case (sim.disturbances name or key=value list; repeatable)")
     args = ap.parse_args(argv)

@@ -139,3 +139,11 @@ def test_binary_files_given_as_text_and_unwritable_outputs_are_one_error_line(tm
     r = runner.invoke(app, ["export", "-f", "torchscript", "-o", "/proc/wlm-export.ts"])
     lines = r.output.strip().splitlines()
     assert r.exit_code == 1 and lines == ["error: /proc/wlm-export.ts: No such file or directory"], r.output
+
+
+def test_the_checkpoint_sweep_script_refuses_a_seed_of_2_to_the_63(capsys):
+    from experiments.checkpoint_sweep import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["runs/x", "-o", "out.json", "--seed", BIG_SEED])
+    assert stop.value.code == 2 and "2**63" in capsys.readouterr().err
