@@ -29,6 +29,7 @@ nav:
   - Measured figures: figures.md
   - Result folders and staleness: results.md
   - The hybrid supervisor: hybrid.md
+  - A precise policy: precision.md
   - Design notes: design.md
   - Domain randomisation: randomization.md
   - Expert datasets: datasets.md
