@@ -154,7 +154,13 @@ def test_the_env_observes_the_stream_commands_and_its_gripper_opening(library):
             # the observation after a step shows the commands that step flew under
             rows = player.rows(w, env.episode_step - 1)
             np.testing.assert_array_equal(obs[:, CMD_OBS], streams.commands[rows])
+        state = env.state_dict()  # a checkpoint carries what each world plays
+        after = [env.step(np.zeros((4, ACTION_DIM), np.float32))[0] for _ in range(3)]
         first = (player.stream.copy(), player.offset.copy())
+        player.offset[:] += 7
+        env.load_state_dict(state)
+        again = [env.step(np.zeros((4, ACTION_DIM), np.float32))[0] for _ in range(3)]
+        assert all(np.array_equal(a[:, CMD_OBS], b[:, CMD_OBS]) for a, b in zip(after, again))
         env.reset(seed=3)
         np.testing.assert_array_equal(player.stream, first[0])
         np.testing.assert_array_equal(player.offset, first[1])
