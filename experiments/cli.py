@@ -20,8 +20,8 @@ from pathlib import Path
 # when mujoco is first imported, so before anything imports it)
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import typer  # noqa: E402
-import typer.core  # noqa: E402
+import typer
+import typer.core
 
 # typer vendors its own click; its usage errors are this class (typer.BadParameter's base)
 UsageError = typer.BadParameter.__mro__[1]
@@ -487,11 +487,11 @@ def generate(
         try:
             require_minari()
         except DatasetError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--format")
+            raise typer.BadParameter(str(exc), param_hint="--format") from None
         try:
             check_dataset_id(dataset_id)
         except DatasetError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--dataset-id")
+            raise typer.BadParameter(str(exc), param_hint="--dataset-id") from None
         target = MinariOutput(out or default_root(), dataset_id)
         check_writable(target.root, "--out", folder=True)
     else:
@@ -505,7 +505,7 @@ def generate(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
     except KeyboardInterrupt:
-        raise typer.Exit(130)
+        raise typer.Exit(130) from None
     if as_json:
         typer.echo(json.dumps(summary))
 

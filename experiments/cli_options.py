@@ -28,7 +28,8 @@ def backend_or_exit(workers: int, ray: str | None):
         try:
             import ray as _  # noqa: F401
         except ImportError:
-            raise typer.BadParameter(f"Ray is not installed: {RAY_HINT}", param_hint="--ray")
+            raise typer.BadParameter(f"Ray is not installed: {RAY_HINT}",
+                                     param_hint="--ray") from None
     return Backend(workers=workers or None, ray=ray)
 
 

@@ -8,12 +8,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from learning.atomic_files import atomic_write  # noqa: E402
+from learning.atomic_files import atomic_write
 
-from .run_folder import RunFolder  # noqa: E402
+from .run_folder import RunFolder
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:

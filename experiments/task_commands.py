@@ -53,7 +53,7 @@ def harvest(tasks: Sequence[str] = DEFAULT_TASKS, episodes: int = 16, seed: int 
             rows: list[np.ndarray] = []
             opening: list[float] = []
 
-            def on_step(world, operator) -> None:
+            def on_step(world, operator, rows=rows, opening=opening) -> None:
                 # after the step: the world still holds the command the controller acted on
                 rows.append(world.commands[0])
                 opening.append(float(world.gripper_opening[0]))

@@ -72,7 +72,7 @@ def _bridge_class():
         def check_origin(self, origin):
             return origin_ok(origin, allowed_hosts(self.bridge.fileserver_port))
 
-        def on_message(self, message):  # noqa: ARG002
+        def on_message(self, message):
             # meshcat's handler answers image captures on the ZMQ socket, out of turn with the
             # drawing commands' replies, which leaves the client waiting forever; we never capture
             pass
@@ -81,7 +81,7 @@ def _bridge_class():
             self.bridge.websocket_pool.discard(self)
 
     class LoopbackApplication(tornado.web.Application):
-        def listen(self, port, address=None, **kwargs):  # noqa: ARG002 - address is forced
+        def listen(self, port, address=None, **kwargs):  # address is forced
             return super().listen(port, address=LOOPBACK, **kwargs)
 
     class LoopbackBridge(ZMQWebSocketBridge):
@@ -96,7 +96,7 @@ def _bridge_class():
             """Send to one viewer; a closed or stalled one is dropped, never raises."""
             try:
                 stream = websocket.ws_connection.stream
-                if stream._write_buffer_size > MAX_PENDING_BYTES:  # noqa: SLF001
+                if stream._write_buffer_size > MAX_PENDING_BYTES:
                     log.warning("dropping a viewer that reads nothing")
                     websocket.close()
                     raise tornado.websocket.WebSocketClosedError()
@@ -128,7 +128,7 @@ def _bridge_class():
             socket.send = reply
             try:
                 super().handle_zmq(frames)
-            except Exception as exc:  # noqa: BLE001 - a bad command must not stall the client
+            except Exception as exc:  # a bad command must not stall the client
                 log.warning("meshcat command failed: %s: %s", type(exc).__name__, exc)
                 if not replied:
                     send(f"error: {type(exc).__name__}".encode())

@@ -661,7 +661,7 @@ class TeleopServer:
     def stop_on_signals(self, signums=(signal.SIGTERM, signal.SIGHUP)) -> dict:
         """Make these signals stop the loop as Ctrl-C does (main thread only); returns the
         previous handlers for `signal.signal` to restore."""
-        def handler(signum, frame):  # noqa: ARG001
+        def handler(signum, frame):
             self.stopped_by = signal.Signals(signum).name
             log.warning("%s: stopping", self.stopped_by)
             self.stop()

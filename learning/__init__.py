@@ -21,7 +21,7 @@ _EXPORTS = {
     "storage": ("RolloutStorage", "compute_gae"),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
-__all__ = sorted(_WHERE)
+__all__ = list(sorted(_WHERE))
 
 
 def __getattr__(name: str):

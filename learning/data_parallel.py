@@ -256,7 +256,7 @@ class Followers:
             if graceful:
                 self.tell("stop")
                 self.failure(timeout)
-        except Exception:  # noqa: BLE001 - a follower already gone: end the rest below
+        except Exception:  # a follower already gone: end the rest below
             pass
         finally:
             for p in self._context.processes:

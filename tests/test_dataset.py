@@ -63,7 +63,7 @@ def test_failed_shard_write_leaves_nothing(tmp_path):
     path = tmp_path / "expert.h5"
     bad = _demo(np.random.default_rng(2), 3)
     bad.reward_terms = {"x": object()}  # not storable: the write fails midway
-    with pytest.raises(Exception):
+    with pytest.raises((TypeError, ValueError)):
         write_shard(path, 0, 0, [bad], {"spec_hash": "abc"})
     assert finished_shards(path) == []
     assert not any(p.name.startswith("shard") for p in (tmp_path / "expert.h5.parts").iterdir())

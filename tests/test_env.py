@@ -78,7 +78,8 @@ def test_robust_randomisation_reaches_the_env():
     assert all(0.3 <= f <= 1.2 for f in frictions)
     _, _, _, _, info = noisy.step(np.zeros((2, 12)))
     assert 0.3 <= info["log"]["randomization/friction"] <= 1.2
-    quiet.close(); noisy.close()
+    quiet.close()
+    noisy.close()
 
 
 def test_none_preset_is_todays_env_exactly():

@@ -18,7 +18,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from support import wait_until  # noqa: E402
+from support import wait_until
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium")
                                         else None)

@@ -148,7 +148,7 @@ def test_session_applies_commands_and_survives_bad_messages(session):
         reply = s.handle(raw)
         assert reply["type"] == "error" and reply["error"]
     assert s.rejected == 3 and len(s.errors) == 3
-    for k in range(25):
+    for _ in range(25):
         clock.now += 0.02
         s.handle('{"type": "heartbeat"}')
         s.step()

@@ -8,7 +8,6 @@ import http.client
 import json
 import threading
 
-import numpy as np
 import pytest
 
 from experiments.task import TASKS, teleop_recorder, teleop_scene

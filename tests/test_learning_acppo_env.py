@@ -3,17 +3,15 @@
 
 import math
 
-import pytest
 import torch
 
-env_mod = pytest.importorskip("learning.env")
-
-from learning.checkpoint import export_policy, load_checkpoint, save_checkpoint  # noqa: E402
-from learning.networks import NetworkConfig  # noqa: E402
-from learning.p3o import P3OConfig, make_acppo  # noqa: E402
-from learning.ppo import PPOConfig  # noqa: E402
-from learning.rewards import COST_NAMES  # noqa: E402
-from learning.runner import OnPolicyRunner  # noqa: E402
+import learning.env as env_mod
+from learning.checkpoint import export_policy, load_checkpoint, save_checkpoint
+from learning.networks import NetworkConfig
+from learning.p3o import P3OConfig, make_acppo
+from learning.ppo import PPOConfig
+from learning.rewards import COST_NAMES
+from learning.runner import OnPolicyRunner
 from sim.layout import OBS_DIM
 
 

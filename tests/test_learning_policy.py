@@ -13,7 +13,7 @@ from learning.networks import ActorCritic, NetworkConfig
 from learning.policy import PolicyController, default_checkpoint, is_torchscript
 from robot_description import DEFAULT_SPEC
 from sim.layout import OBS_DIM, OBS_SLICES
-from support import Holder  # noqa: E402
+from support import Holder
 
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
 

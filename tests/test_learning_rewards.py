@@ -62,7 +62,9 @@ def known_state(as_torch: bool) -> RewardInputs:
 @pytest.mark.parametrize("as_torch", [False, True])
 def test_table_one_terms_by_hand(as_torch):
     s = known_state(as_torch)
-    f = (lambda x: float(x[0]))
+    def f(x):
+        return float(x[0])
+
     assert f(lin_vel_tracking(s.vx, s.vx_cmd)) == pytest.approx(math.exp(-7.5 * 0.2**2))
     assert f(ang_vel_tracking(s.wz, s.wz_cmd)) == pytest.approx(math.exp(-1.25 * 0.2**2))
     assert f(acceleration(s.vx, s.vx_last)) == pytest.approx(0.1**2)
@@ -77,7 +79,9 @@ def test_table_one_terms_by_hand(as_torch):
     assert f(arm_upper_limit(s.arm_q, up)) == pytest.approx(0.1**2)
     assert f(arm_lower_limit(s.arm_q, lo)) == pytest.approx(0.2**2)
     # env 1 sits on every command, level, inside limits: kernels at their best
-    g = (lambda x: float(x[1]))
+    def g(x):
+        return float(x[1])
+
     assert g(lin_vel_tracking(s.vx, s.vx_cmd)) == 1.0 and g(orientation(s.projected_gravity)) == 0
     assert g(arm_upper_limit(s.arm_q, up)) == 0 and g(arm_lower_limit(s.arm_q, lo)) == 0
 

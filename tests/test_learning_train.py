@@ -85,7 +85,10 @@ def test_resume_continues_identically(tmp_path, env):
     f_rows = (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()
     p_rows = (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()
     drop = ("perf/",)
-    clean = lambda r: {k: v for k, v in json.loads(r).items() if not k.startswith(drop)}  # noqa
+
+    def clean(r):
+        return {k: v for k, v in json.loads(r).items() if not k.startswith(drop)}
+
     assert [clean(r) for r in f_rows] == [clean(r) for r in p_rows]
     # checkpointing changes nothing: the same run with a single checkpoint at the end
     once = run(tiny(iterations=4, every=4, env=env), tmp_path / "once")
@@ -235,7 +238,7 @@ def test_train_survives_kill_9_at_random_moments(tmp_path):
     fresh = ["--config", str(cfg_file)]
     rng = np.random.default_rng(0)
     metrics = tmp_path / "k" / "metrics.jsonl"
-    for attempt in range(3):
+    for _ in range(3):
         started = (tmp_path / "k" / "checkpoints").is_dir()
         proc = subprocess.Popen(base + (["--resume"] if started else fresh), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)

@@ -6,11 +6,11 @@ import torch
 
 pytest.importorskip("rsl_rl", reason="the optional extra 'rsl_rl' (rsl-rl-lib) is not installed")
 
-from rsl_rl.runners import OnPolicyRunner  # noqa: E402
-from tensordict import TensorDict  # noqa: E402
+from rsl_rl.runners import OnPolicyRunner
+from tensordict import TensorDict
 
-from learning.env import EnvConfig, LocoManipEnv  # noqa: E402
-from learning.rsl_rl_adapter import RslRlVecEnv, runner_config  # noqa: E402
+from learning.env import EnvConfig, LocoManipEnv
+from learning.rsl_rl_adapter import RslRlVecEnv, runner_config
 from sim.layout import OBS_DIM
 
 

@@ -3,11 +3,9 @@
 observations, survives a kill of the session, and trains `wlm bc --data`."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +15,7 @@ from typer.testing import CliRunner
 from experiments.cli import app
 from experiments.task import scene_model_of, teleop_recorder, teleop_scene
 from hybrid.script import load_script
-from learning.recording import read_episode, read_recording, replay
+from learning.recording import read_recording, replay
 from support import wait_until
 
 REPO = Path(__file__).resolve().parents[1]

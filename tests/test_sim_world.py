@@ -54,10 +54,10 @@ def test_observation_slices_match_pinocchio(world, mj_model, pin_model, mapping)
         np.testing.assert_allclose(o["base_ang_vel_body"], base_vel.angular, atol=1e-10)
         np.testing.assert_allclose(o["projected_gravity_body"], R.T @ [0, 0, -1], atol=1e-12)
 
-        def jq(names):
+        def jq(names, q=q):
             return [q[pin_model.joints[pin_model.getJointId(n)].idx_q] for n in names]
 
-        def jv(names):
+        def jv(names, v=v):
             return [v[pin_model.joints[pin_model.getJointId(n)].idx_v] for n in names]
 
         s = DEFAULT_SPEC

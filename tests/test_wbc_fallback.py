@@ -36,9 +36,11 @@ def test_nan_input_gives_safe_action(state, where):
     ctl, q, v = state
     vx, tgt = 0.0, TARGET.copy()
     if where == "q":
-        q = q.copy(); q[5] = np.nan
+        q = q.copy()
+        q[5] = np.nan
     elif where == "v":
-        v = v.copy(); v[[0, 14]] = np.inf
+        v = v.copy()
+        v[[0, 14]] = np.inf
     elif where == "cmd":
         vx = np.nan
     else:
@@ -61,7 +63,8 @@ def test_diverging_balance_state(state):
     pitch = 1.0  # far past cfg.lean_max
     q = q.copy()
     q[3:7] = [0.0, np.sin(pitch / 2), 0.0, np.cos(pitch / 2)]
-    v = v.copy(); v[ctl.rm.wheel_v] = 30.0
+    v = v.copy()
+    v[ctl.rm.wheel_v] = 30.0
     a = ctl.compute(q, v, 0.0, 0.0, TARGET)
     _in_limits(ctl, a)
     assert ctl.counters.balance_diverged == 1 and ctl.info.mode == "safe"
@@ -84,7 +87,8 @@ def test_infeasible_qp_falls_back_and_keeps_balancing(state):
 def test_solver_timeout_falls_back(state, kw):
     _, q, v = state
     ctl = WholeBodyController(WbcConfig(**kw))
-    v = v.copy(); v[ctl.rm.leg_v] = [1.0, -2.0, 0.5, 1.5]
+    v = v.copy()
+    v[ctl.rm.leg_v] = [1.0, -2.0, 0.5, 1.5]
     a = ctl.compute(q, v, 0.3, 0.2, TARGET)
     _in_limits(ctl, a)
     assert ctl.counters.qp_timeout >= 1 and ctl.info.mode == "qp_fallback"

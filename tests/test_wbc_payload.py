@@ -73,7 +73,7 @@ def test_the_estimate_recovers_a_load_from_the_servo_torques(rm):
 def test_a_residual_off_the_load_direction_and_a_saturated_servo_teach_nothing(rm):
     cfg = WbcConfig()
     est = PayloadEstimator(cfg, rm.arm_effort)
-    av, n = rm.arm_v, len(rm.arm_v)
+    n = len(rm.arm_v)
     q, qd, v = np.zeros(n), np.zeros(n), np.zeros(rm.nv)
     jz = np.array([0.0, 0.4, 0.2, 0.0, 0.1, 0.0])
     off = np.array([1.0, 0.0, 0.0, 0.5, 0.0, 0.3])  # orthogonal to jz

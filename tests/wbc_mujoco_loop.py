@@ -98,7 +98,7 @@ def run_episode(ctl, sim: MujocoLoop, vx: float, wz: float, steps: int = 500,
     ev, ew, eg, tau_viol = [], [], [], 0
     fallen = False
     limit = np.r_[ctl.rm.leg_effort, ctl.rm.leg_effort[:2]]
-    for k in range(steps):
+    for _ in range(steps):
         q, v = sim.state()
         a = ctl.compute(q, v, vx, wz, target)
         tau_viol += int(np.any(np.abs(a[:6]) > limit + 1e-9) or not np.all(np.isfinite(a)))

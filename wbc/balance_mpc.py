@@ -76,7 +76,7 @@ def condensed_qp(dt: float, horizon: int, q: np.ndarray, r: float) -> ca.Functio
     n = N_STATE
     rows_phi, blocks = [], [[ca.SX.zeros(n, 1) for _ in range(horizon)] for _ in range(horizon)]
     power = ca.SX.eye(n)
-    for k in range(horizon):
+    for _ in range(horizon):
         power = ca.mtimes(Ad, power)
         rows_phi.append(power)
     for k in range(horizon):  # Z_k (after k + 1 moves) = sum_j Ad^(k - j) Bd u_j

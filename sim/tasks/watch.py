@@ -23,7 +23,6 @@ from ..scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig
 from ..world import BatchedWorld
 from . import baton as baton_task
 from . import door as door_task
-from . import fan as fan_task
 from .episode import TaskCriteria, failure
 
 UNDECIDED = "undecided"  # the episode ended before the criteria decided (a reset, a stop)
