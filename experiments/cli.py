@@ -26,8 +26,8 @@ import typer.core
 # typer vendors its own click; its usage errors are this class (typer.BadParameter's base)
 UsageError = typer.BadParameter.__mro__[1]
 
-from experiments.cli_options import (SEED_MAX, backend_or_exit, optional_ray_address,  # noqa: E402
-                                     ray_option, workers_option)
+from experiments.cli_options import (SEED_MAX, backend_or_exit, check_writable,  # noqa: E402
+                                     optional_ray_address, ray_option, workers_option)
 from experiments.experiment_cli import experiment  # noqa: E402
 from hybrid.controllers import CONTROLLERS, controller_spec, teleop_modes  # noqa: E402
 
@@ -174,25 +174,6 @@ def renamed(old_value, new_value, old: str, new: str):
         return new_value
     typer.echo(f"warning: {old} is deprecated; use {new}", err=True)
     return old_value
-
-
-def check_writable(path: Path | None, hint: str, folder: bool = False) -> None:
-    """A usage error unless `path` can be created or replaced (checked before any work)."""
-    if path is None:
-        return
-    if not folder and path.is_dir():
-        raise typer.BadParameter(f"{path} is a folder; give a file name", param_hint=hint)
-    if folder and path.exists() and not path.is_dir():
-        raise typer.BadParameter(f"{path} is a file; give a folder", param_hint=hint)
-    parent = path.resolve() if folder and path.is_dir() else path.resolve().parent
-    while not parent.exists():  # the first folder that exists must take the new file or folders
-        parent = parent.parent
-    if not parent.is_dir():
-        raise typer.BadParameter(f"cannot write {path}: {parent} is a file, not a folder",
-                                 param_hint=hint)
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise typer.BadParameter(f"cannot write {path}: no write permission under {parent}",
-                                 param_hint=hint)
 
 
 def check_recording_folder(path: Path | None) -> None:

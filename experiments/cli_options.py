@@ -1,6 +1,10 @@
-"""Options that several `wlm` commands share: where their shards run (--workers, --ray)."""
+"""Options and checks that several `wlm` commands share: where their shards run (--workers,
+--ray), seeds, and whether an output path can be written."""
 
 from __future__ import annotations
+
+import os
+from pathlib import Path
 
 import typer
 
@@ -43,3 +47,22 @@ def optional_ray_address(args: list[str]) -> list[str]:
         if arg == "--ray" and (i + 1 == len(args) or args[i + 1].startswith("-")):
             out.append(LOCAL_RAY)
     return out
+
+
+def check_writable(path: Path | None, hint: str, folder: bool = False) -> None:
+    """A usage error unless `path` can be created or replaced (checked before any work)."""
+    if path is None:
+        return
+    if not folder and path.is_dir():
+        raise typer.BadParameter(f"{path} is a folder; give a file name", param_hint=hint)
+    if folder and path.exists() and not path.is_dir():
+        raise typer.BadParameter(f"{path} is a file; give a folder", param_hint=hint)
+    parent = path.resolve() if folder and path.is_dir() else path.resolve().parent
+    while not parent.exists():  # the first folder that exists must take the new file or folders
+        parent = parent.parent
+    if not parent.is_dir():
+        raise typer.BadParameter(f"cannot write {path}: {parent} is a file, not a folder",
+                                 param_hint=hint)
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise typer.BadParameter(f"cannot write {path}: no write permission under {parent}",
+                                 param_hint=hint)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from experiments.cli_options import SEED_MAX, backend_or_exit, ray_option, workers_option
+from experiments.cli_options import (SEED_MAX, backend_or_exit, check_writable, ray_option,
+                                     workers_option)
 
 
 def experiment(
@@ -63,8 +64,6 @@ def experiment(
         typer.echo(f"wrote {path}")
         return
     if out is not None:
-        from experiments.cli import check_writable
-
         check_writable(out, "--out", folder=True)
     if name not in available():
         raise typer.BadParameter(f"no experiment {name!r}; available: {', '.join(available())}, "

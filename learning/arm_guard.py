@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.collision_spheres import ArmSphereKinematics
+from robot_description.arm_sphere_kinematics import ArmSphereKinematics
 
 from .config import FromDict
 

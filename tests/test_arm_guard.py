@@ -11,7 +11,7 @@ import pytest
 from learning.arm_guard import ArmChassisGuard, ArmGuardConfig
 from learning.policy import PolicyController, default_checkpoint
 from robot_description import DEFAULT_SPEC
-from robot_description.collision_spheres import ArmSphereKinematics
+from robot_description.arm_sphere_kinematics import ArmSphereKinematics
 from sim import SimConfig, make_world
 from sim.layout import OBS_SLICES
 

@@ -361,7 +361,7 @@ def test_the_arm_guard_keeps_either_controllers_targets_off_the_chassis():
     the guard's bound; one clear of it leaves unchanged."""
     from learning.arm_guard import ArmGuardConfig
     from robot_description import DEFAULT_SPEC
-    from robot_description.collision_spheres import ArmSphereKinematics
+    from robot_description.arm_sphere_kinematics import ArmSphereKinematics
 
     kin = ArmSphereKinematics(DEFAULT_SPEC)
     lo, hi = (np.array(x) for x in DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints))
