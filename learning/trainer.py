@@ -52,8 +52,9 @@ from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 
 from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text
-from .checkpoint import (CheckpointMismatchError, checkpoint_problems, export_policy, load_checkpoint,
-                         rank_state, read_checkpoint, save_checkpoint)
+from .checkpoint import (CheckpointMismatchError, CheckpointReadError, checkpoint_problems,
+                         export_policy, load_checkpoint, rank_state, read_checkpoint,
+                         save_checkpoint)
 from .config import (ConfigError, FromDict, from_dict, jsonable, require_non_negative,
                      require_positive, to_dict)
 from .curriculum import KernelSharpening, LevelCurriculum
@@ -463,8 +464,11 @@ class Trainer:
             try:
                 return path, load_checkpoint(path, self.alg, curriculum=self.curriculum,
                                              generators=self._generators())
-            except CheckpointMismatchError:
-                raise
+            except CheckpointMismatchError as exc:
+                if not isinstance(exc, CheckpointReadError):  # it reads, but is another run's
+                    raise
+                self.echo(f"--resume: {path.name} does not read ({exc}); trying the one before")
+                path.rename(path.with_name(path.name + ".corrupt"))
             except Exception as exc:  # unreadable file: torch/zip/pickle errors of every kind
                 self.echo(f"--resume: {path.name} does not read ({type(exc).__name__}); "
                           "trying the one before")
