@@ -10,21 +10,15 @@ installs chromium).
 import json
 import os
 import shutil
-import subprocess
-import sys
-import tempfile
-import threading
 import urllib.request
-from pathlib import Path
 
 import pytest
-from support import wait_until
+from support import record_replay, teleop_subprocess, wait_until
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium")
                                         else None)
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-REPO = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
                                 "(Debian: apt-get install chromium; .ci/run does it)")
@@ -45,38 +39,11 @@ def _get(url: str) -> dict:
         return json.loads(r.read())
 
 
-
-
 @pytest.fixture(scope="module")
 def teleop_server():
-    log = tempfile.TemporaryFile(mode="w+")
-    proc = subprocess.Popen(
-        [sys.executable, "-c", "from experiments.cli import app; app()", "teleop", "--mode", "wbc",
-         "--port", "0", "--seconds", "90"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=log, text=True)
-    lines: list[str] = []
-
-    def drain():
-        for line in proc.stdout:
-            lines.append(line.strip())
-
-    threading.Thread(target=drain, daemon=True).start()
-    try:
-        url = wait_until(lambda: next((l for l in lines if l.startswith("http://")), None)
-                    or (proc.poll() is not None and "exited"), 60, "the teleop URL")
-        assert url != "exited", f"teleop exited: {lines}"
+    with teleop_subprocess("--seconds", "90") as (url, proc, lines):
         assert url.startswith("http://127.0.0.1:")
         yield url, proc, lines
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.seek(0)
-        tail = log.read()[-3000:]
-        log.close()
-        print(tail)
 
 
 def test_teleop_page_end_to_end(browser, teleop_server):
@@ -156,24 +123,7 @@ def test_teleop_page_end_to_end(browser, teleop_server):
 
 
 def test_recorded_replay_opens_offline(browser, tmp_path):
-    from hybrid.meshcat_server import start_meshcat
-    from hybrid.viewer import RobotViewer
-    from sim import SimConfig, make_world
-
-    handle = start_meshcat()
-    try:
-        with make_world(SimConfig(n_envs=1, n_threads=1)) as world:
-            viewer = RobotViewer(handle.vis, world.model)
-            viewer.start_recording()
-            cmd = world.nominal_commands()
-            cmd[0] = 0.3
-            for k in range(20):
-                world.step(world.observe()[:, :12] * 0.0 + 0.0)
-                viewer.update(world.state().qpos[0], cmd, "policy" if k < 10 else "wbc",
-                              world.signals().arm_contact_force[0])
-            path = viewer.save_html(tmp_path / "replay.html")
-    finally:
-        handle.close()
+    path = record_replay(tmp_path / "replay.html", steps=20)
     html = path.read_text()
     assert "MeshCat.Viewer" in html and "http://" not in html.split("<script>")[0]
     page = browser.new_page()

@@ -4,16 +4,12 @@ a digit key calls an assist, a drive key overrides it and Esc stops it. (That th
 the door is tested without a browser in tests/test_hybrid_teleop_task.py.)"""
 
 import json
-import subprocess
-import sys
-import tempfile
-import threading
 import urllib.request
 
 import pytest
-from support import wait_until
+from support import teleop_subprocess, wait_until
 
-from test_hybrid_browser import ARGS, CHROMIUM, REPO
+from test_hybrid_browser import ARGS, CHROMIUM
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
                                 "(Debian: apt-get install chromium; .ci/run does it)")
@@ -28,18 +24,7 @@ def _get(url: str) -> dict:
 def page_in_door_scene():
     sync_api = pytest.importorskip("playwright.sync_api",
                                    reason="playwright is not installed (pip install playwright)")
-    log = tempfile.TemporaryFile(mode="w+")
-    proc = subprocess.Popen(
-        [sys.executable, "-c", "from experiments.cli import app; app()", "teleop", "--mode", "wbc",
-         "--port", "0", "--seconds", "60", "--scene", "door"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=log, text=True)
-    lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(l.strip() for l in proc.stdout),
-                     daemon=True).start()
-    try:
-        url = wait_until(lambda: next((l for l in lines if l.startswith("http://")), None)
-                         or (proc.poll() is not None and "exited"), 60, "the teleop URL")
-        assert url != "exited", f"teleop exited: {lines}"
+    with teleop_subprocess("--seconds", "60", "--scene", "door") as (url, _, _):
         with sync_api.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page()
@@ -48,13 +33,6 @@ def page_in_door_scene():
                                    timeout=15000)
             yield page, url + "state.json"
             browser.close()
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
 
 
 def test_the_door_page_shows_the_task_and_keys_call_stop_and_override_assists(

@@ -3,14 +3,12 @@ driving connection at a time (others watch), a safe stop when the driver closes 
 and a clean shutdown on SIGTERM/SIGHUP (meshcat server stopped, recording saved). Every process
 a test starts is gone when it ends."""
 
-import asyncio
 import http.client
 import json
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -20,7 +18,7 @@ ws_client = pytest.importorskip("websockets.sync.client", reason="websockets is 
 from websockets.exceptions import InvalidStatus  # noqa: E402
 
 from hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession  # noqa: E402
-from support import wait_until  # noqa: E402
+from support import serving, teleop_url, wait_until  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -32,21 +30,8 @@ def served():
     """A wbc session behind a real server on a free loopback port, stepped on its own thread."""
     session = TeleopSession(TeleopConfig(mode="wbc", input_timeout=0.4, stop_decel=3.0),
                             echo=lambda text: None)
-    server = TeleopServer(session)
-    ready = threading.Event()
-
-    def serve():
-        asyncio.set_event_loop(asyncio.new_event_loop())
-        server.listen("127.0.0.1", 0)
-        ready.set()
-        server.run()
-
-    thread = threading.Thread(target=serve, daemon=True)
-    thread.start()
-    assert ready.wait(30)
-    yield session, server
-    server.stop()
-    thread.join(10)
+    with serving(TeleopServer(session)) as server:
+        yield session, server
 
 
 def _connect(server, origin=None):
@@ -172,10 +157,7 @@ def test_a_signal_stops_teleop_cleanly_and_saves_the_recording(tmp_path, signum)
     proc, out = _teleop(tmp_path, "--record", str(record))
     kids: list[int] = []
     try:
-        url = wait_until(lambda: next((l for l in Path(out.name).read_text().splitlines()
-                                  if l.startswith("http://")), None) or proc.poll() is not None,
-                    90, "the teleop URL")
-        assert url is not True, Path(out.name).read_text()
+        teleop_url(proc, out.name)
         kids = _children(proc.pid)
         assert kids, "the meshcat server runs as a child"
         time.sleep(0.5)  # a few recorded frames

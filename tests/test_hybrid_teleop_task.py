@@ -2,11 +2,9 @@
 JSON the page reads carries the task's angles, holds, time left and the outcome by the task's
 criteria; a recorded episode stores that outcome."""
 
-import asyncio
 import dataclasses
 import http.client
 import json
-import threading
 
 import pytest
 
@@ -14,6 +12,7 @@ from experiments.task import TASKS, teleop_recorder, teleop_scene
 from hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession
 from learning.recording import read_recording
 from sim.tasks.watch import task_watch
+from support import serving
 
 
 @pytest.fixture(scope="module")
@@ -21,21 +20,8 @@ def served_door():
     model, watch = teleop_scene("door", 0)
     session = TeleopSession(TeleopConfig(mode="wbc"), echo=lambda _: None, model=model,
                             watch=watch, clock=lambda: 0.0)
-    server = TeleopServer(session)
-    ready = threading.Event()
-
-    def serve():
-        asyncio.set_event_loop(asyncio.new_event_loop())
-        server.listen("127.0.0.1", 0)
-        ready.set()
-        server.run()
-
-    thread = threading.Thread(target=serve, daemon=True)
-    thread.start()
-    assert ready.wait(30)
-    yield session, server
-    server.stop()
-    thread.join(10)
+    with serving(TeleopServer(session)) as server:
+        yield session, server
 
 
 def _state(server) -> dict:

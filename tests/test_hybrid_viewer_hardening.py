@@ -19,7 +19,7 @@ import pytest
 ws_client = pytest.importorskip("websockets.sync.client", reason="websockets is not installed")
 from websockets.exceptions import InvalidStatus  # noqa: E402
 
-from support import wait_until  # noqa: E402
+from support import teleop_url  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 UPGRADE = ("GET / HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
@@ -43,6 +43,15 @@ def _get(port: int, path: str, host: str, origin: str | None = None, upgrade=Fal
     return status
 
 
+def _steps(port: int) -> int:
+    """The teleop loop's step count, from its state.json (a stalled loop times out in 3 s)."""
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=3)
+    conn.request("GET", "/state.json", headers={"Host": f"127.0.0.1:{port}"})
+    step = json.loads(conn.getresponse().read())["step"]
+    conn.close()
+    return step
+
+
 def _reset_viewer_socket(port: int, wait: float) -> None:
     """Open a viewer websocket, read nothing of the scene it is sent, then reset it (RST)."""
     sock = socket.create_connection(("127.0.0.1", port))
@@ -62,11 +71,7 @@ def test_a_reset_viewer_socket_neither_stalls_teleop_nor_blocks_sigterm(tmp_path
                             cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
     stop = threading.Event()
     try:
-        url = wait_until(lambda: next((line for line in Path(out.name).read_text().splitlines()
-                                       if line.startswith("http://")), None)
-                         or proc.poll() is not None, 90, "the teleop URL")
-        assert url is not True, Path(out.name).read_text()
-        port = _port(url)
+        port = _port(teleop_url(proc, out.name))
         driver = ws_client.connect(f"ws://127.0.0.1:{port}/ws", proxy=None, open_timeout=10)
         driver.__enter__()  # closed below, before the signal
         viewer_port = _port(json.loads(driver.recv(timeout=10))["meshcat_url"])
@@ -79,20 +84,13 @@ def test_a_reset_viewer_socket_neither_stalls_teleop_nor_blocks_sigterm(tmp_path
 
         threading.Thread(target=heartbeat, daemon=True).start()
 
-        def steps() -> int:
-            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=3)
-            conn.request("GET", "/state.json", headers={"Host": f"127.0.0.1:{port}"})
-            step = json.loads(conn.getresponse().read())["step"]
-            conn.close()
-            return step
-
         for wait in (0.0, 0.02, 0.1, 0.3):
             _reset_viewer_socket(viewer_port, wait)
-        before = steps()
+        before = _steps(port)
         time.sleep(2.0)
         # a stalled loop makes no step (and state.json times out); 50 steps/s on an idle
         # machine, down to ~25 on two cores shared with other work
-        assert steps() - before >= 10, "the control loop stalled"
+        assert _steps(port) - before >= 10, "the control loop stalled"
         stop.set()
         driver.close()
         started = time.monotonic()
@@ -120,25 +118,14 @@ def test_a_hung_viewer_server_neither_stalls_teleop_nor_blocks_sigterm(tmp_path)
                             cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
     server = None
     try:
-        url = wait_until(lambda: next((line for line in Path(out.name).read_text().splitlines()
-                                       if line.startswith("http://")), None)
-                         or proc.poll() is not None, 90, "the teleop URL")
-        assert url is not True, Path(out.name).read_text()
-        port = _port(url)
+        port = _port(teleop_url(proc, out.name))
         server = psutil.Process(proc.pid).children()[0]
         server.suspend()  # SIGSTOP: it holds its sockets and answers nothing
 
-        def steps() -> int:
-            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=3)
-            conn.request("GET", "/state.json", headers={"Host": f"127.0.0.1:{port}"})
-            step = json.loads(conn.getresponse().read())["step"]
-            conn.close()
-            return step
-
         time.sleep(1.0)
-        before = steps()
+        before = _steps(port)
         time.sleep(2.0)
-        assert steps() - before >= 10, "the control loop stalled on the viewer server"
+        assert _steps(port) - before >= 10, "the control loop stalled on the viewer server"
         started = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=20) == 0
@@ -168,11 +155,7 @@ def test_clients_that_reset_with_replies_pending_leave_no_traceback_in_the_log(t
                              "teleop", "--mode", "wbc", "--port", "0"],
                             cwd=REPO, stdout=out, stderr=err, text=True)
     try:
-        url = wait_until(lambda: next((line for line in Path(out.name).read_text().splitlines()
-                                       if line.startswith("http://")), None)
-                         or proc.poll() is not None, 90, "the teleop URL")
-        assert url is not True, Path(err.name).read_text()
-        port = _port(url)
+        port = _port(teleop_url(proc, out.name, err.name))
         for _ in range(4):  # each sends messages that get error replies, reads none, resets
             sock = socket.create_connection(("127.0.0.1", port))
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)

@@ -20,6 +20,7 @@ from learning.p3o import P3OConfig, make_acppo
 from learning.ppo import PPOConfig
 from robot_description import DEFAULT_SPEC
 from sim.layout import OBS_DIM
+from support import run_trainer
 
 D, A, N = OBS_DIM, 12, 16
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(32,), init_std=0.5, max_std=0.8)
@@ -118,17 +119,9 @@ def test_trainer_resumes_the_kernel_sharpening_and_applies_it_to_the_env(tmp_pat
                            ppo=PPOConfig(num_steps_per_env=4, num_mini_batches=2,
                                          num_learning_epochs=1))
 
-    def run(config, path, **kw):
-        tr = Trainer(config, path, progress=False, **kw)
-        try:
-            tr.run()
-        finally:
-            tr.close()
-        return tr
-
-    full = run(cfg(4), tmp_path / "full")
+    full = run_trainer(cfg(4), tmp_path / "full")
     assert full.kernel_sharpening.k == {"gripper_pos_tracking": 80.0}
-    run(cfg(2), tmp_path / "part")
+    run_trainer(cfg(2), tmp_path / "part")
     resumed = Trainer(None, tmp_path / "part", resume=True, iterations=4, progress=False)
     try:
         # restored from the checkpoint and set on the env's reward set before any step

@@ -17,6 +17,7 @@ from learning.ppo import PPOConfig
 from learning.trainer import RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from
 from robot_description import DEFAULT_SPEC
 from sim.layout import OBS_DIM
+from support import run_trainer
 
 NET = NetworkConfig(actor_hidden=(32,), critic_hidden=(32,), init_std=0.3, max_std=0.5)
 
@@ -31,18 +32,9 @@ def tiny(algo="acppo", iterations=2, every=1, env=None, **run):
                                      num_learning_epochs=1))
 
 
-def run(cfg, path, **kw):
-    tr = Trainer(cfg, path, progress=False, **kw)
-    try:
-        tr.run()
-    finally:
-        tr.close()
-    return tr
-
-
 @pytest.mark.parametrize("algo", ["acppo", "ppo"])
 def test_a_few_iterations_run_log_checkpoint_and_export(tmp_path, algo):
-    tr = run(tiny(algo), tmp_path / "r")
+    tr = run_trainer(tiny(algo), tmp_path / "r")
     rows = [json.loads(x) for x in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2]
     keys = set(rows[-1])
@@ -73,9 +65,9 @@ ROBUST_RISING = {"randomization": "robust",
 
 @pytest.mark.parametrize("env", [None, ROBUST_RISING], ids=["nominal", "randomised"])
 def test_resume_continues_identically(tmp_path, env):
-    full = run(tiny(iterations=4, every=2, env=env), tmp_path / "full")
-    part = run(tiny(iterations=2, every=2, env=env), tmp_path / "part")
-    resumed = run(None, tmp_path / "part", resume=True, iterations=4)
+    full = run_trainer(tiny(iterations=4, every=2, env=env), tmp_path / "full")
+    part = run_trainer(tiny(iterations=2, every=2, env=env), tmp_path / "part")
+    resumed = run_trainer(None, tmp_path / "part", resume=True, iterations=4)
     assert resumed.alg.iteration == 4
     for a, b in zip(full.alg.model.state_dict().values(), resumed.alg.model.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
@@ -91,7 +83,7 @@ def test_resume_continues_identically(tmp_path, env):
 
     assert [clean(r) for r in f_rows] == [clean(r) for r in p_rows]
     # checkpointing changes nothing: the same run with a single checkpoint at the end
-    once = run(tiny(iterations=4, every=4, env=env), tmp_path / "once")
+    once = run_trainer(tiny(iterations=4, every=4, env=env), tmp_path / "once")
     for a, b in zip(full.alg.model.state_dict().values(), once.alg.model.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     o_rows = (tmp_path / "once" / "metrics.jsonl").read_text().splitlines()
@@ -183,7 +175,7 @@ def test_init_from_a_cloned_actor_and_mismatches(tmp_path):
     # the trainer wires it in (and the actor stays frozen while the critics warm up)
     cfg = tiny(iterations=2, init_from=str(ck), init_std=0.05)
     cfg = cfg.replace(ppo={"update_normalizer": False, "freeze_actor_iterations": 2})
-    tr = run(cfg, tmp_path / "ft")
+    tr = run_trainer(cfg, tmp_path / "ft")
     assert tr.alg.model.normalizer.mean[0].item() == pytest.approx(0.5)  # kept frozen
     with torch.no_grad():  # actor frozen while the critics warm up
         torch.testing.assert_close(tr.alg.model.act_inference(obs), src.act_inference(obs))
@@ -207,7 +199,7 @@ def test_config_files_are_strict(tmp_path):
 
 def test_resume_cuts_metrics_back_and_skips_an_unreadable_checkpoint(tmp_path):
     path = tmp_path / "run"
-    run(tiny(iterations=3, every=1), path)
+    run_trainer(tiny(iterations=3, every=1), path)
     metrics = path / "metrics.jsonl"
     # a kill after iteration 3's metrics and during a later write: lines past the checkpoint
     # and a half-written line
@@ -215,7 +207,7 @@ def test_resume_cuts_metrics_back_and_skips_an_unreadable_checkpoint(tmp_path):
         f.write(json.dumps({"iteration": 4, "x": 1.0}) + "\n" + '{"iteration": 5, "x"')
     ckpts = sorted((path / "checkpoints").glob("it_*.pt"))
     ckpts[-1].write_bytes(b"not a checkpoint")  # the newest one damaged
-    resumed = run(None, path, resume=True, iterations=4)
+    resumed = run_trainer(None, path, resume=True, iterations=4)
     assert resumed.alg.iteration == 4
     rows = [json.loads(line) for line in metrics.read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4]

@@ -8,6 +8,7 @@ from meshcat.animation import Animation
 from meshcat.commands import SetAnimation
 
 from hybrid.recording import StreamingRecording
+from support import record_replay
 
 
 def _held(keys, frames):
@@ -88,25 +89,7 @@ def test_the_replay_html_carries_the_animation_after_the_scene(tmp_path):
     import base64
     import re
 
-    from hybrid.meshcat_server import start_meshcat
-    from hybrid.viewer import RobotViewer
-    from sim import SimConfig, make_world
-
-    handle = start_meshcat()
-    try:
-        with make_world(SimConfig(n_envs=1, n_threads=1)) as world:
-            viewer = RobotViewer(handle.vis, world.model)
-            viewer.start_recording()
-            cmd = world.nominal_commands()
-            cmd[0] = 0.3
-            for k in range(30):
-                world.step(np.zeros((1, 12)))
-                viewer.update(world.state().qpos[0], cmd, "policy" if k < 15 else "wbc",
-                              world.signals().arm_contact_force[0])
-            path = viewer.save_html(tmp_path / "replay.html")
-    finally:
-        handle.close()
-    html = path.read_text()
+    html = record_replay(tmp_path / "replay.html", steps=30).read_text()
     viewer_at = html.index("var viewer = new MeshCat.Viewer(")
     commands = re.findall(r'base64,([A-Za-z0-9+/=]+)"\)', html[viewer_at:])
     last = umsgpack.unpackb(base64.b64decode(commands[-1]))
