@@ -4,10 +4,10 @@ Its own module: playwright's sync API runs one instance at a time, and the page 
 tests/test_hybrid_browser_task.py hold theirs for the module."""
 
 import pytest
-from support import teleop_subprocess, wait_until
+from support import wait_until
 
-from test_hybrid_browser import ARGS, CHROMIUM
-from test_hybrid_browser_task import _get
+from test_hybrid_browser import CHROMIUM
+from test_hybrid_browser_task import _get, door_page
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
                                 "(Debian: apt-get install chromium; .ci/run does it)")
@@ -17,33 +17,23 @@ def test_key_presses_with_the_assists_open_the_door_in_the_browser():
     """A person at the page: '1' drives up and reaches (the approach runs on into the reach),
     '3' grasps (on into the turn and the pull), a drive key overrides the pull, '5' calls the
     pull again, and the door opens by the task's criteria, on the page and in the state."""
-    sync_api = pytest.importorskip("playwright.sync_api",
-                                   reason="playwright is not installed (pip install playwright)")
-    with teleop_subprocess("--seconds", "120", "--scene", "door") as (url, _, _):
-        state_url = url + "state.json"
-        with sync_api.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            page = browser.new_page()
-            page.goto(url)
-            page.wait_for_function("window.teleop && teleop.limits !== null && teleop.states > 0",
-                                   timeout=15000)
-            phases = _get(state_url)["assist"]["phases"]
-            key = {name: str(k + 1) for k, name in enumerate(phases)}
-            page.keyboard.press(key["approach"])
-            wait_until(lambda: _get(state_url)["assist"]["phase"] == "grasp", 60, "the reach done")
-            page.keyboard.press(key["grasp"])
-            wait_until(lambda: (lambda s: s["assist"]["phase"] == "pull"
-                                and s["task"]["hinge_rad"] > 0.1)(_get(state_url)), 60,
-                       "the pull under way")
-            page.keyboard.press("s")  # the person takes over the pull: backing up by a key
-            wait_until(lambda: _get(state_url)["assist"]["phase"] is None, 5, "the override")
-            assert _get(state_url)["task"]["outcome"] is None
-            page.keyboard.press(key["pull"])
-            st = wait_until(lambda: (lambda s: s if s["task"]["outcome"] else None)(
-                _get(state_url)), 60, "the door open")
-            assert st["task"]["outcome"] == "success" and st["task"]["latch_cleared"]
-            page.wait_for_function(
-                "document.getElementById('task_outcome').className === 'success' && "
-                "document.getElementById('task_outcome').textContent.startsWith('success at')",
-                timeout=5000)
-            browser.close()
+    with door_page(120) as (page, state_url):
+        phases = _get(state_url)["assist"]["phases"]
+        key = {name: str(k + 1) for k, name in enumerate(phases)}
+        page.keyboard.press(key["approach"])
+        wait_until(lambda: _get(state_url)["assist"]["phase"] == "grasp", 60, "the reach done")
+        page.keyboard.press(key["grasp"])
+        wait_until(lambda: (lambda s: s["assist"]["phase"] == "pull"
+                            and s["task"]["hinge_rad"] > 0.1)(_get(state_url)), 60,
+                   "the pull under way")
+        page.keyboard.press("s")  # the person takes over the pull: backing up by a key
+        wait_until(lambda: _get(state_url)["assist"]["phase"] is None, 5, "the override")
+        assert _get(state_url)["task"]["outcome"] is None
+        page.keyboard.press(key["pull"])
+        st = wait_until(lambda: (lambda s: s if s["task"]["outcome"] else None)(
+            _get(state_url)), 60, "the door open")
+        assert st["task"]["outcome"] == "success" and st["task"]["latch_cleared"]
+        page.wait_for_function(
+            "document.getElementById('task_outcome').className === 'success' && "
+            "document.getElementById('task_outcome').textContent.startsWith('success at')",
+            timeout=5000)

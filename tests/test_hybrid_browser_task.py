@@ -3,6 +3,7 @@ playwright, as tests/test_hybrid_browser.py): the task panel shows the hinge and
 a digit key calls an assist, a drive key overrides it and Esc stops it. (That the assists open
 the door is tested without a browser in tests/test_hybrid_teleop_task.py.)"""
 
+import contextlib
 import json
 import urllib.request
 
@@ -20,19 +21,29 @@ def _get(url: str) -> dict:
         return json.loads(r.read())
 
 
-@pytest.fixture(scope="module")
-def page_in_door_scene():
+@contextlib.contextmanager
+def door_page(seconds: float):
+    """(page, state URL) of the teleop page in the door scene, in headless chromium, once the
+    page has its limits and a first state."""
     sync_api = pytest.importorskip("playwright.sync_api",
                                    reason="playwright is not installed (pip install playwright)")
-    with teleop_subprocess("--seconds", "60", "--scene", "door") as (url, _, _):
+    with teleop_subprocess("--seconds", str(seconds), "--scene", "door") as (url, _, _):
         with sync_api.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page()
             page.goto(url)
             page.wait_for_function("window.teleop && teleop.limits !== null && teleop.states > 0",
                                    timeout=15000)
-            yield page, url + "state.json"
-            browser.close()
+            try:
+                yield page, url + "state.json"
+            finally:
+                browser.close()
+
+
+@pytest.fixture(scope="module")
+def page_in_door_scene():
+    with door_page(60) as page_and_url:
+        yield page_and_url
 
 
 def test_the_door_page_shows_the_task_and_keys_call_stop_and_override_assists(
