@@ -1,4 +1,7 @@
-"""The hybrid supervisor: the policy by default, the WBC whenever a monitor trips.
+"""The hybrid supervisor: each layer of the action from the controller that is better at it
+(`SupervisorConfig.competence`, hybrid.competence: the WBC's arm, its balance unless a control
+delay is measured, then the policy's), and the WBC wherever a monitor trips. With
+`competence=None` the primary drives wherever no monitor has tripped.
 
 Per world, every control step (50 Hz):
 
