@@ -7,7 +7,8 @@ WBCs, which label cloning data), whether teleop offers it as a mode. The built-i
 
 - "wbc" and "wbc_<preset>": `wbc.batched.BatchedWbc` with a `wbc.config.PRESETS` variant of its
   balance layer;
-- "policy": `learning.policy.PolicyController` with its chassis guard ("policy_unguarded": the
+- "policy": `learning.policy.PolicyController` with its chassis guard and the integral action
+  on the hand's error ("policy_unguarded": the
   network alone); no policy (module or checkpoint) raises `PolicyUnavailable` saying why, and
   the caller may fall back to the WBC and say so;
 - "hybrid": `hybrid.supervisor.Supervisor`, the policy as primary, the WBC as fallback.
@@ -46,17 +47,20 @@ def wbc_command_ranges() -> dict[str, tuple[float, float]]:
 
 
 def load_policy(n_envs: int, checkpoint: Path | None = None, guarded: bool = True):
-    """The learned policy as a Controller, or PolicyUnavailable saying why not. guarded: with
-    its chassis guard on the arm targets (learning.arm_guard), else the network's targets."""
+    """The learned policy as a Controller, or PolicyUnavailable saying why not. guarded: as
+    deployed, with its chassis guard on the arm targets (learning.arm_guard) and the integral
+    action on the hand's error (learning.hand_error_integral); else the network alone."""
     try:
         from learning.arm_guard import ArmGuardConfig
+        from learning.hand_error_integral import HandErrorIntegralConfig
         from learning.policy import PolicyController, default_checkpoint
     except ImportError as exc:
         raise PolicyUnavailable(f"no learned policy yet (learning.policy: {exc})") from exc
     path = Path(checkpoint) if checkpoint is not None else default_checkpoint()
     if path is None or not Path(path).is_file():
         raise PolicyUnavailable(f"no policy checkpoint at {path}")
-    return PolicyController.load(path, arm_guard=ArmGuardConfig() if guarded else None)
+    return PolicyController.load(path, arm_guard=ArmGuardConfig() if guarded else None,
+                                 hand_integral=HandErrorIntegralConfig() if guarded else None)
 
 
 def load_critic(checkpoint: Path | None = None):
@@ -162,8 +166,10 @@ for _preset in ("no_estimate", "offset", "mpc", "placo"):  # wbc.config.PRESETS 
     register_controller(ControllerSpec(f"wbc_{_preset}", _wbc(_preset), expert=True,
                                        help=f"the WBC with its {_preset!r} balance preset"))
 register_controller(ControllerSpec("policy", _policy(True), uses_policy=True, teleop=True,
-                                   help="the shipped policy, its arm targets guarded"))
+                                   help="the shipped policy as deployed: its arm targets "
+                                   "guarded, integral action on the hand's error"))
 register_controller(ControllerSpec("policy_unguarded", _policy(False), uses_policy=True,
-                                   help="the policy's network alone, no chassis guard"))
+                                   help="the policy's network alone: no chassis guard, no "
+                                   "hand-error integral"))
 register_controller(ControllerSpec("hybrid", build_hybrid, uses_policy=True, teleop=True,
                                    help="the supervisor: policy, WBC fallback"))

@@ -29,6 +29,7 @@ from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS
 from .checkpoint import CheckpointMismatchError, DeployedPolicy, checkpoint_problems, read_checkpoint
 from .action_scaling import ActionScaling
 from .arm_guard import ArmChassisGuard, ArmGuardConfig
+from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
 from .networks import ActorCritic, NetworkConfig
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -84,8 +85,10 @@ class PolicyController:
     """
 
     def __init__(self, policy: torch.nn.Module, scaling: ActionScaling | None = None,
-                 source: str = "", arm_guard: ArmGuardConfig | None = ArmGuardConfig()):
+                 source: str = "", arm_guard: ArmGuardConfig | None = ArmGuardConfig(),
+                 hand_integral: HandErrorIntegralConfig | None = None):
         self.policy = policy.eval()
+        self.hand_integral = HandErrorIntegral(hand_integral) if hand_integral is not None else None
         self.scaling = scaling or ActionScaling()
         self.source = source
         self.arm_guard = ArmChassisGuard(arm_guard) if arm_guard is not None else None
@@ -100,7 +103,8 @@ class PolicyController:
     @classmethod
     def load(cls, path: str | os.PathLike, spec_hash: str | None = None,
              torch_threads: int | None = 1,
-             arm_guard: ArmGuardConfig | None = ArmGuardConfig()) -> PolicyController:
+             arm_guard: ArmGuardConfig | None = ArmGuardConfig(),
+             hand_integral: HandErrorIntegralConfig | None = None) -> PolicyController:
         """From a checkpoint or a TorchScript file. torch_threads: sets torch's intra-op threads
         (1: the network is tiny and MuJoCo's rollout threads share the cores; None: leave it).
         arm_guard: the chassis guard on the arm targets (None: the network's targets as they
@@ -124,10 +128,10 @@ class PolicyController:
             if problems:
                 raise CheckpointMismatchError(f"{path}: cannot load: " + "; ".join(problems))
             scaling = ActionScaling.from_saved(meta.get("action_scaling"))
-            return cls(module, scaling, str(path), arm_guard)
+            return cls(module, scaling, str(path), arm_guard, hand_integral)
         model, configs = model_from_checkpoint(path, spec_hash)
         scaling = ActionScaling.from_saved(configs.get("action"))
-        ctrl = cls(DeployedPolicy(model), scaling, str(path), arm_guard)
+        ctrl = cls(DeployedPolicy(model), scaling, str(path), arm_guard, hand_integral)
         ctrl.command_ranges = trained_command_ranges(configs)
         return ctrl
 
@@ -136,6 +140,8 @@ class PolicyController:
         """The network is stateless; the arm guard forgets these worlds' last targets."""
         if self.arm_guard is not None:
             self.arm_guard.reset(env_ids)
+        if self.hand_integral is not None:
+            self.hand_integral.reset(env_ids)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, state: Any = None, commands: np.ndarray | None = None
@@ -145,7 +151,8 @@ class PolicyController:
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
             raise ValueError(f"observation must be [B, {OBS_DIM}], got {obs.shape}")
         obs_ok = np.isfinite(obs).all(1)
-        x = torch.from_numpy(np.where(obs_ok[:, None], obs, 0.0).astype(np.float32))
+        seen = self.hand_integral.shape(obs) if self.hand_integral is not None else obs
+        x = torch.from_numpy(np.where(obs_ok[:, None], seen, 0.0).astype(np.float32))
         out = self.policy(x).double().numpy()
         action = self.scaling.to_physical(out, np.where(obs_ok[:, None], obs, 0.0))
         ok = obs_ok & np.isfinite(action).all(1)
