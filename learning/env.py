@@ -64,6 +64,7 @@ from sim.rollout import (CommandSchedule, OrientationDraws, TaskStreams, orienta
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
+from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
 from .curriculum import (CurriculumConfig, KernelSharpeningConfig, LevelCurriculumConfig,
                          RewardCurriculum)
 from .rewards import COST_NAMES, RewardConfig
@@ -91,6 +92,9 @@ class EnvConfig(FromDict):
     gripper_orientations: OrientationDraws | None = None
     # a share of the episodes replays the task operators' command streams (None: none)
     task_streams: TaskStreams | None = None
+    # the policy sees its hand target shifted by the integral of its hand error, as the
+    # deployed `policy` controller does (learning.hand_error_integral; None: the target as is)
+    hand_integral: HandErrorIntegralConfig | None = None
     rewards: RewardConfig = field(default_factory=RewardConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     action: ActionScaling = field(default_factory=ActionScaling)
@@ -171,6 +175,8 @@ class LocoManipEnv(VectorEnv):
         self._torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         self.randomizer = DomainRandomizer(self.world, cfg.randomization, self._rng)
         self.episode_step = np.zeros(self.num_envs, dtype=int)
+        self._hand_integral = (HandErrorIntegral(cfg.hand_integral)
+                               if cfg.hand_integral is not None else None)
         # the observation the policy acts on next (arm targets may be relative to its arm angles)
         self._seen = self.world.observe().astype(np.float32)
 
@@ -256,7 +262,9 @@ class LocoManipEnv(VectorEnv):
                 **({} if self._orientations is None
                    else {"orientation_goals": self._orientations.goals.copy()}),
                 **({} if self._streams is None
-                   else {"task_streams": self._streams.state_dict()})}
+                   else {"task_streams": self._streams.state_dict()}),
+                **({} if self._hand_integral is None
+                   else {"hand_integral": self._hand_integral.state_dict()})}
 
     def load_state_dict(self, state: dict) -> None:
         self.world.load_state_dict(state["world"])
@@ -273,6 +281,8 @@ class LocoManipEnv(VectorEnv):
             self._orientations.goals[:] = state["orientation_goals"]
         if self._streams is not None and "task_streams" in state:
             self._streams.load_state_dict(state["task_streams"])
+        if self._hand_integral is not None and "hand_integral" in state:
+            self._hand_integral.load_state_dict(state["hand_integral"])
 
     # ---- internals -------------------------------------------------------------------------
     def _reset_envs(self, ids: np.ndarray) -> None:
@@ -285,11 +295,16 @@ class LocoManipEnv(VectorEnv):
         self.task.reset(self.world, ids)
         self.episode_step[ids] = 0
         self.randomizer.reset(ids)
+        if self._hand_integral is not None:
+            self._hand_integral.reset(ids)
 
     def _observe(self) -> np.ndarray:
         """What the policy sees: the world's observation through the episode's sensor noise and
-        latency (sim.randomization)."""
-        self._seen = self.randomizer.perceive(self.world.observe())[0].astype(np.float32)
+        latency (sim.randomization), its hand target shifted by the hand-error integral if on."""
+        seen = self.randomizer.perceive(self.world.observe())[0]
+        if self._hand_integral is not None:
+            seen = self._hand_integral.shape(seen)
+        self._seen = seen.astype(np.float32)
         return self._seen
 
 

@@ -86,6 +86,20 @@ class HandErrorIntegral:
             self._last_target_pos[env_ids] = np.nan  # no jump measured across a reset
             self._last_target_rot[env_ids] = np.nan
 
+    def state_dict(self) -> dict:
+        return {"offset_pos": self.offset_pos.copy(), "offset_rot": self.offset_rot.copy(),
+                **({} if self._last_target_pos is None else
+                   {"last_target_pos": self._last_target_pos.copy(),
+                    "last_target_rot": self._last_target_rot.copy()})}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.offset_pos = np.array(state["offset_pos"], dtype=float)
+        self.offset_rot = np.array(state["offset_rot"], dtype=float)
+        last = state.get("last_target_pos")
+        self._last_target_pos = None if last is None else np.array(last, dtype=float)
+        self._last_target_rot = (None if last is None
+                                 else np.array(state["last_target_rot"], dtype=float))
+
     def shape(self, obs: np.ndarray) -> np.ndarray:
         cfg, s = self.cfg, OBS_SLICES
         n = len(obs)

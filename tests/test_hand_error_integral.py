@@ -106,3 +106,28 @@ def test_the_shipped_policy_holds_its_hand_closer_with_it():
     assert with_it["gripper_err_median_m"] < 0.8 * alone["gripper_err_median_m"], (with_it,
                                                                                     alone)
     assert with_it["gripper_rot_err_median_rad"] < 0.8 * alone["gripper_rot_err_median_rad"]
+
+
+def test_the_training_env_shows_the_shifted_target_and_resumes_it():
+    from learning.env import EnvConfig, LocoManipEnv
+
+    # engaged at any error, so that the first reach already moves it
+    cfg = EnvConfig(n_envs=2, seed=3, n_threads=1, hand_integral=HandErrorIntegralConfig(
+        engage_below_pos=1.0, max_offset_pos=1.0))
+    env = LocoManipEnv(cfg)
+    obs, _ = env.reset(seed=3)
+    zero = np.zeros((2, 12), dtype=np.float32)
+    for _ in range(30):
+        obs, *_ = env.step(zero)
+    shown = obs[:, S["cmd_gripper_pos_arm"]]
+    held = env.commands[:, 2:5]
+    offset = env.state_dict()["hand_integral"]["offset_pos"]
+    assert np.abs(offset).max() > 1e-3
+    np.testing.assert_allclose(shown, held + offset, atol=1e-6)
+    state = env.state_dict()
+    twin = LocoManipEnv(cfg)
+    twin.reset(seed=3)
+    twin.load_state_dict(state)
+    np.testing.assert_array_equal(twin.state_dict()["hand_integral"]["offset_pos"], offset)
+    env.close()
+    twin.close()
