@@ -45,13 +45,17 @@ class CompetenceConfig:
     return_time: float = 1.0  # [s] readings below it this long before the WBC balances again
     unknown_base: str = POLICY  # who balances while the delay is unknown
     arm: str = WBC  # who drives the arm targets: "wbc" (its IK), or "policy"
+    # who drives the arm while the policy balances on a measured delay: the WBC's IK closes its
+    # loop on delayed joint readings too, and its payload estimate reads the delayed arm
+    # efforts
+    arm_on_delay: str = WBC
 
     def __post_init__(self):
         if self.policy_base_delay < 0 or self.confirm_steps < 1:
             raise ValueError("policy_base_delay must be >= 0 and confirm_steps >= 1")
         if not (self.return_time >= 0 and np.isfinite(self.return_time)):
             raise ValueError(f"return_time must be a finite number >= 0 s, got {self.return_time}")
-        for name in ("unknown_base", "arm"):
+        for name in ("unknown_base", "arm", "arm_on_delay"):
             if getattr(self, name) not in (POLICY, WBC):
                 raise ValueError(f"{name} must be {POLICY!r} or {WBC!r}, not {getattr(self, name)!r}")
 
@@ -115,5 +119,8 @@ class CompetenceArbiter:
         """[B, ACTION_DIM] bool: the action entries the WBC should supply."""
         cols = np.zeros((self.n_envs, ACTION_DIM), bool)
         cols[:, TORQUE_SLICE] = ~self.policy_base[:, None]
-        cols[:, ARM_SLICE] = self.cfg.arm == WBC
+        wbc_arm = np.full(self.n_envs, self.cfg.arm == WBC)
+        if self.cfg.arm_on_delay == POLICY:
+            wbc_arm &= ~(self.policy_base & self.decided)
+        cols[:, ARM_SLICE] = wbc_arm[:, None]
         return cols

@@ -46,10 +46,12 @@ def wbc_command_ranges() -> dict[str, tuple[float, float]]:
     return {"vx": (-vx_max, vx_max)}
 
 
-def load_policy(n_envs: int, checkpoint: Path | None = None, guarded: bool = True):
-    """The learned policy as a Controller, or PolicyUnavailable saying why not. guarded: as
-    deployed, with its chassis guard on the arm targets (learning.arm_guard) and the integral
-    action on the hand's error (learning.hand_error_integral); else the network alone."""
+def load_policy(n_envs: int, checkpoint: Path | None = None, guarded: bool = True,
+                hand_integral: bool | None = None):
+    """The learned policy as a Controller, or PolicyUnavailable saying why not. guarded: with
+    its chassis guard on the arm targets (learning.arm_guard); hand_integral: with the integral
+    action on the hand's error (learning.hand_error_integral; None: as `guarded`). Both on is
+    the policy as deployed, both off the network alone."""
     try:
         from learning.arm_guard import ArmGuardConfig
         from learning.hand_error_integral import HandErrorIntegralConfig
@@ -60,7 +62,9 @@ def load_policy(n_envs: int, checkpoint: Path | None = None, guarded: bool = Tru
     if path is None or not Path(path).is_file():
         raise PolicyUnavailable(f"no policy checkpoint at {path}")
     return PolicyController.load(path, arm_guard=ArmGuardConfig() if guarded else None,
-                                 hand_integral=HandErrorIntegralConfig() if guarded else None)
+                                 hand_integral=HandErrorIntegralConfig()
+                                 if (guarded if hand_integral is None else hand_integral)
+                                 else None)
 
 
 def load_critic(checkpoint: Path | None = None):
@@ -95,7 +99,8 @@ def load_critic(checkpoint: Path | None = None):
 def build_hybrid(n_envs: int, checkpoint: Path | None = None, config=None, monitors=None,
                  primary=None, probe=None):
     """The supervisor (hybrid.supervisor.Supervisor): the policy as primary (learning.policy,
-    unguarded: the supervisor guards the arm targets it sends out, whoever made them), the
+    unguarded: the supervisor guards the arm targets it sends out, whoever made them; with its
+    hand-error integral, for the arm it drives under a measured delay), the
     batched WBC as fallback, every monitor of `monitors` (hybrid.monitors.MonitorConfig); the
     critic monitor joins when `monitors.critic.enabled` and the checkpoint holds a constraint
     critic. Raises PolicyUnavailable without a policy, unless `primary` stands in for it.
@@ -104,7 +109,8 @@ def build_hybrid(n_envs: int, checkpoint: Path | None = None, config=None, monit
     from .supervisor import Supervisor, policy_obs_stats
 
     monitors = monitors or MonitorConfig()
-    policy = primary if primary is not None else load_policy(n_envs, checkpoint, guarded=False)
+    policy = primary if primary is not None else load_policy(n_envs, checkpoint, guarded=False,
+                                                                    hand_integral=True)
     critic = load_critic(checkpoint) if monitors.critic.enabled else None
     mons = build_monitors(n_envs, monitors, critic=critic, obs_stats=policy_obs_stats(policy))
     return Supervisor(policy, make_wbc(n_envs), mons, config, n_envs=n_envs, probe=probe)

@@ -64,7 +64,7 @@ from sim.rollout import (CommandSchedule, OrientationDraws, TaskStreams, orienta
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
-from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
+from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig, finger_columns
 from .curriculum import (CurriculumConfig, KernelSharpeningConfig, LevelCurriculumConfig,
                          RewardCurriculum)
 from .rewards import COST_NAMES, RewardConfig
@@ -303,7 +303,7 @@ class LocoManipEnv(VectorEnv):
         latency (sim.randomization), its hand target shifted by the hand-error integral if on."""
         seen = self.randomizer.perceive(self.world.observe())[0]
         if self._hand_integral is not None:
-            seen = self._hand_integral.shape(seen)
+            seen = self._hand_integral.shape(seen, self.world.state().qpos[:, finger_columns()])
         self._seen = seen.astype(np.float32)
         return self._seen
 

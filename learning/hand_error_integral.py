@@ -14,19 +14,24 @@ is asked for `target + z`, where
 The network stays stateless and unchanged; this is the command shaping a robot's outer loop
 would do, computed from what the policy observes (its own measured hand pose and its command).
 
-Anti-windup, so that the loop only trims a converged hand and never fights a reach or a
-contact: the integral runs only while the error is below `engage_below_*` (a reach in progress
-or a hand held by a lever is left alone); its size is capped at `max_offset_*`; a jump of the
-commanded target (a fresh target: more than `reset_jump_*` in one step) empties it.
+Anti-windup, so that the loop only trims a free hand and never fights a reach or a contact:
+the integral runs only while the error is below `engage_below_*` (a reach in progress is left
+alone) and it holds its value while the fingers are closed below `hold_below_opening` of their
+stroke (a hand on a lever or a knob is where the object puts it: integrating there builds force
+until the grasp slips; it cost a pushed door 9 of 20 episodes); its size is capped at
+`max_offset_*`; a jump of the commanded target (a fresh target: more than `reset_jump_*` in one
+step) empties it.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from robot_description import DEFAULT_SPEC
 from sim.config import CONTROL_DT
 from sim.layout import OBS_SLICES
 
@@ -43,13 +48,24 @@ class HandErrorIntegralConfig:
     max_offset_rot: float = 0.15  # [rad] cap on the orientation shift's angle
     reset_jump_pos: float = 0.02  # [m] a target step above this in one control period resets
     reset_jump_rot: float = 0.1  # [rad] likewise for the orientation target
+    hold_below_opening: float = 0.5  # [fraction of the finger stroke] hold while closed below
     control_dt: float = CONTROL_DT  # [s]
 
     def __post_init__(self):
         require_non_negative(self, "ki_pos", "ki_rot", "engage_below_pos", "engage_below_rot",
                              "max_offset_pos", "max_offset_rot", "reset_jump_pos",
-                             "reset_jump_rot")
+                             "reset_jump_rot", "hold_below_opening")
         require_positive(self, "control_dt")
+
+
+@functools.cache
+def finger_columns() -> np.ndarray:
+    """Where the finger joints sit in `sim.world.WorldState.qpos` (the robot's joints alone, in
+    its MuJoCo model's order)."""
+    from robot_description.loaders import load_mujoco
+
+    model = load_mujoco()
+    return np.array([model.joint(n).qposadr[0] for n in DEFAULT_SPEC.gripper_joints])
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -59,8 +75,8 @@ def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
 
 class HandErrorIntegral:
     """Per world, the position [m] and orientation [rad] shifts of the hand target. Call
-    `shape(obs)` once per control step, before the network sees `obs`: it updates the
-    integrals from the observed error and returns a copy of `obs` with the shifted targets."""
+    `shape(obs, finger_q)` once per control step, before the network sees `obs`: it updates
+    the integrals from the observed error and returns a copy of `obs` with the shifted targets."""
 
     def __init__(self, cfg: HandErrorIntegralConfig = HandErrorIntegralConfig()):
         self.cfg = cfg
@@ -100,7 +116,9 @@ class HandErrorIntegral:
         self._last_target_rot = (None if last is None
                                  else np.array(state["last_target_rot"], dtype=float))
 
-    def shape(self, obs: np.ndarray) -> np.ndarray:
+    def shape(self, obs: np.ndarray, finger_q: np.ndarray | None = None) -> np.ndarray:
+        """finger_q [B, 2]: the finger joints' positions [m] (robot_description's gripper
+        joints), to hold the integral of a closed hand (None: the fingers are taken as open)."""
         cfg, s = self.cfg, OBS_SLICES
         n = len(obs)
         self._ensure(n)
@@ -109,6 +127,10 @@ class HandErrorIntegral:
         hand_pos = obs[:, s["gripper_pos_arm"]].astype(float)
         hand_rv = obs[:, s["gripper_rotvec_yaw"]].astype(float)
         finite = np.isfinite(obs).all(1)
+        free = finite.copy()
+        if finger_q is not None:
+            opening = np.asarray(finger_q, dtype=float).mean(1) / DEFAULT_SPEC.params.finger_stroke
+            free &= ~(opening < cfg.hold_below_opening)
         target_rot = Rotation.from_rotvec(np.where(finite[:, None], target_rv, 0.0))
         err_pos = target_pos - hand_pos
         err_rot = (target_rot * Rotation.from_rotvec(np.where(finite[:, None], hand_rv, 0.0)
@@ -123,8 +145,8 @@ class HandErrorIntegral:
         self._last_target_pos, self._last_target_rot = target_pos.copy(), target_rv.copy()
 
         dt = cfg.control_dt
-        on_pos = finite & (np.linalg.norm(err_pos, axis=1) < cfg.engage_below_pos)
-        on_rot = finite & (np.linalg.norm(err_rot, axis=1) < cfg.engage_below_rot)
+        on_pos = free & (np.linalg.norm(err_pos, axis=1) < cfg.engage_below_pos)
+        on_rot = free & (np.linalg.norm(err_rot, axis=1) < cfg.engage_below_rot)
         self.offset_pos[on_pos] = _clip_norm(
             self.offset_pos[on_pos] + dt * cfg.ki_pos * err_pos[on_pos], cfg.max_offset_pos)
         self.offset_rot[on_rot] = _clip_norm(

@@ -29,7 +29,7 @@ from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS
 from .checkpoint import CheckpointMismatchError, DeployedPolicy, checkpoint_problems, read_checkpoint
 from .action_scaling import ActionScaling
 from .arm_guard import ArmChassisGuard, ArmGuardConfig
-from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
+from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig, finger_columns
 from .networks import ActorCritic, NetworkConfig
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -151,7 +151,11 @@ class PolicyController:
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
             raise ValueError(f"observation must be [B, {OBS_DIM}], got {obs.shape}")
         obs_ok = np.isfinite(obs).all(1)
-        seen = self.hand_integral.shape(obs) if self.hand_integral is not None else obs
+        seen = obs
+        if self.hand_integral is not None:
+            qpos = getattr(state, "qpos", None)
+            fingers = qpos[:, finger_columns()] if qpos is not None else None
+            seen = self.hand_integral.shape(obs, fingers)
         x = torch.from_numpy(np.where(obs_ok[:, None], seen, 0.0).astype(np.float32))
         out = self.policy(x).double().numpy()
         action = self.scaling.to_physical(out, np.where(obs_ok[:, None], obs, 0.0))

@@ -131,3 +131,17 @@ def test_the_training_env_shows_the_shifted_target_and_resumes_it():
     np.testing.assert_array_equal(twin.state_dict()["hand_integral"]["offset_pos"], offset)
     env.close()
     twin.close()
+
+
+def test_a_closed_hand_holds_the_integral():
+    integral = HandErrorIntegral()
+    target = np.array([[0.3, 0.0, 0.2], [0.3, 0.0, 0.2]])
+    stroke = 0.04
+    fingers = np.array([[stroke, stroke], [0.005, 0.005]])  # world 1 closed on a lever
+    for _ in range(10):
+        integral.shape(_obs(target - 0.01, target), fingers)
+    assert np.linalg.norm(integral.offset_pos[0]) > 0.002
+    assert not integral.offset_pos[1].any()
+    held = integral.offset_pos[0].copy()
+    integral.shape(_obs(target - 0.01, target), np.full((2, 2), 0.005))
+    np.testing.assert_array_equal(integral.offset_pos[0], held)
