@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+from experiments.experiment_paths import found_path
 from experiments.run_cleanup import removed_if_refused
 from learning.bc_pipeline import BCRunConfig, cli_overrides, run_behavior_cloning
 from learning.config import read_config_file
@@ -19,12 +21,26 @@ def expert_factory(name: str):
     return lambda n_envs: build_controller(name, n_envs)
 
 
+def with_found_stream_paths(cfg: BCRunConfig) -> BCRunConfig:
+    """The task-command library where the recipe names it, from any working directory
+    (experiments.experiment_paths.found_path: the package's shipped library)."""
+    def found(streams):
+        return (streams if streams is None
+                else dataclasses.replace(streams, path=found_path(streams.path)))
+
+    return dataclasses.replace(
+        cfg, expert=dataclasses.replace(cfg.expert, task_streams=found(cfg.expert.task_streams)),
+        dagger=dataclasses.replace(cfg.dagger, rollout=dataclasses.replace(
+            cfg.dagger.rollout, task_streams=found(cfg.dagger.rollout.task_streams))))
+
+
 def run(out_dir: Path, config: Path | None = None, data: Path | list[Path] | None = None,
         echo=print, fly_expert: bool = False, **overrides) -> dict:
     cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
     cfg = cli_overrides(cfg, **overrides)
     from experiments.task_commands import ensure
 
+    cfg = with_found_stream_paths(cfg)
     for streams in (cfg.expert.task_streams, cfg.dagger.rollout.task_streams):
         ensure(streams, echo=echo)  # a missing task-command library is harvested first
     with removed_if_refused(out_dir):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from experiments.experiment_paths import found_path
@@ -40,6 +41,9 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
     env = {k: v for k, v in (("n_envs", envs), ("randomization", randomization)) if v}
     if init_from is None and cfg.run.init_from:
         run["init_from"] = found_path(cfg.run.init_from)
+    if cfg.env.task_streams is not None:  # the shipped library where the recipe names it
+        env["task_streams"] = dataclasses.replace(cfg.env.task_streams,
+                                                  path=found_path(cfg.env.task_streams.path))
     if processes is not None:
         run["processes"] = processes
     processes = run.get("processes", cfg.run.processes)

@@ -94,13 +94,13 @@ def test_non_finite_rows_pass_unshifted_and_bad_configs_are_refused():
 
 
 def test_the_shipped_policy_holds_its_hand_closer_with_it():
-    """The paper's test, one repetition of its three cases: the hand's median error with the
+    """The paper's test, two repetitions of its three cases: the hand's median error with the
     integral is well below the network's own (1.7 cm against 0.9 on 128 repetitions)."""
     from experiments.evaluate import evaluate
 
-    with_it, _ = evaluate("policy", repetitions=1, steps=400, seed=5, progress=False,
+    with_it, _ = evaluate("policy", repetitions=2, steps=500, seed=5, progress=False,
                           n_threads=1)
-    alone, _ = evaluate("policy_unguarded", repetitions=1, steps=400, seed=5, progress=False,
+    alone, _ = evaluate("policy_unguarded", repetitions=2, steps=500, seed=5, progress=False,
                         n_threads=1)
     assert with_it["falls_pct"] == 0.0
     assert with_it["gripper_err_median_m"] < 0.8 * alone["gripper_err_median_m"], (with_it,

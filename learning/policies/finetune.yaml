@@ -1,8 +1,14 @@
-# wlm train --config learning/policies/finetune.yaml --name ship_acppo --threads 2
+# wlm train --config learning/policies/finetune.yaml --name ship_acppo --threads 1 --processes 1
+# This recipe (measured in learning/policies/README.md) adds to the one described below:
+# - the hand target shifted by the integral of the hand's error (env.hand_integral), as the
+#   deployed `policy` controller does (learning.hand_error_integral): trained as deployed;
+# - a fifth of the episodes replaying the task operators' command streams (env.task_streams);
+# - hand kernels five times sharper (k = 1000 1/m^2, 100 1/rad^2): exp(-200 e^2) is still 0.98
+#   at the 0.9 cm the integral leaves, exp(-1000 e^2) 0.92;
+# - one process of one thread (937 s on a shared 2-core machine).
 # AC-PPO finetune of the actor cloned under randomisation (bc.yaml, `init_from` below), in
 # randomised worlds (sim.randomization preset `robust`, full level: the clone has seen the whole
-# range). 150 iterations of 1024 worlds x 48 steps (7.4M env steps; 448 s wall here in two
-# processes of one thread each on an idle machine, 485 s in one process of two threads).
+# range). 150 iterations of 1024 worlds x 48 steps (7.4M env steps).
 # What each setting is for (measured; learning/policies/README.md has the figures):
 # - the reward critic fits the cloned actor's returns before the actor moves: value_bias_init,
 #   an unclipped value loss and 20 critic-only iterations (with the clipped loss the values moved
@@ -29,9 +35,9 @@
 #   env's per-step Python and the actor's inference spread over twice the worlds of 512;
 # - the critics in bfloat16 (network.critic_precision): their matrix products 2.7x faster, their
 #   values within 1 % of an advantage's spread of float32 critics; the actor stays float32;
-# - two data-parallel processes of 512 worlds (run.processes; one MuJoCo and one torch thread
-#   each, the threads below are per process): the env's Python and the inference of one run
-#   beside the other's instead of leaving a core idle.
+# - run.processes 1 here; on an idle 2-core machine `--processes 2` (two data-parallel
+#   processes of 512 worlds, one thread each) runs the env's Python and inference of one beside
+#   the other's instead of leaving a core idle (448 s against 485 s in one process).
 run:
   algo: acppo
   init_from: learning/policies/bc.pt
@@ -39,7 +45,7 @@ run:
   seed: 0
   checkpoint_every: 10
   update_threads: 1
-  processes: 2
+  processes: 1
   init_std: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]
 env:
   n_envs: 1024
@@ -52,11 +58,13 @@ env:
   target_box_far_x: 0.55
   gripper_orientations: {nominal_fraction: 0.5, max_angle: 3.14159}
   randomization: robust
+  task_streams: {path: learning/policies/task_commands.npz, share: 0.2}
+  hand_integral: {}
   rewards:
     lin_vel_k: 50.0
     ang_vel_k: 10.0
-    gripper_pos_k: 200.0
-    gripper_rot_k: 20.0
+    gripper_pos_k: 1000.0
+    gripper_rot_k: 100.0
     scales: {gripper_rot_tracking: 1.0}
 network:
   actor_hidden: [256, 128, 64]
