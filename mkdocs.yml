@@ -30,6 +30,7 @@ nav:
   - Result folders and staleness: results.md
   - The hybrid supervisor: hybrid.md
   - A precise policy: precision.md
+  - Earlier policies: policy_history.md
   - Design notes: design.md
   - Domain randomisation: randomization.md
   - Expert datasets: datasets.md

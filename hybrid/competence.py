@@ -17,7 +17,8 @@ base to the policy, and stay below the threshold `return_time` seconds before th
 again.
 
 The safety monitors of `hybrid.monitors` act on top of this: a tripped monitor still hands its
-layer (or the whole action) to the WBC (`hybrid.supervisor`).
+layer (or the whole action) to the WBC (`hybrid.supervisor`), except the base where the policy
+balances on a measured delay (`base_delay_over_monitors`).
 """
 
 from __future__ import annotations
@@ -49,6 +50,9 @@ class CompetenceConfig:
     # loop on delayed joint readings too, and its payload estimate reads the delayed arm
     # efforts
     arm_on_delay: str = WBC
+    # a monitor's trip does not hand the base to the WBC where the policy balances on a measured
+    # delay: the WBC's balance is the one known to fail there
+    base_delay_over_monitors: bool = True
 
     def __post_init__(self):
         if self.policy_base_delay < 0 or self.confirm_steps < 1:
@@ -115,12 +119,16 @@ class CompetenceArbiter:
         self.switches += len(changed)
         return changed
 
+    def delay_base(self) -> np.ndarray:
+        """[B] bool: the policy balances because a delay was measured (not merely unknown)."""
+        return self.policy_base & self.decided
+
     def wbc_columns(self) -> np.ndarray:
         """[B, ACTION_DIM] bool: the action entries the WBC should supply."""
         cols = np.zeros((self.n_envs, ACTION_DIM), bool)
         cols[:, TORQUE_SLICE] = ~self.policy_base[:, None]
         wbc_arm = np.full(self.n_envs, self.cfg.arm == WBC)
         if self.cfg.arm_on_delay == POLICY:
-            wbc_arm &= ~(self.policy_base & self.decided)
+            wbc_arm &= ~self.delay_base()
         cols[:, ARM_SLICE] = wbc_arm[:, None]
         return cols

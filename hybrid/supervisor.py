@@ -306,6 +306,8 @@ class Supervisor:
         source[self.arm_only, TORQUE_SLICE] = False
         if self.arbiter is not None:
             source |= self.arbiter.wbc_columns()
+            if self.arbiter.cfg.base_delay_over_monitors:
+                source[self.arbiter.delay_base(), TORQUE_SLICE] = False
         if self._lazy:
             a_fallback = self._lazy_fallback(obs, state, commands, a_primary, source)
         self.last_primary, self.last_fallback = a_primary, a_fallback

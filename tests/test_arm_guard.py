@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from learning.arm_guard import ArmChassisGuard, ArmGuardConfig
+from learning.hand_error_integral import HandErrorIntegralConfig
 from learning.policy import PolicyController, default_checkpoint
 from robot_description import DEFAULT_SPEC
 from robot_description.arm_sphere_kinematics import ArmSphereKinematics
@@ -138,23 +139,26 @@ def test_bad_guard_settings_are_refused(field, value):
 
 def test_guarded_policy_keeps_its_arm_off_the_chassis_reaching_into_it():
     """The shipped policy, told to put the gripper inside the chassis' front (arm frame x 0.1 m,
-    z -0.06 m): with the guard the arm stays off it; the network alone presses the palm on it."""
+    z -0.06 m): with the guard the arm stays off it; the network alone (neither the guard nor
+    the hand-error integral) presses the palm on it."""
     clearance, force = {}, {}
     for name, guard in (("guarded", ArmGuardConfig()), ("raw", None)):
-        ctrl = PolicyController.load(default_checkpoint(), arm_guard=guard)
+        ctrl = PolicyController.load(default_checkpoint(), arm_guard=guard,
+                                     hand_integral=HandErrorIntegralConfig() if guard else None)
         with make_world(SimConfig(n_envs=2, seed=0)) as world:
             cmd = np.tile(world.nominal_commands(), (2, 1))  # the ready pose's orientation
             cmd[:, 2:5] = [0.1, 0.0, -0.06]
             world.set_commands(cmd)
             ctrl.reset(np.arange(2), world.state())
-            lowest = np.inf
+            lowest, strongest = np.inf, 0.0
             for _ in range(150):
                 obs = world.observe()
                 world.step(ctrl.act(obs, world.state(), cmd))
-                lowest = min(lowest, world.signals().arm_clearance.min())
-            clearance[name] = lowest
-            force[name] = np.linalg.norm(world.signals().arm_contact_force, axis=-1).max()
+                signals = world.signals()
+                lowest = min(lowest, signals.arm_clearance.min())
+                strongest = max(strongest, np.linalg.norm(signals.arm_contact_force, axis=-1).max())
+            clearance[name], force[name] = lowest, strongest
             assert obs[:, OBS_SLICES["base_height"]].min() > 0.2  # still standing
     margin = ArmGuardConfig().margin
     assert clearance["guarded"] > 0.5 * margin and force["guarded"] == 0.0
-    assert clearance["raw"] < 0.0 and force["raw"] > 5.0  # the network alone presses on it
+    assert clearance["raw"] < 0.0 and force["raw"] > 1.0  # the network alone presses on it

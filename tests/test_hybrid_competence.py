@@ -150,6 +150,37 @@ def test_a_base_hand_over_is_bumpless():
     assert sup.stats()["base_fallback_fraction"] < 1.0
 
 
+def test_a_trip_leaves_the_base_with_the_policy_under_a_measured_delay():
+    """A monitor's trip hands the WBC the whole action, except the base of a world where the
+    policy balances because a delay was measured (the WBC falls there); with the override off,
+    the base goes to the WBC too."""
+    from hybrid.supervisor import FALLBACK, Supervisor, SupervisorConfig
+    from sim.state_probe import ProbeReadings
+    from sim.world import WorldState
+
+    B = 2
+    state = WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), np.zeros((B, 22)),
+                       np.zeros((B, 20)))
+    readings = ProbeReadings(np.zeros((B, 3)), np.zeros((B, 3)), np.zeros((B, 6, 3)),
+                             np.zeros((B, 2)), np.full(B, 0.1))
+    obs = np.zeros((B, OBS_DIM))
+    bases = {}
+    for override in (True, False):
+        cfg = SupervisorConfig(max_torque_step=100.0, arm_guard=None, competence=CompetenceConfig(
+            base_delay_over_monitors=override))
+        sup = Supervisor(Constant(4.0), Constant(-4.0), [], cfg, n_envs=B,
+                         probe=lambda s: readings)
+        sup.reset(np.arange(B), state)
+        sup.arbiter.policy_base[:] = True
+        sup.arbiter.decided[:] = [True, False]  # world 0 measured a delay, world 1 not yet
+        sup.force(np.arange(B), FALLBACK)  # as a tripped monitor of the whole action does
+        out = sup.act(obs, state, np.zeros((B, 8)))
+        assert (out[:, ARM_SLICE] == -4.0).all()
+        bases[override] = out[:, TORQUE_SLICE]
+    assert (bases[True][0] == 4.0).all() and (bases[True][1] == -4.0).all()
+    assert (bases[False] == -4.0).all()
+
+
 def test_task_cli_refuses_an_unknown_disturbance():
     from experiments.cli import app
 
