@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.protocol import ProtocolConfig
+from wlm.sim.protocol import ProtocolConfig
 
 from .comparison import run_cell, write_summary
 from .experiment_paths import repository_path
@@ -46,7 +46,7 @@ CURVES = (("rollout/mean_step_reward", "mean reward per step", "reward"),
 
 
 def _default_bc() -> str:
-    from learning.policy import default_checkpoint
+    from wlm.learning.policy import default_checkpoint
 
     return str(default_checkpoint().with_name("bc.pt"))
 
@@ -55,8 +55,8 @@ def train_config(variant: dict, config: dict, seed: int):
     """The finetune config file for runs from the cloned actor; from scratch, the
     `scratch_config` file if the experiment names one, else the trainer's defaults (larger std
     and learning rate) on the finetune's env settings."""
-    from learning.config import read_config_file
-    from learning.trainer import TrainConfig
+    from wlm.learning.config import read_config_file
+    from wlm.learning.trainer import TrainConfig
 
     def read(key: str, default: str) -> TrainConfig:
         return TrainConfig.from_dict(read_config_file(repository_path(config.get(key) or default)))
@@ -104,7 +104,7 @@ def _curve(metrics: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
 
 def train_cell(cfg, run_dir: str, progress: bool) -> float:
     """One training run to its end (resumed if its folder holds one); returns its seconds."""
-    from learning.trainer import Trainer
+    from wlm.learning.trainer import Trainer
 
     t0 = time.perf_counter()
     trainer = Trainer(cfg, run_dir, resume=(Path(run_dir) / "config.json").exists(),

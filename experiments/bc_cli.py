@@ -5,15 +5,15 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from experiments.experiment_paths import found_path
-from experiments.run_cleanup import removed_if_refused
-from learning.bc_pipeline import BCRunConfig, cli_overrides, run_behavior_cloning
-from learning.config import read_config_file
+from wlm.experiments.experiment_paths import found_path
+from wlm.experiments.run_cleanup import removed_if_refused
+from wlm.learning.bc_pipeline import BCRunConfig, cli_overrides, run_behavior_cloning
+from wlm.learning.config import read_config_file
 
 
 def expert_factory(name: str):
     """n_envs -> the named WBC (`wlm eval -c` names: wbc, wbc_offset, ...) for a batch."""
-    from hybrid.controllers import CONTROLLERS, build_controller, expert_names
+    from wlm.hybrid.controllers import CONTROLLERS, build_controller, expert_names
 
     if name not in CONTROLLERS or not CONTROLLERS[name].expert:
         raise ValueError(f"expert_controller {name!r} is not a whole-body controller; one of "
@@ -38,7 +38,7 @@ def run(out_dir: Path, config: Path | None = None, data: Path | list[Path] | Non
         echo=print, fly_expert: bool = False, **overrides) -> dict:
     cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
     cfg = cli_overrides(cfg, **overrides)
-    from experiments.task_commands import ensure
+    from wlm.experiments.task_commands import ensure
 
     cfg = with_found_stream_paths(cfg)
     for streams in (cfg.expert.task_streams, cfg.dagger.rollout.task_streams):

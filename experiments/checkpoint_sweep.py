@@ -1,6 +1,6 @@
 """The paper's test on a training run's checkpoints: how a policy's figures grew with training time.
 
-    python -m experiments.checkpoint_sweep runs/scratch [runs/other ...] -o OUT [-n 16]
+    python -m wlm.experiments.checkpoint_sweep runs/scratch [runs/other ...] -o OUT [-n 16]
         [--every 250] [--start 250] [-d nominal -d payload_1kg ...]
 
 For each run folder, the checkpoints at iterations start, start + every, ... (and the last) are
@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from learning.atomic_files import atomic_write_text
+from wlm.learning.atomic_files import atomic_write_text
 
-from sim.disturbances import disturbance
+from wlm.sim.disturbances import disturbance
 
 from .evaluate import evaluate
 from .plots import save_curves
@@ -61,7 +61,7 @@ def sweep(run: Path, episodes: int, every: int, seed: int, start: int | None = N
 
 def _seed(text: str) -> int:
     """An integer in [0, 2**63): what numpy's generators take."""
-    from experiments.cli_options import SEED_MAX
+    from wlm.experiments.cli_options import SEED_MAX
 
     value = int(text)
     if not 0 <= value <= SEED_MAX:

@@ -26,10 +26,10 @@ import typer.core
 # typer vendors its own click; its usage errors are this class (typer.BadParameter's base)
 UsageError = typer.BadParameter.__mro__[1]
 
-from experiments.cli_options import (SEED_MAX, backend_or_exit, check_writable,  # noqa: E402
-                                     optional_ray_address, ray_option, workers_option)
-from experiments.experiment_cli import experiment  # noqa: E402
-from hybrid.controllers import CONTROLLERS, controller_spec, teleop_modes  # noqa: E402
+from wlm.experiments.cli_options import (SEED_MAX, backend_or_exit, check_writable,  # noqa: E402
+                                         optional_ray_address, ray_option, workers_option)
+from wlm.experiments.experiment_cli import experiment  # noqa: E402
+from wlm.hybrid.controllers import CONTROLLERS, controller_spec, teleop_modes  # noqa: E402
 
 class OneLineUsageError(UsageError):
     """A usage error shown as the tool's own errors are: one `error:` line, exit code 2 (click's
@@ -78,7 +78,7 @@ def _controller_help() -> str:
 
 
 def _task_help() -> str:
-    from experiments.task_registry import TASKS
+    from wlm.experiments.task_registry import TASKS
 
     return "a registered task: " + "; ".join(f"{n} ({t.help})" if t.help else n
                                              for n, t in TASKS.items())
@@ -104,7 +104,7 @@ def registered_controller(name: str) -> str:
 
 def registered_task(name: str | None) -> str | None:
     """Typer callback: a task registered now (experiments.task_registry), else a usage error."""
-    from experiments.task_registry import TASKS
+    from wlm.experiments.task_registry import TASKS
 
     if name is not None and name not in TASKS:
         raise typer.BadParameter(TASKS.unknown(name))
@@ -113,7 +113,7 @@ def registered_task(name: str | None) -> str | None:
 
 def registered_scene(name: str | None) -> str | None:
     """Typer callback of --scene: a registered task's scene, else a usage error."""
-    from experiments.task_registry import TASKS
+    from wlm.experiments.task_registry import TASKS
 
     if name is not None and name not in TASKS:
         raise typer.BadParameter(f"unknown scene {name!r}; one of {', '.join(TASKS)}")
@@ -180,7 +180,7 @@ def check_recording_folder(path: Path | None) -> None:
     """A usage error (one line, exit 2) unless `--record-dataset` can be recorded into."""
     if path is None:
         return
-    from learning.recording import RecordingError, check_folder
+    from wlm.learning.recording import RecordingError, check_folder
 
     check_writable(path, "--record-dataset", folder=True)
     try:
@@ -198,8 +198,8 @@ def finite(value: float | None) -> float | None:
 
 def load_policy_or_exit(source: Path, hint: str):
     """The PolicyController of a checkpoint or TorchScript file, else one error line, exit 2."""
-    from learning.checkpoint import CheckpointMismatchError
-    from learning.policy import PolicyController
+    from wlm.learning.checkpoint import CheckpointMismatchError
+    from wlm.learning.policy import PolicyController
 
     if not source.is_file():
         raise typer.BadParameter(f"no policy file at {source}", param_hint=hint)
@@ -265,8 +265,8 @@ def bench_sim(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Env-steps/s of the batched world next to raw mujoco.rollout of the same physics."""
-    from experiments.evaluate import build_controller
-    from sim.benchmark import run
+    from wlm.experiments.evaluate import build_controller
+    from wlm.sim.benchmark import run
 
     if driver not in ("policy", "wbc", "hold"):
         raise typer.BadParameter(f"{driver!r}: one of policy, wbc, hold", param_hint="--driver")
@@ -295,8 +295,8 @@ def bench_wbc(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Per-stage time of a WBC control step (Pinocchio, balance, QP, proxsuite, IK), per preset."""
-    from wbc.benchmark import run
-    from wbc.config import PRESETS
+    from wlm.wbc.benchmark import run
+    from wlm.wbc.config import PRESETS
 
     chosen = tuple(preset) if preset else tuple(PRESETS)
     unknown = [p for p in chosen if p not in PRESETS]
@@ -330,7 +330,7 @@ def bench_shards(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Wall-clock of one sharded evaluation on 1, 2, ... warmed-up Ray workers, and speed-ups."""
-    from experiments.shard_benchmark import run
+    from wlm.experiments.shard_benchmark import run
 
     if not no_ray:
         backend_or_exit(1, "local")
@@ -362,9 +362,9 @@ def bench_train(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ):
     """Env-steps/s of whole training iterations next to raw mujoco.rollout of the same steps."""
-    from experiments.experiment_paths import found_path
-    from learning.benchmark import run
-    from learning.config import ConfigError, read_config_file
+    from wlm.experiments.experiment_paths import found_path
+    from wlm.learning.benchmark import run
+    from wlm.learning.config import ConfigError, read_config_file
 
     if not config.is_file():
         raise typer.BadParameter(f"no config file at {config}", param_hint="--config")
@@ -411,7 +411,7 @@ def demo(
 ):
     """The paper's simulation test with the WBC, the shipped policy and the hybrid: one table,
     and a replay and a tracking plot of one task episode per controller."""
-    from experiments.demo import run_demo, show_episodes
+    from wlm.experiments.demo import run_demo, show_episodes
 
     episodes = renamed(repetitions, episodes, "--repetitions", "-n/--episodes")
     if show:
@@ -458,12 +458,12 @@ def generate(
                                    "(--format minari)"),
 ):
     """Roll out the WBC expert over randomised commands and record a dataset (resumable)."""
-    from experiments.generate import GenerateConfig, MinariOutput
-    from experiments.generate import generate as run
-    from learning.dataset import DatasetError
+    from wlm.experiments.generate import GenerateConfig, MinariOutput
+    from wlm.experiments.generate import generate as run
+    from wlm.learning.dataset import DatasetError
 
     if fmt is DatasetFormat.minari:
-        from learning.minari_dataset import check_dataset_id, default_root, require_minari
+        from wlm.learning.minari_dataset import check_dataset_id, default_root, require_minari
 
         try:
             require_minari()
@@ -497,7 +497,7 @@ RANDOMIZATION_HELP = ("domain-randomisation preset of sim.randomization (none, r
 
 def _preset(name: str | None) -> str | None:
     """A known randomisation preset name (or None), else a usage error."""
-    from sim.randomization import RANDOMIZATION_PRESETS
+    from wlm.sim.randomization import RANDOMIZATION_PRESETS
 
     if name is not None and name not in RANDOMIZATION_PRESETS:
         raise typer.BadParameter(f"unknown preset {name!r}; choose from "
@@ -540,8 +540,8 @@ def eval_cmd(
     Runs of more than --episodes-per-shard episodes split into seeded shards that run side by
     side (--workers, --ray); with -o, finished shards are kept in <out>.parts/ and a rerun
     resumes there."""
-    from experiments.evaluate import ShardingConfig, evaluate, format_summary
-    from sim.disturbances import disturbance as disturbance_case
+    from wlm.experiments.evaluate import ShardingConfig, evaluate, format_summary
+    from wlm.sim.disturbances import disturbance as disturbance_case
 
     try:
         case = disturbance_case(disturbance)
@@ -557,10 +557,10 @@ def eval_cmd(
     check_writable(out, "--out")
     sharding = ShardingConfig(episodes_per_shard, backend_or_exit(workers, ray))
     parts = out.with_name(out.name + ".parts") if out is not None else None
-    from sim.protocol import ProtocolConfig
-    from sim.rollout import OrientationDraws
+    from wlm.sim.protocol import ProtocolConfig
+    from wlm.sim.rollout import OrientationDraws
 
-    from experiments.shards import ShardStoreError
+    from wlm.experiments.shards import ShardStoreError
 
     protocol = ProtocolConfig(orientations=OrientationDraws() if orientations else None)
     try:
@@ -573,7 +573,7 @@ def eval_cmd(
     if out is not None:
         import shutil
 
-        from experiments.tables import write_csv, write_json_rows
+        from wlm.experiments.tables import write_csv, write_json_rows
 
         # the name says the format: JSON rows for .json, else CSV
         (write_json_rows if out.suffix.lower() == ".json" else write_csv)(out, rows)
@@ -611,8 +611,8 @@ def task_cmd(
     Door: success is the hinge opened >= 0.5 rad within 20 s; door_push: and the robot's base
     past the frame line (sim.tasks.door). Fan: the knob turned past its next detent (within
     0.1 rad of it) within 10 s (sim.tasks.fan)."""
-    from experiments.task import TaskSharding, format_task_summary, run_task
-    from sim.disturbances import disturbance as disturbance_case
+    from wlm.experiments.task import TaskSharding, format_task_summary, run_task
+    from wlm.sim.disturbances import disturbance as disturbance_case
 
     try:
         disturbance_case(disturbance)
@@ -652,8 +652,8 @@ def teleop(
                                         "as training data in this folder (learning.recording)"),
 ):
     """Drive the robot from a browser page (keyboard, sliders, gamepad), in real time at 50 Hz."""
-    from hybrid.script import ScriptError, load_script
-    from hybrid.teleop import PortUnavailable, TeleopConfig, check_port, run_teleop
+    from wlm.hybrid.script import ScriptError, load_script
+    from wlm.hybrid.teleop import PortUnavailable, TeleopConfig, check_port, run_teleop
 
     if checkpoint is not None:  # a policy that is not there must not become a WBC stand-in
         load_policy_or_exit(checkpoint, "--checkpoint")
@@ -671,11 +671,11 @@ def teleop(
             raise typer.BadParameter(str(exc), param_hint="--script") from None
     model = watch = recorder = None
     if scene is not None:
-        from experiments.task import teleop_scene
+        from wlm.experiments.task import teleop_scene
 
         model, watch = teleop_scene(scene, seed)
     if record_dataset is not None:
-        from experiments.task import teleop_recorder
+        from wlm.experiments.task import teleop_recorder
 
         recorder = teleop_recorder(record_dataset, scene, seed, mode)
     cfg = TeleopConfig(mode=mode, host=host, port=port, seconds=seconds,
@@ -711,11 +711,11 @@ def bc_cmd(
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ):
     """Behaviour cloning of the actor on expert data (optionally DAgger with the WBC)."""
-    from experiments.bc_cli import run
-    from learning.config import ConfigError
-    from learning.dataset import DatasetError
+    from wlm.experiments.bc_cli import run
+    from wlm.learning.config import ConfigError
+    from wlm.learning.dataset import DatasetError
 
-    from learning.recording import is_recording
+    from wlm.learning.recording import is_recording
 
     for path in data or []:
         if path.is_dir() and not is_recording(path):
@@ -777,15 +777,15 @@ def train_cmd(
     """AC-PPO (or PPO) finetune on the RL env: TensorBoard, checkpoints, resume, export."""
     import shutil
 
-    from experiments.train_cli import run
-    from learning.checkpoint import CheckpointMismatchError
-    from learning.config import ConfigError
-    from learning.trainer import TrainingDiverged
+    from wlm.experiments.train_cli import run
+    from wlm.learning.checkpoint import CheckpointMismatchError
+    from wlm.learning.config import ConfigError
+    from wlm.learning.trainer import TrainingDiverged
 
     if init_from is not None and not init_from.is_file():
         raise typer.BadParameter(f"no checkpoint at {init_from}", param_hint="--init-from")
     if init_from is not None:  # refuse an unreadable file before the run folder is made
-        from learning.checkpoint import read_checkpoint
+        from wlm.learning.checkpoint import read_checkpoint
 
         try:
             read_checkpoint(init_from)
@@ -839,11 +839,11 @@ def export_cmd(
 ):
     """Write the deterministic actor (raw obs -> normalised action) for deployment, with the
     action scaling, observation layout and robot spec hash beside the weights."""
-    from learning.checkpoint import save_torchscript
-    from learning.config import to_dict
-    from learning.policy import default_checkpoint
-    from robot_description import DEFAULT_SPEC
-    from sim.layout import ACTION_DIM, OBS_DIM
+    from wlm.learning.checkpoint import save_torchscript
+    from wlm.learning.config import to_dict
+    from wlm.learning.policy import default_checkpoint
+    from wlm.robot_description import DEFAULT_SPEC
+    from wlm.sim.layout import ACTION_DIM, OBS_DIM
 
     source = checkpoint if checkpoint is not None else default_checkpoint()
     if not source.is_file():
@@ -851,7 +851,7 @@ def export_cmd(
     check_writable(out, "--out")
     ctrl = load_policy_or_exit(source, "--checkpoint")
     if fmt is ExportFormat.onnx:
-        from learning.onnx_export import OnnxUnavailableError, export_onnx
+        from wlm.learning.onnx_export import OnnxUnavailableError, export_onnx
 
         try:
             path = export_onnx(ctrl.policy, out, ctrl.scaling)

@@ -26,7 +26,7 @@ def workers_option():
 
 def backend_or_exit(workers: int, ray: str | None):
     """The experiments.shards.Backend the options name; a clear error if Ray is missing."""
-    from experiments.shards import RAY_HINT, Backend
+    from wlm.experiments.shards import RAY_HINT, Backend
 
     if ray is not None:
         try:
@@ -39,7 +39,7 @@ def backend_or_exit(workers: int, ray: str | None):
 
 def optional_ray_address(args: list[str]) -> list[str]:
     """`--ray` given without an address (last, or followed by another option) means a local Ray."""
-    from experiments.shards import LOCAL_RAY
+    from wlm.experiments.shards import LOCAL_RAY
 
     out = []
     for i, arg in enumerate(args):

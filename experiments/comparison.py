@@ -27,14 +27,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from learning.atomic_files import atomic_write
-from learning.rewards import COST_NAMES, arm_centroid_distance_cost, arm_contact_force_cost, arm_joint_limit_cost
-from robot_description import DEFAULT_SPEC
-from sim.disturbances import disturbance as disturbance_case
-from sim.layout import OBS_SLICES
-from sim.metrics import Scores, figures
-from sim.protocol import ProtocolConfig, Trace
-from sim.rollout import OrientationDraws
+from wlm.learning.atomic_files import atomic_write
+from wlm.learning.rewards import COST_NAMES, arm_centroid_distance_cost, arm_contact_force_cost, arm_joint_limit_cost
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.disturbances import disturbance as disturbance_case
+from wlm.sim.layout import OBS_SLICES
+from wlm.sim.metrics import Scores, figures
+from wlm.sim.protocol import ProtocolConfig, Trace
+from wlm.sim.rollout import OrientationDraws
 
 from .evaluate import ShardingConfig, checkpoint_id, protocol_shards, run_scored
 from .experiment_paths import repository_path

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.evaluate import evaluate
-from sim.layout import CMD_GRIPPER_POS
+from wlm.experiments.evaluate import evaluate
+from wlm.sim.layout import CMD_GRIPPER_POS
 
 # figures shown by the demo, with the targets set for the WBC
 DEMO_COLUMNS = (
@@ -77,8 +77,8 @@ def show_episodes(controllers: tuple[str, ...], out: Path, seed: int = 0, task: 
     """One `task` episode per controller (episode 0 of `seed`, as `wlm task` draws it): an
     offline meshcat replay of each and one tracking plot of all, under `out`. `time_limit`
     cuts the episodes short (a quick check). Returns the paths and each episode's outcome."""
-    from experiments.evaluate import build_controller
-    from experiments.task import TASKS, _Recorder, episode_seeds
+    from wlm.experiments.evaluate import build_controller
+    from wlm.experiments.task import TASKS, _Recorder, episode_seeds
 
     spec = TASKS[task]
     if time_limit is not None:
@@ -107,7 +107,7 @@ def plot_tracking(traces: dict[str, np.ndarray], path: Path, title: str) -> Path
     matplotlib.use("Agg")  # no display: the demo runs headless
     import matplotlib.pyplot as plt
 
-    from learning.atomic_files import atomic_write_bytes
+    from wlm.learning.atomic_files import atomic_write_bytes
 
     fig, (ax_v, ax_g) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for k, (name, rows) in enumerate(traces.items()):

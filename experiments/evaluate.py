@@ -7,11 +7,11 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from hybrid import controllers
-from sim import SimConfig, make_world
-from sim.disturbances import NOMINAL, Disturbance
-from sim.metrics import MetricsConfig, Scores, figures, score
-from sim.protocol import ProtocolConfig, Trace, run_protocol
+from wlm.hybrid import controllers
+from wlm.sim import SimConfig, make_world
+from wlm.sim.disturbances import NOMINAL, Disturbance
+from wlm.sim.metrics import MetricsConfig, Scores, figures, score
+from wlm.sim.protocol import ProtocolConfig, Trace, run_protocol
 
 from .shards import Backend, open_store, run_shards, shard_seed, split
 
@@ -36,7 +36,7 @@ def checkpoint_id(controller: str, checkpoint: Path | None) -> str | None:
     if not controllers.controller_spec(controller).uses_policy:
         return None
     if checkpoint is None:
-        from learning.policy import default_checkpoint
+        from wlm.learning.policy import default_checkpoint
 
         checkpoint = default_checkpoint()
     data = Path(checkpoint).read_bytes()

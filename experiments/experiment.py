@@ -9,7 +9,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from learning.config import apply_overrides
+from wlm.learning.config import apply_overrides
 
 from .experiment_config import typed
 from .experiment_paths import CONFIG_DIR, RESULTS_DIR

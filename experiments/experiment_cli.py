@@ -6,8 +6,8 @@ from pathlib import Path
 
 import typer
 
-from experiments.cli_options import (SEED_MAX, backend_or_exit, check_writable, ray_option,
-                                     workers_option)
+from wlm.experiments.cli_options import (SEED_MAX, backend_or_exit, check_writable, ray_option,
+                                         workers_option)
 
 
 def experiment(
@@ -32,7 +32,7 @@ def experiment(
 ):
     """Run (or resume) a named experiment; `report` gathers the runs into one Markdown page,
     `stale` lists the result folders whose code or policy changed since they were made."""
-    from experiments.experiment import available, run_experiment
+    from wlm.experiments.experiment import available, run_experiment
 
     if repetitions is not None:
         typer.echo("warning: --repetitions is deprecated; use -n/--episodes", err=True)
@@ -43,8 +43,8 @@ def experiment(
             typer.echo(n)
         return
     if name == "stale":  # a report, not a gate: exit 0 whatever it finds
-        from experiments.experiment_paths import RESULTS_DIR
-        from experiments.provenance import stale_report
+        from wlm.experiments.experiment_paths import RESULTS_DIR
+        from wlm.experiments.provenance import stale_report
 
         found = stale_report(results or RESULTS_DIR)
         for folder, state in found:
@@ -54,7 +54,7 @@ def experiment(
                    f"{counts['unknown']} unknown")
         return
     if name == "report":
-        from experiments.report import build_report
+        from wlm.experiments.report import build_report
 
         try:
             path = build_report(results) if results else build_report()
@@ -68,11 +68,11 @@ def experiment(
     if name not in available():
         raise typer.BadParameter(f"no experiment {name!r}; available: {', '.join(available())}, "
                                  "report, list", param_hint="NAME")
-    from experiments.run_folder import RunFolderError
-    from experiments.shards import ShardStoreError
+    from wlm.experiments.run_folder import RunFolderError
+    from wlm.experiments.shards import ShardStoreError
 
-    from experiments.experiment import load_config
-    from learning.config import ConfigError
+    from wlm.experiments.experiment import load_config
+    from wlm.learning.config import ConfigError
 
     try:  # a bad key or value stops here, before any work
         load_config(name, tiny, tuple(overrides or ()))

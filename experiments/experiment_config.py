@@ -15,11 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from learning.config import ConfigError, FromDict, from_dict, require_non_negative, require_positive
+from wlm.learning.config import ConfigError, FromDict, from_dict, require_non_negative, require_positive
 
 
 def _controllers(cfg) -> None:
-    from hybrid.controllers import CONTROLLERS
+    from wlm.hybrid.controllers import CONTROLLERS
 
     for entry in cfg.controllers:
         if entry.controller not in CONTROLLERS:
@@ -28,7 +28,7 @@ def _controllers(cfg) -> None:
 
 
 def _disturbances(cfg) -> None:
-    from sim.disturbances import disturbance
+    from wlm.sim.disturbances import disturbance
 
     for name in cfg.disturbances:
         try:
@@ -99,8 +99,8 @@ class TasksConfig(FromDict):
     disturbances: tuple[str, ...] = ("nominal",)
 
     def __post_init__(self):
-        from experiments.task_registry import TASKS
-        from hybrid.controllers import CONTROLLERS
+        from wlm.experiments.task_registry import TASKS
+        from wlm.hybrid.controllers import CONTROLLERS
 
         require_positive(self, "episodes", "episodes_per_shard")
         require_non_negative(self, "seed")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.follow_camera import FollowCamera
+from wlm.sim.follow_camera import FollowCamera
 
 
 @dataclass(frozen=True)

@@ -20,19 +20,19 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from learning.dataset import (LAYOUT_VERSION, Demo, DatasetError, delete_shards, env_args,
-                              finished_shards, merge_shards, read_shards, shard_attrs,
-                              shard_dir, write_shard)
-from learning.minari_dataset import DEFAULT_DATASET_ID
-from learning.reward_tracker import RewardTracker
-from robot_description import DEFAULT_SPEC
-from sim import SimConfig, make_world
-from sim.config import CONTROL_DT
-from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, OBS_FIELDS, PAPER_VX_RANGE, PAPER_WZ_RANGE
-from sim.disturbances import push_base
-from sim.protocol import ProtocolConfig
-from sim.rollout import CommandSchedule, Rollout, control_steps, sample_velocity_commands
+from wlm.learning.dataset import (LAYOUT_VERSION, Demo, DatasetError, delete_shards, env_args,
+                                  finished_shards, merge_shards, read_shards, shard_attrs,
+                                  shard_dir, write_shard)
+from wlm.learning.minari_dataset import DEFAULT_DATASET_ID
+from wlm.learning.reward_tracker import RewardTracker
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim import SimConfig, make_world
+from wlm.sim.config import CONTROL_DT
+from wlm.sim.falls import FallCriteria
+from wlm.sim.layout import ACTION_NAMES, OBS_FIELDS, PAPER_VX_RANGE, PAPER_WZ_RANGE
+from wlm.sim.disturbances import push_base
+from wlm.sim.protocol import ProtocolConfig
+from wlm.sim.rollout import CommandSchedule, Rollout, control_steps, sample_velocity_commands
 
 from .run_folder import package_versions
 from .shards import Backend
@@ -84,8 +84,8 @@ def env_kwargs(cfg: GenerateConfig) -> dict:
 
 
 def _attrs(cfg: GenerateConfig) -> dict:
-    from learning.env import ENV_ID
-    from wbc import WbcConfig
+    from wlm.learning.env import ENV_ID
+    from wlm.wbc import WbcConfig
 
     # actions are physical (torques, arm targets), not the env's normalised ones: see action_units
     return {"spec_hash": DEFAULT_SPEC.hash(), "generate_config": json.dumps(asdict(cfg)),
@@ -99,7 +99,7 @@ def _attrs(cfg: GenerateConfig) -> dict:
 
 def rollout_shard(cfg: GenerateConfig, shard: int) -> list[Demo]:
     """The demos of one shard: envs_per_shard WBC episodes (fewer in the last shard)."""
-    from wbc.batched import BatchedWbc
+    from wlm.wbc.batched import BatchedWbc
 
     n = min(cfg.envs_per_shard, cfg.episodes - shard * cfg.envs_per_shard)
     seed = cfg.seed * 1_000_003 + shard
@@ -162,7 +162,7 @@ class _RobomimicWriter:
     def existing(self) -> dict | None:
         if not self.out.exists():
             return None
-        from learning.dataset import read_demos
+        from wlm.learning.dataset import read_demos
 
         _, attrs = read_demos(self.out)
         if attrs.get("layout_version") != LAYOUT_VERSION:
@@ -178,7 +178,7 @@ class _MinariWriter:
     """The folder `<root>/<dataset_id>`, its shards in a hidden folder beside it."""
 
     def __init__(self, target: MinariOutput):
-        from learning import minari_dataset as md
+        from wlm.learning import minari_dataset as md
 
         self.md, self.target = md, target
         md.check_dataset_id(target.dataset_id)
@@ -189,7 +189,7 @@ class _MinariWriter:
         return self.md.read_metadata(self.target.root, self.target.dataset_id)
 
     def finish(self, cfg: GenerateConfig) -> None:
-        from learning.env import ENV_ID
+        from wlm.learning.env import ENV_ID
 
         attrs = _attrs(cfg)
         meta = {k: attrs[k] for k in ("spec_hash", "generate_config", "controller",

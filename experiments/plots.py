@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from learning.atomic_files import atomic_write
+from wlm.learning.atomic_files import atomic_write
 
 from .run_folder import RunFolder
 

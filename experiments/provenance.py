@@ -191,7 +191,7 @@ def reconstruct(folder: Path, policies: list[str] | None = None,
 
 def write_provenance(folder: Path, record: dict) -> Path:
     """Into a run folder's config.json (beside its config), else into provenance.json."""
-    from learning.atomic_files import atomic_write_text
+    from wlm.learning.atomic_files import atomic_write_text
 
     cfg = folder / "config.json"
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from learning.atomic_files import atomic_write_text
+from wlm.learning.atomic_files import atomic_write_text
 
 from .experiment import load_config
 from .experiment_paths import RESULTS_DIR

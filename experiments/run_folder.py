@@ -15,8 +15,8 @@ import socket
 from dataclasses import dataclass
 from pathlib import Path
 
-from learning.atomic_files import atomic_write_text
-from learning.config import jsonable
+from wlm.learning.atomic_files import atomic_write_text
+from wlm.learning.config import jsonable
 
 from .provenance import provenance
 

@@ -12,9 +12,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from sim.disturbances import NOMINAL
-from sim.metrics import MetricsConfig
-from sim.protocol import ProtocolConfig
+from wlm.sim.disturbances import NOMINAL
+from wlm.sim.metrics import MetricsConfig
+from wlm.sim.protocol import ProtocolConfig
 
 from .evaluate import shard_scores, protocol_shards
 from .shards import Backend, ray_init

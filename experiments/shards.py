@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.atomic_files import atomic_write_bytes, atomic_write_text
+from wlm.learning.atomic_files import atomic_write_bytes, atomic_write_text
 
 LOCAL_RAY = "local"  # `--ray` with no address: a Ray started on this machine's cores
 RAY_HINT = "install the cluster extra: pip install -e '.[cluster]' (or ./bootstrap.sh)"
@@ -59,7 +59,9 @@ class ShardStoreError(RuntimeError):
 
 # shard files hold plain data only: a folder copied from elsewhere must not run code on load
 # (as unpickling would); the dataclasses they may hold are this project's own
-OWN_PACKAGES = ("sim", "experiments", "learning", "wbc", "hybrid", "robot_description")
+OWN_PACKAGE = "wlm"
+# the subpackages' names before they moved under wlm, as shard files of that time name them
+OLD_PACKAGES = ("sim", "experiments", "learning", "wbc", "hybrid", "robot_description")
 
 
 def _encode(x: Any, arrays: dict[str, np.ndarray]) -> Any:
@@ -84,7 +86,7 @@ def _encode(x: Any, arrays: dict[str, np.ndarray]) -> Any:
         return {"__dict__": [[_encode(k, arrays), _encode(v, arrays)] for k, v in x.items()]}
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         cls = type(x)
-        if cls.__module__.split(".")[0] not in OWN_PACKAGES:
+        if cls.__module__.split(".")[0] != OWN_PACKAGE:
             raise TypeError(f"a shard result holds a {cls.__module__}.{cls.__qualname__}")
         return {"__dataclass__": f"{cls.__module__}:{cls.__qualname__}",
                 "fields": {f.name: _encode(getattr(x, f.name), arrays)
@@ -96,7 +98,9 @@ def _encode(x: Any, arrays: dict[str, np.ndarray]) -> Any:
 
 def _dataclass(name: str) -> type:
     module, _, qualname = name.partition(":")
-    if module.split(".")[0] not in OWN_PACKAGES:
+    if module.split(".")[0] in OLD_PACKAGES:  # an interrupted run of before resumes
+        module = f"{OWN_PACKAGE}.{module}"
+    if module.split(".")[0] != OWN_PACKAGE:
         raise ValueError(f"names a class outside this project ({name})")
     obj: Any = importlib.import_module(module)
     for part in qualname.split("."):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from learning.atomic_files import atomic_write_text
+from wlm.learning.atomic_files import atomic_write_text
 
 
 def write_csv(path: Path | str, columns: dict[str, np.ndarray]) -> Path:

@@ -15,9 +15,9 @@ from typing import Callable
 
 import numpy as np
 
-from hybrid.controllers import controller_spec
-from sim.disturbances import disturbance as named_disturbance
-from sim.tasks.episode import OUTCOMES, EpisodeResult
+from wlm.hybrid.controllers import controller_spec
+from wlm.sim.disturbances import disturbance as named_disturbance
+from wlm.sim.tasks.episode import OUTCOMES, EpisodeResult
 
 from .shards import Backend, open_store, run_shards, split
 # the registry, under the names this module has always offered
@@ -40,7 +40,7 @@ def task_episodes(task: str, controller: str, checkpoint: Path | None, seed: int
     episodes) under the named disturbance (sim.disturbances.disturbance); `record` replays
     episode `first`; `record_dataset` records every episode k as `episode_<k>.h5` there
     (learning.recording)."""
-    from experiments.evaluate import build_controller
+    from wlm.experiments.evaluate import build_controller
 
     spec = _check_task(task)
     dist = named_disturbance(disturbance)
@@ -94,7 +94,7 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
     under `parts` (a rerun resumes there; none: a temporary folder); the recorded episode runs
     in this process. `record_dataset`: every episode recorded there (learning.recording), by
     whichever process runs it."""
-    from experiments.evaluate import checkpoint_id
+    from wlm.experiments.evaluate import checkpoint_id
 
     _check_task(task)
     named_disturbance(disturbance)  # an unknown name stops here, before any episode
@@ -130,7 +130,7 @@ def run_task(task: str, controller: str = "wbc", episodes: int = 20, seed: int =
 
 def _control_shares(ctrl) -> dict:
     """A supervisor's share of the episode's steps with the WBC on each layer, and its switches."""
-    from hybrid.supervisor import Supervisor
+    from wlm.hybrid.supervisor import Supervisor
 
     if not isinstance(ctrl, Supervisor):
         return {}
@@ -171,8 +171,8 @@ def task_summary(task: str, controller: str, seed: int, rows: list[dict], figure
 
 def camera_summary(figures: list) -> dict:
     """The camera loop's figures over a run's episodes (sim.tasks.baton.CameraFigures)."""
-    from sim.camera import CameraConfig
-    from sim.tasks.baton import BatonTaskConfig
+    from wlm.sim.camera import CameraConfig
+    from wlm.sim.tasks.baton import BatonTaskConfig
 
     def cm(errors: list[float]) -> dict:
         if not errors:
@@ -233,8 +233,8 @@ class _Recorder:
 
     def __call__(self, world, operator) -> None:
         if self.viewer is None:
-            from hybrid.meshcat_server import start_meshcat
-            from hybrid.viewer import RobotViewer
+            from wlm.hybrid.meshcat_server import start_meshcat
+            from wlm.hybrid.viewer import RobotViewer
 
             self.meshcat = start_meshcat()
             self.viewer = RobotViewer(self.meshcat.vis, world.model)
@@ -270,7 +270,7 @@ class TaskDatasetRecorder:
     task's measures per step (sim.tasks.watch) and the episode's outcome, scene and seeds."""
 
     def __init__(self, folder: Path, task: str, controller: str, seed: int, disturbance: str):
-        from learning.recording import SessionRecorder
+        from wlm.learning.recording import SessionRecorder
 
         self.task, self.controller = task, controller
         self.recorder = SessionRecorder(folder, {
@@ -341,7 +341,7 @@ def teleop_scene(task: str, seed: int = 0):
 def teleop_recorder(folder: Path, task: str | None, seed: int, mode: str):
     """The recorder of `wlm teleop --record-dataset`: the session's scene (None: flat ground)
     in every episode's attributes, as `scene_model_of` rebuilds it."""
-    from learning.recording import SessionRecorder
+    from wlm.learning.recording import SessionRecorder
 
     scene = None
     if task is not None:

@@ -6,7 +6,7 @@ the library is a pure function of (tasks, episodes per task, seed, controller) a
 committed: `wlm bc` rebuilds a missing one from its config's `task_streams` (the smallest place
 that needs it, and `wlm bc` has the expert at hand), and
 
-    python -m experiments.task_commands -o runs/task_commands.npz --episodes 16 --seed 0
+    python -m wlm.experiments.task_commands -o runs/task_commands.npz --episodes 16 --seed 0
 
 builds one explicitly. Each row is the command vector the operator sent at that control step
 (sim.layout: vx [m/s], wz [rad/s], the gripper target in the arm frame [m], its rotation vector
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from learning.atomic_files import atomic_path
-from robot_description import DEFAULT_SPEC
-from sim.rollout import CommandStreams, StreamLibraryError, TaskStreams
+from wlm.learning.atomic_files import atomic_path
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.rollout import CommandStreams, StreamLibraryError, TaskStreams
 
 DEFAULT_TASKS = ("door", "door_push", "fan", "baton")
 
@@ -38,8 +38,8 @@ def harvest(tasks: Sequence[str] = DEFAULT_TASKS, episodes: int = 16, seed: int 
             ) -> CommandStreams:
     """The streams of episodes 0 .. episodes - 1 of each task under `controller`, seeded as
     `wlm task T -c controller --seed seed`."""
-    from experiments.evaluate import build_controller
-    from experiments.task import TASKS, episode_seeds
+    from wlm.experiments.evaluate import build_controller
+    from wlm.experiments.task import TASKS, episode_seeds
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -117,7 +117,7 @@ def ensure(cfg: TaskStreams | None, echo: Callable[[str], None] = print,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.task_commands",
+    ap = argparse.ArgumentParser(prog="python -m wlm.experiments.task_commands",
                                  description="Harvest the task operators' command streams from "
                                  "seeded WBC task episodes into a library file (.npz).")
     ap.add_argument("-o", "--out", type=Path, default=Path(TaskStreams().path))

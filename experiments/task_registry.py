@@ -16,16 +16,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sim.disturbances import NOMINAL, Disturbance
-from sim.registry import Registry
-from sim.scenes.baton import BatonConfig, BatonRandomization, baton_model
-from sim.scenes.door import DoorConfig, DoorRandomization, door_model
-from sim.scenes.fan import FanConfig, FanRandomization, fan_model
-from sim.tasks import baton as baton_task
-from sim.tasks import door as door_task
-from sim.tasks import fan as fan_task
-from sim.tasks.episode import EpisodeResult, TaskCriteria
-from sim.tasks.watch import TaskWatch, task_watch
+from wlm.sim.disturbances import NOMINAL, Disturbance
+from wlm.sim.registry import Registry
+from wlm.sim.scenes.baton import BatonConfig, BatonRandomization, baton_model
+from wlm.sim.scenes.door import DoorConfig, DoorRandomization, door_model
+from wlm.sim.scenes.fan import FanConfig, FanRandomization, fan_model
+from wlm.sim.tasks import baton as baton_task
+from wlm.sim.tasks import door as door_task
+from wlm.sim.tasks import fan as fan_task
+from wlm.sim.tasks.episode import EpisodeResult, TaskCriteria
+from wlm.sim.tasks.watch import TaskWatch, task_watch
 
 
 @dataclass(frozen=True)

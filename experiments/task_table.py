@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from sim.tasks.episode import OUTCOMES
+from wlm.sim.tasks.episode import OUTCOMES
 
 from .experiment_paths import repository_path
 from .filmstrip import FilmstripRecorder
@@ -77,7 +77,7 @@ def run_cell(folder: RunFolder, task: str, spec: dict, episodes: int, seed: int,
 
 def filmstrip(folder: RunFolder, task: str, controller: str, seed: int) -> Path:
     """Episode 0 of `task` for `controller`, rendered as a filmstrip PNG in the run folder."""
-    from experiments.evaluate import build_controller
+    from wlm.experiments.evaluate import build_controller
 
     path = folder.path / f"filmstrip_{task}.png"
     if path.exists():
@@ -101,7 +101,7 @@ def run(config: dict, out: Path, progress: bool = True, echo=print,
     if not controllers:
         raise ValueError("the experiment config lists no [[controllers]]")
     disturbances = list(config.get("disturbances", ["nominal"]))
-    from sim.disturbances import disturbance as named_disturbance
+    from wlm.sim.disturbances import disturbance as named_disturbance
 
     for d in disturbances:
         named_disturbance(d)  # an unknown case stops here, before any cell

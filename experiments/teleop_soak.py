@@ -6,7 +6,7 @@ meshcat server once a second; then sends SIGTERM and times the exit (the replay 
 that time). Prints one JSON object: the growth rates in KB/s (least-squares slope after the
 warm-up), the stop time in s, and the replay's size.
 
-    .venv/bin/python -m experiments.teleop_soak --seconds 300
+    .venv/bin/python -m wlm.experiments.teleop_soak --seconds 300
 
 Measured here (2 cores shared with other jobs: 8215 control steps, 164 s of sim time, in the
 305 s): teleop's resident memory +2.0 KB/s, the meshcat server's +0.0 KB/s, SIGTERM to exit
@@ -58,7 +58,7 @@ def soak(seconds: float, warmup: float = 5.0, record: bool = True) -> dict:
         tmp = Path(tmp)
         script = driving_script(tmp / "drive.jsonl", seconds + warmup + 5)
         out = tmp / "replay.html"
-        cmd = [sys.executable, "-c", "from experiments.cli import app; app()", "teleop",
+        cmd = [sys.executable, "-c", "from wlm.experiments.cli import app; app()", "teleop",
                "--mode", "wbc", "--port", "0", "--script", str(script)]
         if record:
             cmd += ["--record", str(out)]

@@ -5,10 +5,10 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from experiments.experiment_paths import found_path
-from experiments.run_cleanup import removed_if_refused
-from learning.config import ConfigError, apply_overrides, changed_keys, read_config_file, to_dict
-from learning.trainer import TrainConfig, Trainer, finetune_config
+from wlm.experiments.experiment_paths import found_path
+from wlm.experiments.run_cleanup import removed_if_refused
+from wlm.learning.config import ConfigError, apply_overrides, changed_keys, read_config_file, to_dict
+from wlm.learning.trainer import TrainConfig, Trainer, finetune_config
 
 
 def build_config(config: Path | None, algo: str | None = None, iterations: int | None = None,

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.config import CONTROL_DT
-from sim.layout import ACTION_NAMES, OBS_SLICES, TORQUE_JOINTS
-from robot_description import DEFAULT_SPEC
+from wlm.sim.config import CONTROL_DT
+from wlm.sim.layout import ACTION_NAMES, OBS_SLICES, TORQUE_JOINTS
+from wlm.robot_description import DEFAULT_SPEC
 
 # the wheel torques' columns of the action, in the order of the observed wheel speeds
 WHEEL_ACTION_COLUMNS = np.array([ACTION_NAMES.index(j) for j in DEFAULT_SPEC.wheel_joints])

@@ -34,8 +34,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sim.layout import PAPER_VX_RANGE, PAPER_WZ_RANGE, TEST_BOX_CENTER, TEST_BOX_SIZE
-from sim.rollout import OrientationDraws
+from wlm.sim.layout import PAPER_VX_RANGE, PAPER_WZ_RANGE, TEST_BOX_CENTER, TEST_BOX_SIZE
+from wlm.sim.rollout import OrientationDraws
 
 from .controllers import teleop_modes
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.layout import ACTION_DIM, ARM_SLICE, TORQUE_SLICE
+from wlm.sim.layout import ACTION_DIM, ARM_SLICE, TORQUE_SLICE
 
 from .actuation_delay import ActuationDelayEstimator, DelayEstimatorConfig
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from sim.registry import Registry
+from wlm.sim.registry import Registry
 
 
 class PolicyUnavailable(RuntimeError):
@@ -32,15 +32,15 @@ class PolicyUnavailable(RuntimeError):
 def make_wbc(n_envs: int, preset: str | None = None):
     """The batched whole-body controller (wbc.batched.BatchedWbc); `preset`: a
     wbc.config.PRESETS variant (None: the default config)."""
-    from wbc.batched import BatchedWbc
-    from wbc.config import WbcConfig
+    from wlm.wbc.batched import BatchedWbc
+    from wlm.wbc.config import WbcConfig
 
     return BatchedWbc(n_envs) if preset is None else BatchedWbc(n_envs, WbcConfig.preset(preset))
 
 
 def wbc_command_ranges() -> dict[str, tuple[float, float]]:
     """The velocity commands the WBC follows: its speed reference saturates at vx_max [m/s]."""
-    from wbc.config import WbcConfig
+    from wlm.wbc.config import WbcConfig
 
     vx_max = WbcConfig().vx_max
     return {"vx": (-vx_max, vx_max)}
@@ -53,9 +53,9 @@ def load_policy(n_envs: int, checkpoint: Path | None = None, guarded: bool = Tru
     action on the hand's error (learning.hand_error_integral; None: as `guarded`). Both on is
     the policy as deployed, both off the network alone."""
     try:
-        from learning.arm_guard import ArmGuardConfig
-        from learning.hand_error_integral import HandErrorIntegralConfig
-        from learning.policy import PolicyController, default_checkpoint
+        from wlm.learning.arm_guard import ArmGuardConfig
+        from wlm.learning.hand_error_integral import HandErrorIntegralConfig
+        from wlm.learning.policy import PolicyController, default_checkpoint
     except ImportError as exc:
         raise PolicyUnavailable(f"no learned policy yet (learning.policy: {exc})") from exc
     path = Path(checkpoint) if checkpoint is not None else default_checkpoint()
@@ -76,7 +76,7 @@ def load_critic(checkpoint: Path | None = None):
     try:
         import torch
 
-        from learning.policy import default_checkpoint, is_torchscript, model_from_checkpoint
+        from wlm.learning.policy import default_checkpoint, is_torchscript, model_from_checkpoint
     except ImportError:
         return None
     path = Path(checkpoint) if checkpoint is not None else default_checkpoint()

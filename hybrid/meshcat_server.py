@@ -6,7 +6,7 @@ module runs the same bridge with the web server pinned to 127.0.0.1 and answerin
 `Host`/`Origin` headers (hybrid.allowlist), its ZMQ socket on a Unix socket in a private folder
 (`start_meshcat`), and viewers that reset or stall dropped without stalling the drawing
 commands' replies, as a subprocess
-(`python -m hybrid.meshcat_server`, printing `zmq_url=...` and `web_url=...` like meshcat's own),
+(`python -m wlm.hybrid.meshcat_server`, printing `zmq_url=...` and `web_url=...` like meshcat's own),
 and `start_meshcat()` launches it and returns a connected `meshcat.Visualizer`.
 
 The server exits by itself when the process that started it is gone (its parent changes), so
@@ -37,7 +37,7 @@ MAX_PENDING_BYTES = 32 * 2**20  # a viewer that reads nothing is dropped past th
 REPLY_TIMEOUT_MS = 500  # the longest a drawing command may wait for the server's reply
 OFFLINE_S = 5.0  # after a timeout, drawing commands are dropped unsent this long
 
-log = logging.getLogger("hybrid.meshcat_server")
+log = logging.getLogger("wlm.hybrid.meshcat_server")
 
 
 def _bridge_class():
@@ -205,7 +205,7 @@ def start_meshcat(web_port: int | None = None, timeout: float = 20.0) -> Meshcat
     # the drawing commands go over a Unix socket in a folder only this user can enter: no TCP
     # port that other local users, or a web page speaking HTTP to it, could reach
     socket_dir = tempfile.mkdtemp(prefix="wlm-meshcat-")
-    cmd = [sys.executable, "-u", "-m", "hybrid.meshcat_server",
+    cmd = [sys.executable, "-u", "-m", "wlm.hybrid.meshcat_server",
            "--zmq-url", f"ipc://{socket_dir}/draw"]
     if web_port is not None:
         cmd += ["--web-port", str(web_port)]

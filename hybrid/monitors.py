@@ -22,12 +22,12 @@ from typing import Callable
 
 import numpy as np
 
-from learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
-from robot_description import DEFAULT_SPEC, RobotSpec
-from sim.config import CONTROL_DT
-from sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
-from sim.state_probe import FingerOpening, ProbeReadings
-from sim.world import WorldState
+from wlm.learning.rewards import arm_centroid_distance_cost, arm_contact_force_cost
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.sim.config import CONTROL_DT
+from wlm.sim.layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+from wlm.sim.state_probe import FingerOpening, ProbeReadings
+from wlm.sim.world import WorldState
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ import tempfile
 
 import numpy as np
 
-log = logging.getLogger("hybrid.recording")
+log = logging.getLogger("wlm.hybrid.recording")
 
 RECORD = np.dtype([("frame", "<u4"), ("track", "<u2"), ("n", "<u2"), ("v", "<f4", 4)])
 JSTYPE_WIDTH = {"vector3": 3, "quaternion": 4, "boolean": 1}

@@ -38,12 +38,12 @@ from typing import Callable
 
 import numpy as np
 
-from sim.config import CONTROL_DT
-from learning.arm_guard import ArmChassisGuard, ArmGuardConfig
-from sim.layout import ACTION_DIM, ARM_SLICE, OBS_SLICES, TORQUE_SLICE
-from sim.protocol import Controller
-from sim.state_probe import ProbeReadings, StateProbe
-from sim.world import WorldState
+from wlm.sim.config import CONTROL_DT
+from wlm.learning.arm_guard import ArmChassisGuard, ArmGuardConfig
+from wlm.sim.layout import ACTION_DIM, ARM_SLICE, OBS_SLICES, TORQUE_SLICE
+from wlm.sim.protocol import Controller
+from wlm.sim.state_probe import ProbeReadings, StateProbe
+from wlm.sim.world import WorldState
 
 from .competence import CompetenceArbiter, CompetenceConfig
 from .monitors import Monitor, MonitorInput, MonitorResult

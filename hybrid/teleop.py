@@ -44,10 +44,10 @@ from typing import Callable
 
 import numpy as np
 
-from sim.config import ResetConfig, SimConfig
-from sim.falls import FallCriteria
-from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
-from sim.mujoco_world import MujocoWorld
+from wlm.sim.config import ResetConfig, SimConfig
+from wlm.sim.falls import FallCriteria
+from wlm.sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
+from wlm.sim.mujoco_world import MujocoWorld
 
 from .allowlist import allowed_hosts, host_ok, origin_ok
 from .commands import CommandLimits, MessageError, TeleopCommand, parse_message
@@ -55,11 +55,11 @@ from .controllers import (PolicyUnavailable, build_controller, build_hybrid, loa
                           teleop_modes, wbc_command_ranges)
 from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
-from sim.state_probe import ProbeReadings
-from sim.tasks.assist import task_assist
+from wlm.sim.state_probe import ProbeReadings
+from wlm.sim.tasks.assist import task_assist
 from .supervisor import PRIMARY, BumplessBlender, SupervisorConfig
 
-log = logging.getLogger("hybrid.teleop")
+log = logging.getLogger("wlm.hybrid.teleop")
 STATIC_DIR = Path(__file__).parent / "static"
 
 

@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from sim.layout import CMD_GRIPPER_POS
-from sim.observation import arm_frame_to_world
-from sim.scene_geometry import SceneGeometry, quat_xyzw
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.sim.layout import CMD_GRIPPER_POS
+from wlm.sim.observation import arm_frame_to_world
+from wlm.sim.scene_geometry import SceneGeometry, quat_xyzw
 
 IN_CHARGE_COLORS = {  # rgba of the base box per controller in charge
     "policy": (0.20, 0.70, 0.35, 1.0),
@@ -284,7 +284,7 @@ class RobotViewer:
         the animation as one more of meshcat's base64 drawing commands."""
         import base64
 
-        from learning.atomic_files import atomic_write
+        from wlm.learning.atomic_files import atomic_write
 
         if self.recording is None:
             raise RuntimeError("nothing recorded: call start_recording() before the run")

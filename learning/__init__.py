@@ -2,7 +2,7 @@
 reward-aware curriculum, Table I rewards and constraint costs, checkpoints, the on-policy runner.
 
 The env (`learning/env.py`, written against `sim/`) plugs in through `learning.runner`.
-Names are exported lazily, so `import learning.env` or `learning.dataset` does not pull in torch.
+Names are exported lazily, so `import wlm.learning.env` or `learning.dataset` does not pull in torch.
 """
 
 from importlib import import_module
@@ -27,4 +27,4 @@ __all__ = list(sorted(_WHERE))
 def __getattr__(name: str):
     if name in _WHERE:
         return getattr(import_module(f".{_WHERE[name]}", __name__), name)
-    raise AttributeError(f"module 'learning' has no attribute {name!r}")
+    raise AttributeError(f"module 'wlm.learning' has no attribute {name!r}")

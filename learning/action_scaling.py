@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC
-from sim.layout import ACTION_DIM, ARM_SLICE, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import ACTION_DIM, ARM_SLICE, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 
 from .config import from_dict
 

@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.arm_sphere_kinematics import ArmSphereKinematics
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.arm_sphere_kinematics import ArmSphereKinematics
 
 from .config import FromDict
 

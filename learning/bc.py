@@ -40,12 +40,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sim.falls import FallCriteria
-from sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, PAPER_WZ_RANGE, TORQUE_SLICE
-from sim.protocol import ProtocolConfig
-from sim.rollout import (CommandSchedule, OrientationDraws, Rollout, TaskStreams,
-                         orientation_generator, sample_velocity_commands, stream_player)
-from sim.randomization import DomainRandomizer, RandomizationConfig
+from wlm.sim.falls import FallCriteria
+from wlm.sim.layout import ACTION_NAMES, ARM_SLICE, OBS_DIM, PAPER_WZ_RANGE, TORQUE_SLICE
+from wlm.sim.protocol import ProtocolConfig
+from wlm.sim.rollout import (CommandSchedule, OrientationDraws, Rollout, TaskStreams,
+                             orientation_generator, sample_velocity_commands, stream_player)
+from wlm.sim.randomization import DomainRandomizer, RandomizationConfig
 
 from .config import (FromDict, require_fraction, require_interval, require_non_negative,
                      require_positive)

@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from robot_description import DEFAULT_SPEC
-from sim import SimConfig, make_world
-from sim.layout import ACTION_DIM, OBS_DIM
-from sim.randomization import RandomizationConfig
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim import SimConfig, make_world
+from wlm.sim.layout import ACTION_DIM, OBS_DIM
+from wlm.sim.randomization import RandomizationConfig
 
 from .bc import BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
 from .checkpoint import export_policy, save_checkpoint

@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim import SimConfig, make_world
-from sim.benchmark import replay_seconds
+from wlm.sim import SimConfig, make_world
+from wlm.sim.benchmark import replay_seconds
 
 from .config import read_config_file
 from .trainer import TrainConfig, Trainer

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from robot_description import DEFAULT_SPEC
+from wlm.robot_description import DEFAULT_SPEC
 
 from .atomic_files import atomic_write
 from .curriculum import RewardCurriculum

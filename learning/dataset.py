@@ -36,7 +36,7 @@ from typing import Callable
 import h5py
 import numpy as np
 
-from sim.layout import OBS_DIM, OBS_FIELDS
+from wlm.sim.layout import OBS_DIM, OBS_FIELDS
 
 from .atomic_files import atomic_path
 

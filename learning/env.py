@@ -35,8 +35,8 @@ Gymnasium conventions: `reset(seed=s)` reseeds every generator the env draws fro
 for commands, targets, noise and randomisation, and the world's reset generator), so the same
 seed gives the same initial states and the same episode under the same actions, whatever seed
 the env was built with; without a seed the generators run on. The env is registered as
-`WheelLeggedLocoManip-v0` (after `import learning.env`, or with the id
-"learning.env:WheelLeggedLocoManip-v0"): `gymnasium.make_vec(ID, num_envs=N, **EnvConfig fields)`
+`WheelLeggedLocoManip-v0` (after `import wlm.learning.env`, or with the id
+"wlm.learning.env:WheelLeggedLocoManip-v0"): `gymnasium.make_vec(ID, num_envs=N, **EnvConfig fields)`
 builds this batched env, autoresetting "next_step" unless told otherwise (so Gymnasium's vector
 wrappers take it as it comes); `gymnasium.make(ID, **EnvConfig fields)` builds one world as a
 plain `gymnasium.Env` (learning.single_env), which is what Minari datasets recover. Being
@@ -52,15 +52,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from robot_description import DEFAULT_SPEC
-from sim import SimConfig, make_world
-from sim.falls import FallCriteria
-from sim.layout import (ACTION_DIM, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
-                        TORQUE_JOINTS, TORQUE_SLICE)
-from sim.protocol import ProtocolConfig
-from sim.randomization import DomainRandomizer, RandomizationConfig
-from sim.rollout import (CommandSchedule, OrientationDraws, TaskStreams, orientation_generator,
-                         sample_velocity_commands, stream_player)
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim import SimConfig, make_world
+from wlm.sim.falls import FallCriteria
+from wlm.sim.layout import (ACTION_DIM, OBS_DIM, PAPER_VX_RANGE, PAPER_WZ_RANGE,
+                            TORQUE_JOINTS, TORQUE_SLICE)
+from wlm.sim.protocol import ProtocolConfig
+from wlm.sim.randomization import DomainRandomizer, RandomizationConfig
+from wlm.sim.rollout import (CommandSchedule, OrientationDraws, TaskStreams, orientation_generator,
+                             sample_velocity_commands, stream_player)
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
@@ -334,5 +334,5 @@ def make_vec_env(num_envs: int = 64, config: EnvConfig | None = None, **fields) 
 
 if ENV_ID not in gym.registry:
     # one world (learning.single_env) for gymnasium.make, a batch for gymnasium.make_vec
-    gym.register(ENV_ID, entry_point="learning.single_env:LocoManipSingleEnv",
+    gym.register(ENV_ID, entry_point="wlm.learning.single_env:LocoManipSingleEnv",
                  vector_entry_point=f"{__name__}:make_vec_env")

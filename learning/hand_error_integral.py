@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from robot_description import DEFAULT_SPEC
-from sim.config import CONTROL_DT
-from sim.layout import OBS_SLICES
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.config import CONTROL_DT
+from wlm.sim.layout import OBS_SLICES
 
 from .config import require_non_negative, require_positive
 
@@ -62,7 +62,7 @@ class HandErrorIntegralConfig:
 def finger_columns() -> np.ndarray:
     """Where the finger joints sit in `sim.world.WorldState.qpos` (the robot's joints alone, in
     its MuJoCo model's order)."""
-    from robot_description.loaders import load_mujoco
+    from wlm.robot_description.loaders import load_mujoco
 
     model = load_mujoco()
     return np.array([model.joint(n).qposadr[0] for n in DEFAULT_SPEC.gripper_joints])

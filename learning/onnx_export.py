@@ -32,8 +32,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from robot_description import DEFAULT_SPEC
-from sim.layout import ACTION_DIM, ACTION_NAMES, OBS_DIM, OBS_FIELDS, OBS_SLICES
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import ACTION_DIM, ACTION_NAMES, OBS_DIM, OBS_FIELDS, OBS_SLICES
 
 from .action_scaling import ActionScaling
 from .atomic_files import atomic_path

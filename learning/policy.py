@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from robot_description import DEFAULT_SPEC
-from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 
 from .checkpoint import CheckpointMismatchError, DeployedPolicy, checkpoint_problems, read_checkpoint
 from .action_scaling import ActionScaling

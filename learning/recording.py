@@ -40,8 +40,8 @@ from typing import Any, Callable
 import h5py
 import numpy as np
 
-from robot_description import DEFAULT_SPEC
-from sim.layout import ACTION_DIM, ACTION_NAMES, OBS_FIELDS
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import ACTION_DIM, ACTION_NAMES, OBS_FIELDS
 
 from .dataset import DatasetError, Demo, env_args, read_demos, write_demo_file
 from .reward_tracker import RewardTracker
@@ -286,7 +286,7 @@ def replay(episode: RecordedEpisode, model=None, rewards: RewardConfig | None = 
     None: flat ground) from its recorded initial state, with its commands and gripper
     openings: {"next_obs" [T, 48], "states" [T, nq + nv] (before each step), "rewards" [T],
     "costs" [T, 3]} scored by the env's reward code."""
-    from sim import SimConfig, make_world
+    from wlm.sim import SimConfig, make_world
 
     d = episode.demo
     with make_world(SimConfig(n_envs=1, n_threads=1), model=model) as world:
@@ -332,7 +332,7 @@ def recording_transitions(folders: list[Path | str], expert_factory: Callable[[i
                           echo: Callable[[str], None] = print):
     """`learning.bc.Transitions` of every episode of the recording folders, the labels by
     `expert_labels` (the expert built once, `expert_factory(1)`, when some step needs it)."""
-    from sim import SimConfig, make_world
+    from wlm.sim import SimConfig, make_world
 
     from .bc import Transitions
 

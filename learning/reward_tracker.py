@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.layout import OBS_SLICES
-from sim.world import BatchedWorld
+from wlm.sim.layout import OBS_SLICES
+from wlm.sim.world import BatchedWorld
 
 from .rewards import CostSet, RewardConfig, RewardInputs, RewardSet, integrate_velocity_command
 

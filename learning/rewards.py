@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC
+from wlm.robot_description import DEFAULT_SPEC
 
 from .config import FromDict
 

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
+from wlm.sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
 
 from .action_scaling import ActionScaling
 from .atomic_files import atomic_write_text

@@ -1,4 +1,4 @@
-"""Write the committed model files from the spec: `python -m robot_description.generate`."""
+"""Write the committed model files from the spec: `python -m wlm.robot_description.generate`."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         stale = stale_files()
         for p in stale:
-            print(f"stale: {p} (run python -m robot_description.generate)")
+            print(f"stale: {p} (run python -m wlm.robot_description.generate)")
         return 1 if stale else 0
     for p in write():
         print(f"wrote {p}")

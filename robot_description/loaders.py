@@ -19,7 +19,7 @@ def _existing(path: Path | str, what: str) -> Path:
     if not path.is_file():
         raise ModelFileError(
             f"{what} model file not found: {path}. Regenerate it with "
-            "`python -m robot_description.generate` or pass the right path.")
+            "`python -m wlm.robot_description.generate` or pass the right path.")
     return path
 
 
@@ -51,7 +51,7 @@ def load_pinocchio(path: Path | str = URDF_PATH, spec: RobotSpec = DEFAULT_SPEC)
     for joint in spec.joints:
         if not model.existJointName(joint.name):
             raise ModelFileError(f"URDF {path} lacks joint {joint.name!r}: it is stale, "
-                                 "regenerate it with `python -m robot_description.generate`")
+                                 "regenerate it with `python -m wlm.robot_description.generate`")
         armature[model.idx_vs[model.getJointId(joint.name)]] = joint.armature
     model.armature = armature
     return model

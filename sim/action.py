@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
 
 from .layout import ACTION_DIM, ACTION_NAMES, ARM_SLICE, ARM_TARGET_JOINTS, TORQUE_JOINTS, TORQUE_SLICE
 

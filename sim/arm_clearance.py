@@ -12,9 +12,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from robot_description import RobotSpec
-from robot_description.collision_spheres import ArmSpheres
-from robot_description.state_mapping import quat_wxyz_to_matrix
+from wlm.robot_description import RobotSpec
+from wlm.robot_description.collision_spheres import ArmSpheres
+from wlm.robot_description.state_mapping import quat_wxyz_to_matrix
 
 from .sensors import sensor_slice
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
 
 CAMERA_NAME = "gripper_camera"
 # camera axes in the grasp frame: x_cam = -y, y_cam (image up) = -x, z_cam (looks along -z) = -z

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from robot_description import DEFAULT_SPEC
+from wlm.robot_description import DEFAULT_SPEC
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
 
 from .layout import OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
 from .protocol import Trace

@@ -22,9 +22,9 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.loaders import load_mujoco, load_pinocchio
-from robot_description.state_mapping import StateMapping, quat_wxyz_to_matrix
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.loaders import load_mujoco, load_pinocchio
+from wlm.robot_description.state_mapping import StateMapping, quat_wxyz_to_matrix
 
 from .action import ActionMapper, check_action
 from .arm_clearance import ArmClearance

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.state_mapping import quat_wxyz_to_matrix
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.state_mapping import quat_wxyz_to_matrix
 
 from .layout import CMD_VX, CMD_WZ, OBS_DIM, OBS_SLICES
 

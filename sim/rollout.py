@@ -182,7 +182,7 @@ class TaskStreams:
     """Episodes that replay the command streams the task operators (sim.tasks) issued, instead
     of the caller's draws: the approach, the reach to a grasp pose with its orientation, the hand
     held still while the base moves, the door's pull while backing up, the knob's twist, the
-    baton chase. A library file (`CommandStreams`, built by `python -m experiments.task_commands`
+    baton chase. A library file (`CommandStreams`, built by `python -m wlm.experiments.task_commands`
     or by `wlm bc` when missing) holds them; the commands are relative to the robot (sim.layout:
     speeds, arm-frame target, yaw-frame rotation vector), so they replay in any world, the
     plain one included (without the object's contact forces).
@@ -286,7 +286,7 @@ class CommandStreams:
         path = Path(path)
         if not path.is_file():
             raise StreamLibraryError(f"no task-command library at {path} (build it with "
-                                     f"`python -m experiments.task_commands -o {path}`)")
+                                     f"`python -m wlm.experiments.task_commands -o {path}`)")
         try:
             with np.load(path, allow_pickle=False) as f:
                 data = {k: f[k] for k in f.files}

@@ -10,9 +10,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.loaders import load_mujoco
-from robot_description.spec import Geom
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.loaders import load_mujoco
+from wlm.robot_description.spec import Geom
 
 _KINDS = {int(mujoco.mjtGeom.mjGEOM_BOX): "box", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
           int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder"}

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.loaders import load_mujoco
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.loaders import load_mujoco
 
 from .arm_clearance import ArmClearance
 from .sensors import sensor_slice

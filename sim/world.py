@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from robot_description.state_mapping import StateMapping
+    from wlm.robot_description.state_mapping import StateMapping
 
     from .observation import StateIndex
 

@@ -10,21 +10,21 @@ import pytest
 
 @pytest.fixture(scope="session")
 def mj_model():
-    from robot_description.loaders import load_mujoco
+    from wlm.robot_description.loaders import load_mujoco
 
     return load_mujoco()
 
 
 @pytest.fixture(scope="session")
 def pin_model():
-    from robot_description.loaders import load_pinocchio
+    from wlm.robot_description.loaders import load_pinocchio
 
     return load_pinocchio()
 
 
 @pytest.fixture(scope="session")
 def mapping(mj_model, pin_model):
-    from robot_description.state_mapping import StateMapping
+    from wlm.robot_description.state_mapping import StateMapping
 
     return StateMapping(mj_model, pin_model)
 

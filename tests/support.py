@@ -78,7 +78,7 @@ def teleop_subprocess(*args: str):
     terminated (killed after 10 s) on exit, the tail of its stderr printed."""
     log = tempfile.TemporaryFile(mode="w+")
     proc = subprocess.Popen(
-        [sys.executable, "-c", "from experiments.cli import app; app()", "teleop", "--mode", "wbc",
+        [sys.executable, "-c", "from wlm.experiments.cli import app; app()", "teleop", "--mode", "wbc",
          "--port", "0", *args],
         cwd=REPO, stdout=subprocess.PIPE, stderr=log, text=True)
     lines: list[str] = []
@@ -103,7 +103,7 @@ def teleop_subprocess(*args: str):
 
 def run_trainer(config, path, **kw):
     """A `learning.trainer.Trainer` on `config` in `path`, run to its end and closed."""
-    from learning.trainer import Trainer
+    from wlm.learning.trainer import Trainer
 
     tr = Trainer(config, path, progress=False, **kw)
     try:
@@ -118,9 +118,9 @@ def record_replay(path: Path, steps: int) -> Path:
     RobotViewer (policy for the first half, wbc after) and saved as the HTML replay `path`."""
     import numpy as np
 
-    from hybrid.meshcat_server import start_meshcat
-    from hybrid.viewer import RobotViewer
-    from sim import SimConfig, make_world
+    from wlm.hybrid.meshcat_server import start_meshcat
+    from wlm.hybrid.viewer import RobotViewer
+    from wlm.sim import SimConfig, make_world
 
     handle = start_meshcat()
     try:

@@ -8,13 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from learning.arm_guard import ArmChassisGuard, ArmGuardConfig
-from learning.hand_error_integral import HandErrorIntegralConfig
-from learning.policy import PolicyController, default_checkpoint
-from robot_description import DEFAULT_SPEC
-from robot_description.arm_sphere_kinematics import ArmSphereKinematics
-from sim import SimConfig, make_world
-from sim.layout import OBS_SLICES
+from wlm.learning.arm_guard import ArmChassisGuard, ArmGuardConfig
+from wlm.learning.hand_error_integral import HandErrorIntegralConfig
+from wlm.learning.policy import PolicyController, default_checkpoint
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.robot_description.arm_sphere_kinematics import ArmSphereKinematics
+from wlm.sim import SimConfig, make_world
+from wlm.sim.layout import OBS_SLICES
 
 LO, HI = (np.array(x) for x in DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints))
 READY = np.array([DEFAULT_SPEC.nominal[n] for n in DEFAULT_SPEC.arm_joints])

@@ -5,7 +5,7 @@ import stat
 
 import pytest
 
-from learning.atomic_files import atomic_path, atomic_write_text
+from wlm.learning.atomic_files import atomic_path, atomic_write_text
 
 
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
@@ -31,7 +31,7 @@ def test_a_write_clears_what_a_killed_writer_left_and_spares_a_running_one(tmp_p
     import sys
 
     target = tmp_path / "f.txt"
-    code = ("import sys, time; from learning.atomic_files import atomic_path\n"
+    code = ("import sys, time; from wlm.learning.atomic_files import atomic_path\n"
             "with atomic_path(sys.argv[1]) as tmp:\n"
             "    tmp.write_text('half'); print(tmp, flush=True); time.sleep(60)\n")
     writers = [subprocess.Popen([sys.executable, "-c", code, str(target)], stdout=subprocess.PIPE,
@@ -56,7 +56,7 @@ def test_a_write_clears_what_a_killed_writer_left_and_spares_a_running_one(tmp_p
 def test_a_folder_appears_whole_or_not_at_all(tmp_path):
     import os
 
-    from learning.atomic_files import atomic_dir
+    from wlm.learning.atomic_files import atomic_dir
 
     target = tmp_path / "ns" / "dataset-v0"
     with pytest.raises(RuntimeError):

@@ -5,7 +5,7 @@ import json
 
 from typer.testing import CliRunner
 
-from experiments.cli import app
+from wlm.experiments.cli import app
 
 TINY = """
 env: {n_envs: 4, n_threads: 1, episode_length_s: 0.3}
@@ -33,16 +33,16 @@ def test_bench_train_json_has_its_fields(tmp_path):
 
 def test_bench_train_starts_from_the_configs_actor(tmp_path, monkeypatch):
     """A finetune config is timed from the clone it names, not from random weights."""
-    import learning.trainer
+    import wlm.learning.trainer
 
     loaded = []
-    real = learning.trainer.init_actor_from
+    real = wlm.learning.trainer.init_actor_from
 
     def spy(model, path, *args, **kwargs):
         loaded.append(str(path))
         return real(model, path, *args, **kwargs)
 
-    monkeypatch.setattr(learning.trainer, "init_actor_from", spy)
+    monkeypatch.setattr(wlm.learning.trainer, "init_actor_from", spy)
     cfg = tmp_path / "finetune.yaml"
     cfg.write_text(TINY.replace("network: {actor_hidden: [16], critic_hidden: [16]}",
                                 "network: {actor_hidden: [256, 128, 64], critic_hidden: [16]}")
@@ -85,16 +85,16 @@ def _bench_two_process_config(tmp_path, threads: int) -> dict:
 
 def test_bench_train_times_a_data_parallel_config_against_one_replay_of_all_worlds(
         tmp_path, monkeypatch):
-    import learning.benchmark
+    import wlm.learning.benchmark
 
     replayed = []
-    real = learning.benchmark.replay_seconds
+    real = wlm.learning.benchmark.replay_seconds
 
     def spy(world, start, controls):
         replayed.append((world.n_envs, world.n_threads, start.shape[0], controls.shape[:2]))
         return real(world, start, controls)
 
-    monkeypatch.setattr(learning.benchmark, "replay_seconds", spy)
+    monkeypatch.setattr(wlm.learning.benchmark, "replay_seconds", spy)
     r = _bench_two_process_config(tmp_path, threads=2)
     assert r["processes"] == 2 and r["n_envs"] == 4 and r["n_threads"] == 2
     assert r["ratio"] > 0 and abs(sum(r["split"].values()) - 1.0) < 1e-6

@@ -2,7 +2,7 @@
 
 import math
 
-from wbc.benchmark import STAGES, run
+from wlm.wbc.benchmark import STAGES, run
 
 
 def test_bench_wbc_reports_every_stage_per_preset():

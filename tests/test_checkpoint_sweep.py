@@ -2,7 +2,7 @@
 
 import pytest
 
-from experiments.checkpoint_sweep import FIGURES, checkpoints, plot
+from wlm.experiments.checkpoint_sweep import FIGURES, checkpoints, plot
 
 
 def test_every_kth_checkpoint_and_the_last(tmp_path):
@@ -25,12 +25,12 @@ def test_plots_one_figure_per_measure(tmp_path):
 
 def test_sweep_scores_the_chosen_checkpoints_under_each_case(tmp_path):
     """A real two-iteration run; its checkpoints are scored on the protocol under two cases."""
-    from learning.env import EnvConfig
-    from learning.networks import NetworkConfig
-    from learning.ppo import PPOConfig
-    from learning.trainer import RunConfig, TrainConfig, Trainer
+    from wlm.learning.env import EnvConfig
+    from wlm.learning.networks import NetworkConfig
+    from wlm.learning.ppo import PPOConfig
+    from wlm.learning.trainer import RunConfig, TrainConfig, Trainer
 
-    import experiments.checkpoint_sweep as cs
+    import wlm.experiments.checkpoint_sweep as cs
 
     cfg = TrainConfig(run=RunConfig(iterations=3, checkpoint_every=1),
                       env=EnvConfig.from_dict({"n_envs": 4, "n_threads": 1}),

@@ -4,7 +4,7 @@ import json
 
 from typer.testing import CliRunner
 
-from experiments.cli import app
+from wlm.experiments.cli import app
 
 runner = CliRunner()
 
@@ -96,8 +96,8 @@ def test_generate_json_summary(tmp_path):
 
 def test_every_controller_name_is_one_the_evaluation_builds():
     """The CLI's help, the evaluation's names and the WBC presets name the same controllers."""
-    from experiments.evaluate import CONTROLLERS
-    from wbc.config import PRESETS
+    from wlm.experiments.evaluate import CONTROLLERS
+    from wlm.wbc.config import PRESETS
 
     r = runner.invoke(app, ["eval", "--help"])
     assert r.exit_code == 0 and all(name in r.output for name in CONTROLLERS)
@@ -108,8 +108,8 @@ def test_every_controller_name_is_one_the_evaluation_builds():
 
 
 def test_a_bare_ray_flag_means_a_local_ray():
-    from experiments.cli_options import optional_ray_address
-    from experiments.shards import LOCAL_RAY
+    from wlm.experiments.cli_options import optional_ray_address
+    from wlm.experiments.shards import LOCAL_RAY
 
     assert optional_ray_address(["eval", "--ray"]) == ["eval", "--ray", LOCAL_RAY]
     assert optional_ray_address(["eval", "--ray", "-n", "2"]) == ["eval", "--ray", LOCAL_RAY,
@@ -121,8 +121,8 @@ def test_a_bare_ray_flag_means_a_local_ray():
 def test_the_finetune_config_finds_its_clone_from_any_directory(tmp_path, monkeypatch):
     """finetune.yaml names its clone as a repository path; run from elsewhere it is still found,
     and a given --init-from wins."""
-    from experiments.experiment_paths import REPOSITORY
-    from experiments.train_cli import build_config
+    from wlm.experiments.experiment_paths import REPOSITORY
+    from wlm.experiments.train_cli import build_config
 
     config = REPOSITORY / "learning/policies/finetune.yaml"
     assert build_config(config).run.init_from == "learning/policies/bc.pt"  # from the repo root
@@ -135,7 +135,7 @@ def test_the_finetune_config_finds_its_clone_from_any_directory(tmp_path, monkey
 def test_train_threads_overrides_a_recipe_pinned_to_one_thread(tmp_path):
     from pathlib import Path
 
-    from experiments.train_cli import build_config
+    from wlm.experiments.train_cli import build_config
 
     scratch = Path("learning/configs/scratch.yaml")
     pinned = build_config(scratch)

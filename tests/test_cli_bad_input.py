@@ -4,9 +4,9 @@ any work starts."""
 import pytest
 from typer.testing import CliRunner
 
-from experiments.cli import app
-from learning.bc_pipeline import BCRunConfig
-from learning.config import read_config_file
+from wlm.experiments.cli import app
+from wlm.learning.bc_pipeline import BCRunConfig
+from wlm.learning.config import read_config_file
 
 runner = CliRunner()
 
@@ -133,8 +133,8 @@ def test_teleop_port_in_use_is_refused_before_anything_starts():
 
 
 def test_the_cloning_expert_is_the_named_wbc_preset():
-    from experiments.bc_cli import expert_factory
-    from wbc.config import WbcConfig
+    from wlm.experiments.bc_cli import expert_factory
+    from wlm.wbc.config import WbcConfig
 
     expert = expert_factory("wbc_offset")(2)
     assert expert.n_envs == 2 and expert.cfg == WbcConfig.preset("offset") != WbcConfig()

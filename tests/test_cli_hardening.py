@@ -6,7 +6,7 @@ import os
 import pytest
 from typer.testing import CliRunner
 
-from experiments.cli import app
+from wlm.experiments.cli import app
 
 runner = CliRunner()
 
@@ -83,8 +83,8 @@ def test_a_seed_of_2_to_the_63_is_refused_up_front(tmp_path, monkeypatch, args):
     ("run:\n  seed: 9223372036854775808\n", "seed"),
 ])
 def test_config_values_numpy_cannot_hold_are_refused(tmp_path, text, field):
-    from learning.config import ConfigError, read_config_file
-    from learning.trainer import TrainConfig
+    from wlm.learning.config import ConfigError, read_config_file
+    from wlm.learning.trainer import TrainConfig
 
     path = tmp_path / "bad.yaml"
     path.write_text(text)
@@ -100,7 +100,7 @@ def test_config_values_numpy_cannot_hold_are_refused(tmp_path, text, field):
 
 
 def test_refused_runs_leave_no_run_folder(tmp_path):
-    from learning.policy import default_checkpoint
+    from wlm.learning.policy import default_checkpoint
 
     runs = tmp_path / "runs"
     small = tmp_path / "small.yaml"  # an actor the shipped checkpoint does not fit
@@ -117,7 +117,7 @@ def test_refused_runs_leave_no_run_folder(tmp_path):
 
 
 def test_train_init_from_a_torchscript_export_is_named_as_such(tmp_path):
-    from learning.policy import default_checkpoint
+    from wlm.learning.policy import default_checkpoint
 
     ts = default_checkpoint().with_suffix(".ts")
     runs = tmp_path / "runs"
@@ -142,7 +142,7 @@ def test_binary_files_given_as_text_and_unwritable_outputs_are_one_error_line(tm
 
 
 def test_the_checkpoint_sweep_script_refuses_a_seed_of_2_to_the_63(capsys):
-    from experiments.checkpoint_sweep import main
+    from wlm.experiments.checkpoint_sweep import main
 
     with pytest.raises(SystemExit) as stop:
         main(["runs/x", "-o", "out.json", "--seed", BIG_SEED])

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from sim.rollout import sample_velocity_commands
+from wlm.sim.rollout import sample_velocity_commands
 
 
 def test_shares_of_still_and_turning_episodes():

@@ -8,14 +8,14 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from learning.checkpoint import CheckpointMismatchError, load_checkpoint
-from learning.config import ConfigError
-from learning.data_parallel import Ranks
-from learning.env import EnvConfig
-from learning.networks import NetworkConfig
-from learning.p3o import P3OConfig, make_acppo
-from learning.ppo import PPOConfig
-from learning.trainer import RunConfig, TrainConfig, Trainer
+from wlm.learning.checkpoint import CheckpointMismatchError, load_checkpoint
+from wlm.learning.config import ConfigError
+from wlm.learning.data_parallel import Ranks
+from wlm.learning.env import EnvConfig
+from wlm.learning.networks import NetworkConfig
+from wlm.learning.p3o import P3OConfig, make_acppo
+from wlm.learning.ppo import PPOConfig
+from wlm.learning.trainer import RunConfig, TrainConfig, Trainer
 
 T, N, D, A, K = 6, 8, 10, 3, 3  # the reference batch: N worlds, each rank holds N / 2
 NET = NetworkConfig(actor_hidden=(16,), critic_hidden=(16,), init_std=0.3, max_std=0.5)
@@ -176,7 +176,7 @@ def test_a_two_process_run_killed_mid_run_leaves_no_follower_and_resumes_to_the_
     cfg = _tiny(30, 2)
     cfg_file = tmp_path / "tiny.json"
     cfg_file.write_text(json.dumps(cfg.to_dict()))
-    base = [sys.executable, "-c", "from experiments.cli import main; main()", "train",
+    base = [sys.executable, "-c", "from wlm.experiments.cli import main; main()", "train",
             "--name", "k", "--runs-dir", str(tmp_path)]
     proc = subprocess.Popen(base + ["--config", str(cfg_file)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -215,7 +215,7 @@ def _running(pid: int) -> bool:
 
 
 def test_train_threads_are_shared_among_the_processes(tmp_path):
-    from experiments.train_cli import build_config
+    from wlm.experiments.train_cli import build_config
 
     path = tmp_path / "parallel.json"
     path.write_text(json.dumps(_tiny(1, 1).to_dict()))

@@ -2,9 +2,9 @@ import h5py
 import numpy as np
 import pytest
 
-from learning.dataset import (DatasetError, Demo, finished_shards, load_tensors, merge_shards,
-                              read_demos, shard_attrs, split_demos, write_shard)
-from sim.layout import OBS_DIM
+from wlm.learning.dataset import (DatasetError, Demo, finished_shards, load_tensors, merge_shards,
+                                  read_demos, shard_attrs, split_demos, write_shard)
+from wlm.sim.layout import OBS_DIM
 
 
 def _demo(rng, T):

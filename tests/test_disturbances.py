@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from sim import SimConfig, make_world
-from sim.disturbances import DISTURBANCE_CASES, Disturbance, Perception, disturbance
-from sim.layout import OBS_DIM, OBS_SLICES
+from wlm.sim import SimConfig, make_world
+from wlm.sim.disturbances import DISTURBANCE_CASES, Disturbance, Perception, disturbance
+from wlm.sim.layout import OBS_DIM, OBS_SLICES
 
 
 @pytest.fixture()

@@ -3,11 +3,11 @@ from contextlib import closing
 import numpy as np
 import pytest
 
-from robot_description import DEFAULT_SPEC
-from learning.env import ActionScaling, EnvConfig, LocoManipEnv
-from sim.randomization import RandomizationConfig
-from learning.rewards import COST_NAMES
-from sim.layout import OBS_DIM, OBS_SLICES
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.learning.env import ActionScaling, EnvConfig, LocoManipEnv
+from wlm.sim.randomization import RandomizationConfig
+from wlm.learning.rewards import COST_NAMES
+from wlm.sim.layout import OBS_DIM, OBS_SLICES
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +103,7 @@ def test_none_preset_is_todays_env_exactly():
 def test_randomisation_preset_from_a_config_file_value():
     cfg = EnvConfig.from_dict({"randomization": "robust"})
     assert cfg.randomization.friction == (0.3, 1.2)
-    from learning.config import ConfigError
+    from wlm.learning.config import ConfigError
 
     with pytest.raises(ConfigError, match="unknown randomization preset 'icy'"):
         EnvConfig.from_dict({"randomization": "icy"})
@@ -117,7 +117,7 @@ def test_action_scaling_round_trip():
 
 
 def test_relative_arm_targets_start_from_the_observed_arm_angles():
-    from sim.layout import OBS_SLICES
+    from wlm.sim.layout import OBS_SLICES
 
     s = ActionScaling(arm_scale=0.5)
     rng = np.random.default_rng(0)
@@ -138,7 +138,7 @@ def test_saved_scalings_without_a_reference_mean_the_ready_pose():
 
 
 def test_env_applies_relative_arm_targets_to_the_observation_it_returned():
-    from sim.layout import OBS_SLICES
+    from wlm.sim.layout import OBS_SLICES
 
     e = LocoManipEnv(EnvConfig(n_envs=2, n_threads=1))
     try:
@@ -157,14 +157,14 @@ def test_env_applies_relative_arm_targets_to_the_observation_it_returned():
 
 
 def test_unknown_config_key_is_rejected():
-    from learning.config import ConfigError
+    from wlm.learning.config import ConfigError
 
     with pytest.raises(ConfigError, match="episode_lenght_s"):
         EnvConfig.from_dict({"episode_lenght_s": 3})
 
 
 def test_gripper_orientation_draws_reach_the_observed_commands():
-    from learning.config import ConfigError
+    from wlm.learning.config import ConfigError
 
     cfg = EnvConfig.from_dict({"n_envs": 8, "n_threads": 1, "target_box_far_x": 0.55,
                                "gripper_orientations": {"nominal_fraction": 0.0},

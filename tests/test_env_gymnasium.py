@@ -6,10 +6,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from learning.env import ENV_ID, ActionScaling, EnvConfig, LocoManipEnv
-from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_DIM, TORQUE_JOINTS
-from sim.randomization import RandomizationConfig
+from wlm.learning.env import ENV_ID, ActionScaling, EnvConfig, LocoManipEnv
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import OBS_DIM, TORQUE_JOINTS
+from wlm.sim.randomization import RandomizationConfig
 
 
 def _rollout(env: LocoManipEnv, seed: int | None, steps: int = 4):
@@ -93,9 +93,9 @@ def test_make_vec_builds_the_env_from_the_registered_id():
         assert obs.shape == (3, OBS_DIM) and rew.shape == (3,)
     finally:
         env.close()
-    same = gym.make_vec(f"learning.env:{ENV_ID}", num_envs=2, n_threads=1)
+    same = gym.make_vec(f"wlm.learning.env:{ENV_ID}", num_envs=2, n_threads=1)
     same.close()
-    from learning.config import ConfigError
+    from wlm.learning.config import ConfigError
 
     with pytest.raises(ConfigError, match="episode_lenght_s"):
         gym.make_vec(ENV_ID, num_envs=2, episode_lenght_s=1.0)
@@ -142,7 +142,7 @@ def test_next_step_autoreset_matches_same_step_and_suits_the_wrappers():
 def test_make_builds_one_world_that_passes_gymnasiums_env_checker():
     from gymnasium.utils.env_checker import check_env
 
-    from learning.single_env import LocoManipSingleEnv
+    from wlm.learning.single_env import LocoManipSingleEnv
 
     env = gym.make(ENV_ID, episode_length_s=0.1, vx_range=[0.5, 1.0])  # 5 control steps
     try:

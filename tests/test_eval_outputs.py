@@ -7,7 +7,7 @@ import math
 
 from typer.testing import CliRunner
 
-from experiments.cli import app
+from wlm.experiments.cli import app
 
 runner = CliRunner()
 

@@ -7,11 +7,11 @@ import tomllib
 import pytest
 from typer.testing import CliRunner
 
-from experiments.cli import app
-from experiments.experiment import available, experiment_typed, load_config
-from experiments.experiment_config import KINDS
-from experiments.experiment_paths import CONFIG_DIR, RESULTS_DIR
-from learning.config import ConfigError
+from wlm.experiments.cli import app
+from wlm.experiments.experiment import available, experiment_typed, load_config
+from wlm.experiments.experiment_config import KINDS
+from wlm.experiments.experiment_paths import CONFIG_DIR, RESULTS_DIR
+from wlm.learning.config import ConfigError
 
 runner = CliRunner()
 

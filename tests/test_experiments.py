@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from experiments.cli import app
-from experiments.experiment import available, load_config
+from wlm.experiments.cli import app
+from wlm.experiments.experiment import available, load_config
 
 runner = CliRunner()
 
@@ -83,8 +83,8 @@ def test_tiny_ablation_writes_curves_and_table(name, tmp_path):
 
 
 def test_summary_reports_the_hybrids_policy_share(tmp_path):
-    from experiments.comparison import supervisor_rows, write_summary
-    from experiments.run_folder import RunFolder
+    from wlm.experiments.comparison import supervisor_rows, write_summary
+    from wlm.experiments.run_folder import RunFolder
 
     rows = [{"controller": "WBC", "disturbance": "nominal", "falls_pct": 0.0},
             {"controller": "Hybrid", "disturbance": "nominal", "falls_pct": 2.0,
@@ -147,7 +147,7 @@ def test_tiny_disturbed_tasks_give_the_disturbance_and_the_hybrids_shares(tmp_pa
 
 
 def test_a_misspelt_config_key_is_refused_before_any_work(tmp_path, monkeypatch):
-    import experiments.experiment as ex
+    import wlm.experiments.experiment as ex
 
     (tmp_path / "typo.toml").write_text('kind = "comparison"\nrepetitons = 4\n'
                                         '[[controllers]]\nlabel = "WBC"\ncontroller = "wbc"\n')
@@ -162,7 +162,7 @@ def test_a_misspelt_config_key_is_refused_before_any_work(tmp_path, monkeypatch)
 
 
 def test_a_comparison_with_orientations_commands_the_hand_to_turn(tmp_path):
-    from experiments import comparison
+    from wlm.experiments import comparison
 
     base = {"kind": "comparison", "repetitions": 1, "steps": 200, "seed": 0,
             "controllers": [{"label": "WBC", "controller": "wbc"}]}

@@ -6,19 +6,19 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from experiments.cli import app
-from learning.checkpoint import DeployedPolicy, save_checkpoint
-from learning.config import to_dict
-from learning.action_scaling import ActionScaling
-from learning.networks import ActorCritic, NetworkConfig
-from learning.policy import PolicyController
-from robot_description import DEFAULT_SPEC
-from sim.layout import ACTION_NAMES, OBS_DIM, OBS_FIELDS
+from wlm.experiments.cli import app
+from wlm.learning.checkpoint import DeployedPolicy, save_checkpoint
+from wlm.learning.config import to_dict
+from wlm.learning.action_scaling import ActionScaling
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.learning.policy import PolicyController
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import ACTION_NAMES, OBS_DIM, OBS_FIELDS
 
 onnx = pytest.importorskip("onnx", reason="the optional extra 'onnx' is not installed")
 ort = pytest.importorskip("onnxruntime", reason="the optional extra 'onnx' is not installed")
 
-from learning.onnx_export import read_metadata  # noqa: E402
+from wlm.learning.onnx_export import read_metadata  # noqa: E402
 from support import Holder  # noqa: E402
 
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)

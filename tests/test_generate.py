@@ -6,10 +6,10 @@ import h5py
 import numpy as np
 import pytest
 
-from experiments.generate import GenerateConfig, generate
-from learning.dataset import DatasetError, finished_shards, read_demos, write_shard
-from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_DIM, OBS_FIELDS, OBS_SLICES
+from wlm.experiments.generate import GenerateConfig, generate
+from wlm.learning.dataset import DatasetError, finished_shards, read_demos, write_shard
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import OBS_DIM, OBS_FIELDS, OBS_SLICES
 
 CFG = GenerateConfig(episodes=4, steps=12, envs_per_shard=2, seed=5)
 
@@ -92,7 +92,7 @@ def test_robomimic_sequence_dataset_indexes_the_file(reference_file, reference):
 
 
 def test_interrupted_run_resumes_without_loss_or_duplicates(tmp_path, reference, monkeypatch):
-    import experiments.generate as gen
+    import wlm.experiments.generate as gen
 
     out = tmp_path / "expert.h5"
     real = gen.rollout_shard
@@ -121,7 +121,7 @@ def test_interrupted_run_resumes_without_loss_or_duplicates(tmp_path, reference,
 
 def test_resume_with_other_settings_is_refused(tmp_path):
     out = tmp_path / "expert.h5"
-    from experiments.generate import _attrs
+    from wlm.experiments.generate import _attrs
 
     write_shard(out, 0, 0, [], _attrs(CFG))
     other = GenerateConfig(episodes=4, steps=13, envs_per_shard=2, seed=5)
@@ -151,7 +151,7 @@ def test_generate_survives_kill_9_at_random_moments(tmp_path):
     ref = tmp_path / "ref.h5"
     generate(cfg, ref, workers=1, echo=_quiet)
     out = tmp_path / "killed" / "expert.h5"
-    cmd = [sys.executable, "-c", "from experiments.cli import main; main()", "generate",
+    cmd = [sys.executable, "-c", "from wlm.experiments.cli import main; main()", "generate",
            "-o", str(out), "-n", str(cfg.episodes), "--steps", str(cfg.steps),
            "--envs-per-shard", str(cfg.envs_per_shard), "--seed", str(cfg.seed), "--workers", "1"]
     rng = np.random.default_rng(1)

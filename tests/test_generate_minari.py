@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 
 minari = pytest.importorskip("minari", reason='the minari extra: pip install ".[minari]"')
 
-from experiments.cli import app  # noqa: E402
-from experiments.generate import GenerateConfig, MinariOutput, generate  # noqa: E402
-from learning.dataset import finished_shards, read_demos, shard_dir  # noqa: E402
-from learning.minari_dataset import DEFAULT_DATASET_ID, shard_base  # noqa: E402
-from sim.layout import OBS_DIM  # noqa: E402
+from wlm.experiments.cli import app  # noqa: E402
+from wlm.experiments.generate import GenerateConfig, MinariOutput, generate  # noqa: E402
+from wlm.learning.dataset import finished_shards, read_demos, shard_dir  # noqa: E402
+from wlm.learning.minari_dataset import DEFAULT_DATASET_ID, shard_base  # noqa: E402
+from wlm.sim.layout import OBS_DIM  # noqa: E402
 
 ARGS = ["-n", "3", "--steps", "12", "--envs-per-shard", "2", "--seed", "5", "--workers", "1"]
 CFG = GenerateConfig(episodes=3, steps=12, envs_per_shard=2, seed=5)
@@ -109,8 +109,8 @@ def test_recover_environment_builds_our_env_in_a_fresh_process(made):
 
 def test_a_killed_run_keeps_its_shards_writes_no_half_dataset_and_resumes(tmp_path, made,
                                                                           monkeypatch):
-    import experiments.generate as gen
-    import learning.minari_dataset as md
+    import wlm.experiments.generate as gen
+    import wlm.learning.minari_dataset as md
 
     target = MinariOutput(tmp_path, ID)
     real_shard, real_buffer = gen.rollout_shard, md.episode_buffer
@@ -151,7 +151,7 @@ def test_a_killed_run_keeps_its_shards_writes_no_half_dataset_and_resumes(tmp_pa
         np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)
     generate(CFG, target, workers=1, echo=notes.append)
     assert notes[-1].endswith("already complete for these settings")
-    from learning.dataset import DatasetError
+    from wlm.learning.dataset import DatasetError
 
     with pytest.raises(DatasetError, match="other settings"):
         generate(GenerateConfig(episodes=3, steps=13, envs_per_shard=2, seed=5), target,
@@ -177,7 +177,7 @@ def test_bad_format_dataset_id_and_unwritable_output_exit_2(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing was written
     import inspect
 
-    import experiments.cli as cli
+    import wlm.experiments.cli as cli
 
     default = inspect.signature(cli.generate).parameters["dataset_id"].default.default
     assert default == DEFAULT_DATASET_ID == MinariOutput(tmp_path).dataset_id
@@ -198,7 +198,7 @@ def test_sigkill_mid_run_then_rerun_gives_the_same_dataset(tmp_path):
     import signal
     import time
 
-    cmd = [sys.executable, "-c", "from experiments.cli import main; main()", "generate",
+    cmd = [sys.executable, "-c", "from wlm.experiments.cli import main; main()", "generate",
            "--format", "minari", "--dataset-id", ID, "-o", str(tmp_path), "-n", "8", "--steps",
            "40", "--envs-per-shard", "1", "--seed", "5", "--workers", "1"]
     shards = shard_base(tmp_path, ID)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from learning.config import ConfigError
-from learning.hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
-from sim.layout import OBS_DIM, OBS_SLICES
+from wlm.learning.config import ConfigError
+from wlm.learning.hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
+from wlm.sim.layout import OBS_DIM, OBS_SLICES
 
 S = OBS_SLICES
 
@@ -96,7 +96,7 @@ def test_non_finite_rows_pass_unshifted_and_bad_configs_are_refused():
 def test_the_shipped_policy_holds_its_hand_closer_with_it():
     """The paper's test, two repetitions of its three cases: the hand's median error with the
     integral is well below the network's own (1.7 cm against 0.9 on 128 repetitions)."""
-    from experiments.evaluate import evaluate
+    from wlm.experiments.evaluate import evaluate
 
     with_it, _ = evaluate("policy", repetitions=2, steps=500, seed=5, progress=False,
                           n_threads=1)
@@ -109,7 +109,7 @@ def test_the_shipped_policy_holds_its_hand_closer_with_it():
 
 
 def test_the_training_env_shows_the_shifted_target_and_resumes_it():
-    from learning.env import EnvConfig, LocoManipEnv
+    from wlm.learning.env import EnvConfig, LocoManipEnv
 
     # engaged at any error, so that the first reach already moves it
     cfg = EnvConfig(n_envs=2, seed=3, n_threads=1, hand_integral=HandErrorIntegralConfig(

@@ -138,7 +138,7 @@ def test_recorded_replay_opens_offline(browser, tmp_path):
 
 
 def test_the_demos_replay_renders_the_task_offline(browser, tmp_path):
-    from experiments.demo import show_episodes
+    from wlm.experiments.demo import show_episodes
 
     shown = show_episodes(("wbc",), tmp_path, time_limit=0.4, echo=lambda _: None)
     page = browser.new_page()

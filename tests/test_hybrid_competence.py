@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hybrid.actuation_delay import (WHEEL_ACTION_COLUMNS, ActuationDelayEstimator,
-                                    DelayEstimatorConfig)
-from hybrid.competence import CompetenceArbiter, CompetenceConfig
-from sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_SLICE
+from wlm.hybrid.actuation_delay import (WHEEL_ACTION_COLUMNS, ActuationDelayEstimator,
+                                        DelayEstimatorConfig)
+from wlm.hybrid.competence import CompetenceArbiter, CompetenceConfig
+from wlm.sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_SLICE
 
 
 def synthetic_step(u_hist: list, qd: np.ndarray, delay: np.ndarray, rng, gain=2.0, noise=0.02):
@@ -44,9 +44,9 @@ def test_estimator_reads_an_injected_latency_in_the_closed_loop():
     excitation; at a steady cruise its torques hardly change and the delay stays unknown): over
     its second second, every reading of each world is within one step of its injected delay,
     and most are exact."""
-    from learning.policy import PolicyController, default_checkpoint
-    from sim import SimConfig, make_world
-    from sim.perception import LatencyBuffer, delayed
+    from wlm.learning.policy import PolicyController, default_checkpoint
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.perception import LatencyBuffer, delayed
 
     injected = np.array([0, 1, 2])
     with make_world(SimConfig(n_envs=3, n_threads=1, seed=2)) as world:
@@ -124,9 +124,9 @@ class Constant:
 def test_a_base_hand_over_is_bumpless():
     """When the arbiter moves the base from the WBC to the policy, the torques change by at
     most the switch bound per step, while the arm stays the WBC's."""
-    from hybrid.supervisor import Supervisor, SupervisorConfig
-    from sim.state_probe import ProbeReadings
-    from sim.world import WorldState
+    from wlm.hybrid.supervisor import Supervisor, SupervisorConfig
+    from wlm.sim.state_probe import ProbeReadings
+    from wlm.sim.world import WorldState
 
     B = 2
     state = WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), np.zeros((B, 22)),
@@ -154,9 +154,9 @@ def test_a_trip_leaves_the_base_with_the_policy_under_a_measured_delay():
     """A monitor's trip hands the WBC the whole action, except the base of a world where the
     policy balances because a delay was measured (the WBC falls there); with the override off,
     the base goes to the WBC too."""
-    from hybrid.supervisor import FALLBACK, Supervisor, SupervisorConfig
-    from sim.state_probe import ProbeReadings
-    from sim.world import WorldState
+    from wlm.hybrid.supervisor import FALLBACK, Supervisor, SupervisorConfig
+    from wlm.sim.state_probe import ProbeReadings
+    from wlm.sim.world import WorldState
 
     B = 2
     state = WorldState(np.zeros(B), np.zeros((B, 21)), np.zeros((B, 20)), np.zeros((B, 22)),
@@ -182,7 +182,7 @@ def test_a_trip_leaves_the_base_with_the_policy_under_a_measured_delay():
 
 
 def test_task_cli_refuses_an_unknown_disturbance():
-    from experiments.cli import app
+    from wlm.experiments.cli import app
 
     r = CliRunner().invoke(app, ["task", "fan", "-n", "1", "-d", "gale_force"])
     assert r.exit_code == 2, r.output
@@ -192,9 +192,9 @@ def test_task_cli_refuses_an_unknown_disturbance():
 def test_task_episode_takes_the_disturbance():
     """A push during the approach changes the base's speed by impulse / mass at its time, and a
     payload sits at the grasp point from the start."""
-    from experiments.task import TASKS, episode_seeds
-    from sim.disturbances import disturbance
-    from wbc.batched import BatchedWbc
+    from wlm.experiments.task import TASKS, episode_seeds
+    from wlm.sim.disturbances import disturbance
+    from wlm.wbc.batched import BatchedWbc
 
     speeds, payloads = [], []
 

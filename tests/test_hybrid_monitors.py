@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from hybrid.monitors import (ActionSanityConfig, ActionSanityMonitor, CentroidConfig,
-                             CentroidDistanceMonitor, ContactForceConfig, ContactForceMonitor,
-                             CriticConfig, CriticCostMonitor, JointLimitConfig, JointLimitMonitor,
-                             MonitorConfig, MonitorInput, ProbeReadings, TiltConfig, TiltMonitor,
-                             TiltRateConfig, TiltRateMonitor, build_monitors)
-from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_DIM, OBS_SLICES
-from sim.world import WorldState
+from wlm.hybrid.monitors import (ActionSanityConfig, ActionSanityMonitor, CentroidConfig,
+                                 CentroidDistanceMonitor, ContactForceConfig, ContactForceMonitor,
+                                 CriticConfig, CriticCostMonitor, JointLimitConfig, JointLimitMonitor,
+                                 MonitorConfig, MonitorInput, ProbeReadings, TiltConfig, TiltMonitor,
+                                 TiltRateConfig, TiltRateMonitor, build_monitors)
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import OBS_DIM, OBS_SLICES
+from wlm.sim.world import WorldState
 
 B = 3
 
@@ -135,8 +135,8 @@ def test_build_monitors_names_and_unknown():
 
 
 def test_nominal_robot_trips_nothing():
-    from sim import SimConfig, make_world
-    from sim.state_probe import ProbeReadings, StateProbe
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.state_probe import ProbeReadings, StateProbe
 
     with make_world(SimConfig(n_envs=2, n_threads=1)) as world:
         sig_world = ProbeReadings.of(world.signals())
@@ -151,7 +151,7 @@ def test_nominal_robot_trips_nothing():
 
 
 def test_tracking_monitor_ignores_a_command_step_but_trips_on_a_lasting_error():
-    from hybrid.monitors import TrackingConfig, TrackingMonitor
+    from wlm.hybrid.monitors import TrackingConfig, TrackingMonitor
 
     mon = TrackingMonitor(B, TrackingConfig())
     vx, cmd = OBS_SLICES["base_lin_vel_body"].start, OBS_SLICES["cmd_vx"].start
@@ -172,7 +172,7 @@ def test_tracking_monitor_ignores_a_command_step_but_trips_on_a_lasting_error():
 
 
 def test_novelty_monitor_trips_far_outside_the_training_statistics():
-    from hybrid.monitors import NoveltyConfig, NoveltyMonitor
+    from wlm.hybrid.monitors import NoveltyConfig, NoveltyMonitor
 
     mean, std = np.zeros(OBS_DIM), np.ones(OBS_DIM)
     mon = NoveltyMonitor(B, mean, std, NoveltyConfig(trip_z=15.0, release_z=6.0, time_constant=0.02))
@@ -187,7 +187,7 @@ def test_novelty_monitor_trips_far_outside_the_training_statistics():
 
 
 def test_wheel_slip_monitor_smooths_trips_and_releases():
-    from hybrid.monitors import WheelSlipConfig, WheelSlipMonitor
+    from wlm.hybrid.monitors import WheelSlipConfig, WheelSlipMonitor
 
     cfg = WheelSlipConfig(trip_slip=0.4, release_slip=0.1, time_constant=0.1, latch_time=0.0,
                           settle_time=0.0, control_dt=0.02)
@@ -210,7 +210,7 @@ def test_wheel_slip_monitor_smooths_trips_and_releases():
 
 
 def test_wheel_slip_monitor_ignores_the_landing_and_latches_a_trip():
-    from hybrid.monitors import WheelSlipConfig, WheelSlipMonitor
+    from wlm.hybrid.monitors import WheelSlipConfig, WheelSlipMonitor
 
     cfg = WheelSlipConfig(trip_slip=0.2, release_slip=0.05, time_constant=0.02, latch_time=1.0,
                           settle_time=0.1, control_dt=0.02)
@@ -233,9 +233,9 @@ def test_wheel_slip_monitor_ignores_the_landing_and_latches_a_trip():
 def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
     """Through the state probe, as the hybrid reads it: MuJoCo states of the ready arm, a palm
     folded into the chassis and one just touching it."""
-    from hybrid.monitors import ArmClearanceConfig, ArmClearanceMonitor
-    from sim import SimConfig, make_world
-    from sim.state_probe import StateProbe
+    from wlm.hybrid.monitors import ArmClearanceConfig, ArmClearanceMonitor
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.state_probe import StateProbe
 
     with make_world(SimConfig(n_envs=B, n_threads=1)) as world:
         world.reset()
@@ -259,9 +259,9 @@ def test_arm_clearance_monitor_reads_the_arm_against_the_chassis():
 def test_grasp_trips_on_fingers_stopped_partway_only():
     from dataclasses import replace
 
-    from hybrid.monitors import GraspConfig, GraspMonitor
-    from sim import SimConfig, make_world
-    from sim.state_probe import FingerOpening
+    from wlm.hybrid.monitors import GraspConfig, GraspMonitor
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.state_probe import FingerOpening
 
     with make_world(SimConfig(n_envs=4, seed=0)) as world:
         world.reset()

@@ -4,10 +4,10 @@ switches are bumpless within the configured bound, every switch is logged with i
 import numpy as np
 import pytest
 
-from hybrid.monitors import MonitorConfig, Monitor, MonitorResult, ProbeReadings, build_monitors
-from hybrid.supervisor import FALLBACK, PRIMARY, Supervisor, SupervisorConfig
-from sim.layout import OBS_DIM, OBS_SLICES
-from sim.world import WorldState
+from wlm.hybrid.monitors import MonitorConfig, Monitor, MonitorResult, ProbeReadings, build_monitors
+from wlm.hybrid.supervisor import FALLBACK, PRIMARY, Supervisor, SupervisorConfig
+from wlm.sim.layout import OBS_DIM, OBS_SLICES
+from wlm.sim.world import WorldState
 
 B = 2
 
@@ -200,12 +200,12 @@ class BiasedController:
 def test_forced_switch_mid_motion_bounded_and_upright():
     """Driving at 0.5 m/s on a primary whose torques differ by up to 4 Nm, a forced switch to
     the WBC moves no torque by more than the bound beyond the WBC's own change, and nobody falls."""
-    from hybrid.controllers import make_wbc
-    from sim.state_probe import ProbeReadings
-    from sim import SimConfig, make_world
-    from sim.falls import FallCriteria
-    from wbc import WbcConfig
-    from wbc.batched import BatchedWbc
+    from wlm.hybrid.controllers import make_wbc
+    from wlm.sim.state_probe import ProbeReadings
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.falls import FallCriteria
+    from wlm.wbc import WbcConfig
+    from wlm.wbc.batched import BatchedWbc
 
     bias = np.zeros(12)
     bias[0:4] = (2.0, -2.0, 2.0, -2.0)
@@ -297,7 +297,7 @@ def make_arm_sup(**kw):
 
 
 def test_arm_trip_hands_over_the_arm_only_and_a_balance_trip_the_whole():
-    from sim.layout import ARM_SLICE, TORQUE_SLICE
+    from wlm.sim.layout import ARM_SLICE, TORQUE_SLICE
 
     sup, arm, whole = make_arm_sup(max_torque_step=100.0, max_arm_step=100.0)
     step(sup)
@@ -327,7 +327,7 @@ def test_arm_trip_hands_over_the_arm_only_and_a_balance_trip_the_whole():
 
 
 def test_arm_only_switch_leaves_the_torques_unblended_and_whole_mode_takes_everything():
-    from sim.layout import ARM_SLICE, TORQUE_SLICE
+    from wlm.sim.layout import ARM_SLICE, TORQUE_SLICE
 
     sup, arm, _ = make_arm_sup(max_torque_step=0.5, max_arm_step=0.5)
     step(sup)
@@ -359,9 +359,9 @@ class ArmController(ConstantController):
 def test_the_arm_guard_keeps_either_controllers_targets_off_the_chassis():
     """Whoever holds the arm, a target into the chassis leaves the supervisor moved back to
     the guard's bound; one clear of it leaves unchanged."""
-    from learning.arm_guard import ArmGuardConfig
-    from robot_description import DEFAULT_SPEC
-    from robot_description.arm_sphere_kinematics import ArmSphereKinematics
+    from wlm.learning.arm_guard import ArmGuardConfig
+    from wlm.robot_description import DEFAULT_SPEC
+    from wlm.robot_description.arm_sphere_kinematics import ArmSphereKinematics
 
     kin = ArmSphereKinematics(DEFAULT_SPEC)
     lo, hi = (np.array(x) for x in DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints))
@@ -395,10 +395,10 @@ def test_a_fallback_stepped_only_where_it_drives_acts_as_one_stepped_everywhere(
     `act_rows`): over two forced handovers, an arm-only one and back, the actions equal those of
     the same WBC taking over every idle world and stepped in every world each step (up to the
     ~1e-9 by which a batch's composition moves the WBC's arithmetic)."""
-    from hybrid.controllers import make_wbc
-    from sim import SimConfig, make_world
-    from wbc import WbcConfig
-    from wbc.batched import BatchedWbc
+    from wlm.hybrid.controllers import make_wbc
+    from wlm.sim import SimConfig, make_world
+    from wlm.wbc import WbcConfig
+    from wlm.wbc.batched import BatchedWbc
 
     bias = np.zeros(12)
     bias[0:4] = (1.0, -1.0, 1.0, -1.0)

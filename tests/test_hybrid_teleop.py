@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybrid.commands import CommandLimits, MessageError, TeleopCommand, parse_message
-from hybrid.script import ScriptError, ScriptPlayer, load_script
+from wlm.hybrid.commands import CommandLimits, MessageError, TeleopCommand, parse_message
+from wlm.hybrid.script import ScriptError, ScriptPlayer, load_script
 
 LIM = CommandLimits()
 SCRIPTS = Path(__file__).resolve().parents[1] / "hybrid" / "scripts"
@@ -130,7 +130,7 @@ class FakeClock:
 
 @pytest.fixture(scope="module")
 def session():
-    from hybrid.teleop import TeleopConfig, TeleopSession
+    from wlm.hybrid.teleop import TeleopConfig, TeleopSession
 
     clock = FakeClock()
     s = TeleopSession(TeleopConfig(mode="wbc", input_timeout=1.0, stop_decel=1.5), clock=clock,
@@ -196,7 +196,7 @@ def test_session_mode_switch_and_reset(session):
 
 
 def test_session_replays_a_script():
-    from hybrid.teleop import TeleopConfig, TeleopSession
+    from wlm.hybrid.teleop import TeleopConfig, TeleopSession
 
     events = load_script(SCRIPTS / "door_approach.jsonl")
     s = TeleopSession(TeleopConfig(mode="wbc", seconds=2.5), script=events,
@@ -212,8 +212,8 @@ def test_session_replays_a_script():
 
 
 def test_limits_follow_the_controller_in_charge():
-    from hybrid.teleop import TeleopConfig, TeleopSession
-    from wbc.config import WbcConfig
+    from wlm.hybrid.teleop import TeleopConfig, TeleopSession
+    from wlm.wbc.config import WbcConfig
 
     vx_max = WbcConfig().vx_max
     s = TeleopSession(TeleopConfig(mode="wbc"), clock=lambda: 0.0, echo=lambda _: None)
@@ -231,7 +231,7 @@ def test_limits_follow_the_controller_in_charge():
     assert st["limits"]["vx"] == [-1.0, 1.0] and set(st["measured"]) == {"vx", "wz"}
     assert CommandLimits().narrowed(vx=(-5.0, 0.5)).vx == (-2.0, 0.5)
     # who is in charge in the hybrid: the policy, the WBC holding the arm only, or the WBC
-    from hybrid.supervisor import FALLBACK
+    from wlm.hybrid.supervisor import FALLBACK
 
     sup = s.controller()
     assert s.in_charge() == "policy"
@@ -244,8 +244,8 @@ def test_limits_follow_the_controller_in_charge():
 def test_session_in_a_task_scene_drives_among_its_objects():
     """`wlm teleop --scene door`: the session's world is the task's scene, and the viewer gets
     the whole scene's configuration (the door's joints too), not only the robot's."""
-    from experiments.task import TASKS
-    from hybrid.teleop import TeleopConfig, TeleopSession
+    from wlm.experiments.task import TASKS
+    from wlm.hybrid.teleop import TeleopConfig, TeleopSession
 
     class Viewer:
         qpos = None
@@ -269,7 +269,7 @@ def test_session_in_a_task_scene_drives_among_its_objects():
 def test_teleop_unknown_scene_is_a_usage_error():
     from typer.testing import CliRunner
 
-    from experiments.cli import app
+    from wlm.experiments.cli import app
 
     r = CliRunner().invoke(app, ["teleop", "--scene", "kitchen", "--port", "0"])
     assert r.exit_code == 2 and "unknown scene 'kitchen'" in r.output

@@ -17,7 +17,7 @@ import pytest
 ws_client = pytest.importorskip("websockets.sync.client", reason="websockets is not installed")
 from websockets.exceptions import InvalidStatus  # noqa: E402
 
-from hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession  # noqa: E402
+from wlm.hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession  # noqa: E402
 from support import serving, teleop_url, wait_until  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -127,7 +127,7 @@ def test_a_silent_driver_stops_the_robot_though_a_watcher_talks(served):
 
 def _teleop(tmp_path, *extra):
     out = open(tmp_path / "stdout.txt", "w+")
-    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+    proc = subprocess.Popen([sys.executable, "-c", "from wlm.experiments.cli import app; app()",
                              "teleop", "--mode", "wbc", "--port", "0", *extra],
                             cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
     return proc, out
@@ -176,7 +176,7 @@ def test_a_signal_stops_teleop_cleanly_and_saves_the_recording(tmp_path, signum)
 
 
 def test_the_meshcat_server_exits_when_its_parent_is_killed():
-    code = ("from hybrid.meshcat_server import start_meshcat; import time; h = start_meshcat(); "
+    code = ("from wlm.hybrid.meshcat_server import start_meshcat; import time; h = start_meshcat(); "
             "print(h.process.pid, flush=True); time.sleep(120)")
     parent = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE,
                               stderr=subprocess.DEVNULL, text=True)

@@ -8,10 +8,10 @@ import json
 
 import pytest
 
-from experiments.task import TASKS, teleop_recorder, teleop_scene
-from hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession
-from learning.recording import read_recording
-from sim.tasks.watch import task_watch
+from wlm.experiments.task import TASKS, teleop_recorder, teleop_scene
+from wlm.hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession
+from wlm.learning.recording import read_recording
+from wlm.sim.tasks.watch import task_watch
 from support import serving
 
 
@@ -97,7 +97,7 @@ def test_the_page_times_out_by_the_tasks_time_limit():
 
 
 def test_fan_and_baton_readouts():
-    from sim import SimConfig, make_world
+    from wlm.sim import SimConfig, make_world
 
     fan = TASKS["fan"].scene_config(0)
     with make_world(SimConfig(n_envs=1, n_threads=1), model=TASKS["fan"].model(fan)) as world:

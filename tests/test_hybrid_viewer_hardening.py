@@ -66,7 +66,7 @@ def _reset_viewer_socket(port: int, wait: float) -> None:
 def test_a_reset_viewer_socket_neither_stalls_teleop_nor_blocks_sigterm(tmp_path):
     record = tmp_path / "replay.html"
     out = open(tmp_path / "stdout.txt", "w+")
-    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+    proc = subprocess.Popen([sys.executable, "-c", "from wlm.experiments.cli import app; app()",
                              "teleop", "--mode", "wbc", "--port", "0", "--record", str(record)],
                             cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
     stop = threading.Event()
@@ -112,7 +112,7 @@ def test_a_hung_viewer_server_neither_stalls_teleop_nor_blocks_sigterm(tmp_path)
     import psutil
 
     out = open(tmp_path / "stdout.txt", "w+")
-    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+    proc = subprocess.Popen([sys.executable, "-c", "from wlm.experiments.cli import app; app()",
                              "teleop", "--mode", "wbc", "--port", "0", "--record",
                              str(tmp_path / "replay.html")],
                             cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
@@ -151,7 +151,7 @@ def _masked_text_frame(payload: bytes) -> bytes:
 
 def test_clients_that_reset_with_replies_pending_leave_no_traceback_in_the_log(tmp_path):
     out, err = open(tmp_path / "out.txt", "w+"), open(tmp_path / "err.txt", "w+")
-    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+    proc = subprocess.Popen([sys.executable, "-c", "from wlm.experiments.cli import app; app()",
                              "teleop", "--mode", "wbc", "--port", "0"],
                             cwd=REPO, stdout=out, stderr=err, text=True)
     try:
@@ -181,7 +181,7 @@ def test_clients_that_reset_with_replies_pending_leave_no_traceback_in_the_log(t
 
 
 def test_the_viewer_port_refuses_a_foreign_host_or_origin():
-    from hybrid.meshcat_server import start_meshcat
+    from wlm.hybrid.meshcat_server import start_meshcat
 
     import psutil
 

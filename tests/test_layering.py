@@ -1,6 +1,7 @@
 """The packages' dependency rules, read from the source: robot_description <- sim <- wbc,
 learning <- hybrid <- experiments; wbc and learning never import each other; only sim/ (and
-the robot description below it) imports the physics engine."""
+the robot description below it) imports the physics engine; every import names them under the
+`wlm` namespace (`wlm.sim`), never as top-level packages."""
 
 import ast
 from pathlib import Path
@@ -8,6 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+# the top-level folders, imported as wlm.<package>
 PACKAGES = ("robot_description", "sim", "wbc", "learning", "hybrid", "experiments")
 # what each package may import from the others
 ALLOWED = {
@@ -21,15 +23,36 @@ ALLOWED = {
 ENGINE_USERS = {"robot_description", "sim"}
 
 
-def imports(path: Path) -> set[str]:
-    """Top-level module names this file imports (absolute imports only)."""
-    out = set()
+def absolute_imports(path: Path) -> list[str]:
+    """The modules this file imports by absolute name."""
+    out = []
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
-            out |= {a.name.split(".")[0] for a in node.names}
+            out += [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            out.add(node.module.split(".")[0])
+            out.append(node.module)
     return out
+
+
+def imports(path: Path) -> set[str]:
+    """Top-level module names this file imports, a project package by its own name (wlm.sim.x:
+    sim)."""
+    out = set()
+    for name in absolute_imports(path):
+        parts = name.split(".")
+        out.add(parts[1] if parts[0] == "wlm" and len(parts) > 1 else parts[0])
+    return out
+
+
+def python_files():
+    for folder in (*PACKAGES, "tests"):
+        yield from sorted((ROOT / folder).rglob("*.py"))
+
+
+def test_every_import_of_the_packages_goes_through_wlm():
+    bare = [f"{path.relative_to(ROOT)} imports {name}" for path in python_files()
+            for name in absolute_imports(path) if name.split(".")[0] in PACKAGES]
+    assert not bare, "\n".join(bare)
 
 
 @pytest.mark.parametrize("package", PACKAGES)
@@ -49,7 +72,7 @@ def module_graph() -> dict[str, set[str]]:
     mods = {}
     for package in PACKAGES:
         for path in sorted((ROOT / package).rglob("*.py")):
-            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            parts = ["wlm", *path.relative_to(ROOT).with_suffix("").parts]
             is_pkg = parts[-1] == "__init__"
             name = ".".join(parts[:-1] if is_pkg else parts)
             mods[name] = (path, is_pkg)

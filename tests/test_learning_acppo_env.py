@@ -5,14 +5,14 @@ import math
 
 import torch
 
-import learning.env as env_mod
-from learning.checkpoint import export_policy, load_checkpoint, save_checkpoint
-from learning.networks import NetworkConfig
-from learning.p3o import P3OConfig, make_acppo
-from learning.ppo import PPOConfig
-from learning.rewards import COST_NAMES
-from learning.runner import OnPolicyRunner
-from sim.layout import OBS_DIM
+import wlm.learning.env as env_mod
+from wlm.learning.checkpoint import export_policy, load_checkpoint, save_checkpoint
+from wlm.learning.networks import NetworkConfig
+from wlm.learning.p3o import P3OConfig, make_acppo
+from wlm.learning.ppo import PPOConfig
+from wlm.learning.rewards import COST_NAMES
+from wlm.learning.runner import OnPolicyRunner
+from wlm.sim.layout import OBS_DIM
 
 
 def test_two_acppo_iterations_on_the_env(tmp_path):

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from learning.bc import (BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, Transitions,
-                         collect, policy_action_fn, run_dagger, split_by_demo)
-from learning.bc_pipeline import load_dataset
-from learning.dataset import DatasetError, Demo, merge_shards, write_shard
-from learning.action_scaling import ActionScaling
-from learning.networks import ActorCritic, NetworkConfig
-from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_DIM
+from wlm.learning.bc import (BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, Transitions,
+                             collect, policy_action_fn, run_dagger, split_by_demo)
+from wlm.learning.bc_pipeline import load_dataset
+from wlm.learning.dataset import DatasetError, Demo, merge_shards, write_shard
+from wlm.learning.action_scaling import ActionScaling
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import OBS_DIM
 
 NET = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(16,), init_std=0.1)
 
@@ -96,7 +96,7 @@ class RecordingExpert:
 
 
 def test_dagger_aggregates_relabelled_states():
-    from sim import SimConfig, make_world
+    from wlm.sim import SimConfig, make_world
 
     torch.manual_seed(0)
     model = ActorCritic(OBS_DIM, 12, 3, NET)
@@ -134,9 +134,9 @@ def test_dagger_aggregates_relabelled_states():
 def _clone_then(more):
     """A small actor cloned on nominal WBC data, then `more(bc, world, expert, data)`; its torque
     error on the states it drives itself in randomised worlds, before and after."""
-    from sim import SimConfig, make_world
-    from sim.randomization import RandomizationConfig
-    from wbc.batched import BatchedWbc
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.randomization import RandomizationConfig
+    from wlm.wbc.batched import BatchedWbc
 
     torch.manual_seed(0)
     robust = RandomizationConfig.preset("robust")
@@ -160,7 +160,7 @@ def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states
     """Cloned on nominal expert data, the actor's labels are off in randomised worlds; DAgger
     rounds flown in those worlds (the WBC labelling) bring the error down there, and further
     than as many epochs more on the nominal data."""
-    from sim.randomization import RandomizationConfig
+    from wlm.sim.randomization import RandomizationConfig
 
     varied = RolloutConfig(n_envs=8, steps=100, episode_steps=100,
                            randomization=RandomizationConfig.preset("robust"), seed=1)
@@ -174,8 +174,8 @@ def test_dagger_under_randomisation_lowers_the_action_error_on_randomised_states
 
 
 def test_randomised_rollouts_store_what_the_learner_sees():
-    from sim import SimConfig, make_world
-    from sim.randomization import RandomizationConfig
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.randomization import RandomizationConfig
 
     noisy = RandomizationConfig(velocity_noise=(0.05, 0.05), latency_steps=(1, 1))
     expert = RecordingExpert()
@@ -192,11 +192,11 @@ def test_randomised_rollouts_store_what_the_learner_sees():
 def test_an_expert_that_follows_the_arm_labels_steps_from_the_measured_arm():
     """A learner that drives the arm away: the following WBC's arm labels stay one IK step (and
     its gravity feed-forward) from the measured arm, the plain WBC's walk off with its own target."""
-    from sim import SimConfig, make_world
-    from sim.layout import ARM_SLICE, OBS_SLICES
-    from wbc.batched import BatchedWbc
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.layout import ARM_SLICE, OBS_SLICES
+    from wlm.wbc.batched import BatchedWbc
 
-    from wbc.config import WbcConfig
+    from wlm.wbc.config import WbcConfig
 
     # one IK step at the joint speed limits, plus the feed-forward against the PD's sag
     step_max = (np.array([DEFAULT_SPEC.joint(n).velocity for n in DEFAULT_SPEC.arm_joints]) * 0.02
@@ -225,7 +225,7 @@ def test_an_expert_that_follows_the_arm_labels_steps_from_the_measured_arm():
 
 
 def test_a_scaled_target_box_reaches_past_the_test_box():
-    from sim.protocol import ProtocolConfig
+    from wlm.sim.protocol import ProtocolConfig
 
     test = ProtocolConfig()
     wide = test.with_box_scaled(1.3)

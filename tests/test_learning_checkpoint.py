@@ -7,19 +7,19 @@ import numpy as np
 import pytest
 import torch
 
-from learning.checkpoint import (
+from wlm.learning.checkpoint import (
     CheckpointMismatchError,
     export_policy,
     load_checkpoint,
     load_model,
     save_checkpoint,
 )
-from learning.curriculum import RewardCurriculum
-from learning.networks import ActorCritic, NetworkConfig
-from learning.p3o import P3OConfig, make_acppo
-from learning.ppo import PPOConfig
-from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_DIM
+from wlm.learning.curriculum import RewardCurriculum
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.learning.p3o import P3OConfig, make_acppo
+from wlm.learning.ppo import PPOConfig
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import OBS_DIM
 from support import run_trainer
 
 D, A, N = OBS_DIM, 12, 16
@@ -105,8 +105,8 @@ def test_exported_policy_matches_and_carries_meta(tmp_path):
 
 
 def test_trainer_resumes_the_kernel_sharpening_and_applies_it_to_the_env(tmp_path):
-    from learning.env import EnvConfig
-    from learning.trainer import RunConfig, TrainConfig, Trainer
+    from wlm.learning.env import EnvConfig
+    from wlm.learning.trainer import RunConfig, TrainConfig, Trainer
 
     def cfg(iterations):
         # a fraction this low sharpens at every update: k = 5 * 2^iterations

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from learning.config import ConfigError
-from learning.curriculum import CurriculumConfig, RewardCurriculum
+from wlm.learning.config import ConfigError
+from wlm.learning.curriculum import CurriculumConfig, RewardCurriculum
 
 
 def test_widens_per_axis_on_success_and_never_narrows():
@@ -52,7 +52,7 @@ def test_state_dict_round_trip_and_sampling():
 
 
 def _sharpening(**cfg):
-    from learning.curriculum import KernelSharpening, KernelSharpeningConfig
+    from wlm.learning.curriculum import KernelSharpening, KernelSharpeningConfig
 
     config = KernelSharpeningConfig(**{"enabled": True, "factor": 2.0, "max_gripper_pos_k": 1000.0,
                                        "max_gripper_rot_k": 50.0, "reward_fraction": 0.9,
@@ -83,7 +83,7 @@ def test_kernel_sharpening_grows_k_on_a_high_reward_only():
 
 
 def test_kernel_sharpening_cools_down_and_skips_inactive_terms():
-    from learning.curriculum import KernelSharpening, KernelSharpeningConfig
+    from wlm.learning.curriculum import KernelSharpening, KernelSharpeningConfig
 
     sh = _sharpening(cooldown_updates=2)
     high = {"reward/gripper_pos_tracking": 0.99}
@@ -97,8 +97,8 @@ def test_kernel_sharpening_cools_down_and_skips_inactive_terms():
 
 
 def test_kernel_sharpening_config_is_off_by_default_and_checks_ranges():
-    from learning.curriculum import KernelSharpeningConfig
-    from learning.env import EnvConfig
+    from wlm.learning.curriculum import KernelSharpeningConfig
+    from wlm.learning.env import EnvConfig
 
     assert not EnvConfig().kernel_sharpening.enabled
     for bad in ({"factor": 1.0}, {"reward_fraction": 1.0}, {"reward_fraction": 0.0},
@@ -109,13 +109,13 @@ def test_kernel_sharpening_config_is_off_by_default_and_checks_ranges():
 
 
 def test_kernel_sharpening_applies_to_the_rewards_and_round_trips(tmp_path):
-    from learning.checkpoint import load_checkpoint, save_checkpoint
-    from learning.curriculum import KernelSharpening, KernelSharpeningConfig
-    from learning.networks import NetworkConfig
-    from learning.p3o import P3OConfig, make_acppo
-    from learning.ppo import PPOConfig
-    from learning.rewards import RewardConfig, RewardInputs, RewardScales, RewardSet
-    from sim.layout import OBS_DIM
+    from wlm.learning.checkpoint import load_checkpoint, save_checkpoint
+    from wlm.learning.curriculum import KernelSharpening, KernelSharpeningConfig
+    from wlm.learning.networks import NetworkConfig
+    from wlm.learning.p3o import P3OConfig, make_acppo
+    from wlm.learning.ppo import PPOConfig
+    from wlm.learning.rewards import RewardConfig, RewardInputs, RewardScales, RewardSet
+    from wlm.sim.layout import OBS_DIM
 
     rewards = RewardSet(RewardConfig(gripper_pos_k=200.0,
                                      scales=RewardScales(gripper_rot_tracking=1.0)))

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from learning.config import ConfigError
-from learning.networks import ActorCritic, GaussianActor, NetworkConfig, ObsNormalizer
-from learning.p3o import P3OConfig
-from learning.ppo import PPOConfig
-from sim.layout import OBS_DIM
+from wlm.learning.config import ConfigError
+from wlm.learning.networks import ActorCritic, GaussianActor, NetworkConfig, ObsNormalizer
+from wlm.learning.p3o import P3OConfig
+from wlm.learning.ppo import PPOConfig
+from wlm.sim.layout import OBS_DIM
 
 OBS_DIM, ACTION_DIM = OBS_DIM, 12  # sim/layout.py
 

@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
-from learning.networks import ActorCritic, NetworkConfig
-from learning.p3o import ACPPO, P3OConfig, log_barrier_penalty, make_acppo, relu_penalty
-from learning.ppo import PPO, PPOConfig
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.learning.p3o import ACPPO, P3OConfig, log_barrier_penalty, make_acppo, relu_penalty
+from wlm.learning.ppo import PPO, PPOConfig
 
 D, A, K, N = 3, 2, 3, 32
 SMALL = NetworkConfig(actor_hidden=(16,), critic_hidden=(16,))

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from learning.checkpoint import CheckpointMismatchError, export_policy, save_checkpoint
-from learning.config import to_dict
-from learning.action_scaling import ActionScaling
-from learning.networks import ActorCritic, NetworkConfig
-from learning.policy import PolicyController, default_checkpoint, is_torchscript
-from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_DIM, OBS_SLICES
+from wlm.learning.checkpoint import CheckpointMismatchError, export_policy, save_checkpoint
+from wlm.learning.config import to_dict
+from wlm.learning.action_scaling import ActionScaling
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.learning.policy import PolicyController, default_checkpoint, is_torchscript
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import OBS_DIM, OBS_SLICES
 from support import Holder
 
 NET = NetworkConfig(actor_hidden=(32, 16), critic_hidden=(8,), init_std=0.1)
@@ -65,8 +65,8 @@ def test_nan_and_large_outputs_are_made_safe(files):
 
 
 def test_through_the_protocol(files):
-    from sim import SimConfig, make_world
-    from sim.protocol import ProtocolConfig, run_protocol
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.protocol import ProtocolConfig, run_protocol
 
     _, _, _, ts = files
     cfg = ProtocolConfig(repetitions=1, steps=5)

@@ -2,10 +2,10 @@
 
 import torch
 
-from learning.networks import NetworkConfig
-from learning.p3o import P3OConfig, make_acppo
-from learning.ppo import PPOConfig
-from learning.runner import OnPolicyRunner
+from wlm.learning.networks import NetworkConfig
+from wlm.learning.p3o import P3OConfig, make_acppo
+from wlm.learning.ppo import PPOConfig
+from wlm.learning.runner import OnPolicyRunner
 
 NET = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), init_std=1.0)
 
@@ -93,7 +93,7 @@ class GymShapedBandit(ContextBandit):
 
 
 def test_runner_takes_gymnasium_shaped_envs_and_drives_the_curriculum():
-    from learning.curriculum import CurriculumConfig, RewardCurriculum
+    from wlm.learning.curriculum import CurriculumConfig, RewardCurriculum
 
     torch.manual_seed(0)
     alg = make_acppo(2, 2, 64, NET, PPOConfig(num_steps_per_env=4, learning_rate=3e-3,

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from learning.config import ConfigError
-from learning.rewards import (
+from wlm.learning.config import ConfigError
+from wlm.learning.rewards import (
     COST_NAMES,
     CostSet,
     RewardConfig,
@@ -171,7 +171,7 @@ def test_velocity_command_integration():
 def test_gripper_rotation_tracking_against_scipy(as_torch):
     from scipy.spatial.transform import Rotation
 
-    from learning.rewards import gripper_rot_tracking, rotation_angle_between
+    from wlm.learning.rewards import gripper_rot_tracking, rotation_angle_between
 
     rng = np.random.default_rng(0)
     a = Rotation.random(200, random_state=1).as_rotvec()

@@ -3,9 +3,9 @@
 import pytest
 import torch
 
-from learning.networks import ActorCritic, NetworkConfig
-from learning.ppo import PPO, PPOConfig
-from learning.storage import RolloutStorage, compute_gae
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.learning.ppo import PPO, PPOConfig
+from wlm.learning.storage import RolloutStorage, compute_gae
 
 
 def reference_gae(rewards, values, terminated, truncated, final_values, last_values, gamma, lam):

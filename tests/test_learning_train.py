@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 import torch
 
-from learning.action_scaling import ActionScaling
+from wlm.learning.action_scaling import ActionScaling
 
-from learning.checkpoint import CheckpointMismatchError, save_checkpoint
-from learning.config import ConfigError, read_config_file, to_dict
-from learning.env import EnvConfig
-from learning.networks import ActorCritic, NetworkConfig
-from learning.ppo import PPOConfig
-from learning.trainer import RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from
-from robot_description import DEFAULT_SPEC
-from sim.layout import OBS_DIM
+from wlm.learning.checkpoint import CheckpointMismatchError, save_checkpoint
+from wlm.learning.config import ConfigError, read_config_file, to_dict
+from wlm.learning.env import EnvConfig
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.learning.ppo import PPOConfig
+from wlm.learning.trainer import RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.layout import OBS_DIM
 from support import run_trainer
 
 NET = NetworkConfig(actor_hidden=(32,), critic_hidden=(32,), init_std=0.3, max_std=0.5)
@@ -225,7 +225,7 @@ def test_train_survives_kill_9_at_random_moments(tmp_path):
     cfg = tiny(iterations=12, every=1)
     cfg_file = tmp_path / "tiny.json"
     cfg_file.write_text(json.dumps(cfg.to_dict()))
-    base = [sys.executable, "-c", "from experiments.cli import main; main()", "train",
+    base = [sys.executable, "-c", "from wlm.experiments.cli import main; main()", "train",
             "--name", "k", "--runs-dir", str(tmp_path)]
     fresh = ["--config", str(cfg_file)]
     rng = np.random.default_rng(0)

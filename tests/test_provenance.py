@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from experiments import provenance as prov
-from experiments.cli import app
-from experiments.report import build_report
-from experiments.run_folder import RunFolder
+from wlm.experiments import provenance as prov
+from wlm.experiments.cli import app
+from wlm.experiments.report import build_report
+from wlm.experiments.run_folder import RunFolder
 
 needs_git = pytest.mark.skipif(shutil.which("git") is None, reason="git is not installed")
 

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from sim import SimConfig, make_world
-from sim.perception import LatencyBuffer
-from sim.randomization import RANDOMIZATION_PRESETS, DomainRandomizer, RandomizationConfig
+from wlm.sim import SimConfig, make_world
+from wlm.sim.perception import LatencyBuffer
+from wlm.sim.randomization import RANDOMIZATION_PRESETS, DomainRandomizer, RandomizationConfig
 
 ROBUST = RandomizationConfig.preset("robust")
 

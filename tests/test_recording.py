@@ -7,7 +7,7 @@ import umsgpack
 from meshcat.animation import Animation
 from meshcat.commands import SetAnimation
 
-from hybrid.recording import StreamingRecording
+from wlm.hybrid.recording import StreamingRecording
 from support import record_replay
 
 
@@ -77,7 +77,7 @@ def test_a_recording_stops_at_its_cap_and_says_so(caplog):
 
 
 def test_a_recorded_teleop_run_keeps_its_memory_flat_and_stops_quickly():
-    from experiments.teleop_soak import soak
+    from wlm.experiments.teleop_soak import soak
 
     result = soak(seconds=8.0, warmup=4.0)
     assert result["exit_code"] == 0 and result["replay_mb"] and result["replay_mb"] > 0.1

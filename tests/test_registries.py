@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from experiments.cli import app
-from experiments.task_registry import TASKS, Task, register_task
-from hybrid.controllers import CONTROLLERS, ControllerSpec, register_controller
-from sim.disturbances import DISTURBANCE_CASES, Disturbance, disturbance, register_disturbance
-from sim.registry import Registry, UnknownName
-from sim.scenes.fan import FanConfig, FanRandomization, fan_model
-from sim.tasks import episode
-from sim.tasks.fan import FanCriteria
-from sim.tasks.operator import Command
+from wlm.experiments.cli import app
+from wlm.experiments.task_registry import TASKS, Task, register_task
+from wlm.hybrid.controllers import CONTROLLERS, ControllerSpec, register_controller
+from wlm.sim.disturbances import DISTURBANCE_CASES, Disturbance, disturbance, register_disturbance
+from wlm.sim.registry import Registry, UnknownName
+from wlm.sim.scenes.fan import FanConfig, FanRandomization, fan_model
+from wlm.sim.tasks import episode
+from wlm.sim.tasks.fan import FanCriteria
+from wlm.sim.tasks.operator import Command
 
 runner = CliRunner()
 

@@ -5,8 +5,8 @@ hence torchvision, which has no CPU build on PyPI for this torch: skipped there,
 
 import pytest
 
-from experiments.generate import GenerateConfig, generate
-from sim.layout import OBS_FIELDS
+from wlm.experiments.generate import GenerateConfig, generate
+from wlm.sim.layout import OBS_FIELDS
 
 
 def test_robomimic_config_imports():

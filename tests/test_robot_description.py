@@ -3,14 +3,14 @@ import math
 
 import pytest
 
-from robot_description import DEFAULT_SPEC, RobotParams, build_spec
-from robot_description.generate import MJCF_PATH, URDF_PATH, rendered, stale_files
-from robot_description.loaders import ModelFileError, load_mujoco, load_pinocchio
+from wlm.robot_description import DEFAULT_SPEC, RobotParams, build_spec
+from wlm.robot_description.generate import MJCF_PATH, URDF_PATH, rendered, stale_files
+from wlm.robot_description.loaders import ModelFileError, load_mujoco, load_pinocchio
 
 
 def test_committed_model_files_are_fresh():
     stale = stale_files()
-    assert not stale, f"regenerate with `python -m robot_description.generate`: {stale}"
+    assert not stale, f"regenerate with `python -m wlm.robot_description.generate`: {stale}"
 
 
 def test_stale_check_catches_a_changed_figure():
@@ -45,7 +45,7 @@ def test_clashing_link_and_joint_names_rejected():
     i = next(k for k, l in enumerate(bad_links) if l.name == "l_thigh")
     bad_links[i] = dataclasses.replace(bad_links[i], name="l_hip")
     with pytest.raises(ValueError):
-        from robot_description.spec import _validate
+        from wlm.robot_description.spec import _validate
 
         _validate(dataclasses.replace(spec, links=tuple(bad_links)))
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from sim import SimConfig, make_world
-from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
-from sim.protocol import ProtocolConfig
-from sim.rollout import CommandSchedule, OrientationDraws, Rollout
+from wlm.sim import SimConfig, make_world
+from wlm.sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
+from wlm.sim.protocol import ProtocolConfig
+from wlm.sim.rollout import CommandSchedule, OrientationDraws, Rollout
 
 
 def schedule(n, retarget_steps=5, velocity_steps=None, seed=0):

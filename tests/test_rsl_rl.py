@@ -9,9 +9,9 @@ pytest.importorskip("rsl_rl", reason="the optional extra 'rsl_rl' (rsl-rl-lib) i
 from rsl_rl.runners import OnPolicyRunner
 from tensordict import TensorDict
 
-from learning.env import EnvConfig, LocoManipEnv
-from learning.rsl_rl_adapter import RslRlVecEnv, runner_config
-from sim.layout import OBS_DIM
+from wlm.learning.env import EnvConfig, LocoManipEnv
+from wlm.learning.rsl_rl_adapter import RslRlVecEnv, runner_config
+from wlm.sim.layout import OBS_DIM
 
 
 def _env(**kw) -> RslRlVecEnv:

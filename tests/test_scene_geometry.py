@@ -4,8 +4,8 @@ rotation they stand for, and a robot-only model has no scene objects."""
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sim import SimConfig, make_world
-from sim.scene_geometry import SceneGeometry, quat_xyzw
+from wlm.sim import SimConfig, make_world
+from wlm.sim.scene_geometry import SceneGeometry, quat_xyzw
 
 
 def test_poses_are_the_worlds_and_quaternions_round_trip():

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from experiments.cli import app
-from experiments.task import scene_model_of, teleop_recorder, teleop_scene
-from hybrid.script import load_script
-from learning.recording import read_recording, replay
+from wlm.experiments.cli import app
+from wlm.experiments.task import scene_model_of, teleop_recorder, teleop_scene
+from wlm.hybrid.script import load_script
+from wlm.learning.recording import read_recording, replay
 from support import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,7 +29,7 @@ SCRIPT = "\n".join(json.dumps(e) for e in [
 @pytest.fixture(scope="module")
 def teleop_recording(tmp_path_factory):
     """A scripted teleop session in the door scene, recorded: (folder, session)."""
-    from hybrid.teleop import TeleopConfig, TeleopSession
+    from wlm.hybrid.teleop import TeleopConfig, TeleopSession
 
     tmp = tmp_path_factory.mktemp("teleop_rec")
     (tmp / "s.jsonl").write_text(SCRIPT)
@@ -124,7 +124,7 @@ def test_a_killed_teleop_recording_keeps_its_finished_episodes(tmp_path):
                                 for k in range(40)))
     folder = tmp_path / "rec"
     out = open(tmp_path / "stdout.txt", "w+")
-    proc = subprocess.Popen([sys.executable, "-c", "from experiments.cli import app; app()",
+    proc = subprocess.Popen([sys.executable, "-c", "from wlm.experiments.cli import app; app()",
                              "teleop", "--mode", "wbc", "--port", "0", "--script", str(script),
                              "--record-dataset", str(folder)],
                             cwd=REPO, stdout=out, stderr=subprocess.DEVNULL, text=True)
@@ -159,10 +159,10 @@ def test_an_unwritable_record_dataset_folder_is_exit_2_with_one_error_line(tmp_p
 
 def test_bc_trains_on_a_recording_with_the_wbc_relabelling_what_it_did_not_act(
         teleop_recording, tmp_path):
-    from experiments.bc_cli import expert_factory
-    from learning.bc import BCConfig, DaggerConfig
-    from learning.bc_pipeline import BCRunConfig, run_behavior_cloning
-    from learning.recording import recording_transitions
+    from wlm.experiments.bc_cli import expert_factory
+    from wlm.learning.bc import BCConfig, DaggerConfig
+    from wlm.learning.bc_pipeline import BCRunConfig, run_behavior_cloning
+    from wlm.learning.recording import recording_transitions
 
     folder, _ = teleop_recording
     data = recording_transitions([folder], expert_factory("wbc"), echo=lambda _: None)

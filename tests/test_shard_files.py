@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from experiments.cli import app
-from experiments.shards import Backend, ShardStore, ShardStoreError, run_shards
-from sim.metrics import Scores
+from wlm.experiments.cli import app
+from wlm.experiments.shards import Backend, ShardStore, ShardStoreError, run_shards
+from wlm.sim.metrics import Scores
 
 runner = CliRunner()
 
@@ -96,7 +96,7 @@ def _only_line(r) -> str:
 
 
 def test_eval_refuses_a_resume_folder_of_another_seed_or_with_a_truncated_shard(tmp_path):
-    from experiments.evaluate import ShardingConfig, evaluate
+    from wlm.experiments.evaluate import ShardingConfig, evaluate
 
     out = tmp_path / "e.csv"
     parts = tmp_path / "e.csv.parts"
@@ -118,9 +118,9 @@ def test_eval_refuses_a_resume_folder_of_another_seed_or_with_a_truncated_shard(
 
 
 def test_generate_refuses_a_truncated_shard_before_any_rollout(tmp_path, monkeypatch):
-    import experiments.generate as gen
-    from experiments.generate import GenerateConfig, _attrs, rollout_shard
-    from learning.dataset import write_shard
+    import wlm.experiments.generate as gen
+    from wlm.experiments.generate import GenerateConfig, _attrs, rollout_shard
+    from wlm.learning.dataset import write_shard
 
     out = tmp_path / "expert.h5"
     cfg = GenerateConfig(episodes=4, steps=2, envs_per_shard=2, seed=1)

@@ -11,12 +11,12 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from experiments import evaluate as ev
-from experiments.evaluate import ShardingConfig, evaluate, protocol_shards
-from experiments.shards import Backend, ShardStore, ShardStoreError, shard_seed, split
-from sim import SimConfig, make_world
-from sim.metrics import Scores, figures, join_stats, score
-from sim.protocol import ProtocolConfig, Trace, run_protocol
+from wlm.experiments import evaluate as ev
+from wlm.experiments.evaluate import ShardingConfig, evaluate, protocol_shards
+from wlm.experiments.shards import Backend, ShardStore, ShardStoreError, shard_seed, split
+from wlm.sim import SimConfig, make_world
+from wlm.sim.metrics import Scores, figures, join_stats, score
+from wlm.sim.protocol import ProtocolConfig, Trace, run_protocol
 
 ray = pytest.importorskip("ray", reason="the cluster extra (pip install -e '.[cluster]')")
 RAY2 = Backend(workers=2, ray="local")
@@ -92,8 +92,8 @@ def test_every_backend_gives_the_same_episodes(inline_run, backend):
 
 
 def test_generate_through_ray_equals_the_local_path(tmp_path):
-    from experiments.generate import GenerateConfig, generate
-    from learning.dataset import read_demos
+    from wlm.experiments.generate import GenerateConfig, generate
+    from wlm.learning.dataset import read_demos
 
     cfg = GenerateConfig(episodes=4, steps=12, envs_per_shard=2, seed=5)
     generate(cfg, tmp_path / "local.h5", workers=1, echo=lambda *_: None)
@@ -110,7 +110,7 @@ def test_a_killed_ray_run_resumes_with_nothing_lost_or_repeated(tmp_path, monkey
     parts = out.with_name(out.name + ".parts")
     args = ["eval", "-c", "policy", "-n", "6", "--steps", "40", "--seed", "4",
             "--episodes-per-shard", "1", "--ray", "--workers", "2", "-o", str(out), "--json"]
-    code = "import sys; from experiments.cli import main; sys.argv[0] = 'wlm'; main()"
+    code = "import sys; from wlm.experiments.cli import main; sys.argv[0] = 'wlm'; main()"
     proc = subprocess.Popen([sys.executable, "-c", code, *args], start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env={**os.environ, "PYTHONPATH": os.getcwd()})
@@ -147,7 +147,7 @@ def test_a_killed_ray_run_resumes_with_nothing_lost_or_repeated(tmp_path, monkey
 
 
 def test_bench_shards_reports_wall_and_speedup_per_worker_count():
-    from experiments.shard_benchmark import run
+    from wlm.experiments.shard_benchmark import run
 
     out = run("policy", shards=2, episodes_per_shard=1, steps=5, workers=(1, 2), repeats=1,
               ray=False)

@@ -7,10 +7,10 @@ import pinocchio as pin
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robot_description import DEFAULT_SPEC
-from sim import OBS_DIM, SimConfig, make_world
-from sim.action import ActionError
-from sim.layout import ACTION_NAMES, OBS_SLICES
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim import OBS_DIM, SimConfig, make_world
+from wlm.sim.action import ActionError
+from wlm.sim.layout import ACTION_NAMES, OBS_SLICES
 
 
 @pytest.fixture(scope="module")
@@ -200,8 +200,8 @@ def test_bad_commands_state_and_ids(world):
 
 
 def test_bench_reports_a_ratio_from_standing_states():
-    from sim.benchmark import run
-    from wbc.batched import BatchedWbc
+    from wlm.sim.benchmark import run
+    from wlm.wbc.batched import BatchedWbc
 
     r = run(n_envs=4, control_steps=40, n_threads=2, repeats=2, controller=BatchedWbc(4),
             driver="wbc")
@@ -213,7 +213,7 @@ def test_bench_reports_a_ratio_from_standing_states():
 
 def test_a_snapshot_continues_bit_for_bit_in_another_world():
     """state_dict / load_state_dict carry physics, controls and per-world model variations."""
-    from sim import SimConfig, make_world
+    from wlm.sim import SimConfig, make_world
 
     hold = lambda w: np.c_[np.zeros((3, 6)), w.qpos[:, w.state_index.arm_q]]  # noqa: E731
     with make_world(SimConfig(n_envs=3, n_threads=1, seed=0)) as a, \
@@ -236,7 +236,7 @@ def test_a_snapshot_continues_bit_for_bit_in_another_world():
 
 
 def test_command_error_integrals_accumulate_clip_and_reset():
-    from sim.observation import CommandErrorIntegral
+    from wlm.sim.observation import CommandErrorIntegral
 
     with make_world(SimConfig(n_envs=2, n_threads=1, seed=0, error_integral_limits=(0.05, 0.3))) as w:
         cmd = w.nominal_commands()[None].repeat(2, 0)
@@ -297,7 +297,7 @@ def test_cached_observation_follows_commands_and_resets():
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.7, 2.55, 2.7, np.pi - 1e-7, np.pi])
 def test_rotvec_of_matches_scipy_over_every_angle(angle):
-    from sim.observation import rotvec_of
+    from wlm.sim.observation import rotvec_of
 
     axes = np.random.default_rng(3).normal(size=(64, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
@@ -312,7 +312,7 @@ def test_rotvec_of_matches_scipy_over_every_angle(angle):
 
 
 def test_row_cache_recomputes_only_marked_rows():
-    from sim.row_cache import RowCache
+    from wlm.sim.row_cache import RowCache
 
     source = np.arange(6.0)
     asked = []

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sim.camera import CAMERA_NAME, CameraConfig, GripperCamera
-from sim.config import ResetConfig, SimConfig
-from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
-from sim.mujoco_world import MujocoWorld
-from sim.scenes.baton import (BATON_POS_SENSOR, SWAY_JOINT, TOUCH_SENSORS, TRACK_JOINT,
-                              BatonConfig, BatonRandomization, baton_model)
-from sim.tasks.baton import BatonCriteria, BatonTracker, run_episode
-from sim.tasks.baton_detector import detect
-from sim.tasks.operator import pitched_grasp, slew, turn_towards
+from wlm.sim.camera import CAMERA_NAME, CameraConfig, GripperCamera
+from wlm.sim.config import ResetConfig, SimConfig
+from wlm.sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
+from wlm.sim.mujoco_world import MujocoWorld
+from wlm.sim.scenes.baton import (BATON_POS_SENSOR, SWAY_JOINT, TOUCH_SENSORS, TRACK_JOINT,
+                                  BatonConfig, BatonRandomization, baton_model)
+from wlm.sim.tasks.baton import BatonCriteria, BatonTracker, run_episode
+from wlm.sim.tasks.baton_detector import detect
+from wlm.sim.tasks.operator import pitched_grasp, slew, turn_towards
 
 STILL = dict(speed=0.0, sway=0.0)
 
@@ -53,7 +53,7 @@ def test_the_runner_walks_at_its_pace_and_sways():
 
 def _look_world(cfg: BatonConfig, pitch: float = 0.3) -> MujocoWorld:
     """A balanced robot (WBC) with its gripper in the chase's look pose."""
-    from wbc.batched import BatchedWbc
+    from wlm.wbc.batched import BatchedWbc
 
     world = MujocoWorld(SimConfig(n_envs=1, n_threads=1, reset=ResetConfig(yaw_range=0.0)),
                         model=baton_model(cfg))
@@ -142,7 +142,7 @@ def test_baton_parameters_follow_the_config():
 
 
 def test_one_baton_episode_end_to_end():
-    from wbc.batched import BatchedWbc
+    from wlm.wbc.batched import BatchedWbc
 
     figures = []
     with warnings.catch_warnings():
@@ -160,7 +160,7 @@ def test_one_baton_episode_end_to_end():
 def test_wlm_task_baton_json():
     from typer.testing import CliRunner
 
-    from experiments.cli import app
+    from wlm.experiments.cli import app
 
     r = CliRunner().invoke(app, ["task", "baton", "-n", "1", "--seed", "1", "--json"])
     assert r.exit_code == 0, r.output
@@ -172,7 +172,7 @@ def test_wlm_task_baton_json():
 
 
 def test_a_track_lost_while_reaching_sends_the_operator_back_to_the_chase():
-    from sim.tasks.baton import BatonOperator, BatonReading
+    from wlm.sim.tasks.baton import BatonOperator, BatonReading
 
     with MujocoWorld(SimConfig(n_envs=1, seed=0), model=baton_model(BatonConfig(**STILL))) as world:
         world.reset()

@@ -9,15 +9,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot_description.loaders import load_pinocchio
-from robot_description.mjcf import to_mjcf
-from robot_description.spec import DEFAULT_SPEC
-from robot_description.state_mapping import StateMapping
-from sim.config import ResetConfig, SimConfig
-from sim.mujoco_world import MujocoWorld
-from sim.scenes.door import (HANDLE_JOINT, HANDLE_POS_SENSOR, HANDLE_SITE, HINGE_JOINT,
-                             DoorConfig, DoorRandomization, door_model, lever_pose)
-from sim.tasks.door import DoorCriteria, run_episode
+from wlm.robot_description.loaders import load_pinocchio
+from wlm.robot_description.mjcf import to_mjcf
+from wlm.robot_description.spec import DEFAULT_SPEC
+from wlm.robot_description.state_mapping import StateMapping
+from wlm.sim.config import ResetConfig, SimConfig
+from wlm.sim.mujoco_world import MujocoWorld
+from wlm.sim.scenes.door import (HANDLE_JOINT, HANDLE_POS_SENSOR, HANDLE_SITE, HINGE_JOINT,
+                                 DoorConfig, DoorRandomization, door_model, lever_pose)
+from wlm.sim.tasks.door import DoorCriteria, run_episode
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +133,7 @@ def _held_object_world(closed: bool):
 
 @pytest.mark.parametrize("closed", [True, False])
 def test_scripted_grasp_holds_a_block_against_gravity(closed):
-    from wbc.batched import BatchedWbc
+    from wlm.wbc.batched import BatchedWbc
 
     with _held_object_world(closed) as world:
         ctl = BatchedWbc(1)
@@ -154,7 +154,7 @@ def test_scripted_grasp_holds_a_block_against_gravity(closed):
 
 
 def test_one_door_episode_end_to_end():
-    from wbc.batched import BatchedWbc
+    from wlm.wbc.batched import BatchedWbc
 
     steps = []
     with warnings.catch_warnings():
@@ -168,8 +168,8 @@ def test_one_door_episode_end_to_end():
 
 
 def test_one_push_episode_ends_past_the_frame_line():
-    from sim.tasks.door import past_frame_line
-    from wbc.batched import BatchedWbc
+    from wlm.sim.tasks.door import past_frame_line
+    from wlm.wbc.batched import BatchedWbc
 
     door = DoorConfig(push=True, width=0.8)
     end = {}
@@ -185,7 +185,7 @@ def test_one_push_episode_ends_past_the_frame_line():
 def test_wlm_task_door_json():
     from typer.testing import CliRunner
 
-    from experiments.cli import app
+    from wlm.experiments.cli import app
 
     r = CliRunner().invoke(app, ["task", "door", "-n", "1", "--seed", "2", "--json"])
     assert r.exit_code == 0, r.output
@@ -198,7 +198,7 @@ def test_wlm_task_door_json():
 def test_wlm_task_options_and_bad_input():
     from typer.testing import CliRunner
 
-    from experiments.cli import app
+    from wlm.experiments.cli import app
 
     runner = CliRunner()
     r = runner.invoke(app, ["task", "--help"], terminal_width=200)
@@ -213,7 +213,7 @@ def test_wlm_task_options_and_bad_input():
 
 
 def test_viewer_draws_the_scene_objects(door):
-    from hybrid.viewer import RobotViewer
+    from wlm.hybrid.viewer import RobotViewer
 
     class Recorder:  # stands in for meshcat's Visualizer: records the paths it is given
         paths: set = set()

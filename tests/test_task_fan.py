@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.scenes.fan import (KNOB_JOINT, KNOB_POS_SENSOR, KNOB_SITE, PLUNGER_JOINT, FanConfig,
-                            FanRandomization, fan_model, knob_pose)
-from sim.tasks.fan import FanCriteria, run_episode
+from wlm.sim.scenes.fan import (KNOB_JOINT, KNOB_POS_SENSOR, KNOB_SITE, PLUNGER_JOINT, FanConfig,
+                                FanRandomization, fan_model, knob_pose)
+from wlm.sim.tasks.fan import FanCriteria, run_episode
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_fan_parameters_follow_the_config():
 
 
 def test_one_fan_episode_end_to_end():
-    from wbc.batched import BatchedWbc
+    from wlm.wbc.batched import BatchedWbc
 
     knob = []
     with warnings.catch_warnings():
@@ -103,7 +103,7 @@ def test_one_fan_episode_end_to_end():
 def test_wlm_task_fan_json():
     from typer.testing import CliRunner
 
-    from experiments.cli import app
+    from wlm.experiments.cli import app
 
     r = CliRunner().invoke(app, ["task", "fan", "-n", "1", "--seed", "3", "--json"])
     assert r.exit_code == 0, r.output

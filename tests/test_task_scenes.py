@@ -4,13 +4,13 @@ after it, so that the robot's slice of the state is the robot-only model's."""
 import mujoco
 import pytest
 
-from robot_description.loaders import load_pinocchio
-from robot_description.mjcf import to_mjcf
-from robot_description.spec import DEFAULT_SPEC
-from robot_description.state_mapping import StateMapping
-from sim.scenes.baton import SWAY_JOINT, TRACK_JOINT, baton_model
-from sim.scenes.door import HANDLE_JOINT, HINGE_JOINT, DoorConfig, door_model
-from sim.scenes.fan import KNOB_JOINT, PLUNGER_JOINT, FanConfig, fan_model
+from wlm.robot_description.loaders import load_pinocchio
+from wlm.robot_description.mjcf import to_mjcf
+from wlm.robot_description.spec import DEFAULT_SPEC
+from wlm.robot_description.state_mapping import StateMapping
+from wlm.sim.scenes.baton import SWAY_JOINT, TRACK_JOINT, baton_model
+from wlm.sim.scenes.door import HANDLE_JOINT, HINGE_JOINT, DoorConfig, door_model
+from wlm.sim.scenes.fan import KNOB_JOINT, PLUNGER_JOINT, FanConfig, fan_model
 
 SCENES = {
     "door": (lambda: door_model(DoorConfig()), (HINGE_JOINT, HANDLE_JOINT)),

@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 import torch
 
-from experiments.task_commands import ensure, harvest, main, matches, save
-from learning.bc import BCConfig, BehaviorCloning, RolloutConfig, collect
-from learning.config import ConfigError
-from learning.env import EnvConfig, LocoManipEnv
-from learning.networks import ActorCritic, NetworkConfig
-from sim import SimConfig, make_world
-from sim.layout import (ACTION_DIM, CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, OBS_DIM,
-                        OBS_SLICES)
-from sim.rollout import (CommandSchedule, CommandStreams, StreamLibraryError, StreamPlayer,
-                         TargetGenerator, TaskStreams, stream_player)
-from wbc.batched import BatchedWbc
+from wlm.experiments.task_commands import ensure, harvest, main, matches, save
+from wlm.learning.bc import BCConfig, BehaviorCloning, RolloutConfig, collect
+from wlm.learning.config import ConfigError
+from wlm.learning.env import EnvConfig, LocoManipEnv
+from wlm.learning.networks import ActorCritic, NetworkConfig
+from wlm.sim import SimConfig, make_world
+from wlm.sim.layout import (ACTION_DIM, CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, OBS_DIM,
+                            OBS_SLICES)
+from wlm.sim.rollout import (CommandSchedule, CommandStreams, StreamLibraryError, StreamPlayer,
+                             TargetGenerator, TaskStreams, stream_player)
+from wlm.wbc.batched import BatchedWbc
 
 CMD_OBS = slice(OBS_SLICES["cmd_vx"].start, OBS_SLICES["cmd_gripper_rotvec_yaw"].stop)
 JUMP = dict(catch_up_speed=None, catch_up_rate=None)  # the stream's own values from step 0

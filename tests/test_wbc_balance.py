@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from wbc.balance import (BalanceController, _dare_by_doubling, _dare_by_eigenvectors, dlqr,
-                         discretise, expm_small, params_from_kinematics, pendulum_continuous,
-                         solve_dare, yaw_continuous)
-from wbc.config import WbcConfig
-from wbc.model import RobotModel
+from wlm.wbc.balance import (BalanceController, _dare_by_doubling, _dare_by_eigenvectors, dlqr,
+                             discretise, expm_small, params_from_kinematics, pendulum_continuous,
+                             solve_dare, yaw_continuous)
+from wlm.wbc.config import WbcConfig
+from wlm.wbc.model import RobotModel
 
 
 @pytest.fixture(scope="module")

@@ -5,13 +5,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_description import DEFAULT_SPEC
-from wbc.balance import BalanceController, discretise, params_from_kinematics, \
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.wbc.balance import BalanceController, discretise, params_from_kinematics, \
     pendulum_continuous_with_offset
-from wbc.balance_mpc import BalanceMPC, discrete_linearization, param_vector
-from wbc.config import WbcConfig
-from wbc.model import RobotModel
-from wbc.qp import QpResult
+from wlm.wbc.balance_mpc import BalanceMPC, discrete_linearization, param_vector
+from wlm.wbc.config import WbcConfig
+from wlm.wbc.model import RobotModel
+from wlm.wbc.qp import QpResult
 
 
 @pytest.fixture(scope="module")
@@ -96,8 +96,8 @@ def test_offset_estimate_recovers_a_pitch_torque_on_the_model(rm):
 def test_offset_estimate_finds_an_untold_payload_in_closed_loop():
     """1 kg at the grasp point that the WBC is not told about: within 2 s the estimate is
     within 20 % of the payload's pitch torque about the axle (m g times its lead)."""
-    from sim import SimConfig, make_world
-    from wbc.batched import BatchedWbc
+    from wlm.sim import SimConfig, make_world
+    from wlm.wbc.batched import BatchedWbc
 
     mass = 1.0
     with make_world(SimConfig(n_envs=1, seed=0, n_threads=1)) as world:

@@ -6,12 +6,12 @@ from types import SimpleNamespace
 import numpy as np
 import pinocchio as pin
 
-from sim import SimConfig, make_world
-from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
-from sim.protocol import ProtocolConfig, run_protocol
-from wbc import WbcConfig
-from wbc.batched import BatchedWbc
-from wbc.controller import WholeBodyController
+from wlm.sim import SimConfig, make_world
+from wlm.sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
+from wlm.sim.protocol import ProtocolConfig, run_protocol
+from wlm.wbc import WbcConfig
+from wlm.wbc.batched import BatchedWbc
+from wlm.wbc.controller import WholeBodyController
 
 N_WORLDS, STEPS = 3, 40
 
@@ -86,7 +86,7 @@ def test_a_fault_in_one_world_stays_there():
 def test_the_wbc_turns_the_hand_to_drawn_orientations_in_the_test():
     from scipy.spatial.transform import Rotation
 
-    from sim.rollout import OrientationDraws
+    from wlm.sim.rollout import OrientationDraws
 
     proto = ProtocolConfig(cases=((0.0, 0.0), (0.5, 0.0)), repetitions=2, steps=150,
                            retarget_period=10.0, seed=4,

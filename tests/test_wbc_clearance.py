@@ -6,10 +6,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_description import DEFAULT_SPEC
-from robot_description.collision_spheres import arm_spheres, box_distance, box_normal
-from wbc import WbcConfig
-from wbc.controller import WholeBodyController
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.robot_description.collision_spheres import arm_spheres, box_distance, box_normal
+from wlm.wbc import WbcConfig
+from wlm.wbc.controller import WholeBodyController
 
 
 def test_box_distance_outside_inside_and_direction():
@@ -71,7 +71,7 @@ def test_distance_rows_match_finite_differences():
 
 def _arm_chassis_contacts(q_arm, base_pitch: float = 0.0) -> float:
     """Deepest penetration [m] between an arm geom and the base geom in MuJoCo (0: none)."""
-    from robot_description.loaders import load_mujoco
+    from wlm.robot_description.loaders import load_mujoco
 
     m = load_mujoco()
     d = mujoco.MjData(m)
@@ -162,9 +162,9 @@ def test_placo_ik_reaches_reachable_targets():
 def test_the_simulator_reports_the_iks_clearance():
     """sim's Signals.arm_clearance (from link poses in the base frame, sensors) equals the IK's
     sphere model on Pinocchio's kinematics, at random arm angles and a pitched base."""
-    from sim import SimConfig, make_world
-    from wbc.clearance import ChassisClearance
-    from wbc.model import RobotModel
+    from wlm.sim import SimConfig, make_world
+    from wlm.wbc.clearance import ChassisClearance
+    from wlm.wbc.model import RobotModel
 
     rng = np.random.default_rng(5)
     with make_world(SimConfig(n_envs=8, n_threads=1, seed=2)) as world:

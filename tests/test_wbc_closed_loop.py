@@ -2,7 +2,7 @@
 
 import pytest
 
-from wbc.controller import WholeBodyController
+from wlm.wbc.controller import WholeBodyController
 from wbc_mujoco_loop import MujocoLoop, run_episode
 
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from wbc.config import WbcConfig
-from wbc.controller import WholeBodyController
+from wlm.wbc.config import WbcConfig
+from wlm.wbc.controller import WholeBodyController
 
 TARGET = np.array([0.25, 0.0, 0.15])
 

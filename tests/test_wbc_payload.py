@@ -5,10 +5,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from sim.layout import CMD_VX
-from wbc.config import WbcConfig
-from wbc.model import LWA, RobotModel
-from wbc.payload import PayloadEstimator
+from wlm.sim.layout import CMD_VX
+from wlm.wbc.config import WbcConfig
+from wlm.wbc.model import LWA, RobotModel
+from wlm.wbc.payload import PayloadEstimator
 
 
 @pytest.fixture()
@@ -93,8 +93,8 @@ def test_a_residual_off_the_load_direction_and_a_saturated_servo_teach_nothing(r
 def _drive(mass, cfg, seconds=5.0, vx=0.4):
     """One world with `mass` kg at the grasp point that the WBC is not told about, commanded
     `vx` [m/s]; (estimates per step, forward speed per step)."""
-    from sim import SimConfig, make_world
-    from wbc.batched import BatchedWbc
+    from wlm.sim import SimConfig, make_world
+    from wlm.wbc.batched import BatchedWbc
 
     with make_world(SimConfig(n_envs=1, seed=0, n_threads=1)) as world:
         world.set_payload(np.array([mass]))

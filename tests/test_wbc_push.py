@@ -4,18 +4,18 @@ and the soft roll task keep the robot up where the old stance and stiff roll fel
 import numpy as np
 import pytest
 
-from robot_description import DEFAULT_SPEC
-from sim.disturbances import push_base
-from sim.falls import FallCriteria
-from wbc.config import WbcConfig
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.sim.disturbances import push_base
+from wlm.sim.falls import FallCriteria
+from wlm.wbc.config import WbcConfig
 
 ANGLES_DEG = (60.0, 75.0, 90.0, -75.0, -60.0)  # from the heading, + to the left
 
 
 def _falls_after_a_push(cfg: WbcConfig, impulse: float = 15.0) -> np.ndarray:
     """Worlds standing in the ready pose, pushed at 1 s at ANGLES_DEG; fallen by 3 s."""
-    from sim import SimConfig, make_world
-    from wbc.batched import BatchedWbc
+    from wlm.sim import SimConfig, make_world
+    from wlm.wbc.batched import BatchedWbc
 
     n, falls = len(ANGLES_DEG), FallCriteria()
     fallen = np.zeros(n, bool)
@@ -43,7 +43,7 @@ def test_the_wbc_stays_up_after_sideways_pushes_that_felled_the_stiff_stance():
 
 
 def test_the_height_target_starts_where_the_robot_stands_and_ramps_to_the_crouch():
-    from wbc.controller import WholeBodyController
+    from wlm.wbc.controller import WholeBodyController
 
     ctl = WholeBodyController()
     rm, cfg = ctl.rm, ctl.cfg

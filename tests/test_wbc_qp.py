@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from wbc.controller import WholeBodyController
+from wlm.wbc.controller import WholeBodyController
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_step_info_reports_each_soft_tasks_error():
     task."""
     import numpy as np
 
-    from wbc.controller import WholeBodyController
+    from wlm.wbc.controller import WholeBodyController
 
     ctl = WholeBodyController()
     low = ctl.cfg.base_height - 0.02

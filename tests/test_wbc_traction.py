@@ -4,8 +4,8 @@ slippery ground where the fixed 5 Nm budget falls."""
 import numpy as np
 import pytest
 
-from wbc import WbcConfig
-from wbc.traction import TractionLimit
+from wlm.wbc import WbcConfig
+from wlm.wbc.traction import TractionLimit
 
 
 def test_each_bound_backs_off_on_its_wheels_driven_slip_and_regrows():
@@ -34,10 +34,10 @@ def test_each_bound_backs_off_on_its_wheels_driven_slip_and_regrows():
 
 
 def _falls_on(friction: float, cfg: WbcConfig, steps: int = 150):
-    from sim import SimConfig, make_world
-    from sim.disturbances import Disturbance
-    from sim.protocol import ProtocolConfig, run_protocol
-    from wbc.batched import BatchedWbc
+    from wlm.sim import SimConfig, make_world
+    from wlm.sim.disturbances import Disturbance
+    from wlm.sim.protocol import ProtocolConfig, run_protocol
+    from wlm.wbc.batched import BatchedWbc
 
     pcfg = ProtocolConfig(repetitions=1, steps=steps, seed=1)
     with make_world(SimConfig(n_envs=pcfg.n_envs, n_threads=1, seed=1)) as world:

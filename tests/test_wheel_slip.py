@@ -4,10 +4,10 @@ import mujoco
 import numpy as np
 
 from conftest import random_mj_state
-from robot_description import DEFAULT_SPEC
-from robot_description.loaders import load_pinocchio
-from robot_description.state_mapping import StateMapping
-from sim.wheel_slip import wheel_heading, wheel_slip
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.robot_description.loaders import load_pinocchio
+from wlm.robot_description.state_mapping import StateMapping
+from wlm.sim.wheel_slip import wheel_heading, wheel_slip
 
 R = DEFAULT_SPEC.params.wheel_radius
 
@@ -32,7 +32,7 @@ def _sensor(m, d, name):
 def test_mujoco_sensors_read_slip_like_the_wbc_model(mj_model):
     """The MJCF's wheel frame sensors and the WBC's Pinocchio kinematics agree on rim and hub
     speeds in random states (joint order, axes and signs are the two models' own)."""
-    from wbc.model import RobotModel
+    from wlm.wbc.model import RobotModel
 
     rm = RobotModel(model=load_pinocchio())
     mapping = StateMapping(mj_model, rm.model)
@@ -53,7 +53,7 @@ def test_mujoco_sensors_read_slip_like_the_wbc_model(mj_model):
 
 
 def test_world_signal_reads_zero_when_rolling_and_rim_speed_when_lifted():
-    from sim import SimConfig, make_world
+    from wlm.sim import SimConfig, make_world
 
     with make_world(SimConfig(n_envs=2, n_threads=1, seed=0)) as world:
         world.reset()

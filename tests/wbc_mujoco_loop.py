@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC
-from robot_description.loaders import load_mujoco, load_pinocchio
-from robot_description.state_mapping import StateMapping
-from sim.falls import FallCriteria
-from sim.layout import TEST_BOX_CENTER, TEST_BOX_SIZE
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.robot_description.loaders import load_mujoco, load_pinocchio
+from wlm.robot_description.state_mapping import StateMapping
+from wlm.sim.falls import FallCriteria
+from wlm.sim.layout import TEST_BOX_CENTER, TEST_BOX_SIZE
 
-from wbc.model import RobotModel, rot_z, yaw_of
+from wlm.wbc.model import RobotModel, rot_z, yaw_of
 
 
 class MujocoLoop:

@@ -26,7 +26,7 @@ import sys
 import numpy as np
 import pinocchio as pin
 
-from robot_description.generate import URDF_PATH
+from wlm.robot_description.generate import URDF_PATH
 
 from .config import WbcConfig
 from .model import Kinematics, RobotModel

@@ -7,7 +7,7 @@ from dataclasses import asdict
 import numpy as np
 import pinocchio as pin
 
-from sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
+from wlm.sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
 
 from .config import WbcConfig
 from .controller import WholeBodyController

@@ -24,8 +24,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from sim import SimConfig, make_world
-from sim.protocol import ProtocolConfig, run_protocol
+from wlm.sim import SimConfig, make_world
+from wlm.sim.protocol import ProtocolConfig, run_protocol
 
 from .arm_ik import ArmIK
 from .arm_ik_placo import PlacoArmIK

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from robot_description.collision_spheres import arm_spheres, box_distance, box_normal
+from wlm.robot_description.collision_spheres import arm_spheres, box_distance, box_normal
 
 from .config import WbcConfig
 from .model import RobotModel

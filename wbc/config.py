@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from robot_description import DEFAULT_SPEC
-from robot_description.mjcf import MjcfOptions
-from sim.config import CONTROL_DT
+from wlm.robot_description import DEFAULT_SPEC
+from wlm.robot_description.mjcf import MjcfOptions
+from wlm.sim.config import CONTROL_DT
 
 _MJCF = MjcfOptions()
 _P = DEFAULT_SPEC.params

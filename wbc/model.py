@@ -18,8 +18,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 import pinocchio as pin
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.loaders import load_pinocchio
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.loaders import load_pinocchio
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 

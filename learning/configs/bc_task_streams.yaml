@@ -5,7 +5,7 @@
 # twist, the baton chase, in plain randomised worlds. The library (runs/task_commands.npz, 16
 # WBC episodes of each of door, door_push, fan, baton, seed 1000: apart from the seeds the
 # task figures are measured on) is harvested by `wlm bc` when missing (about 2 minutes);
-# `python -m experiments.task_commands` builds it explicitly. The other 60 % draw as bc.yaml.
+# `python -m wlm.experiments.task_commands` builds it explicitly. The other 60 % draw as bc.yaml.
 bc:
   epochs: 30
   batch_size: 512

@@ -9,7 +9,7 @@
 # streams (task_streams: the approach, the reach to the grasp pose, the hand held while the base
 # moves, the door's pull while backing up, the knob's twist, the baton chase) from the shipped
 # library learning/policies/task_commands.npz (16 WBC episodes of each task at seed 1000, apart
-# from the seeds the task figures are measured on; `python -m experiments.task_commands`
+# from the seeds the task figures are measured on; `python -m wlm.experiments.task_commands`
 # rebuilds it, `wlm bc` harvests a missing one), so that about 64 worlds still draw as the
 # paper's test does. max_angle = pi: draws are not kept short of the rotation vector's flip.
 bc:

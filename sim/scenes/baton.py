@@ -25,8 +25,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.mjcf import MjcfOptions
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.mjcf import MjcfOptions
 
 from ..camera import CameraConfig, add_gripper_camera
 from .compose import (add_geom, add_site_sensors, check_finite, check_positive, UniformDraws,

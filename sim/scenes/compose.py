@@ -11,8 +11,8 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.mjcf import MjcfOptions, to_mjcf
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.mjcf import MjcfOptions, to_mjcf
 
 SCENE_CONTACT_BITS = (1, 1)  # contype, conaffinity: every robot geom and the floor touch it
 

@@ -32,8 +32,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from robot_description import DEFAULT_SPEC, RobotSpec
-from robot_description.mjcf import MjcfOptions
+from wlm.robot_description import DEFAULT_SPEC, RobotSpec
+from wlm.robot_description.mjcf import MjcfOptions
 
 from .compose import (add_geom, add_site_sensors, check_finite, check_positive, UniformDraws,
                       mat_quat, robot_spec, rot_z, set_inertial, yaw_quat)
