@@ -12,8 +12,8 @@ from wlm.experiments.cli_options import (SEED_MAX, backend_or_exit, check_writab
 
 def experiment(
     name: str = typer.Argument(..., help="a config in experiments/configs/, or 'report' / 'stale' / 'list'"),
-    out: Path = typer.Option(None, "--out", "-o",
-                             help="run folder (default experiments/results/<name>)"),
+    out: Path = typer.Option(None, "--out", "-o", help="run folder (default "
+                             "experiments/results/<name> in the working directory)"),
     tiny: bool = typer.Option(False, "--tiny", help="the config's tiny budget (seconds)"),
     episodes: int = typer.Option(None, "--episodes", "-n", min=1,
                                  help="episodes (one world each) per case (default: the config's)"),

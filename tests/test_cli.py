@@ -119,15 +119,15 @@ def test_a_bare_ray_flag_means_a_local_ray():
 
 
 def test_the_finetune_config_finds_its_clone_from_any_directory(tmp_path, monkeypatch):
-    """finetune.yaml names its clone as a repository path; run from elsewhere it is still found,
+    """finetune.yaml names its clone as a package path; run from elsewhere it is still found,
     and a given --init-from wins."""
-    from wlm.experiments.experiment_paths import REPOSITORY
+    from wlm.experiments.experiment_paths import PACKAGE_ROOT
     from wlm.experiments.train_cli import build_config
 
-    config = REPOSITORY / "learning/policies/finetune.yaml"
+    config = PACKAGE_ROOT / "learning/policies/finetune.yaml"
     assert build_config(config).run.init_from == "learning/policies/bc.pt"  # from the repo root
     monkeypatch.chdir(tmp_path)
-    assert build_config(config).run.init_from == str(REPOSITORY / "learning/policies/bc.pt")
+    assert build_config(config).run.init_from == str(PACKAGE_ROOT / "learning/policies/bc.pt")
     mine = tmp_path / "mine.pt"
     assert build_config(config, init_from=mine).run.init_from == str(mine)
 

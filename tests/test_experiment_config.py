@@ -3,6 +3,7 @@ the config as written, so committed result folders keep their digests."""
 
 import json
 import tomllib
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -10,10 +11,11 @@ from typer.testing import CliRunner
 from wlm.experiments.cli import app
 from wlm.experiments.experiment import available, experiment_typed, load_config
 from wlm.experiments.experiment_config import KINDS
-from wlm.experiments.experiment_paths import CONFIG_DIR, RESULTS_DIR
+from wlm.experiments.experiment_paths import CONFIG_DIR
 from wlm.learning.config import ConfigError
 
 runner = CliRunner()
+RESULTS = Path(__file__).resolve().parents[1] / "experiments" / "results"
 
 
 @pytest.mark.parametrize("name", available())
@@ -27,7 +29,7 @@ def test_every_committed_config_loads_typed_and_records_as_written(name):
 
 
 def test_a_committed_result_folder_records_its_config_unchanged():
-    folder = RESULTS_DIR / "balance" / "config.json"
+    folder = RESULTS / "balance" / "config.json"
     if not folder.is_file():
         pytest.skip("no committed balance result folder")
     assert json.loads(folder.read_text())["config"] == load_config("balance")
