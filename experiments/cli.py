@@ -189,6 +189,15 @@ def check_recording_folder(path: Path | None) -> None:
         raise typer.BadParameter(str(exc), param_hint="--record-dataset") from None
 
 
+def config_file(path: Path | None) -> Path | None:
+    """Typer callback of --config: a relative path as given where it exists from the working
+    directory, else the package's file of that name (learning/policies/finetune.yaml names the
+    shipped recipe from anywhere)."""
+    from wlm.experiments.experiment_paths import found_path
+
+    return None if path is None else Path(found_path(path))
+
+
 def finite(value: float | None) -> float | None:
     """Typer callback: reject NaN and infinities (range checks let NaN through)."""
     if value is not None and not math.isfinite(value):
@@ -347,6 +356,7 @@ def bench_shards(
 @bench_app.command("train")
 def bench_train(
     config: Path = typer.Option(Path("learning/policies/finetune.yaml"), "--config",
+                                callback=config_file,
                                 help="training config (YAML/JSON) whose iterations to time"),
     envs: int = typer.Option(None, "--envs", min=1, max=65536, help="override the config's worlds"),
     threads: int = typer.Option(0, "--threads", min=0, max=256,
@@ -697,7 +707,8 @@ def bc_cmd(
                                     "(none: fly the whole-body controller now)"),
     with_expert: bool = typer.Option(False, "--with-expert", help="with recordings only: "
                                      "also fly the whole-body controller now and mix its data in"),
-    config: Path = typer.Option(None, "--config", help="BCRunConfig as .json/.yaml (strict)"),
+    config: Path = typer.Option(None, "--config", callback=config_file,
+                                help="BCRunConfig as .json/.yaml (strict)"),
     epochs: int = typer.Option(None, "--epochs", min=1, max=100_000),
     dagger: int = typer.Option(None, "--dagger", min=0, max=1000,
                                help="DAgger rounds with the WBC expert"),
@@ -749,7 +760,8 @@ class AlgoName(str, Enum):
 @app.command("train")
 def train_cmd(
     name: str = typer.Option("acppo", "--name", help="run folder runs/<name>/"),
-    config: Path = typer.Option(None, "--config", help="TrainConfig as .json/.yaml (strict)"),
+    config: Path = typer.Option(None, "--config", callback=config_file,
+                                help="TrainConfig as .json/.yaml (strict)"),
     algo: AlgoName = typer.Option(None, "--algo", help="acppo (constraint critic + P3O) or ppo"),
     iterations: int = typer.Option(None, "--iterations", min=0, max=10_000_000),
     init_from: Path = typer.Option(None, "--init-from", help="behaviour-cloning checkpoint"),
