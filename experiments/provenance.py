@@ -15,7 +15,7 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[1]  # the checkout (or the installed package)
 PROVENANCE_FILE = "provenance.json"
 DEFAULT_POLICY = "learning/policies/default.pt"
 CLONE_POLICY = "learning/policies/bc.pt"
@@ -29,6 +29,9 @@ DEPENDS_ON = {
 
 def _git(root: Path, *args: str) -> subprocess.CompletedProcess | None:
     """`git args` in `root`; None when git is missing or `root` is not a repository."""
+    # an installed package is no checkout: git would answer for any repository around it
+    if not (root / ".git").exists():
+        return None
     try:
         proc = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
                               timeout=60)

@@ -8,7 +8,8 @@ shards ran: the local path and a Ray cluster give the same figures for the same 
 
 Results travel back to the driver (not written by the workers), so a cluster needs no shared
 filesystem; the workers need the project installed (`./bootstrap.sh` on each node) and, on a
-remote cluster, get this checkout's code through Ray's working_dir.
+remote cluster, get the driver's checkout's code through Ray's working_dir (a driver running an
+installed package sends none: the nodes run their own install).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from wlm import SOURCE_TREE
 from wlm.learning.atomic_files import atomic_write_bytes, atomic_write_text
 
 LOCAL_RAY = "local"  # `--ray` with no address: a Ray started on this machine's cores
@@ -261,10 +263,6 @@ def _pool_map(fn, jobs, workers):
         yield from pool.imap_unordered(_star_call, [(fn, k, args) for k, args in jobs])
 
 
-def _repository_root() -> Path:
-    return Path(__file__).resolve().parent.parent
-
-
 def ray_init(backend: Backend):
     """Connect to (or start) the backend's Ray; returns (the ray module, whether this call
     started or joined it: then the caller shuts it down)."""
@@ -276,15 +274,18 @@ def ray_init(backend: Backend):
         return ray, False
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}}
     kwargs: dict = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    # the workers import the driver's checkout, whichever is installed; an installed package
+    # (no source tree) sends no code: the workers import their own install
     if backend.ray == LOCAL_RAY:
-        # the workers import the driver's checkout, whichever is installed
-        path = [str(_repository_root()), *filter(None, [os.environ.get("PYTHONPATH")])]
-        env["env_vars"]["PYTHONPATH"] = os.pathsep.join(path)
+        if SOURCE_TREE is not None:
+            path = [str(SOURCE_TREE), *filter(None, [os.environ.get("PYTHONPATH")])]
+            env["env_vars"]["PYTHONPATH"] = os.pathsep.join(path)
         # address "local": a new Ray of our own, even where another one runs on this machine
         ray.init(address="local", num_cpus=backend.n_local(), runtime_env=env, **kwargs)
     else:
-        env["working_dir"] = str(_repository_root())
-        env["excludes"] = RAY_EXCLUDES
+        if SOURCE_TREE is not None:
+            env["working_dir"] = str(SOURCE_TREE)
+            env["excludes"] = RAY_EXCLUDES
         try:
             ray.init(address=backend.ray, runtime_env=env, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:

@@ -26,8 +26,6 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def driving_script(path: Path, seconds: float) -> Path:
     """Commands every 0.5 s: forward speed, turning and the gripper target all keep changing."""
@@ -63,7 +61,7 @@ def soak(seconds: float, warmup: float = 5.0, record: bool = True) -> dict:
         if record:
             cmd += ["--record", str(out)]
         log = open(tmp / "stdout.txt", "w+")
-        proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.DEVNULL, text=True)
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.DEVNULL, text=True)
         try:
             deadline = time.monotonic() + 120
             while "http://" not in (tmp / "stdout.txt").read_text():
