@@ -12,7 +12,7 @@ and leg torques) once a measured actuation delay (`hybrid.actuation_delay`) reac
 `policy_base_delay` control steps; the arm stays with the WBC's IK, which tracks the hand in
 the arm's own frame and keeps grasping under that delay. While the delay is still unknown (the
 first ~0.15 s after a reset, or a robot that excites too little to tell), the base goes to
-`unknown_base`. Hysteresis: a delay must be read `confirm_steps` steps in a row to hand the
+`unknown_base`, and to the WBC once `unknown_timeout` passes without a reading. Hysteresis: a delay must be read `confirm_steps` steps in a row to hand the
 base to the policy, and stay below the threshold `return_time` seconds before the WBC balances
 again.
 
@@ -45,6 +45,10 @@ class CompetenceConfig:
     confirm_steps: int = 3  # consecutive readings at or above it before the policy takes the base
     return_time: float = 1.0  # [s] readings below it this long before the WBC balances again
     unknown_base: str = POLICY  # who balances while the delay is unknown
+    # [s] after this long without a reading the WBC balances (None: never); a robot that
+    # excites too little to tell stands still, where the policy's slow sway moved the hand the
+    # WBC's IK was placing on a knob
+    unknown_timeout: float | None = 1.0
     arm: str = WBC  # who drives the arm targets: "wbc" (its IK), or "policy"
     # who drives the arm while the policy balances on a measured delay: the WBC's IK closes its
     # loop on delayed joint readings too, and its payload estimate reads the delayed arm
@@ -57,6 +61,10 @@ class CompetenceConfig:
     def __post_init__(self):
         if self.policy_base_delay < 0 or self.confirm_steps < 1:
             raise ValueError("policy_base_delay must be >= 0 and confirm_steps >= 1")
+        if self.unknown_timeout is not None and not (self.unknown_timeout >= 0
+                                                     and np.isfinite(self.unknown_timeout)):
+            raise ValueError(f"unknown_timeout must be None or a finite number >= 0 s, got "
+                             f"{self.unknown_timeout}")
         if not (self.return_time >= 0 and np.isfinite(self.return_time)):
             raise ValueError(f"return_time must be a finite number >= 0 s, got {self.return_time}")
         for name in ("unknown_base", "arm", "arm_on_delay"):
@@ -74,6 +82,9 @@ class CompetenceArbiter:
         self.cfg = cfg
         self.estimator = ActuationDelayEstimator(n_envs, cfg.delay)
         self.return_steps = int(np.ceil(cfg.return_time / cfg.delay.control_dt - 1e-9))
+        self.timeout_steps = (None if cfg.unknown_timeout is None else
+                              int(np.ceil(cfg.unknown_timeout / cfg.delay.control_dt - 1e-9)))
+        self._undecided_steps = np.zeros(n_envs, dtype=int)
         self.policy_base = np.full(n_envs, cfg.unknown_base == POLICY)
         self.decided = np.zeros(n_envs, bool)  # the base has been placed since the reset
         self._above = np.zeros(n_envs, dtype=int)  # consecutive readings >= the threshold
@@ -98,6 +109,7 @@ class CompetenceArbiter:
         self.decided[ids] = False
         self._above[ids] = 0
         self._below[ids] = 0
+        self._undecided_steps[ids] = 0
 
     def update(self, obs: np.ndarray, sent_action: np.ndarray) -> np.ndarray:
         """Feed one step; returns the worlds [ids] whose base changed hands."""
@@ -115,6 +127,10 @@ class CompetenceArbiter:
         self.policy_base = np.where(to_policy, True, np.where(to_wbc, False, self.policy_base))
         self.delay_placements += int((to_policy & (~before | ~self.decided)).sum())
         self.decided |= to_policy | to_wbc
+        if self.timeout_steps is not None:
+            self._undecided_steps = np.where(self.decided, 0, self._undecided_steps + 1)
+            stale = ~self.decided & (self._undecided_steps >= self.timeout_steps)
+            self.policy_base &= ~stale
         changed = np.flatnonzero(before != self.policy_base)
         self.switches += len(changed)
         return changed

@@ -103,6 +103,26 @@ def test_arbiter_hands_the_base_over_with_hysteresis():
     assert arb.switches == 3
 
 
+def test_an_unreadable_delay_hands_the_base_to_the_wbc_after_the_timeout():
+    cfg = CompetenceConfig(unknown_timeout=0.5)  # 25 steps
+    arb = CompetenceArbiter(1, cfg)
+    still = np.zeros((1, OBS_DIM)), np.zeros((1, ACTION_DIM))  # no excitation: nothing to read
+    placed = []
+    for _ in range(40):
+        arb.update(*still)
+        placed.append(bool(arb.policy_base[0]))
+    assert placed[:24] == [True] * 24 and not placed[-1]
+    assert arb.delay[0] < 0  # still unknown
+    rng = np.random.default_rng(2)
+    hist, qd = [], np.zeros((1, 2))
+    for _ in range(40):  # a delay shows once the robot moves: the policy balances again
+        obs, action, qd = synthetic_step(hist, qd, np.array([2]), rng)
+        arb.update(obs, action)
+    assert arb.policy_base[0]
+    with pytest.raises(ValueError, match="unknown_timeout"):
+        CompetenceConfig(unknown_timeout=float("nan"))
+
+
 def test_competence_config_refuses_bad_values():
     with pytest.raises(ValueError, match="arm"):
         CompetenceConfig(arm="both")
