@@ -44,8 +44,8 @@ class HandErrorIntegralConfig:
     ki_rot: float = 3.0  # [1/s] integral gain on the orientation error
     engage_below_pos: float = 0.04  # [m] integrate only while the position error is below
     engage_below_rot: float = 0.2  # [rad] likewise for the orientation error
-    max_offset_pos: float = 0.04  # [m] cap on the position shift's norm
-    max_offset_rot: float = 0.15  # [rad] cap on the orientation shift's angle
+    max_offset_pos: float = 0.02  # [m] cap on the position shift's norm
+    max_offset_rot: float = 0.08  # [rad] cap on the orientation shift's angle
     reset_jump_pos: float = 0.02  # [m] a target step above this in one control period resets
     reset_jump_rot: float = 0.1  # [rad] likewise for the orientation target
     hold_below_opening: float = 0.5  # [fraction of the finger stroke] hold while closed below
