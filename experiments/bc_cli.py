@@ -8,7 +8,7 @@ from pathlib import Path
 from wlm.experiments.experiment_paths import found_path
 from wlm.experiments.run_cleanup import removed_if_refused
 from wlm.learning.bc_pipeline import BCRunConfig, cli_overrides, run_behavior_cloning
-from wlm.learning.config import read_config_file
+from wlm.learning.config import apply_overrides, read_config_file, to_dict
 
 
 def expert_factory(name: str):
@@ -35,8 +35,12 @@ def with_found_stream_paths(cfg: BCRunConfig) -> BCRunConfig:
 
 
 def run(out_dir: Path, config: Path | None = None, data: Path | list[Path] | None = None,
-        echo=print, fly_expert: bool = False, **overrides) -> dict:
-    cfg = BCRunConfig.from_dict(read_config_file(config)) if config else BCRunConfig()
+        echo=print, fly_expert: bool = False, set_keys: tuple[str, ...] = (),
+        **overrides) -> dict:
+    """set_keys: dotted `key=value` overrides of the config (`--set dagger.rounds=4`), applied
+    before the flags."""
+    base = read_config_file(config) if config else to_dict(BCRunConfig())
+    cfg = BCRunConfig.from_dict(apply_overrides(base, set_keys))
     cfg = cli_overrides(cfg, **overrides)
     from wlm.experiments.task_commands import ensure
 

@@ -718,6 +718,9 @@ def bc_cmd(
                              help="worlds for expert/DAgger rollouts"),
     seed: int = typer.Option(None, "--seed", min=0, max=SEED_MAX),
     randomization: str = typer.Option(None, "--randomization", help=RANDOMIZATION_HELP),
+    overrides: list[str] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a "
+                                        "config key, e.g. dagger.rounds=4 (TOML values), "
+                                        "repeatable; the flags above apply after it"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ):
@@ -737,7 +740,7 @@ def bc_cmd(
     check_writable(runs_dir / name, "--runs-dir", folder=True)
     try:
         summary = run(runs_dir / name, config, data or None, fly_expert=with_expert,
-                      epochs=epochs, dagger_rounds=dagger,
+                      set_keys=tuple(overrides or ()), epochs=epochs, dagger_rounds=dagger,
                       seed=seed, expert_steps=expert_steps, envs=envs,
                       randomization=_preset(randomization), echo=_echo_err if as_json else typer.echo)
     except (ConfigError, DatasetError, KeyError, ValueError, *_config_read_errors()) as exc:

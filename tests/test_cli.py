@@ -158,3 +158,17 @@ def test_train_threads_overrides_a_recipe_pinned_to_one_thread(tmp_path):
                             "--set", "ppo.learnig_rate=3e-4", "--iterations", "0"])
     lines = r.output.strip().splitlines()
     assert r.exit_code == 2 and len(lines) == 1 and "unknown key(s) 'learnig_rate'" in lines[0]
+
+
+def test_bc_takes_dotted_overrides(tmp_path):
+    r = runner.invoke(app, ["bc", "--name", "b", "--runs-dir", str(tmp_path), "--set",
+                            "dagger.rounds=0", "--set", "bc.batch_size=64", "--envs", "2",
+                            "--expert-steps", "30", "--epochs", "1", "--json"])
+    assert r.exit_code == 0, r.output
+    saved = json.loads((tmp_path / "b" / "bc_config.json").read_text())
+    assert saved["dagger"]["rounds"] == 0 and saved["bc"]["batch_size"] == 64
+    assert saved["expert"]["n_envs"] == 2  # the flags apply after --set
+    r = runner.invoke(app, ["bc", "--name", "c", "--runs-dir", str(tmp_path), "--set",
+                            "dagger.roudns=0"])
+    lines = r.output.strip().splitlines()
+    assert r.exit_code == 2 and len(lines) == 1 and "roudns" in lines[0], r.output
