@@ -5,7 +5,8 @@
 # - a fifth of the episodes replaying the task operators' command streams (env.task_streams);
 # - hand kernels five times sharper (k = 1000 1/m^2, 100 1/rad^2): exp(-200 e^2) is still 0.98
 #   at the 0.9 cm the integral leaves, exp(-1000 e^2) 0.92;
-# - one process of one thread (937 s on a shared 2-core machine).
+# - default.pt itself was trained with `--processes 1 --threads 1` (937 s on a shared 2-core
+#   machine), beside a second run.
 # AC-PPO finetune of the actor cloned under randomisation (bc.yaml, `init_from` below), in
 # randomised worlds (sim.randomization preset `robust`, full level: the clone has seen the whole
 # range). 150 iterations of 1024 worlds x 48 steps (7.4M env steps).
@@ -35,9 +36,9 @@
 #   env's per-step Python and the actor's inference spread over twice the worlds of 512;
 # - the critics in bfloat16 (network.critic_precision): their matrix products 2.7x faster, their
 #   values within 1 % of an advantage's spread of float32 critics; the actor stays float32;
-# - run.processes 1 here; on an idle 2-core machine `--processes 2` (two data-parallel
-#   processes of 512 worlds, one thread each) runs the env's Python and inference of one beside
-#   the other's instead of leaving a core idle (448 s against 485 s in one process).
+# - two data-parallel processes of 512 worlds (run.processes; one MuJoCo and one torch thread
+#   each): the env's Python and the inference of one run beside the other's instead of leaving
+#   a core idle (448 s against 485 s in one process, on an idle machine).
 run:
   algo: acppo
   init_from: learning/policies/bc.pt
@@ -45,7 +46,7 @@ run:
   seed: 0
   checkpoint_every: 10
   update_threads: 1
-  processes: 1
+  processes: 2
   init_std: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]
 env:
   n_envs: 1024
