@@ -17,6 +17,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]  # the checkout (or the installed package)
 PROVENANCE_FILE = "provenance.json"
+PROSE_SUFFIXES = (".md",)
 DEFAULT_POLICY = "learning/policies/default.pt"
 CLONE_POLICY = "learning/policies/bc.pt"
 DIGEST_CHARS = 16  # of the sha256 hex digest
@@ -141,8 +142,9 @@ def staleness(folder: Path, root: Path = ROOT) -> Staleness:
         unknown.append("git is unavailable")
     elif proc.returncode != 0:
         unknown.append(f"commit {commit[:10]} is not in this repository")
-    elif proc.stdout.strip():
-        changed = proc.stdout.split()
+    elif any(not p.endswith(PROSE_SUFFIXES) for p in proc.stdout.split()):
+        # prose beside the code (a README) cannot change a figure
+        changed = [p for p in proc.stdout.split() if not p.endswith(PROSE_SUFFIXES)]
         tops = sorted({p.split("/", 1)[0] for p in changed})
         reasons.append(f"{len(changed)} files under {', '.join(tops)} changed since "
                        f"{commit[:10]}")

@@ -58,6 +58,11 @@ def test_a_run_goes_stale_when_its_code_or_policy_changes(repo):
     _git(repo, "add", ".")
     _git(repo, "commit", "-qm", "docs")
     assert prov.staleness(folder, repo).status == "current"
+    # nor does prose inside a package it depends on
+    (repo / "sim" / "README.md").write_text("what the module holds\n")
+    _git(repo, "add", ".")
+    _git(repo, "commit", "-qm", "readme")
+    assert prov.staleness(folder, repo).status == "current"
     (repo / "sim" / "world.py").write_text("x = 2\n")
     _git(repo, "commit", "-qam", "code")
     state = prov.staleness(folder, repo)
