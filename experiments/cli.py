@@ -785,15 +785,17 @@ def train_cmd(
                                         "values), repeatable"),
     resume: bool = typer.Option(False, "--resume", help="continue runs/<name>/ identically"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir"),
-    export_to: Path = typer.Option(None, "--out", "-o", "--export-to", help="also copy final.pt "
-                                   "and policy.ts here as <path> and <path stem>.ts"),
+    export_to: Path = typer.Option(None, "--out", "-o", "--export-to", help="also write final.pt "
+                                   "as a policy to ship (learning.checkpoint.save_shipped: no "
+                                   "optimizer state) and policy.ts here as <path> and "
+                                   "<path stem>.ts"),
     as_json: bool = typer.Option(False, "--json", help="print the outcome as one JSON object"),
 ):
     """AC-PPO (or PPO) finetune on the RL env: TensorBoard, checkpoints, resume, export."""
     import shutil
 
     from wlm.experiments.train_cli import run
-    from wlm.learning.checkpoint import CheckpointMismatchError
+    from wlm.learning.checkpoint import CheckpointMismatchError, save_shipped
     from wlm.learning.config import ConfigError
     from wlm.learning.trainer import TrainingDiverged
 
@@ -829,7 +831,7 @@ def train_cmd(
         f"{out / 'final.pt'}, {out / 'policy.ts'}")
     if export_to is not None:
         export_to.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(out / "final.pt", export_to)
+        save_shipped(out / "final.pt", export_to)
         shutil.copyfile(out / "policy.ts", export_to.with_suffix(".ts"))
         say(f"exported to {export_to} and {export_to.with_suffix('.ts')}")
     if as_json:

@@ -147,6 +147,21 @@ def save_checkpoint(path: str | os.PathLike, algorithm: PPO, *, spec_hash: str |
     return atomic_torch_save(blob, path)
 
 
+# what only continuing the same run needs: the optimizer's moments and the actor the finetune is
+# anchored to (the clone, shipped beside it); a shipped policy drops them (a third of the size)
+RESUME_ONLY = ("optimizer", "anchor_actor")
+
+
+def save_shipped(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy a training checkpoint as a policy to ship: the networks (actor, critics,
+    normaliser), curricula and configs, without `RESUME_ONLY`. It evaluates, exports, serves as
+    the hybrid's primary and critic and starts a finetune (`run.init_from`) as the full file does;
+    it cannot resume its run."""
+    blob = read_checkpoint(src)
+    blob["algorithm"] = {k: v for k, v in blob["algorithm"].items() if k not in RESUME_ONLY}
+    return atomic_torch_save(blob, dst)
+
+
 def rank_state(generators: Generators | None, env_state: dict[str, Any] | None
                ) -> dict[str, Any]:
     """One data-parallel rank's share of a checkpoint: its RNG states (global and the named

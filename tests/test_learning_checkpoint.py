@@ -12,7 +12,9 @@ from wlm.learning.checkpoint import (
     export_policy,
     load_checkpoint,
     load_model,
+    read_checkpoint,
     save_checkpoint,
+    save_shipped,
 )
 from wlm.learning.curriculum import RewardCurriculum
 from wlm.learning.networks import ActorCritic, NetworkConfig
@@ -70,6 +72,28 @@ def test_round_trip_gives_identical_next_actions_and_training(tmp_path):
     assert stats2["loss/value"] == pytest.approx(stats_ref["loss/value"], rel=1e-6)
     for p1, p2 in zip(alg.model.parameters(), alg2.model.parameters()):
         torch.testing.assert_close(p1, p2)
+
+
+def test_a_shipped_copy_keeps_the_networks_and_drops_the_resume_state(tmp_path):
+    alg = make(0)
+    alg.set_anchor()
+    train_one(alg, 1)
+    full = save_checkpoint(tmp_path / "full.pt", alg, configs={"ppo": {"gamma": 0.99}})
+    shipped = save_shipped(full, tmp_path / "shipped.pt")
+    assert shipped.stat().st_size < 0.6 * full.stat().st_size
+    blob = read_checkpoint(shipped)
+    assert "optimizer" not in blob["algorithm"] and "anchor_actor" not in blob["algorithm"]
+    assert blob["configs"] == {"ppo": {"gamma": 0.99}}
+    obs = torch.randn(N, D, generator=torch.Generator().manual_seed(5))
+    ref = load_model(full, make(1).model).act_inference(obs)
+    assert torch.equal(load_model(shipped, make(2).model).act_inference(obs), ref)
+
+
+def test_the_shipped_policies_carry_no_resume_state():
+    from wlm.learning.policy import POLICY_DIR
+
+    for name in ("default.pt", "bc.pt"):
+        assert "optimizer" not in read_checkpoint(POLICY_DIR / name)["algorithm"], name
 
 
 def test_mismatches_are_refused_clearly(tmp_path):
