@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from wlm.experiments.experiment_paths import found_path
+from wlm.experiments.experiment_paths import found_streams
 from wlm.experiments.run_cleanup import removed_if_refused
 from wlm.learning.bc_pipeline import BCRunConfig, cli_overrides, run_behavior_cloning
 from wlm.learning.config import apply_overrides, read_config_file, to_dict
@@ -22,16 +22,13 @@ def expert_factory(name: str):
 
 
 def with_found_stream_paths(cfg: BCRunConfig) -> BCRunConfig:
-    """The task-command library where the recipe names it, from any working directory
-    (experiments.experiment_paths.found_path: the package's shipped library)."""
-    def found(streams):
-        return (streams if streams is None
-                else dataclasses.replace(streams, path=found_path(streams.path)))
-
+    """The task-command libraries where the recipe names them, from any working directory."""
+    rollout = cfg.dagger.rollout
     return dataclasses.replace(
-        cfg, expert=dataclasses.replace(cfg.expert, task_streams=found(cfg.expert.task_streams)),
+        cfg, expert=dataclasses.replace(cfg.expert,
+                                        task_streams=found_streams(cfg.expert.task_streams)),
         dagger=dataclasses.replace(cfg.dagger, rollout=dataclasses.replace(
-            cfg.dagger.rollout, task_streams=found(cfg.dagger.rollout.task_streams))))
+            rollout, task_streams=found_streams(rollout.task_streams))))
 
 
 def run(out_dir: Path, config: Path | None = None, data: Path | list[Path] | None = None,

@@ -28,3 +28,11 @@ def found_path(path: str | Path) -> str:
     if p.exists() or p.is_absolute() or not repository_path(p).exists():
         return str(path)
     return str(repository_path(p))
+
+
+def found_streams(streams):
+    """A task-stream config (sim.rollout.TaskStreams, or None) whose library path is
+    `found_path`'s: the shipped library wherever a recipe names it from."""
+    import dataclasses
+
+    return None if streams is None else dataclasses.replace(streams, path=found_path(streams.path))

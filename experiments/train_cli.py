@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
-from wlm.experiments.experiment_paths import found_path
+from wlm.experiments.experiment_paths import found_path, found_streams
 from wlm.experiments.run_cleanup import removed_if_refused
 from wlm.learning.config import ConfigError, apply_overrides, changed_keys, read_config_file, to_dict
 from wlm.learning.trainer import TrainConfig, Trainer, finetune_config
@@ -42,8 +41,7 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
     if init_from is None and cfg.run.init_from:
         run["init_from"] = found_path(cfg.run.init_from)
     if cfg.env.task_streams is not None:  # the shipped library where the recipe names it
-        env["task_streams"] = dataclasses.replace(cfg.env.task_streams,
-                                                  path=found_path(cfg.env.task_streams.path))
+        env["task_streams"] = found_streams(cfg.env.task_streams)
     if processes is not None:
         run["processes"] = processes
     processes = run.get("processes", cfg.run.processes)

@@ -50,10 +50,6 @@ class CompetenceConfig:
     # WBC's IK was placing on a knob
     unknown_timeout: float | None = 1.0
     arm: str = WBC  # who drives the arm targets: "wbc" (its IK), or "policy"
-    # who drives the arm while the policy balances on a measured delay: the WBC's IK closes its
-    # loop on delayed joint readings too, and its payload estimate reads the delayed arm
-    # efforts
-    arm_on_delay: str = WBC
     # a monitor's trip does not hand the base to the WBC where the policy balances on a measured
     # delay: the WBC's balance is the one known to fail there
     base_delay_over_monitors: bool = True
@@ -67,7 +63,7 @@ class CompetenceConfig:
                              f"{self.unknown_timeout}")
         if not (self.return_time >= 0 and np.isfinite(self.return_time)):
             raise ValueError(f"return_time must be a finite number >= 0 s, got {self.return_time}")
-        for name in ("unknown_base", "arm", "arm_on_delay"):
+        for name in ("unknown_base", "arm"):
             if getattr(self, name) not in (POLICY, WBC):
                 raise ValueError(f"{name} must be {POLICY!r} or {WBC!r}, not {getattr(self, name)!r}")
 
@@ -143,8 +139,5 @@ class CompetenceArbiter:
         """[B, ACTION_DIM] bool: the action entries the WBC should supply."""
         cols = np.zeros((self.n_envs, ACTION_DIM), bool)
         cols[:, TORQUE_SLICE] = ~self.policy_base[:, None]
-        wbc_arm = np.full(self.n_envs, self.cfg.arm == WBC)
-        if self.cfg.arm_on_delay == POLICY:
-            wbc_arm &= ~self.delay_base()
-        cols[:, ARM_SLICE] = wbc_arm[:, None]
+        cols[:, ARM_SLICE] = self.cfg.arm == WBC
         return cols

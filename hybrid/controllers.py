@@ -100,7 +100,7 @@ def build_hybrid(n_envs: int, checkpoint: Path | None = None, config=None, monit
                  primary=None, probe=None):
     """The supervisor (hybrid.supervisor.Supervisor): the policy as primary (learning.policy,
     unguarded: the supervisor guards the arm targets it sends out, whoever made them; with its
-    hand-error integral, for the arm it drives under a measured delay), the
+    hand-error integral, which the finetune trained it with), the
     batched WBC as fallback, every monitor of `monitors` (hybrid.monitors.MonitorConfig); the
     critic monitor joins when `monitors.critic.enabled` and the checkpoint holds a constraint
     critic. Raises PolicyUnavailable without a policy, unless `primary` stands in for it.

@@ -64,7 +64,7 @@ from wlm.sim.rollout import (CommandSchedule, OrientationDraws, TaskStreams, ori
 
 from .action_scaling import ActionScaling
 from .config import FromDict, require_fraction, require_interval, require_positive
-from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig, finger_columns
+from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
 from .curriculum import (CurriculumConfig, KernelSharpeningConfig, LevelCurriculumConfig,
                          RewardCurriculum)
 from .rewards import COST_NAMES, RewardConfig
@@ -303,7 +303,9 @@ class LocoManipEnv(VectorEnv):
         latency (sim.randomization), its hand target shifted by the hand-error integral if on."""
         seen = self.randomizer.perceive(self.world.observe())[0]
         if self._hand_integral is not None:
-            seen = self._hand_integral.shape(seen, self.world.state().qpos[:, finger_columns()])
+            # the fingers straight from the physics state: world.state() would convert all of it
+            fingers = self.world.qpos[:, self.world.state_index.finger_q]
+            seen = self._hand_integral.shape(seen, fingers)
         self._seen = seen.astype(np.float32)
         return self._seen
 

@@ -25,7 +25,6 @@ step) empties it.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,16 +55,6 @@ class HandErrorIntegralConfig:
                              "max_offset_pos", "max_offset_rot", "reset_jump_pos",
                              "reset_jump_rot", "hold_below_opening")
         require_positive(self, "control_dt")
-
-
-@functools.cache
-def finger_columns() -> np.ndarray:
-    """Where the finger joints sit in `sim.world.WorldState.qpos` (the robot's joints alone, in
-    its MuJoCo model's order)."""
-    from wlm.robot_description.loaders import load_mujoco
-
-    model = load_mujoco()
-    return np.array([model.joint(n).qposadr[0] for n in DEFAULT_SPEC.gripper_joints])
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -117,8 +106,9 @@ class HandErrorIntegral:
                                  else np.array(state["last_target_rot"], dtype=float))
 
     def shape(self, obs: np.ndarray, finger_q: np.ndarray | None = None) -> np.ndarray:
-        """finger_q [B, 2]: the finger joints' positions [m] (robot_description's gripper
-        joints), to hold the integral of a closed hand (None: the fingers are taken as open)."""
+        """finger_q [B, 2]: the finger joints' positions [m] (`StateIndex.finger_q` of the
+        robot's qpos), to hold the integral of a closed hand (None: the fingers are taken as
+        open)."""
         cfg, s = self.cfg, OBS_SLICES
         n = len(obs)
         self._ensure(n)

@@ -25,11 +25,12 @@ import torch
 
 from wlm.robot_description import DEFAULT_SPEC
 from wlm.sim.layout import ACTION_DIM, ARM_SLICE, OBS_DIM, OBS_SLICES, TORQUE_JOINTS, TORQUE_SLICE
+from wlm.sim.observation import robot_state_index
 
 from .checkpoint import CheckpointMismatchError, DeployedPolicy, checkpoint_problems, read_checkpoint
 from .action_scaling import ActionScaling
 from .arm_guard import ArmChassisGuard, ArmGuardConfig
-from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig, finger_columns
+from .hand_error_integral import HandErrorIntegral, HandErrorIntegralConfig
 from .networks import ActorCritic, NetworkConfig
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -154,7 +155,7 @@ class PolicyController:
         seen = obs
         if self.hand_integral is not None:
             qpos = getattr(state, "qpos", None)
-            fingers = qpos[:, finger_columns()] if qpos is not None else None
+            fingers = qpos[:, robot_state_index().finger_q] if qpos is not None else None
             seen = self.hand_integral.shape(obs, fingers)
         x = torch.from_numpy(np.where(obs_ok[:, None], seen, 0.0).astype(np.float32))
         out = self.policy(x).double().numpy()

@@ -5,6 +5,8 @@ Pure array code with no engine calls, so another backend can reuse it as it is.
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,6 +100,7 @@ class StateIndex:
     wheel_v: np.ndarray
     arm_q: np.ndarray
     arm_v: np.ndarray
+    finger_q: np.ndarray  # the gripper's two finger joints [m of travel, 0 closed]
 
     @classmethod
     def from_model(cls, mj_model, spec: RobotSpec = DEFAULT_SPEC) -> "StateIndex":
@@ -108,7 +111,16 @@ class StateIndex:
             return np.array([mj_model.joint(n).dofadr[0] for n in names])
 
         return cls(qadr(spec.leg_joints), vadr(spec.leg_joints), vadr(spec.wheel_joints),
-                   qadr(spec.arm_joints), vadr(spec.arm_joints))
+                   qadr(spec.arm_joints), vadr(spec.arm_joints), qadr(spec.gripper_joints))
+
+
+@functools.cache
+def robot_state_index() -> StateIndex:
+    """The StateIndex of the robot's own model: where its joints sit in `WorldState.qpos` and
+    `.qvel` (the robot's prefix of any scene's), for code that holds a state but no world."""
+    from wlm.robot_description.loaders import load_mujoco
+
+    return StateIndex.from_model(load_mujoco())
 
 
 class CommandErrorIntegral:
