@@ -33,6 +33,10 @@ class CameraConfig:
     back: float = 0.05  # [m] behind the grasp point along the approach axis (ahead of the palm)
     up: float = 0.04  # [m] above the fingers (along the grasp frame's -x)
     rate: float = 10.0  # [Hz] frames per second of simulated time
+    # the software renderer's cost is the shadow map and multisampling (65 ms a frame at a
+    # 4096 px map and 4 samples, 19 ms at 1024 and none; docs/tasks.md), not the image
+    shadow_map_px: int = 1024  # [px] side of the light's shadow map
+    multisamples: int = 0  # offscreen anti-aliasing samples per pixel
 
     def __post_init__(self):
         if self.width < 8 or self.height < 8:
@@ -42,6 +46,9 @@ class CameraConfig:
             raise ValueError(f"CameraConfig.fovy must lie in (1, 170) deg, got {self.fovy}")
         if self.rate <= 0:
             raise ValueError(f"CameraConfig.rate must be positive, got {self.rate}")
+        if self.shadow_map_px < 1 or self.multisamples < 0:
+            raise ValueError(f"CameraConfig: shadow_map_px must be >= 1 and multisamples >= 0, "
+                             f"got {self.shadow_map_px} and {self.multisamples}")
 
     @property
     def focal(self) -> float:
@@ -72,6 +79,8 @@ class GripperCamera:
         self.model = model
         self.camera = model.camera(CAMERA_NAME).id
         self.data = mujoco.MjData(model)
+        model.vis.quality.shadowsize = self.cfg.shadow_map_px
+        model.vis.quality.offsamples = self.cfg.multisamples
         try:
             self.renderer = mujoco.Renderer(model, self.cfg.height, self.cfg.width)
         except Exception as e:  # the GL backend's own error types differ
