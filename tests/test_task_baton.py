@@ -86,6 +86,9 @@ def test_detector_finds_the_whole_baton_within_a_centimetre(distance, lateral):
         finally:
             camera.close()
         assert image.shape == (CameraConfig().height, CameraConfig().width, 3)
+        # the renderer was built with the camera's quality, not the model's (costlier) defaults
+        assert world.model.vis.quality.shadowsize == CameraConfig().shadow_map_px
+        assert world.model.vis.quality.offsamples == CameraConfig().multisamples
         truth = world.scene_sensor(BATON_POS_SENSOR)[0]
         assert det is not None and det.by_length
         assert np.linalg.norm(det.position - truth) < 0.01, (det, truth)
@@ -139,6 +142,10 @@ def test_baton_parameters_follow_the_config():
         BatonConfig(height=0.1)
     with pytest.raises(ValueError, match="rate"):
         CameraConfig(rate=0.0)
+    with pytest.raises(ValueError, match="shadow_map_px"):
+        CameraConfig(shadow_map_px=0)
+    with pytest.raises(ValueError, match="multisamples"):
+        CameraConfig(multisamples=-1)
 
 
 def test_one_baton_episode_end_to_end():
