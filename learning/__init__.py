@@ -17,7 +17,7 @@ _EXPORTS = {
     "ppo": ("PPO", "PPOConfig"),
     "rewards": ("COST_NAMES", "CostSet", "RewardConfig", "RewardInputs", "RewardScales",
                 "RewardSet"),
-    "runner": ("OnPolicyRunner", "VecEnv"),
+    "runner": ("RolloutRunner", "VecEnv"),
     "storage": ("RolloutStorage", "compute_gae"),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}

@@ -10,7 +10,7 @@ The algorithm is environment independent. One iteration, with any vectorised env
     algo.compute_returns(obs)
     stats = algo.update()
 
-(`learning.runner.OnPolicyRunner` is that loop.) `learning.p3o.ACPPO` subclasses this and adds
+(`learning.runner.RolloutRunner` is that loop.) `learning.p3o.ACPPO` subclasses this and adds
 the P3O constraint penalty through the `_prepare_constraint` / `_constraint_loss` hooks.
 """
 

@@ -60,8 +60,9 @@ def _mean(v: Any) -> float:
     return float(np.mean(v))
 
 
-class OnPolicyRunner:
-    """Collects `num_steps_per_env` steps per iteration and updates the learner.
+class RolloutRunner:
+    """Collects `num_steps_per_env` steps per iteration and updates the learner (our loop;
+    rsl_rl's `OnPolicyRunner` runs the same env through `learning.rsl_rl_adapter`).
 
     curriculum: optional; after each iteration it is fed stats[curriculum_signal] (when the
     env logged it), e.g. the env's own `RewardCurriculum` with the gripper-tracking term.

@@ -64,7 +64,7 @@ from .networks import ActorCritic, NetworkConfig, default_network
 from .p3o import ACPPO, P3OConfig, make_acppo
 from .ppo import PPOConfig
 from .rewards import COST_NAMES
-from .runner import OnPolicyRunner
+from .runner import RolloutRunner
 
 ALGOS = ("acppo", "ppo")
 
@@ -368,7 +368,7 @@ class Trainer:
         self.kernel_sharpening = (
             KernelSharpening.for_rewards(cfg.env.kernel_sharpening, self.env.env.rewards)
             if cfg.env.kernel_sharpening.enabled else None)
-        self.runner = OnPolicyRunner(self.env, self.alg, curriculum=self.curriculum)
+        self.runner = RolloutRunner(self.env, self.alg, curriculum=self.curriculum)
         self._writer = None
         self._apply_randomization_level()
 

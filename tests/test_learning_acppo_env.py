@@ -11,7 +11,7 @@ from wlm.learning.networks import NetworkConfig
 from wlm.learning.p3o import P3OConfig, make_acppo
 from wlm.learning.ppo import PPOConfig
 from wlm.learning.rewards import COST_NAMES
-from wlm.learning.runner import OnPolicyRunner
+from wlm.learning.runner import RolloutRunner
 from wlm.sim.layout import OBS_DIM
 
 
@@ -23,7 +23,7 @@ def test_two_acppo_iterations_on_the_env(tmp_path):
         alg = make_acppo(OBS_DIM, 12, env.num_envs, net,
                          PPOConfig(num_steps_per_env=8, num_mini_batches=2,
                                    num_learning_epochs=2), P3OConfig())
-        runner = OnPolicyRunner(env, alg, curriculum=env.curriculum)
+        runner = RolloutRunner(env, alg, curriculum=env.curriculum)
         hist = runner.learn(2)
         last = hist[-1]
         assert alg.iteration == 2 and alg.storage.K == len(COST_NAMES)

@@ -5,7 +5,7 @@ import torch
 from wlm.learning.networks import NetworkConfig
 from wlm.learning.p3o import P3OConfig, make_acppo
 from wlm.learning.ppo import PPOConfig
-from wlm.learning.runner import OnPolicyRunner
+from wlm.learning.runner import RolloutRunner
 
 NET = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), init_std=1.0)
 
@@ -44,7 +44,7 @@ def run(use_constraint: bool, iterations: int, seed: int = 0, net: NetworkConfig
     ppo = PPOConfig(num_steps_per_env=4, num_learning_epochs=4, num_mini_batches=2,
                     learning_rate=3e-3, entropy_coef=0.0)
     alg = make_acppo(2, 2, 256, net, ppo, p3o)
-    return OnPolicyRunner(ContextBandit(256, seed), alg).learn(iterations)
+    return RolloutRunner(ContextBandit(256, seed), alg).learn(iterations)
 
 
 def test_ppo_raises_the_mean_reward():
@@ -100,7 +100,7 @@ def test_runner_takes_gymnasium_shaped_envs_and_drives_the_curriculum():
                                               entropy_coef=0.0),
                      P3OConfig(cost_names=("a0_over",), thresholds=(0.0,)))
     cur = RewardCurriculum(CurriculumConfig(max_reward=1.0, reward_fraction=0.5))
-    hist = OnPolicyRunner(GymShapedBandit(64, 0), alg, curriculum=cur).learn(20)
+    hist = RolloutRunner(GymShapedBandit(64, 0), alg, curriculum=cur).learn(20)
     assert hist[0]["reward/gripper_pos_tracking"] < 0.5 < hist[-1]["reward/gripper_pos_tracking"]
     assert cur.level >= 1 and hist[-1]["curriculum/level"] == cur.level
     assert hist[-1]["rollout/mean_step_cost_0"] >= 0.0
