@@ -16,6 +16,10 @@ first ~0.15 s after a reset, or a robot that excites too little to tell), the ba
 base to the policy, and stay below the threshold `return_time` seconds before the WBC balances
 again.
 
+Wherever a delay is measured the WBC acts on the state predicted over it
+(`hybrid.state_prediction`): its IK then places the hand from where the base is, not from where
+it was.
+
 The safety monitors of `hybrid.monitors` act on top of this: a tripped monitor still hands its
 layer (or the whole action) to the WBC (`hybrid.supervisor`), except the base where the policy
 balances on a measured delay (`base_delay_over_monitors`).
@@ -30,6 +34,7 @@ import numpy as np
 from wlm.sim.layout import ACTION_DIM, ARM_SLICE, TORQUE_SLICE
 
 from .actuation_delay import ActuationDelayEstimator, DelayEstimatorConfig
+from .state_prediction import StatePredictionConfig
 
 LAYERS = ("base", "arm")
 POLICY, WBC = "policy", "wbc"
@@ -53,6 +58,10 @@ class CompetenceConfig:
     # a monitor's trip does not hand the base to the WBC where the policy balances on a measured
     # delay: the WBC's balance is the one known to fail there
     base_delay_over_monitors: bool = True
+    # the WBC acts on the state predicted over the measured delay (hybrid.state_prediction;
+    # None: on the late readings as they are)
+    predict_fallback_state: StatePredictionConfig | None = field(
+        default_factory=StatePredictionConfig)
 
     def __post_init__(self):
         if self.policy_base_delay < 0 or self.confirm_steps < 1:

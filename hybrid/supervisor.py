@@ -47,6 +47,7 @@ from wlm.sim.world import WorldState
 
 from .competence import CompetenceArbiter, CompetenceConfig
 from .monitors import Monitor, MonitorInput, MonitorResult
+from .state_prediction import DelayedStatePredictor
 
 PRIMARY, FALLBACK = 0, 1
 CONTROLLER_NAMES = ("primary", "fallback")
@@ -192,6 +193,12 @@ class Supervisor:
         self.blender = BumplessBlender(n, self.cfg.max_torque_step, self.cfg.max_arm_step)
         self.arbiter = (CompetenceArbiter(n, self.cfg.competence)
                         if self.cfg.competence is not None else None)
+        predict = (self.cfg.competence.predict_fallback_state
+                   if self.cfg.competence is not None else None)
+        if predict is None:
+            self.predictor = None
+        elif getattr(self, "predictor", None) is None or self.predictor.cfg != predict:
+            self.predictor = DelayedStatePredictor(predict)
 
     def _log(self, env_ids: np.ndarray, to: int, causes: list[str], time: np.ndarray,
              key: str | None = None) -> None:
@@ -243,13 +250,19 @@ class Supervisor:
         # monitors have spoken: the same actions as taking over every idle world each step and
         # stepping every world, without computing proposals nobody takes
         a_fallback = None
+        # where the policy balances on a measured delay, the WBC (its arm) reads the state
+        # predicted over it; its balance is not helped by it, and the monitors read the measured
+        fb_state = state
+        if self.predictor is not None:
+            fb_state = self.predictor(state, np.where(self.arbiter.delay_base(),
+                                                      self.arbiter.delay, 0))
         if not self._lazy:
             if self.cfg.track_inactive_fallback:
                 busy = self.arbiter.wbc_columns().any(1) if self.arbiter is not None else False
                 idle = np.flatnonzero((self.active == PRIMARY) & ~busy)
                 if len(idle):
-                    self.fallback.reset(idle, state)
-            a_fallback = np.asarray(self.fallback.act(obs, state, commands), dtype=float)
+                    self.fallback.reset(idle, fb_state)
+            a_fallback = np.asarray(self.fallback.act(obs, fb_state, commands), dtype=float)
         readings = (self.probe or self._default_probe())(state)
         inp = MonitorInput(obs, state, readings, a_primary)
         results = [m.check(inp) for m in self.monitors]
@@ -309,7 +322,7 @@ class Supervisor:
             if self.arbiter.cfg.base_delay_over_monitors:
                 source[self.arbiter.delay_base(), TORQUE_SLICE] = False
         if self._lazy:
-            a_fallback = self._lazy_fallback(obs, state, commands, a_primary, source)
+            a_fallback = self._lazy_fallback(obs, fb_state, commands, a_primary, source)
         self.last_primary, self.last_fallback = a_primary, a_fallback
         raw = np.where(source, a_fallback, a_primary)
         changed = source != self.source

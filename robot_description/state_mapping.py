@@ -128,14 +128,20 @@ class StateMapping:
         q[..., self._ct_pin + 1] = np.sin(theta)
         return q
 
-    def q_pin_to_mj(self, q: np.ndarray) -> np.ndarray:
+    def q_pin_to_mj(self, q: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
+        """MuJoCo's qpos of Pinocchio's q; a continuous joint's angle (a wheel's, unbounded in
+        qpos) in (-pi, pi], or the one nearest its angle in `near` (a qpos) when given."""
         q = np.asarray(q, dtype=float)
         qpos = np.zeros(q.shape[:-1] + (self.nq_mj,))
         qpos[..., 0:3] = q[..., 0:3]
         qpos[..., 3] = q[..., 6]
         qpos[..., 4:7] = q[..., 3:6]
         qpos[..., self._sc_mj] = q[..., self._sc_pin]
-        qpos[..., self._ct_mj] = np.arctan2(q[..., self._ct_pin + 1], q[..., self._ct_pin])
+        theta = np.arctan2(q[..., self._ct_pin + 1], q[..., self._ct_pin])
+        if near is not None:
+            ref = np.asarray(near, dtype=float)[..., self._ct_mj]
+            theta = ref + (theta - ref + np.pi) % (2 * np.pi) - np.pi
+        qpos[..., self._ct_mj] = theta
         return qpos
 
     # ---- velocity and force ------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """Helpers shared by several test files: polling for a condition, a checkpointable model holder,
-a teleop server on its own thread, `wlm teleop` as a subprocess and the URL it prints, a trainer
+a controller that sends one constant action, a teleop server on its own thread, `wlm teleop` as a subprocess and the URL it prints, a trainer
 run to its end, a short recorded replay."""
 
 from __future__ import annotations
@@ -24,6 +24,24 @@ def wait_until(predicate, timeout: float, what: str, poll: float = 0.02):
             return value
         time.sleep(poll)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class ConstantController:
+    """Sends `value` in every entry of the action, whatever it reads (a stand-in whose output
+    identifies which controller an action came from)."""
+
+    def __init__(self, value: float):
+        self.value = value
+
+    def reset(self, env_ids, state):
+        pass
+
+    def act(self, obs, state, commands):
+        import numpy as np
+
+        from wlm.sim.layout import ACTION_DIM
+
+        return np.full((obs.shape[0], ACTION_DIM), self.value)
 
 
 class Holder:

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from support import ConstantController as Constant
 from typer.testing import CliRunner
 
 from wlm.hybrid.actuation_delay import (WHEEL_ACTION_COLUMNS, ActuationDelayEstimator,
@@ -128,17 +129,6 @@ def test_competence_config_refuses_bad_values():
         CompetenceConfig(arm="both")
     with pytest.raises(ValueError, match="time_constant"):
         DelayEstimatorConfig(time_constant=float("inf"))
-
-
-class Constant:
-    def __init__(self, value):
-        self.value = value
-
-    def reset(self, env_ids, state):
-        pass
-
-    def act(self, obs, state, commands):
-        return np.full((obs.shape[0], ACTION_DIM), self.value)
 
 
 def test_a_base_hand_over_is_bumpless():
