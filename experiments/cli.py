@@ -619,8 +619,8 @@ def task_cmd(
     """Run seeded episodes of a task for one controller: success rate, time, failures by cause.
 
     Door: success is the hinge opened >= 0.5 rad within 20 s; door_push: and the robot's base
-    past the frame line (sim.tasks.door). Fan: the knob turned past its next detent (within
-    0.1 rad of it) within 10 s (sim.tasks.fan)."""
+    past the frame line (tasks.door). Fan: the knob turned past its next detent (within
+    0.1 rad of it) within 10 s (tasks.fan)."""
     from wlm.experiments.task import TaskSharding, format_task_summary, run_task
     from wlm.sim.disturbances import disturbance as disturbance_case
 

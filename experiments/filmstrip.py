@@ -22,7 +22,7 @@ class FilmstripConfig:
 
 
 class FilmstripRecorder:
-    """An on_step hook (sim.tasks.episode.run_episode) that keeps the scene's full qpos every
+    """An on_step hook (tasks.episode.run_episode) that keeps the scene's full qpos every
     `every_s` seconds and at the end; `save` renders them side by side."""
 
     def __init__(self, cfg: FilmstripConfig = FilmstripConfig()):

@@ -22,7 +22,7 @@ DEFAULT_POLICY = "learning/policies/default.pt"
 CLONE_POLICY = "learning/policies/bc.pt"
 DIGEST_CHARS = 16  # of the sha256 hex digest
 # what each kind of experiment runs: the controllers, the worlds they run in and the robot
-ALL_PACKAGES = ("robot_description", "sim", "wbc", "learning", "hybrid")
+ALL_PACKAGES = ("robot_description", "sim", "tasks", "wbc", "learning", "hybrid")
 DEPENDS_ON = {
     "ablation": ("robot_description", "sim", "wbc", "learning"),  # training, the WBC as expert
 }

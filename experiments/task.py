@@ -17,7 +17,7 @@ import numpy as np
 
 from wlm.hybrid.controllers import controller_spec
 from wlm.sim.disturbances import disturbance as named_disturbance
-from wlm.sim.tasks.episode import OUTCOMES, EpisodeResult
+from wlm.tasks.episode import OUTCOMES, EpisodeResult
 
 from .shards import Backend, open_store, run_shards, split
 # the registry, under the names this module has always offered
@@ -170,9 +170,9 @@ def task_summary(task: str, controller: str, seed: int, rows: list[dict], figure
 
 
 def camera_summary(figures: list) -> dict:
-    """The camera loop's figures over a run's episodes (sim.tasks.baton.CameraFigures)."""
+    """The camera loop's figures over a run's episodes (tasks.baton.CameraFigures)."""
     from wlm.sim.camera import CameraConfig
-    from wlm.sim.tasks.baton import BatonTaskConfig
+    from wlm.tasks.baton import BatonTaskConfig
 
     def cm(errors: list[float]) -> dict:
         if not errors:
@@ -267,7 +267,7 @@ def _both(first, second):
 class TaskDatasetRecorder:
     """`wlm task --record-dataset`: every episode as a recorded episode (learning.recording),
     with the controller's actions and per-layer source, the operator's commands and phase, the
-    task's measures per step (sim.tasks.watch) and the episode's outcome, scene and seeds."""
+    task's measures per step (tasks.watch) and the episode's outcome, scene and seeds."""
 
     def __init__(self, folder: Path, task: str, controller: str, seed: int, disturbance: str):
         from wlm.learning.recording import SessionRecorder
@@ -332,7 +332,7 @@ class _RecordingController:
 
 def teleop_scene(task: str, seed: int = 0):
     """(MuJoCo model, task watch) of `wlm teleop --scene task`: the scene as `wlm task` episode 0
-    of `seed` draws it, and what the page shows of the task (sim.tasks.watch)."""
+    of `seed` draws it, and what the page shows of the task (tasks.watch)."""
     spec = _check_task(task)
     scene = spec.scene_config(seed)
     return spec.model(scene), spec.make_watch(task, scene)

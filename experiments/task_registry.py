@@ -1,7 +1,7 @@
 """The tasks by name: what `wlm task`, `wlm teleop --scene` and the task experiments know of each.
 
 A `Task` holds the scene's config before the per-seed draws, the draws, the criteria, the
-operator's episode runner, the readout (a sim.tasks.watch.TaskWatch) and how its criteria and
+operator's episode runner, the readout (a tasks.watch.TaskWatch) and how its criteria and
 progress read in the summary. A new task is its scene, criteria and operator plus one
 `register_task(name, Task(...))`.
 
@@ -21,11 +21,11 @@ from wlm.sim.registry import Registry
 from wlm.sim.scenes.baton import BatonConfig, BatonRandomization, baton_model
 from wlm.sim.scenes.door import DoorConfig, DoorRandomization, door_model
 from wlm.sim.scenes.fan import FanConfig, FanRandomization, fan_model
-from wlm.sim.tasks import baton as baton_task
-from wlm.sim.tasks import door as door_task
-from wlm.sim.tasks import fan as fan_task
-from wlm.sim.tasks.episode import EpisodeResult, TaskCriteria
-from wlm.sim.tasks.watch import TaskWatch, task_watch
+from wlm.tasks import baton as baton_task
+from wlm.tasks import door as door_task
+from wlm.tasks import fan as fan_task
+from wlm.tasks.episode import EpisodeResult, TaskCriteria
+from wlm.tasks.watch import TaskWatch, task_watch
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class Task:
     criteria_summary: Callable[[Any], dict]  # of the base config
     peak_name: str  # the row's name of EpisodeResult.peak
     progress: str  # progress line's note, formatted with the peak
-    camera: bool = False  # its runner takes `figures=` (sim.tasks.baton.CameraFigures)
+    camera: bool = False  # its runner takes `figures=` (tasks.baton.CameraFigures)
     model: Callable[[Any], Any] | None = None  # config -> the scene's MuJoCo model (for teleop)
     # the operator's phases in which it means to hold the part (the recordings' drop test)
     holding_phases: tuple[str, ...] = ()

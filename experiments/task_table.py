@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from wlm.sim.tasks.episode import OUTCOMES
+from wlm.tasks.episode import OUTCOMES
 
 from .experiment_paths import repository_path
 from .filmstrip import FilmstripRecorder

@@ -56,7 +56,7 @@ from .controllers import (PolicyUnavailable, build_controller, build_hybrid, loa
 from .monitors import MonitorInput, build_monitors
 from .script import ScriptEvent, ScriptPlayer
 from wlm.sim.state_probe import ProbeReadings
-from wlm.sim.tasks.assist import task_assist
+from wlm.tasks.assist import task_assist
 from .supervisor import PRIMARY, BumplessBlender, SupervisorConfig
 
 log = logging.getLogger("wlm.hybrid.teleop")
@@ -114,10 +114,10 @@ class TeleopSession:
                  model=None, watch=None, recorder=None):
         """model: a MuJoCo model of the robot in a scene (sim.scenes, the robot composed first);
         None: the robot alone on flat ground. watch: the scene's task watch
-        (sim.tasks.watch.TaskWatch): its measures and outcome join the readout as "task".
+        (tasks.watch.TaskWatch): its measures and outcome join the readout as "task".
         recorder: a learning.recording.SessionRecorder that records every episode (a reset
         ends one and starts the next; `finish_recording` ends the last). In a scene whose
-        task offers them (sim.tasks.assist), the page's assist messages run the scripted
+        task offers them (tasks.assist), the page's assist messages run the scripted
         operator from a phase until stopped or overridden by a command."""
         self.watch, self.recorder = watch, recorder
         self.assist = None

@@ -17,7 +17,7 @@ reset) and, beside them:
                          hybrid supervisor's per-layer `Supervisor.source`; all True for the
                          WBC, all False for the policy)
     world_init/<key>     the world's snapshot right after the reset (`MujocoWorld.state_dict`)
-    step/<name>          [T] per-step extras: the task's measures (sim.tasks.watch), the
+    step/<name>          [T] per-step extras: the task's measures (tasks.watch), the
                          operator's phase, the mode, whether the step was assisted; strings
                          are stored as indices into the attribute `names` of their dataset
     attrs                outcome (the task's criteria, or "undecided"), scene (the task and

@@ -179,7 +179,7 @@ TASK_STREAMS_FORMAT = 1  # version of the library file's layout
 
 @dataclass(frozen=True)
 class TaskStreams:
-    """Episodes that replay the command streams the task operators (sim.tasks) issued, instead
+    """Episodes that replay the command streams the task operators (tasks) issued, instead
     of the caller's draws: the approach, the reach to a grasp pose with its orientation, the hand
     held still while the base moves, the door's pull while backing up, the knob's twist, the
     baton chase. A library file (`CommandStreams`, built by `python -m wlm.experiments.task_commands`

@@ -1,4 +1,4 @@
-"""The teleop page in a task scene shows what `wlm task` measures (sim.tasks.watch): the state
+"""The teleop page in a task scene shows what `wlm task` measures (tasks.watch): the state
 JSON the page reads carries the task's angles, holds, time left and the outcome by the task's
 criteria; a recorded episode stores that outcome."""
 
@@ -11,7 +11,7 @@ import pytest
 from wlm.experiments.task import TASKS, teleop_recorder, teleop_scene
 from wlm.hybrid.teleop import TeleopConfig, TeleopServer, TeleopSession
 from wlm.learning.recording import read_recording
-from wlm.sim.tasks.watch import task_watch
+from wlm.tasks.watch import task_watch
 from support import serving
 
 

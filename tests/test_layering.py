@@ -1,6 +1,6 @@
 """The packages' dependency rules, read from the source: robot_description <- sim <- wbc,
-learning <- hybrid <- experiments; wbc and learning never import each other; only sim/ (and
-the robot description below it) imports the physics engine; every import names them under the
+sim <- tasks, learning <- hybrid <- experiments; wbc and learning never import each other, nor
+the task operators; only sim/ (and the robot description below it) imports the physics engine; every import names them under the
 `wlm` namespace (`wlm.sim`), never as top-level packages."""
 
 import ast
@@ -10,15 +10,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 # the top-level folders, imported as wlm.<package>
-PACKAGES = ("robot_description", "sim", "wbc", "learning", "hybrid", "experiments")
+PACKAGES = ("robot_description", "sim", "tasks", "wbc", "learning", "hybrid", "experiments")
 # what each package may import from the others
 ALLOWED = {
     "robot_description": set(),
     "sim": {"robot_description"},
+    "tasks": {"robot_description", "sim"},  # the operators play a person, on the world's API
     "wbc": {"robot_description", "sim"},
     "learning": {"robot_description", "sim"},
-    "hybrid": {"robot_description", "sim", "wbc", "learning"},
-    "experiments": {"robot_description", "sim", "wbc", "learning", "hybrid"},
+    "hybrid": {"robot_description", "sim", "tasks", "wbc", "learning"},
+    "experiments": {"robot_description", "sim", "tasks", "wbc", "learning", "hybrid"},
 }
 ENGINE_USERS = {"robot_description", "sim"}
 

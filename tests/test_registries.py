@@ -16,9 +16,9 @@ from wlm.hybrid.controllers import CONTROLLERS, ControllerSpec, register_control
 from wlm.sim.disturbances import DISTURBANCE_CASES, Disturbance, disturbance, register_disturbance
 from wlm.sim.registry import Registry, UnknownName
 from wlm.sim.scenes.fan import FanConfig, FanRandomization, fan_model
-from wlm.sim.tasks import episode
-from wlm.sim.tasks.fan import FanCriteria
-from wlm.sim.tasks.operator import Command
+from wlm.tasks import episode
+from wlm.tasks.fan import FanCriteria
+from wlm.tasks.operator import Command
 
 runner = CliRunner()
 

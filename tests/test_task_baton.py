@@ -15,9 +15,9 @@ from wlm.sim.layout import CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC
 from wlm.sim.mujoco_world import MujocoWorld
 from wlm.sim.scenes.baton import (BATON_POS_SENSOR, SWAY_JOINT, TOUCH_SENSORS, TRACK_JOINT,
                                   BatonConfig, BatonRandomization, baton_model)
-from wlm.sim.tasks.baton import BatonCriteria, BatonTracker, run_episode
-from wlm.sim.tasks.baton_detector import detect
-from wlm.sim.tasks.operator import pitched_grasp, slew, turn_towards
+from wlm.tasks.baton import BatonCriteria, BatonTracker, run_episode
+from wlm.tasks.baton_detector import detect
+from wlm.tasks.operator import pitched_grasp, slew, turn_towards
 
 STILL = dict(speed=0.0, sway=0.0)
 
@@ -179,7 +179,7 @@ def test_wlm_task_baton_json():
 
 
 def test_a_track_lost_while_reaching_sends_the_operator_back_to_the_chase():
-    from wlm.sim.tasks.baton import BatonOperator, BatonReading
+    from wlm.tasks.baton import BatonOperator, BatonReading
 
     with MujocoWorld(SimConfig(n_envs=1, seed=0), model=baton_model(BatonConfig(**STILL))) as world:
         world.reset()

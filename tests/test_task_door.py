@@ -17,7 +17,7 @@ from wlm.sim.config import ResetConfig, SimConfig
 from wlm.sim.mujoco_world import MujocoWorld
 from wlm.sim.scenes.door import (HANDLE_JOINT, HANDLE_POS_SENSOR, HANDLE_SITE, HINGE_JOINT,
                                  DoorConfig, DoorRandomization, door_model, lever_pose)
-from wlm.sim.tasks.door import DoorCriteria, run_episode
+from wlm.tasks.door import DoorCriteria, run_episode
 
 
 @pytest.fixture(scope="module")
@@ -168,7 +168,7 @@ def test_one_door_episode_end_to_end():
 
 
 def test_one_push_episode_ends_past_the_frame_line():
-    from wlm.sim.tasks.door import past_frame_line
+    from wlm.tasks.door import past_frame_line
     from wlm.wbc.batched import BatchedWbc
 
     door = DoorConfig(push=True, width=0.8)

@@ -10,7 +10,7 @@ import pytest
 
 from wlm.sim.scenes.fan import (KNOB_JOINT, KNOB_POS_SENSOR, KNOB_SITE, PLUNGER_JOINT, FanConfig,
                                 FanRandomization, fan_model, knob_pose)
-from wlm.sim.tasks.fan import FanCriteria, run_episode
+from wlm.tasks.fan import FanCriteria, run_episode
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
-PACKAGES = ("robot_description", "sim", "wbc", "learning", "hybrid", "experiments")
+PACKAGES = ("robot_description", "sim", "tasks", "wbc", "learning", "hybrid", "experiments")
 # what the commands read from the package at run time
 SHIPPED = ("wlm/learning/policies/default.pt", "wlm/learning/policies/default.ts",
            "wlm/learning/policies/bc.pt", "wlm/learning/policies/finetune.yaml",

@@ -1,8 +1,8 @@
 """wheel-legged-manipulation: loco-manipulation toolkit for an arm-equipped wheel-legged robot.
 
 The subpackages are the repository's top-level folders, mapped into this namespace by
-pyproject.toml: `wlm.robot_description`, `wlm.sim`, `wlm.wbc`, `wlm.learning`, `wlm.hybrid` and
-`wlm.experiments` (the `wlm` command line).
+pyproject.toml: `wlm.robot_description`, `wlm.sim`, `wlm.tasks`, `wlm.wbc`, `wlm.learning`,
+`wlm.hybrid` and `wlm.experiments` (the `wlm` command line).
 """
 
 from pathlib import Path as _Path

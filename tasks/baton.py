@@ -2,7 +2,7 @@
 phases, and the task's criteria.
 
 The camera renders every 1 / `CameraConfig.rate` s of simulated time; each frame's detection
-(sim.tasks.baton_detector) reaches the operator `latency` later, as the frame's time and the
+(tasks.baton_detector) reaches the operator `latency` later, as the frame's time and the
 baton's position seen. A constant-velocity tracker (an alpha-beta filter in the world frame)
 smooths them and predicts the baton at any time, so the operator acts on the camera alone: it
 never reads the baton's true position. Its own pose comes from the world's signals.
@@ -17,7 +17,7 @@ Phases, in order (`PHASES`):
 
 Success (`BatonCriteria`): within 15 s, the baton is held for 1 s without a break while it
 still moves: both fingers touch it, the grasp point is within 3 cm of its axis, and it moves at
-2 cm/s or more. Failures as every task's (sim.tasks.episode): fell, constraint tripped, dropped
+2 cm/s or more. Failures as every task's (tasks.episode): fell, constraint tripped, dropped
 (the grasp point 4 cm off the baton's axis while the operator holds it), timed out.
 """
 
@@ -30,12 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..camera import CameraConfig, GripperCamera
-from ..disturbances import NOMINAL, Disturbance
-from ..protocol import Controller
-from ..scenes.baton import (BATON_POS_SENSOR, BATON_QUAT_SENSOR, SWAY_JOINT, TOUCH_SENSORS,
+from wlm.sim.camera import CameraConfig, GripperCamera
+from wlm.sim.disturbances import NOMINAL, Disturbance
+from wlm.sim.protocol import Controller
+from wlm.sim.scenes.baton import (BATON_POS_SENSOR, BATON_QUAT_SENSOR, SWAY_JOINT, TOUCH_SENSORS,
                             TRACK_JOINT, BatonConfig, baton_axis, off_axis)
-from ..world import BatchedWorld
+from wlm.sim.world import BatchedWorld
 from . import episode
 from .baton_detector import DetectorConfig, detect
 from .episode import EpisodeResult, TaskCriteria, failure
@@ -339,9 +339,9 @@ def run_episode(controller: Controller, baton: BatonConfig, seed: int = 0,
                 camera: CameraConfig | None = None, on_step=None,
                 figures: list | None = None, disturbance: Disturbance = NOMINAL,
                 on_reset=None) -> EpisodeResult:
-    """One baton episode in a fresh one-world scene (sim.tasks.episode.run_episode); its peak
+    """One baton episode in a fresh one-world scene (tasks.episode.run_episode); its peak
     is the longest unbroken hold [s]. The camera's figures are appended to `figures`."""
-    from ..scenes.baton import baton_model
+    from wlm.sim.scenes.baton import baton_model
 
     cfg = cfg or BatonTaskConfig()
     criteria = criteria or BatonCriteria()

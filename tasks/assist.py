@@ -1,10 +1,10 @@
 """The scripted operators' phases as assists a person calls in the teleop page.
 
-An assist is the task's own operator (sim.tasks.door.DoorOperator, sim.tasks.fan.FanOperator)
+An assist is the task's own operator (tasks.door.DoorOperator, tasks.fan.FanOperator)
 started at a phase the person names and run from the robot's state at that moment: it issues the
 command each step, and follows the operator's own transitions (approach -> reach -> grasp ->
 turn -> pull, ...) until the person stops it or overrides it (`stop`). The baton's operator
-reads the gripper camera's detections (sim.tasks.baton's camera loop), which the teleop session
+reads the gripper camera's detections (tasks.baton's camera loop), which the teleop session
 does not run, so the baton scene offers no assists.
 """
 
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from typing import Callable
 
-from ..scenes.door import DoorConfig
-from ..scenes.fan import FanConfig
-from ..world import BatchedWorld
+from wlm.sim.scenes.door import DoorConfig
+from wlm.sim.scenes.fan import FanConfig
+from wlm.sim.world import BatchedWorld
 from . import door as door_task
 from . import fan as fan_task
 from .operator import Command, PhaseOperator

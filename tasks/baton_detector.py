@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import GripperCamera
+from wlm.sim.camera import GripperCamera
 
 
 @dataclass(frozen=True)

@@ -32,11 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..disturbances import NOMINAL, Disturbance
-from ..protocol import Controller
-from ..scenes.compose import rot_z
-from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose
-from ..world import BatchedWorld
+from wlm.sim.disturbances import NOMINAL, Disturbance
+from wlm.sim.protocol import Controller
+from wlm.sim.scenes.compose import rot_z
+from wlm.sim.scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig, lever_pose
+from wlm.sim.world import BatchedWorld
 from . import episode
 from .episode import EpisodeResult, TaskCriteria
 from .operator import (Approach, ApproachConfig, HandPhase, Phase, PhaseOperator, Reading,
@@ -267,10 +267,10 @@ def run_episode(controller: Controller, door: DoorConfig, seed: int = 0,
                 cfg: DoorTaskConfig | None = None, criteria: DoorCriteria | None = None,
                 on_step=None, disturbance: Disturbance = NOMINAL,
                 on_reset=None) -> EpisodeResult:
-    """One door episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
+    """One door episode in a fresh one-world scene (tasks.episode.run_part_episode); its
     peak is the widest the door opened [rad]. Success: open to `criteria.open_angle` (a push
     door: and the robot through the doorway)."""
-    from ..scenes.door import door_model
+    from wlm.sim.scenes.door import door_model
 
     criteria = criteria or DoorCriteria()
 

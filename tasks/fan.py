@@ -1,6 +1,6 @@
 """The fan task: a phase state machine that plays the operator, and the task's criteria.
 
-The operator issues teleop's command vector (sim.tasks.operator), so WBC, policy or hybrid
+The operator issues teleop's command vector (tasks.operator), so WBC, policy or hybrid
 execute it alike. It knows the fan as a person in front of it does: its config (where it
 stands, the console's slope, the detent pitch) and the knob's angle (read through
 `BatchedWorld.object_qpos`); the robot's own pose comes from the world's signals.
@@ -14,7 +14,7 @@ Phases, in order (one small class each, `PHASES`):
 
 Success (`FanCriteria`): within 10 s the knob sits in the next detent's seat: past the tooth's
 crest and within `seat_tolerance` of the detent's angle, where the detent's spring pulls it in if
-let go. Failures as every task's (sim.tasks.episode): fell, constraint tripped, dropped (the
+let go. Failures as every task's (tasks.episode): fell, constraint tripped, dropped (the
 grasp point 4 cm off the fin while twisting), timed out.
 """
 
@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..disturbances import NOMINAL, Disturbance
-from ..protocol import Controller
-from ..scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig, knob_pose
-from ..world import BatchedWorld
+from wlm.sim.disturbances import NOMINAL, Disturbance
+from wlm.sim.protocol import Controller
+from wlm.sim.scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig, knob_pose
+from wlm.sim.world import BatchedWorld
 from . import episode
 from .episode import EpisodeResult, TaskCriteria
 from .operator import (Approach, ApproachConfig, Phase, PhaseOperator, Reading, WaypointReach,
@@ -126,10 +126,10 @@ def run_episode(controller: Controller, fan: FanConfig, seed: int = 0,
                 cfg: FanTaskConfig | None = None, criteria: FanCriteria | None = None,
                 on_step=None, disturbance: Disturbance = NOMINAL,
                 on_reset=None) -> EpisodeResult:
-    """One fan episode in a fresh one-world scene (sim.tasks.episode.run_part_episode); its
+    """One fan episode in a fresh one-world scene (tasks.episode.run_part_episode); its
     peak is the farthest the knob turned [rad], its success the knob at
     `criteria.success_angle`."""
-    from ..scenes.fan import fan_model
+    from wlm.sim.scenes.fan import fan_model
 
     criteria = criteria or FanCriteria()
     success_angle = criteria.success_angle(fan)

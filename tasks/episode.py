@@ -1,7 +1,7 @@
 """One seeded episode of a task in a fresh one-world scene, and the failure causes every task
 shares.
 
-A task supplies its scene's model, an operator for the world (`sim.tasks.operator`), how the
+A task supplies its scene's model, an operator for the world (`tasks.operator`), how the
 operator reads the world, the task's own success test and the figure of progress it reports
 (e.g. the widest the door opened). Failures, first come: fell (sim.falls), constraint tripped
 (an arm link, fingers excepted, pressed on with more than `max_arm_contact_force`: the arm
@@ -16,11 +16,11 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import ResetConfig, SimConfig
-from ..disturbances import NOMINAL, Disturbance, Perception
-from ..falls import FallCriteria
-from ..protocol import Controller
-from ..world import BatchedWorld
+from wlm.sim.config import ResetConfig, SimConfig
+from wlm.sim.disturbances import NOMINAL, Disturbance, Perception
+from wlm.sim.falls import FallCriteria
+from wlm.sim.protocol import Controller
+from wlm.sim.world import BatchedWorld
 
 OUTCOMES = ("success", "fell", "constraint_tripped", "dropped", "timed_out")
 
@@ -70,7 +70,7 @@ def run_episode(controller: Controller, model, make_operator: Callable,
     origin facing +x (yaw within +-0.05 rad). `disturbance` acts as in the paper's test
     (sim.disturbances): its payload and friction from the start, its pushes at its times, its
     noise and latency on what the controller sees (the operator reads the scene as it is)."""
-    from ..mujoco_world import MujocoWorld
+    from wlm.sim.mujoco_world import MujocoWorld
 
     sim = SimConfig(n_envs=1, n_threads=1, seed=seed, reset=ResetConfig(yaw_range=0.05))
     with MujocoWorld(sim, model=model) as world:

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..layout import CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
-from ..observation import world_to_arm_frame, yaw_matrix
-from ..world import BatchedWorld
+from wlm.sim.layout import CMD_DIM, CMD_GRIPPER_POS, CMD_GRIPPER_ROTVEC, CMD_VX, CMD_WZ
+from wlm.sim.observation import world_to_arm_frame, yaw_matrix
+from wlm.sim.world import BatchedWorld
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 own episode runner: the teleop page's readout and the recorded sessions (learning.recording).
 
 A watch reads the scene (joint angles, sensors) and judges the outcome by the task's own
-criteria (its `TaskCriteria` subclass and the success tests of sim.tasks.door, .fan, .baton);
+criteria (its `TaskCriteria` subclass and the success tests of tasks.door, .fan, .baton);
 the first outcome decided is kept until `reset`. Who "means to hold" the part (the drop test)
 is either told (`holding=`, the scripted operator's holding phases) or, for a person, inferred:
 holding starts when the fingers are commanded closed (opening < `closed_below`) with the grasp
@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes.baton import BatonConfig
-from ..scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig
-from ..scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig
-from ..world import BatchedWorld
+from wlm.sim.scenes.baton import BatonConfig
+from wlm.sim.scenes.door import HANDLE_JOINT, HANDLE_POS_SENSOR, HINGE_JOINT, DoorConfig
+from wlm.sim.scenes.fan import KNOB_JOINT, KNOB_POS_SENSOR, FanConfig
+from wlm.sim.world import BatchedWorld
 from . import baton as baton_task
 from . import door as door_task
 from .episode import TaskCriteria, failure
@@ -148,14 +148,14 @@ class FanWatch(TaskWatch):
 
 
 class BatonWatch(TaskWatch):
-    """Whether the baton is held, for how long, and the longest hold (sim.tasks.baton.Judge)."""
+    """Whether the baton is held, for how long, and the longest hold (tasks.baton.Judge)."""
 
     def reset(self) -> None:
         super().reset()
         self._judge = baton_task.Judge(self.scene, self.criteria)
 
     def grip_point(self, world):
-        from ..scenes.baton import BATON_POS_SENSOR
+        from wlm.sim.scenes.baton import BATON_POS_SENSOR
 
         return world.scene_sensor(BATON_POS_SENSOR)[0]
 
