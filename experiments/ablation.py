@@ -56,7 +56,7 @@ def train_config(variant: dict, config: dict, seed: int):
     `scratch_config` file if the experiment names one, else the trainer's defaults (larger std
     and learning rate) on the finetune's env settings."""
     from wlm.learning.config import read_config_file
-    from wlm.learning.trainer import TrainConfig
+    from wlm.learning.train_config import TrainConfig
 
     def read(key: str, default: str) -> TrainConfig:
         return TrainConfig.from_dict(read_config_file(repository_path(config.get(key) or default)))

@@ -797,7 +797,7 @@ def train_cmd(
     from wlm.experiments.train_cli import run
     from wlm.learning.checkpoint import CheckpointMismatchError, save_shipped
     from wlm.learning.config import ConfigError
-    from wlm.learning.trainer import TrainingDiverged
+    from wlm.learning.guarded_env import TrainingDiverged
 
     if init_from is not None and not init_from.is_file():
         raise typer.BadParameter(f"no checkpoint at {init_from}", param_hint="--init-from")

@@ -7,7 +7,8 @@ from pathlib import Path
 from wlm.experiments.experiment_paths import found_path, found_streams
 from wlm.experiments.run_cleanup import removed_if_refused
 from wlm.learning.config import ConfigError, apply_overrides, changed_keys, read_config_file, to_dict
-from wlm.learning.trainer import TrainConfig, Trainer, finetune_config
+from wlm.learning.train_config import TrainConfig, finetune_config
+from wlm.learning.trainer import Trainer
 
 
 def build_config(config: Path | None, algo: str | None = None, iterations: int | None = None,
@@ -17,7 +18,7 @@ def build_config(config: Path | None, algo: str | None = None, iterations: int |
                  processes: int | None = None, overrides: tuple[str, ...] = (),
                  base: TrainConfig | None = None) -> TrainConfig:
     """The config file (strict: unknown keys are errors) or, without one, the finetune preset
-    (`learning.trainer.finetune_config`) for a cloned actor and the plain defaults otherwise;
+    (`learning.train_config.finetune_config`) for a cloned actor and the plain defaults otherwise;
     the flags override it. `threads`: the cores the run may use (0: every core), for recipes
     pinned to one thread so that two runs could share the machine; a data-parallel recipe
     (`run.processes`) shares them among its processes. `overrides`: `--set key.sub=value`

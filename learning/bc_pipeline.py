@@ -36,7 +36,7 @@ from .config import FromDict, jsonable, to_dict
 from .action_scaling import ActionScaling
 from .networks import ActorCritic, NetworkConfig, default_network
 from .rewards import COST_NAMES
-from .trainer import seed_everything
+from .seeding import seed_everything
 
 
 @dataclass(frozen=True)

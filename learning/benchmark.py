@@ -40,7 +40,8 @@ from wlm.sim import SimConfig, make_world
 from wlm.sim.benchmark import replay_seconds
 
 from .config import read_config_file
-from .trainer import TrainConfig, Trainer
+from .train_config import TrainConfig
+from .trainer import Trainer
 
 
 @dataclass(frozen=True)

@@ -37,240 +37,31 @@ import importlib
 import json
 import math
 import os
-import random
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from wlm.sim.layout import ACTION_NAMES, OBS_DIM, ACTION_DIM, OBS_FIELDS
+from wlm.sim.layout import ACTION_DIM, ACTION_NAMES, OBS_DIM
 
-from .action_scaling import ActionScaling
+from .actor_init import init_actor_from
 from .atomic_files import atomic_write_text
-from .checkpoint import (CheckpointMismatchError, CheckpointReadError, checkpoint_problems,
-                         export_policy, load_checkpoint, rank_state, read_checkpoint,
-                         save_checkpoint)
-from .config import (ConfigError, FromDict, from_dict, jsonable, require_non_negative,
-                     require_positive, to_dict)
+from .checkpoint import (CheckpointMismatchError, CheckpointReadError, export_policy,
+                         load_checkpoint, rank_state, save_checkpoint)
+from .config import to_dict
 from .curriculum import KernelSharpening, LevelCurriculum
 from .data_parallel import RANK_SEED_STRIDE, Followers, Ranks
-from .env import EnvConfig, LocoManipEnv
-from .networks import ActorCritic, NetworkConfig, default_network
-from .p3o import ACPPO, P3OConfig, make_acppo
-from .ppo import PPOConfig
+from .env import LocoManipEnv
+from .guarded_env import GuardedEnv, TrainingDiverged
+from .p3o import ACPPO, make_acppo
 from .rewards import COST_NAMES
 from .runner import RolloutRunner
-
-ALGOS = ("acppo", "ppo")
-
-
-class TrainingDiverged(RuntimeError):
-    """NaN/inf in observations, rewards, costs, losses or weights; the run stopped."""
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """Run-level settings.
-
-    algo: "acppo" (reward critic + constraint critic + P3O penalty) or "ppo" (no constraint
-        critic, no penalty; costs are still logged).
-    init_from: a behaviour-cloning (or any) checkpoint whose actor and normaliser start the run.
-    init_std: the actor std after `init_from`, in normalised action units (x 10 Nm for the six
-        torques, rad for the six arm targets); a float or 12 values. None keeps the checkpoint's.
-    checkpoint_every: iterations between checkpoints (episodes run on across them).
-    torch_threads: torch's intra-op threads. 1 by default: the networks are small and MuJoCo's
-        rollout threads hold the cores while torch waits; with 2 torch threads on this 2-core
-        machine one iteration of 64 worlds ran 3-15x slower (measured: 4.5k vs 0.2-2.4k
-        env-steps/s). None leaves torch's setting alone.
-    update_threads: torch's intra-op threads during the update, when the physics threads are
-        idle (0: every core; None: as torch_threads).
-    processes: data-parallel processes (learning.data_parallel): each steps env.n_envs /
-        processes worlds and runs its own share of the collect and the update, the gradients
-        averaged between them. The thread counts above and env.n_threads are per process (0 or
-        None: the machine's cores shared among the processes). On 2 cores, 2 processes of one
-        thread each run an iteration of the shipped finetune in 2.7-3.0 s against 3.2-3.8 s for
-        one process of two threads (docs/design.md).
-    """
-
-    algo: str = "acppo"
-    iterations: int = 100
-    seed: int = 0
-    checkpoint_every: int = 10
-    keep_checkpoints: int = 3
-    init_from: str | None = None
-    init_std: float | tuple[float, ...] | None = 0.05
-    torch_threads: int | None = 1
-    update_threads: int | None = 0
-    processes: int = 1
-
-    def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise ConfigError(f"run.algo must be one of {ALGOS}, got {self.algo!r}")
-        if self.iterations < 0 or self.checkpoint_every < 1 or self.keep_checkpoints < 1:
-            raise ConfigError("need run.iterations >= 0, checkpoint_every >= 1, "
-                              "keep_checkpoints >= 1")
-        require_non_negative(self, "seed")
-        require_positive(self, "init_std", "torch_threads", "processes")
-        require_non_negative(self, "update_threads")
-
-
-@dataclass(frozen=True)
-class TrainConfig(FromDict):
-    run: RunConfig = field(default_factory=RunConfig)
-    env: EnvConfig = field(default_factory=EnvConfig)
-    network: NetworkConfig = field(default_factory=default_network)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    p3o: P3OConfig = field(default_factory=P3OConfig)
-
-    def __post_init__(self) -> None:
-        if self.env.n_envs % self.run.processes:
-            raise ConfigError(f"env.n_envs {self.env.n_envs} does not split evenly over "
-                              f"run.processes {self.run.processes}: make it a multiple")
-
-    def to_dict(self) -> dict[str, Any]:
-        return jsonable(to_dict(self))
-
-    def replace(self, **sections: dict[str, Any]) -> TrainConfig:
-        """A copy with fields of the named sections replaced, e.g. replace(run={"seed": 1})."""
-        merged = {}
-        for name, changes in sections.items():
-            if not changes:
-                continue
-            current = getattr(self, name)
-            unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(current)})
-            if unknown:
-                raise ConfigError(f"{name}: unknown key(s) {unknown}")
-            merged[name] = from_dict(type(current), {**_shallow(current), **changes})
-        return dataclasses.replace(self, **merged)  # checked as a whole (e.g. worlds / processes)
-
-
-def _shallow(cfg) -> dict[str, Any]:
-    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
-
-
-def finetune_config(**run: Any) -> TrainConfig:
-    """The settings chosen for finetuning a cloned actor on 2 CPU cores (see module doc).
-
-    - std: init 0.05, capped at 0.1 (normalised units: 0.5 Nm / 1 Nm on the torques, 0.05 / 0.1
-      rad on the arm targets); the cloned actor keeps balancing under that noise, while at 0.3
-      it falls often (measured; the note gives the figures).
-    - 10 critic-only iterations first (actor frozen), so the first policy gradients use
-      advantages from critics that fit the cloned actor's returns instead of random ones.
-    - frozen normaliser, fixed small learning rate for the actor (adaptive KL schedule with a
-      low ceiling), short 24-step rollouts on 64 worlds.
-    - the curriculum starts at its narrow default and widens on success.
-    """
-    net = dataclasses.replace(default_network(), init_std=0.05, max_std=0.1)
-    ppo = PPOConfig(num_steps_per_env=24, num_learning_epochs=4, num_mini_batches=4,
-                    learning_rate=3e-4, max_learning_rate=1e-3, desired_kl=0.005,
-                    entropy_coef=0.0, freeze_actor_iterations=10, update_normalizer=False)
-    return TrainConfig(run=RunConfig(**run), env=EnvConfig(n_envs=64), network=net, ppo=ppo)
-
-
-# ---- env wrapper: timing, finite checks, per-cost logging --------------------------------------
-class GuardedEnv:
-    """Wraps `LocoManipEnv`: times `step` (the simulation share), raises `TrainingDiverged` on a
-    non-finite observation/reward/cost, and logs each cost as info["cost/<name>"]."""
-
-    def __init__(self, env: LocoManipEnv):
-        self.env = env
-        self.num_envs = env.num_envs
-        self.single_action_space = env.single_action_space
-        self.sim_seconds = 0.0
-        self.steps = 0
-        self.iteration = 0
-
-    def reset(self, **kw):
-        t0 = time.perf_counter()
-        out = self.env.reset(**kw)
-        self.sim_seconds += time.perf_counter() - t0
-        self._check(out[0], None, None, "reset")
-        return out
-
-    def step(self, actions):
-        t0 = time.perf_counter()
-        obs, rew, term, trunc, info = self.env.step(actions)
-        self.sim_seconds += time.perf_counter() - t0
-        self.steps += self.num_envs
-        costs = info["costs"]
-        self._check(obs, rew, costs, "step")
-        for k, name in enumerate(self.env.cost_names):
-            info[f"cost/{name}"] = costs[:, k]
-        return obs, rew, term, trunc, info
-
-    def _check(self, obs, rew, costs, where: str) -> None:
-        for what, arr in (("observation", obs), ("reward", rew), ("cost", costs)):
-            if arr is None:
-                continue
-            bad = ~np.isfinite(np.asarray(arr))
-            if bad.any():
-                envs = sorted(set(np.nonzero(bad)[0].tolist()))[:8]
-                detail = ""
-                if what == "observation":
-                    cols = sorted(set(np.nonzero(bad)[1].tolist()))
-                    names, start = [], 0
-                    for f in OBS_FIELDS:
-                        if any(start <= c < start + f.size for c in cols):
-                            names.append(f.name)
-                        start += f.size
-                    detail = f" in fields {names}"
-                raise TrainingDiverged(f"non-finite {what} from env {where} at iteration "
-                                       f"{self.iteration + 1}, env(s) {envs}{detail}")
-
-    def close(self):
-        self.env.close()
-
-
-# ---- initialising from a cloned actor ------------------------------------------------------------
-def init_actor_from(model: ActorCritic, path: str | Path,
-                    init_std: float | tuple[float, ...] | None = None,
-                    scaling: ActionScaling | None = None) -> dict[str, Any]:
-    """Copy the actor (mean network and std) and the observation normaliser from a checkpoint.
-
-    Checks the robot spec and dims, and (given `scaling`) that the actor's outputs meant the same
-    physical actions; a different actor architecture is a clear error. Returns the checkpoint's
-    configs.
-    """
-    blob = read_checkpoint(path)
-    problems = []
-    theirs = ActionScaling.from_saved((blob.get("configs") or {}).get("action"))
-    if scaling is not None and theirs != scaling:
-        problems.append(f"action scaling {theirs} (checkpoint) != {scaling} (this run's "
-                        "env.action): set env.action to the checkpoint's")
-    problems += checkpoint_problems(blob, obs_dim=model.obs_dim, action_dim=model.action_dim)
-    if problems:
-        raise CheckpointMismatchError(f"{path}: cannot initialise from it: " + "; ".join(problems))
-    state = blob["algorithm"]["model"]
-    take = {k: v for k, v in state.items()
-            if k.startswith(("normalizer.", "actor.")) and not k.startswith("actor.log_std_m")}
-    own = model.state_dict()
-    wrong = [f"{k}: {tuple(v.shape)} (checkpoint) vs {tuple(own[k].shape)} (model)"
-             for k, v in take.items() if k in own and own[k].shape != v.shape]
-    missing = [k for k in own if k.startswith("actor.mean_net") and k not in take]
-    if wrong or missing:
-        theirs = (blob.get("configs") or {}).get("network", {}).get("actor_hidden")
-        raise CheckpointMismatchError(
-            f"{path}: actor architecture differs (checkpoint actor_hidden={theirs}, model "
-            f"actor_hidden={model.config.actor_hidden}): {'; '.join(wrong or missing)[:300]}")
-    model.load_state_dict(take, strict=False)
-    if init_std is not None:
-        std = torch.as_tensor(init_std, dtype=torch.float32).expand(model.action_dim)
-        with torch.no_grad():
-            model.actor.log_std.copy_(std.log())
-    model.actor.clamp_std_()
-    return blob.get("configs") or {}
-
-
-# ---- the trainer -------------------------------------------------------------------------------
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
+from .seeding import seed_everything
+from .train_config import TrainConfig
 
 
 def _finite_stats(stats: dict[str, float]) -> list[str]:

@@ -28,7 +28,8 @@ def test_sweep_scores_the_chosen_checkpoints_under_each_case(tmp_path):
     from wlm.learning.env import EnvConfig
     from wlm.learning.networks import NetworkConfig
     from wlm.learning.ppo import PPOConfig
-    from wlm.learning.trainer import RunConfig, TrainConfig, Trainer
+    from wlm.learning.train_config import RunConfig, TrainConfig
+    from wlm.learning.trainer import Trainer
 
     import wlm.experiments.checkpoint_sweep as cs
 

@@ -84,7 +84,7 @@ def test_a_seed_of_2_to_the_63_is_refused_up_front(tmp_path, monkeypatch, args):
 ])
 def test_config_values_numpy_cannot_hold_are_refused(tmp_path, text, field):
     from wlm.learning.config import ConfigError, read_config_file
-    from wlm.learning.trainer import TrainConfig
+    from wlm.learning.train_config import TrainConfig
 
     path = tmp_path / "bad.yaml"
     path.write_text(text)

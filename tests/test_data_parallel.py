@@ -15,7 +15,8 @@ from wlm.learning.env import EnvConfig
 from wlm.learning.networks import NetworkConfig
 from wlm.learning.p3o import P3OConfig, make_acppo
 from wlm.learning.ppo import PPOConfig
-from wlm.learning.trainer import RunConfig, TrainConfig, Trainer
+from wlm.learning.train_config import RunConfig, TrainConfig
+from wlm.learning.trainer import Trainer
 
 T, N, D, A, K = 6, 8, 10, 3, 3  # the reference batch: N worlds, each rank holds N / 2
 NET = NetworkConfig(actor_hidden=(16,), critic_hidden=(16,), init_std=0.3, max_std=0.5)

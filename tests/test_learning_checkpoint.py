@@ -130,7 +130,8 @@ def test_exported_policy_matches_and_carries_meta(tmp_path):
 
 def test_trainer_resumes_the_kernel_sharpening_and_applies_it_to_the_env(tmp_path):
     from wlm.learning.env import EnvConfig
-    from wlm.learning.trainer import RunConfig, TrainConfig, Trainer
+    from wlm.learning.train_config import RunConfig, TrainConfig
+    from wlm.learning.trainer import Trainer
 
     def cfg(iterations):
         # a fraction this low sharpens at every update: k = 5 * 2^iterations

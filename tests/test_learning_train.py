@@ -14,7 +14,10 @@ from wlm.learning.config import ConfigError, read_config_file, to_dict
 from wlm.learning.env import EnvConfig
 from wlm.learning.networks import ActorCritic, NetworkConfig
 from wlm.learning.ppo import PPOConfig
-from wlm.learning.trainer import RunConfig, TrainConfig, Trainer, TrainingDiverged, init_actor_from
+from wlm.learning.actor_init import init_actor_from
+from wlm.learning.guarded_env import TrainingDiverged
+from wlm.learning.train_config import RunConfig, TrainConfig
+from wlm.learning.trainer import Trainer
 from wlm.robot_description import DEFAULT_SPEC
 from wlm.sim.layout import OBS_DIM
 from support import run_trainer
