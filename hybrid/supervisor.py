@@ -177,6 +177,9 @@ class Supervisor:
         # [B, 12] both proposals of the last step (a lazy fallback's: NaN in worlds it did not drive)
         self.last_primary = self.last_fallback = None
         self._forced: dict[int, int] = {}
+        predict = (self.cfg.competence.predict_fallback_state
+                   if self.cfg.competence is not None else None)
+        self.predictor = DelayedStatePredictor(predict) if predict is not None else None
         self._alloc(n_envs or 0)
 
     # ---- bookkeeping -------------------------------------------------------------------------
@@ -193,12 +196,6 @@ class Supervisor:
         self.blender = BumplessBlender(n, self.cfg.max_torque_step, self.cfg.max_arm_step)
         self.arbiter = (CompetenceArbiter(n, self.cfg.competence)
                         if self.cfg.competence is not None else None)
-        predict = (self.cfg.competence.predict_fallback_state
-                   if self.cfg.competence is not None else None)
-        if predict is None:
-            self.predictor = None
-        elif getattr(self, "predictor", None) is None or self.predictor.cfg != predict:
-            self.predictor = DelayedStatePredictor(predict)
 
     def _log(self, env_ids: np.ndarray, to: int, causes: list[str], time: np.ndarray,
              key: str | None = None) -> None:
