@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 # the folder the `wlm` package's subpackages sit in: a checkout's root, or the installed package
@@ -33,6 +34,4 @@ def found_path(path: str | Path) -> str:
 def found_streams(streams):
     """A task-stream config (sim.rollout.TaskStreams, or None) whose library path is
     `found_path`'s: the shipped library wherever a recipe names it from."""
-    import dataclasses
-
     return None if streams is None else dataclasses.replace(streams, path=found_path(streams.path))

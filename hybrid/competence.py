@@ -12,13 +12,13 @@ and leg torques) once a measured actuation delay (`hybrid.actuation_delay`) reac
 `policy_base_delay` control steps; the arm stays with the WBC's IK, which tracks the hand in
 the arm's own frame and keeps grasping under that delay. While the delay is still unknown (the
 first ~0.15 s after a reset, or a robot that excites too little to tell), the base goes to
-`unknown_base`, and to the WBC once `unknown_timeout` passes without a reading. Hysteresis: a delay must be read `confirm_steps` steps in a row to hand the
-base to the policy, and stay below the threshold `return_time` seconds before the WBC balances
-again.
+`unknown_base`, and to the WBC once `unknown_timeout` passes without a reading. Hysteresis: a
+delay must be read `confirm_steps` steps in a row to hand the base to the policy, and stay below
+the threshold `return_time` seconds before the WBC balances again.
 
-Wherever a delay is measured the WBC acts on the state predicted over it
-(`hybrid.state_prediction`): its IK then places the hand from where the base is, not from where
-it was.
+Where the policy balances on a measured delay, the WBC (then driving the arm alone) acts on the
+state predicted over that delay (`hybrid.state_prediction`): its IK places the hand from where
+the base is, not from where it was.
 
 The safety monitors of `hybrid.monitors` act on top of this: a tripped monitor still hands its
 layer (or the whole action) to the WBC (`hybrid.supervisor`), except the base where the policy
@@ -58,8 +58,8 @@ class CompetenceConfig:
     # a monitor's trip does not hand the base to the WBC where the policy balances on a measured
     # delay: the WBC's balance is the one known to fail there
     base_delay_over_monitors: bool = True
-    # the WBC acts on the state predicted over the measured delay (hybrid.state_prediction;
-    # None: on the late readings as they are)
+    # where the policy balances on a measured delay, the WBC's arm acts on the state predicted
+    # over it (hybrid.state_prediction; None: on the late readings as they are)
     predict_fallback_state: StatePredictionConfig | None = field(
         default_factory=StatePredictionConfig)
 

@@ -251,8 +251,9 @@ class Supervisor:
         # predicted over it; its balance is not helped by it, and the monitors read the measured
         fb_state = state
         if self.predictor is not None:
-            fb_state = self.predictor(state, np.where(self.arbiter.delay_base(),
-                                                      self.arbiter.delay, 0))
+            delay_base = self.arbiter.delay_base()
+            if delay_base.any():  # the delay estimate's solve only where it is used
+                fb_state = self.predictor(state, np.where(delay_base, self.arbiter.delay, 0))
         if not self._lazy:
             if self.cfg.track_inactive_fallback:
                 busy = self.arbiter.wbc_columns().any(1) if self.arbiter is not None else False

@@ -72,7 +72,8 @@ def add_gripper_camera(s: mujoco.MjSpec, cfg: CameraConfig,
 
 
 class GripperCamera:
-    """Renders the gripper camera's RGB image of a model at a given full qpos."""
+    """Renders the gripper camera's RGB image of a model at a given full qpos. It sets the
+    model's offscreen quality (`vis.quality`) to the config's before building its renderer."""
 
     def __init__(self, model: mujoco.MjModel, cfg: CameraConfig | None = None):
         self.cfg = cfg or CameraConfig()
