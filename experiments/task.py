@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from wlm.hybrid.controllers import controller_spec
+from wlm.hybrid.supervisor import Supervisor
 from wlm.sim.disturbances import disturbance as named_disturbance
 from wlm.tasks.episode import OUTCOMES, EpisodeResult
 
@@ -291,9 +292,8 @@ class TaskDatasetRecorder:
 
     def source(self) -> np.ndarray:
         """[12] bool: True where the WBC made the action entry."""
-        src = getattr(self.inner, "source", None)
-        if src is not None:
-            return np.asarray(src[0], bool)
+        if isinstance(self.inner, Supervisor):
+            return np.asarray(self.inner.source[0], bool)
         return np.full(12, not controller_spec(self.controller).uses_policy)
 
     def on_step(self, world, operator) -> None:

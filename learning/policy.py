@@ -86,12 +86,12 @@ class PolicyController:
     """
 
     def __init__(self, policy: torch.nn.Module, scaling: ActionScaling | None = None,
-                 source: str = "", arm_guard: ArmGuardConfig | None = ArmGuardConfig(),
+                 checkpoint_path: str = "", arm_guard: ArmGuardConfig | None = ArmGuardConfig(),
                  hand_integral: HandErrorIntegralConfig | None = None):
         self.policy = policy.eval()
         self.hand_integral = HandErrorIntegral(hand_integral) if hand_integral is not None else None
         self.scaling = scaling or ActionScaling()
-        self.source = source
+        self.checkpoint_path = checkpoint_path  # where the network was read from ("": built in memory)
         self.arm_guard = ArmChassisGuard(arm_guard) if arm_guard is not None else None
         self.torque_limit = np.array(DEFAULT_SPEC.efforts(TORQUE_JOINTS))
         lo, hi = DEFAULT_SPEC.limits(DEFAULT_SPEC.arm_joints)

@@ -101,6 +101,24 @@ def test_wlm_task_records_every_episode_with_its_outcome_and_measures(tmp_path):
     np.testing.assert_array_equal(rp["states"], e.demo.states)
 
 
+def test_a_policy_task_recording_marks_no_step_as_the_wbcs_and_is_relabelled(tmp_path):
+    """The learner's own episodes in a task scene are DAgger data: the WBC must relabel every
+    step, not take the policy's actions for its own."""
+    from wlm.experiments.bc_cli import expert_factory
+    from wlm.learning.recording import recording_transitions
+
+    folder = tmp_path / "fan"
+    r = CliRunner().invoke(app, ["task", "fan", "-c", "policy", "-n", "1", "--json",
+                                 "--workers", "1", "--record-dataset", str(folder)])
+    assert r.exit_code == 0, r.output
+    (e,) = read_recording(folder)
+    assert e.attrs["controller"] == "policy" and not e.wbc_source.any()
+    data = recording_transitions([folder], expert_factory("wbc"), echo=lambda _: None)
+    assert len(data) == len(e)
+    # the WBC's labels, not the recorded actions
+    assert np.abs(data.actions - e.demo.actions.astype(np.float32)).max() > 1e-2
+
+
 def _kill_tree(proc):
     import psutil
 
