@@ -44,8 +44,13 @@ def run(out_dir: Path, config: Path | None = None, data: Path | list[Path] | Non
     cfg = with_found_stream_paths(cfg)
     for streams in (cfg.expert.task_streams, cfg.dagger.rollout.task_streams):
         ensure(streams, echo=echo)  # a missing task-command library is harvested first
+    expert = expert_factory(cfg.expert_controller)
+    scenes = None
+    if cfg.dagger.scenes.enabled:
+        from wlm.experiments.scene_dagger import TaskSceneRollouts
+
+        scenes = TaskSceneRollouts(cfg.dagger.scenes, expert, echo=echo)
     with removed_if_refused(out_dir):
-        return run_behavior_cloning(cfg, out_dir,
-                                     expert_factory=expert_factory(cfg.expert_controller),
-                                     data_path=data, progress=True, echo=echo,
-                                     fly_expert=fly_expert)
+        return run_behavior_cloning(cfg, out_dir, expert_factory=expert, data_path=data,
+                                     progress=True, echo=echo, fly_expert=fly_expert,
+                                     scene_rollouts=scenes)

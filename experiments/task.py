@@ -18,6 +18,7 @@ import numpy as np
 from wlm.hybrid.controllers import controller_spec
 from wlm.hybrid.supervisor import Supervisor
 from wlm.sim.disturbances import disturbance as named_disturbance
+from wlm.sim.protocol import Controller
 from wlm.tasks.episode import OUTCOMES, EpisodeResult
 
 from .shards import Backend, open_store, run_shards, split
@@ -34,18 +35,19 @@ def _check_task(task: str) -> Task:
 def task_episodes(task: str, controller: str, checkpoint: Path | None, seed: int, first: int,
                   count: int, record: Path | None = None,
                   progress: Callable[[str], None] | None = None,
-                  disturbance: str = "nominal", record_dataset: Path | None = None
-                  ) -> tuple[list[dict], list]:
+                  disturbance: str = "nominal", record_dataset: Path | None = None,
+                  acting: Controller | None = None) -> tuple[list[dict], list]:
     """(rows, camera figures) of episodes first .. first + count - 1 of the run seeded `seed`
     (each episode's draws are its own, so any split of a run into such ranges gives the same
     episodes) under the named disturbance (sim.disturbances.disturbance); `record` replays
     episode `first`; `record_dataset` records every episode k as `episode_<k>.h5` there
-    (learning.recording)."""
+    (learning.recording). `acting`: a one-world controller already built, which `controller`
+    then only names (what kind it is), instead of the registered one built from `checkpoint`."""
     from wlm.experiments.evaluate import build_controller
 
     spec = _check_task(task)
     dist = named_disturbance(disturbance)
-    ctrl = build_controller(controller, 1, checkpoint)
+    ctrl = acting if acting is not None else build_controller(controller, 1, checkpoint)
     rows: list[dict] = []
     figures: list = []
     seeds = episode_seeds(seed, first + count)[first:]

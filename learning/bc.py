@@ -154,6 +154,39 @@ class RolloutConfig(FromDict):
 
 
 @dataclass(frozen=True)
+class SceneDaggerConfig(FromDict):
+    """DAgger's episodes in the task scenes: in each round from `from_round` (0-based) on, the
+    learner (as deployed: its chassis guard and hand-error integral) runs `episodes_per_task`
+    seeded episodes of each of `tasks` (registered task names) with the task's operator
+    commanding, and the expert labels every step they visited. The plain worlds have no lever,
+    knob or baton: these are the states where the part pushes back on the hand. Round i's
+    episodes are those of `wlm task T --seed <seed + i>` (keep `seed` apart from the seeds the
+    task figures are measured on). No tasks: off."""
+
+    tasks: tuple[str, ...] = ()
+    episodes_per_task: int = 10
+    seed: int = 2000
+    from_round: int = 0
+
+    def __post_init__(self) -> None:
+        require_positive(self, "episodes_per_task")
+        require_non_negative(self, "seed", "from_round")
+        if len(set(self.tasks)) != len(self.tasks):
+            raise ValueError(f"dagger.scenes.tasks names a task twice: {list(self.tasks)}")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.tasks)
+
+    def active(self, round_index: int) -> bool:
+        return self.enabled and round_index >= self.from_round
+
+
+# (model, action scaling, round index) -> (labelled transitions, figures of the round)
+SceneRollouts = Callable[[ActorCritic, ActionScaling, int], tuple["Transitions", dict[str, float]]]
+
+
+@dataclass(frozen=True)
 class DaggerConfig(FromDict):
     """DAgger rounds: beta_i = beta0 * beta_decay**i is the chance the expert acts."""
 
@@ -162,6 +195,7 @@ class DaggerConfig(FromDict):
     beta_decay: float = 0.5
     epochs: int = 10  # training epochs over the aggregate after each round
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    scenes: SceneDaggerConfig = field(default_factory=SceneDaggerConfig)
 
     def __post_init__(self) -> None:
         require_non_negative(self, "rounds", "epochs")
@@ -452,10 +486,16 @@ def collect(world, expert, config: RolloutConfig, policy: Callable | None = None
 
 def run_dagger(bc: BehaviorCloning, world, expert, config: DaggerConfig, data: Transitions,
                held_out: Transitions | None = None, progress: bool = False,
-               on_round: Callable[[int, dict[str, float]], None] | None = None
+               on_round: Callable[[int, dict[str, float]], None] | None = None,
+               scene_rollouts: SceneRollouts | None = None
                ) -> tuple[Transitions, list[dict[str, float]]]:
     """`config.rounds` DAgger rounds from the current actor; returns the aggregate and per-round
-    stats (rollout falls, held-out errors after retraining)."""
+    stats (rollout falls, held-out errors after retraining). `scene_rollouts` runs the learner
+    in the task scenes (`config.scenes`; the caller supplies it, since the scenes and their
+    operators live above this package)."""
+    if config.scenes.enabled and scene_rollouts is None:
+        raise ValueError("dagger.scenes names tasks but no task scenes were given: run it "
+                         "through `wlm bc`, which supplies them")
     history = []
     for i in range(config.rounds):
         beta = config.beta(i)
@@ -463,8 +503,13 @@ def run_dagger(bc: BehaviorCloning, world, expert, config: DaggerConfig, data: T
         new, rs = collect(world, expert, config.rollout, policy, beta, round_index=1000 + i,
                           progress=progress, scaling=bc.scaling)
         data = data.concat(new)
+        scene_figures: dict[str, float] = {}
+        if config.scenes.active(i):
+            scene_data, scene_figures = scene_rollouts(bc.model, bc.scaling, i)
+            data = data.concat(scene_data)
+            scene_figures["scenes/steps"] = float(len(scene_data))
         entry = {"round": float(i + 1), "beta": beta, "aggregate": float(len(data)),
-                 **rs.as_dict("dagger")}
+                 **rs.as_dict("dagger"), **scene_figures}
         t0 = time.perf_counter()
         hist = bc.train(data, config.epochs, held_out, progress=progress, desc=f"dagger {i + 1}")
         entry["train_seconds"] = time.perf_counter() - t0

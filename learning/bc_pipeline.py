@@ -30,7 +30,8 @@ from wlm.sim import SimConfig, make_world
 from wlm.sim.layout import ACTION_DIM, OBS_DIM
 from wlm.sim.randomization import RandomizationConfig
 
-from .bc import BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, Transitions, collect, run_dagger, split_by_demo
+from .bc import (BCConfig, BehaviorCloning, DaggerConfig, RolloutConfig, SceneRollouts, Transitions,
+                 collect, run_dagger, split_by_demo)
 from .checkpoint import export_policy, save_checkpoint
 from .config import FromDict, jsonable, to_dict
 from .action_scaling import ActionScaling
@@ -65,13 +66,15 @@ def run_behavior_cloning(cfg: BCRunConfig, out_dir: str | Path,
                           expert_factory: Callable[[int], Any] | None = None,
                           data_path: str | Path | list | None = None, progress: bool = True,
                           echo: Callable[[str], None] = print,
-                          fly_expert: bool = False) -> dict[str, Any]:
+                          fly_expert: bool = False,
+                          scene_rollouts: SceneRollouts | None = None) -> dict[str, Any]:
     """Clone, optionally DAgger, save; returns the summary written to bc_metrics.json.
 
     `data_path`: one path or several, each an HDF5 file of `wlm generate` or a folder of
     recorded episodes (learning.recording: their labels recomputed by the expert where it did
     not act). Without a `wlm generate` file the expert flies `cfg.expert` now, unless only
-    recordings are given and not `fly_expert`."""
+    recordings are given and not `fly_expert`. `scene_rollouts`: the DAgger rounds' episodes in
+    the task scenes (`cfg.dagger.scenes`; `wlm bc` supplies them)."""
     from torch.utils.tensorboard import SummaryWriter
 
     out = Path(out_dir)
@@ -135,14 +138,17 @@ def run_behavior_cloning(cfg: BCRunConfig, out_dir: str | Path,
         def on_round(i: int, entry: dict[str, float]) -> None:
             for k, v in entry.items():
                 tb.add_scalar(f"dagger/{k}", v, i)
+            scenes = "".join(f", {k[len('scenes/'):]} {v:.0%}" for k, v in entry.items()
+                             if k.startswith("scenes/") and k.endswith("_success"))
             echo(f"dagger round {i}: beta {entry['beta']:.3f}, falls "
-                 f"{int(entry['dagger/falls'])}/{int(entry['dagger/episodes'])} episodes, "
-                 f"aggregate {int(entry['aggregate'])}, held-out torque RMSE "
+                 f"{int(entry['dagger/falls'])}/{int(entry['dagger/episodes'])} episodes"
+                 f"{scenes}, aggregate {int(entry['aggregate'])}, held-out torque RMSE "
                  f"{entry.get('heldout_torque_rmse_Nm', float('nan')):.3f} Nm")
 
         with make_world(SimConfig(n_envs=n, seed=cfg.dagger.rollout.seed + 1)) as world:
             _, dagger_hist = run_dagger(bc, world, expert_factory(n), cfg.dagger, train, held,
-                                        progress=progress, on_round=on_round)
+                                        progress=progress, on_round=on_round,
+                                        scene_rollouts=scene_rollouts)
         summary["dagger_seconds"] = time.perf_counter() - t0
         summary["dagger"] = dagger_hist
     for entry in bc.history:
