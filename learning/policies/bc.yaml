@@ -12,6 +12,10 @@
 # from the seeds the task figures are measured on; `python -m wlm.experiments.task_commands`
 # rebuilds it, `wlm bc` harvests a missing one), so that about 64 worlds still draw as the
 # paper's test does. max_angle = pi: draws are not kept short of the rotation vector's flip.
+# DAgger in the task scenes as well (dagger.scenes): in every round the learner, as deployed,
+# runs 10 seeded episodes of each task with its operator, and the WBC labels each step; there the
+# lever, the knob and the baton push back on the hand, as nothing in the plain worlds does.
+# Round i's scenes are `wlm task T --seed 2000+i`, apart from the seeds the figures use.
 bc:
   epochs: 30
   batch_size: 512
@@ -53,6 +57,10 @@ dagger:
     gripper_orientations: {nominal_fraction: 0.5, max_angle: 3.14159}
     task_streams: {path: learning/policies/task_commands.npz, share: 0.2}
     seed: 1
+  scenes:
+    tasks: [door, door_push, fan, baton]
+    episodes_per_task: 10
+    seed: 2000
 network:
   actor_hidden: [256, 128, 64]
   critic_hidden: [256, 128, 64]
