@@ -96,7 +96,9 @@ def test_a_reset_viewer_socket_neither_stalls_teleop_nor_blocks_sigterm(tmp_path
         started = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
-        assert time.monotonic() - started < 2.0, "SIGTERM took longer than 2 s"
+        # a blocked viewer socket held it until the socket's timeout; a loaded 2-core machine
+        # (three jobs) measured 2.05 s for a clean stop
+        assert time.monotonic() - started < 5.0, "SIGTERM took longer than 5 s"
         summary = json.loads(Path(out.name).read_text().strip().splitlines()[-1])
         assert summary["stopped_by"] == "SIGTERM"
         assert record.is_file() and "MeshCat" in record.read_text()[:200000]

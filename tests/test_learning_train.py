@@ -217,6 +217,21 @@ def test_resume_cuts_metrics_back_and_skips_an_unreadable_checkpoint(tmp_path):
     assert (path / "checkpoints" / (ckpts[-1].name + ".corrupt")).exists()
 
 
+def test_a_run_stopped_before_its_first_checkpoint_resumes_from_its_saved_config(tmp_path):
+    path = tmp_path / "r"
+    run_trainer(tiny(iterations=2, every=1), path)
+    for ck in (path / "checkpoints").glob("it_*.pt"):
+        ck.unlink()  # as if killed after iteration 1's metrics line, before its checkpoint
+    (path / "metrics.jsonl").write_text(json.dumps({"iteration": 1, "x": 1.0}) + "\n")
+    said = []
+    resumed = run_trainer(None, path, resume=True, echo=said.append)
+    assert resumed.alg.iteration == 2 and any("before its first checkpoint" in s for s in said)
+    rows = [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2] and "x" not in rows[0]
+    with pytest.raises(FileNotFoundError, match="no run"):
+        Trainer(None, tmp_path / "none", resume=True)
+
+
 def test_train_survives_kill_9_at_random_moments(tmp_path):
     """`wlm train` killed with SIGKILL several times and resumed: every iteration's metrics line
     exactly once, in order, and the run finishes."""
