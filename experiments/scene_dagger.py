@@ -15,10 +15,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from wlm.learning.arm_guard import ArmGuardConfig
 from wlm.learning.bc import SceneDaggerConfig, Transitions
-from wlm.learning.hand_error_integral import HandErrorIntegralConfig
-from wlm.learning.policy import DeployedPolicy, PolicyController
+from wlm.learning.policy import DeployedPolicy, PolicyController, deployed_loops
 from wlm.learning.recording import recording_transitions
 
 from .task import task_episodes
@@ -39,8 +37,7 @@ class TaskSceneRollouts:
 
     def learner(self, model, scaling) -> PolicyController:
         """The learner as `wlm task -c policy` deploys it."""
-        return PolicyController(DeployedPolicy(model), scaling, arm_guard=ArmGuardConfig(),
-                                hand_integral=HandErrorIntegralConfig())
+        return PolicyController(DeployedPolicy(model), scaling, **deployed_loops())
 
     def __call__(self, model, scaling, round_index: int) -> tuple[Transitions, dict[str, float]]:
         ctrl = self.learner(model, scaling)
@@ -57,5 +54,4 @@ class TaskSceneRollouts:
                     sum(r["outcome"] == "success" for r in rows) / len(rows))
                 folders.append(folder)
             data = recording_transitions(folders, self.expert_factory, echo=self.echo)
-        model.train()
         return data, figures

@@ -53,18 +53,13 @@ def load_policy(n_envs: int, checkpoint: Path | None = None, guarded: bool = Tru
     action on the hand's error (learning.hand_error_integral; None: as `guarded`). Both on is
     the policy as deployed, both off the network alone."""
     try:
-        from wlm.learning.arm_guard import ArmGuardConfig
-        from wlm.learning.hand_error_integral import HandErrorIntegralConfig
-        from wlm.learning.policy import PolicyController, default_checkpoint
+        from wlm.learning.policy import PolicyController, default_checkpoint, deployed_loops
     except ImportError as exc:
         raise PolicyUnavailable(f"no learned policy yet (learning.policy: {exc})") from exc
     path = Path(checkpoint) if checkpoint is not None else default_checkpoint()
     if path is None or not Path(path).is_file():
         raise PolicyUnavailable(f"no policy checkpoint at {path}")
-    return PolicyController.load(path, arm_guard=ArmGuardConfig() if guarded else None,
-                                 hand_integral=HandErrorIntegralConfig()
-                                 if (guarded if hand_integral is None else hand_integral)
-                                 else None)
+    return PolicyController.load(path, **deployed_loops(guarded, hand_integral))
 
 
 def load_critic(checkpoint: Path | None = None):

@@ -79,6 +79,15 @@ def trained_command_ranges(configs: dict[str, Any]) -> dict[str, tuple[float, fl
     return None
 
 
+def deployed_loops(guarded: bool = True, hand_integral: bool | None = None) -> dict[str, Any]:
+    """The `PolicyController` options of the policy as `-c policy` deploys it: its chassis guard
+    on the arm targets and the integral action on the hand's error (`hand_integral` None: as
+    `guarded`). Both off is the network alone."""
+    integral = guarded if hand_integral is None else hand_integral
+    return {"arm_guard": ArmGuardConfig() if guarded else None,
+            "hand_integral": HandErrorIntegralConfig() if integral else None}
+
+
 class PolicyController:
     """Deterministic policy as a batched controller (any batch size).
 

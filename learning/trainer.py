@@ -96,14 +96,14 @@ class Trainer:
             if not saved.is_file():
                 raise FileNotFoundError(f"--resume: no run at {self.run_dir} (config.json missing)")
             cfg = TrainConfig.from_dict(json.loads(saved.read_text()))
-            if not any(self.ckpt_dir.glob("it_*.pt")):
+            if not self.checkpoints():
                 # stopped before its first checkpoint: nothing to continue but its config
                 self.echo(f"--resume: {self.run_dir} was stopped before its first checkpoint; "
                           "starting it over from its saved config")
                 resume = False
         elif cfg is None:
             raise ValueError("a TrainConfig is needed for a new run")
-        elif self.ckpt_dir.is_dir() and any(self.ckpt_dir.glob("it_*.pt")):
+        elif self.checkpoints():
             raise FileExistsError(f"{self.run_dir} already holds checkpoints: pass --resume to "
                                   "continue it or choose another --name")
         if iterations is not None:  # only the iteration budget may change on resume
